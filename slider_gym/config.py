@@ -1,0 +1,248 @@
+"""One frozen configuration for the plant, the barriers, the shield and the task.
+
+The defaults are the paper's values (Saradagi et al., arXiv 2209.06618, section
+"Simulation results"), or, where the paper is silent, the documented choices of
+this project (see ``../shared/paper/NOTES.md`` point 7 and the README).
+
+The environment, the shield, the agents, the tests and the figures all read the
+same :class:`SliderConfig`, so there is one model of the plant and one set of
+barrier parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import functools
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+START_VIEWS = ("in_view", "out_of_view", "any")
+ALPHA_KINDS = ("linear", "cubic")
+
+
+def _tuple3(name: str, value: Any) -> tuple[float, float, float]:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a number or 3 numbers, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must be a number or 3 numbers, got {value!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+@dataclass(frozen=True)
+class SliderConfig:
+    """Parameters of SliderDock-v0 and its shield. Units are SI.
+
+    Plant (equation ``Slider_dynamics``) and inner loop (equation ``outer-loop``,
+    sign corrected):
+
+    - ``mass``: Slider mass m [kg].
+    - ``inertia``: principal moment of inertia I_zz [kg m^2].
+    - ``c``: inner-loop gains (c1, c2, c3) [1/s]; velocity errors decay as exp(-c t).
+    - ``dt``: control period of the zero-order-hold outer loop [s] (100 Hz).
+    - ``substeps``: RK4 substeps per control period [-].
+
+    Barriers (equations ``barrier_1`` to ``barrier_3``):
+
+    - ``a``: cardioid size [m]; the keep-out is {h1 < 0}, reaching to (-4a, 0).
+    - ``theta_v``: half-angle of the camera's field of view [rad].
+    - ``u_max``: half-widths of the box U on (vbar_x, vbar_y, w_z) [m/s, m/s, rad/s].
+
+    Shield (the QP, equation ``opt-1``):
+
+    - ``k``: barrier gains (k1, k2, k3) [1/s] in grad(h_i) . u >= -k_i alpha(h_i).
+    - ``alpha``: the class-K function, ``"linear"`` alpha(h) = h (default) or
+      ``"cubic"`` alpha(h) = h^3.
+    - ``margin``: robustness margin [-] that closes the gap between the paper's
+      continuous-time kinematic model and the sampled plant with its inner loop.
+      ``0`` solves exactly the paper's QP. ``1`` (default) writes the rows at the
+      lag-compensated state ``x + (v/c)`` (the inner loop's first-order lag, exact)
+      and tightens each normalised row by the sampling bound
+      ``|u_max_xy| * w_max * dt`` [m/s] (how far the zero-order-hold body command
+      turns away from the inertial one within a period). Values between scale both;
+      above 1 the look-ahead stays exact and only the tightening grows.
+    - ``theta_v_bar``: the narrower half-angle [rad] used while the lock is being
+      re-acquired (section "Visual lock in finite time"); 0 < theta_v_bar < theta_v.
+    - ``capture_radius``: inside this distance to the port [m] the shield drops the
+      singular visual-lock rows (the port is reached; the paper says the lock need
+      not be considered there). ``None`` means ``dock_radius``.
+    - ``slack_penalty``: weight [-] of the squared slack on the visual-lock rows when
+      they are infeasible and must be relaxed.
+
+    Task:
+
+    - ``dock_radius`` [m], ``dock_heading_tol`` [rad], ``dock_speed_tol`` [m/s]:
+      the docking tolerance (position, heading about pi, linear speed).
+    - ``terminate_on_collision``: end the episode when h1 < 0.
+    - ``start_r_min``, ``start_r_max`` [m]: range of the start distance to the port.
+    - ``start_margin`` [m]: radial clearance of the start outside the cardioid.
+    - ``start_view``: ``"in_view"``, ``"out_of_view"`` or ``"any"``: whether the
+      port starts inside the field of view.
+    - ``reward_progress`` [1/m], ``reward_heading`` [1/rad], ``reward_time`` [-],
+      ``reward_lock`` [-], ``reward_dock`` [-], ``reward_collision`` [-]: reward
+      weights; see the environment's docstring.
+    """
+
+    # plant
+    mass: float = 4.82
+    inertia: float = 0.11
+    c: tuple[float, float, float] = (20.0, 20.0, 20.0)
+    dt: float = 0.01
+    substeps: int = 10
+    # barriers
+    a: float = 0.75
+    theta_v: float = math.pi / 15
+    u_max: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    # shield
+    k: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    alpha: str = "linear"
+    margin: float = 1.0
+    theta_v_bar: float = math.pi / 60
+    capture_radius: float | None = None
+    slack_penalty: float = 1e4
+    # task
+    dock_radius: float = 0.05
+    dock_heading_tol: float = 0.05
+    dock_speed_tol: float = 0.05
+    terminate_on_collision: bool = True
+    start_r_min: float = 1.5
+    start_r_max: float = 4.0
+    start_margin: float = 0.25
+    start_view: str = "in_view"
+    reward_progress: float = 10.0
+    reward_heading: float = 1.0
+    reward_time: float = 0.001
+    reward_lock: float = 0.002
+    reward_dock: float = 100.0
+    reward_collision: float = 100.0
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        for name in ("c", "u_max", "k"):
+            set_(name, _tuple3(name, getattr(self, name)))
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("c", "u_max", "k", "alpha", "start_view"):
+                continue
+            if f.name == "terminate_on_collision":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"terminate_on_collision must be a bool, got {v!r}")
+                set_(f.name, bool(v))
+                continue
+            if f.name == "capture_radius" and v is None:
+                continue
+            if f.name == "substeps":
+                if isinstance(v, bool) or int(v) != v or v < 1:
+                    raise ValueError(f"substeps must be a positive integer, got {v!r}")
+                set_(f.name, int(v))
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise ValueError(f"{f.name} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ValueError(f"{f.name} must be finite, got {v!r}")
+            set_(f.name, float(v))
+
+        positive = ("mass", "inertia", "dt", "a", "dock_radius", "dock_heading_tol",
+                    "dock_speed_tol", "start_r_min", "slack_penalty", "theta_v_bar")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("c", "u_max", "k"):
+            if min(getattr(self, name)) <= 0 or not all(map(math.isfinite, getattr(self, name))):
+                raise ValueError(f"{name} must be > 0 and finite, got {getattr(self, name)!r}")
+        if not 0 < self.theta_v < math.pi / 2:
+            raise ValueError(f"theta_v must be in (0, pi/2), got {self.theta_v!r}")
+        if not self.theta_v_bar < self.theta_v:
+            raise ValueError(f"theta_v_bar must be in (0, theta_v={self.theta_v}), got {self.theta_v_bar!r}")
+        if self.margin < 0 or self.velocity_margin >= min(self.u_max):
+            raise ValueError(
+                f"margin must be >= 0 with margin * sampling bound < min(u_max) "
+                f"(margin < {min(self.u_max) / self.sampling_bound:.4g}), got {self.margin!r}"
+            )
+        if self.capture_radius is not None and self.capture_radius < 0:
+            raise ValueError(f"capture_radius must be >= 0 or None, got {self.capture_radius!r}")
+        if self.start_r_max <= self.start_r_min:
+            raise ValueError(f"start_r_max must be > start_r_min={self.start_r_min}, got {self.start_r_max!r}")
+        if self.start_margin < 0:
+            raise ValueError(f"start_margin must be >= 0, got {self.start_margin!r}")
+        if self.start_r_max <= 4 * self.a + self.start_margin:
+            # Behind the station the cardioid reaches to 4a; starts must fit there too.
+            raise ValueError(
+                f"start_r_max must exceed 4*a + start_margin = {4 * self.a + self.start_margin}, "
+                f"got {self.start_r_max!r}"
+            )
+        if self.alpha not in ALPHA_KINDS:
+            raise ValueError(f"alpha must be one of {ALPHA_KINDS}, got {self.alpha!r}")
+        if self.start_view not in START_VIEWS:
+            raise ValueError(f"start_view must be one of {START_VIEWS}, got {self.start_view!r}")
+        for name in ("reward_progress", "reward_heading", "reward_time", "reward_lock",
+                     "reward_dock", "reward_collision"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    # ------------------------------------------------------------------ helpers
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> "SliderConfig":
+        """Build a config from a mapping and/or keywords; unknown keys raise ``ValueError``."""
+        return cls(**{**(values or {}), **kwargs})
+
+    def replace(self, **changes: Any) -> "SliderConfig":
+        """A copy with ``changes`` applied, validated like a new config."""
+        return SliderConfig.from_dict(self.to_dict(), **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain Python values (JSON-serialisable)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    @property
+    def capture(self) -> float:
+        """The effective capture radius [m]."""
+        return self.dock_radius if self.capture_radius is None else self.capture_radius
+
+    @property
+    def sampling_bound(self) -> float:
+        """``hypot(u_max_x, u_max_y) * u_max_w * dt`` [m/s]: the largest change of the inertial
+        velocity of a held body-frame command within one period, as the Slider turns."""
+        return math.hypot(self.u_max[0], self.u_max[1]) * self.u_max[2] * self.dt
+
+    @property
+    def velocity_margin(self) -> float:
+        """``margin * sampling_bound`` [m/s]: the tightening of every normalised QP row."""
+        return self.margin * self.sampling_bound
+
+    @property
+    def lag_times(self) -> np.ndarray:
+        """``min(margin, 1) * (1/c1, 1/c2, 1/c3)`` [s]: the look-ahead of the lag compensation."""
+        return min(self.margin, 1.0) / np.array(self.c, dtype=np.float64)
+
+    @property
+    def plant_params(self) -> np.ndarray:
+        """``[m, I_zz, c1, c2, c3]`` as float64, the layout the compiled plant takes."""
+        return np.array([self.mass, self.inertia, *self.c], dtype=np.float64)
+
+
+def _reject_unknown_keys(cls):
+    """Make ``cls(**kw)`` raise ``ValueError`` naming any unknown key (not ``TypeError``)."""
+    init = cls.__init__
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        unknown = sorted(set(kwargs) - set(names))
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} field(s): {unknown}; known fields: {list(names)}")
+        if len(args) > len(names):
+            raise ValueError(f"{cls.__name__} takes at most {len(names)} positional values, got {len(args)}")
+        init(self, *args, **kwargs)
+
+    cls.__init__ = __init__
+    return cls
+
+
+_reject_unknown_keys(SliderConfig)
