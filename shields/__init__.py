@@ -1,0 +1,13 @@
+"""The CBF safety shield: barrier functions, the QP, and a Gymnasium wrapper.
+
+- :mod:`shields.barriers`: h1 (cardioid), h2, h3 (visual lock) and their gradients.
+- :mod:`shields.qp`: the exact compiled QP and its fallback ladder.
+- :mod:`shields.shield`: :class:`Shield`, the stateless filter, with backends
+  ``"fast"`` and ``"cvxpy"``.
+- :mod:`shields.wrapper`: :class:`ShieldWrapper`, for any policy on SliderDock-v0.
+"""
+
+from shields.shield import BACKENDS, BatchResult, Shield, ShieldResult
+from shields.wrapper import ShieldWrapper
+
+__all__ = ["BACKENDS", "BatchResult", "Shield", "ShieldResult", "ShieldWrapper"]
