@@ -138,7 +138,8 @@ class SliderConfig:
             if f.name == "capture_radius" and v is None:
                 continue
             if f.name == "substeps":
-                if isinstance(v, bool) or int(v) != v or v < 1:
+                if (isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating))
+                        or not math.isfinite(v) or int(v) != v or v < 1):
                     raise ValueError(f"substeps must be a positive integer, got {v!r}")
                 set_(f.name, int(v))
                 continue

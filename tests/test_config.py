@@ -1,0 +1,130 @@
+"""Tests of the frozen, validated configuration (slider_gym.config)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from slider_gym.config import SliderConfig
+
+FIELDS = [f.name for f in dataclasses.fields(SliderConfig)]
+
+
+def test_defaults_are_the_papers_values():
+    cfg = SliderConfig()
+    assert cfg.mass == 4.82
+    assert cfg.inertia == 0.11
+    assert cfg.a == 0.75
+    assert cfg.theta_v == math.pi / 15
+    assert cfg.c == (20.0, 20.0, 20.0)
+    assert cfg.dt == 0.01
+    assert cfg.u_max == (0.5, 0.5, 0.5)
+    np.testing.assert_array_equal(cfg.plant_params, [4.82, 0.11, 20.0, 20.0, 20.0])
+    assert cfg.plant_params.dtype == np.float64
+
+
+def test_frozen():
+    cfg = SliderConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.mass = 5.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.c = (1.0, 1.0, 1.0)
+    assert cfg.mass == 4.82 and cfg.c == (20.0, 20.0, 20.0)
+    hash(cfg)  # frozen dataclasses of plain values are hashable
+
+
+def test_vector_fields_are_normalised_to_float_tuples():
+    cfg = SliderConfig(c=15, u_max=np.array([0.4, 0.3, 0.2]), k=[1, 2, 3])
+    assert cfg.c == (15.0, 15.0, 15.0)
+    assert cfg.u_max == (0.4, 0.3, 0.2)
+    assert cfg.k == (1.0, 2.0, 3.0)
+    assert all(type(v) is float for v in (*cfg.c, *cfg.u_max, *cfg.k))
+    with pytest.raises(ValueError, match="c"):
+        SliderConfig(c=(1.0, 2.0))
+
+
+# The message must start with the field name; "theta_v" must not be satisfied by
+# a message about "theta_v_bar".
+def _name(field: str) -> str:
+    return rf"^{field}(?![A-Za-z0-9_])"
+
+
+@pytest.mark.parametrize("field, value", [
+    ("mass", 0.0), ("mass", -1.0),
+    ("inertia", 0.0),
+    ("a", 0.0), ("a", -0.75),
+    ("dt", 0.0), ("dt", -0.01),
+    ("c", 0.0), ("c", -20.0), ("c", (20.0, 0.0, 20.0)), ("c", (20.0, 20.0, -1.0)),
+    ("u_max", (0.5, 0.0, 0.5)),
+    ("theta_v", 0.0), ("theta_v", -0.1), ("theta_v", math.pi / 2), ("theta_v", 2.0),
+    ("substeps", 0), ("substeps", 2.5),
+])
+def test_invalid_values_raise_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=_name(field)):
+        SliderConfig(**{field: value})
+    with pytest.raises(ValueError, match=_name(field)):
+        SliderConfig.from_dict({field: value})
+
+
+def test_boundary_values_just_inside_are_accepted():
+    assert SliderConfig(theta_v=math.pi / 2 - 1e-9).theta_v == math.pi / 2 - 1e-9
+    assert SliderConfig(c=(1e-9, 20.0, 20.0)).c[0] == 1e-9
+    assert SliderConfig(mass=1e-9).mass == 1e-9
+
+
+def test_unknown_key_raises_value_error():
+    with pytest.raises(ValueError, match="foo"):
+        SliderConfig(foo=1)
+    with pytest.raises(ValueError, match="foo"):
+        SliderConfig.from_dict({"foo": 1})
+    with pytest.raises(ValueError, match="foo"):
+        SliderConfig.from_dict({"mass": 5.0}, foo=1)
+    with pytest.raises(ValueError, match="foo"):
+        SliderConfig().replace(foo=1)
+
+
+@pytest.mark.parametrize("field", FIELDS)
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_nan_and_inf_raise_naming_the_field(field, bad):
+    with pytest.raises(ValueError, match=_name(field)):
+        SliderConfig(**{field: bad})
+
+
+@pytest.mark.parametrize("field", ["c", "u_max", "k"])
+def test_nan_in_one_component_raises(field):
+    with pytest.raises(ValueError, match=_name(field)):
+        SliderConfig(**{field: (1.0, math.nan, 1.0)} if field != "u_max" else {field: (0.5, math.nan, 0.5)})
+
+
+def test_replace_validates_and_copies():
+    cfg = SliderConfig()
+    new = cfg.replace(mass=5.5, c=(10, 11, 12))
+    assert new.mass == 5.5 and new.c == (10.0, 11.0, 12.0)
+    assert cfg.mass == 4.82 and cfg.c == (20.0, 20.0, 20.0)  # original untouched
+    assert new.replace() == new
+    with pytest.raises(ValueError, match=_name("mass")):
+        cfg.replace(mass=-1.0)
+    with pytest.raises(ValueError, match=_name("theta_v")):
+        cfg.replace(theta_v=math.pi / 2)
+    with pytest.raises(ValueError, match=_name("dt")):
+        cfg.replace(dt=math.nan)
+
+
+@pytest.mark.parametrize("cfg", [
+    SliderConfig(),
+    SliderConfig(mass=3.0, c=(10.0, 15.0, 25.0), alpha="cubic", capture_radius=0.02,
+                 start_view="any", terminate_on_collision=False, substeps=4),
+])
+def test_to_dict_round_trips(cfg):
+    d = cfg.to_dict()
+    assert set(d) == set(FIELDS)
+    assert SliderConfig.from_dict(d) == cfg
+    assert SliderConfig(**d) == cfg
+    # JSON-serialisable, and still round-trips (tuples come back as lists).
+    back = SliderConfig.from_dict(json.loads(json.dumps(d)))
+    assert back == cfg
+    assert back.c == cfg.c and isinstance(back.c, tuple)
