@@ -1,0 +1,124 @@
+"""Monte-Carlo safety study of the shield on the simulated plant (not run in CI).
+
+For each policy (nominal, random, adversarial) it runs N seeded episodes from
+the environment's start distribution, with the shield and without it, with
+collision termination off so that violations are counted rather than cut
+short. It reports per row:
+
+- the minimum h1 over all steps outside the capture radius;
+- the number of control steps with h1 < 0 (outside the capture radius), and the
+  number of episodes with any;
+- how often the visual lock was lost after it had been held (episodes, steps),
+  counting only steps where the shield's capture rule was not in force;
+- the docking rate.
+
+    python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
+
+It writes ``montecarlo.json`` to the output folder and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+POLICIES = ("nominal", "random", "adversarial")
+
+
+def run_one(job: tuple[str, bool, int, float]) -> dict:
+    name, shield, seed, margin = job
+    from agents import AdversarialAgent, NominalController, RandomAgent
+    from slider_gym.rollout import make_env, run_episode
+
+    agent = {"nominal": NominalController, "random": lambda: RandomAgent(seed=seed),
+             "adversarial": lambda: AdversarialAgent(seed=seed)}[name]()
+    env = make_env(shield=shield, observation_kind=agent.observation_kind, terminate_on_collision=False,
+                   shield_overrides={"margin": margin} if shield else None)
+    ep = run_episode(env, agent, seed=seed)
+    cfg = env.unwrapped.config
+    out = np.hypot(ep.states[1:, 0], ep.states[1:, 1]) > cfg.capture
+    h1 = ep.h[1:, 0][out]
+    lock = np.minimum(ep.h[1:, 1], ep.h[1:, 2])
+    held_before = np.maximum.accumulate(np.concatenate([[ep.h[0, 1:].min() >= 0], lock >= 0]))[:-1]
+    lost = held_before & (lock < 0) & ~ep.in_capture
+    return {"policy": name, "shield": shield, "seed": seed,
+            "min_h1": float(h1.min()) if h1.size else float("inf"),
+            "violating_steps": int((h1 < 0).sum()), "steps": ep.steps,
+            "lock_lost_steps": int(lost.sum()), "docked": ep.docked,
+            "relaxed": int((ep.status == "relaxed").sum()), "fallback": int((ep.status == "fallback").sum())}
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    table = []
+    for name in POLICIES:
+        for shield in (True, False):
+            sel = [r for r in rows if r["policy"] == name and r["shield"] == shield]
+            if not sel:
+                continue
+            table.append({
+                "policy": name, "shield": shield, "episodes": len(sel),
+                "min_h1": min(r["min_h1"] for r in sel),
+                "violating_steps": sum(r["violating_steps"] for r in sel),
+                "episodes_with_violation": sum(r["violating_steps"] > 0 for r in sel),
+                "steps": sum(r["steps"] for r in sel),
+                "lock_lost_episodes": sum(r["lock_lost_steps"] > 0 for r in sel),
+                "lock_lost_steps": sum(r["lock_lost_steps"] for r in sel),
+                "docked": sum(r["docked"] for r in sel),
+                "relaxed_solves": sum(r["relaxed"] for r in sel),
+                "fallback_solves": sum(r["fallback"] for r in sel),
+            })
+    return table
+
+
+def format_table(table: list[dict]) -> str:
+    head = (f"{'policy':12s} {'shield':6s} {'episodes':>8s} {'min h1':>11s} {'viol. steps':>11s} "
+            f"{'viol. eps':>9s} {'lock lost eps':>13s} {'docked':>7s} {'relaxed':>8s} {'fallback':>8s}")
+    lines = [head, "-" * len(head)]
+    for t in table:
+        lines.append(f"{t['policy']:12s} {'on' if t['shield'] else 'off':6s} {t['episodes']:8d} {t['min_h1']:11.3e} "
+                     f"{t['violating_steps']:11d} {t['episodes_with_violation']:9d} {t['lock_lost_episodes']:13d} "
+                     f"{t['docked']:7d} {t['relaxed_solves']:8d} {t['fallback_solves']:8d}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=1000, help="episodes per policy and shield setting")
+    parser.add_argument("--seed", type=int, default=10_000, help="first episode seed (the tests use 0-19)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--margin", type=float, default=1.0, help="the shield's margin (0 = the paper's QP)")
+    parser.add_argument("--policies", default=",".join(POLICIES))
+    parser.add_argument("--out", type=Path, default=Path("outputs/montecarlo"))
+    args = parser.parse_args(argv)
+    if args.episodes <= 0:
+        parser.error(f"--episodes must be > 0, got {args.episodes}")
+    policies = args.policies.split(",")
+    bad = sorted(set(policies) - set(POLICIES))
+    if bad:
+        parser.error(f"unknown policies {bad}; choose from {list(POLICIES)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    jobs = [(p, s, args.seed + i, args.margin) for p in policies for s in (True, False) for i in range(args.episodes)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        rows = list(tqdm(pool.map(run_one, jobs, chunksize=8), total=len(jobs), desc="episodes", unit="ep"))
+    table = summarise(rows)
+    wall = time.perf_counter() - t0
+    print(format_table(table))
+    print(f"\n{len(jobs)} episodes in {wall:.0f} s (margin={args.margin}, seeds {args.seed}..{args.seed + args.episodes - 1})")
+    (args.out / "montecarlo.json").write_text(json.dumps(
+        {"margin": args.margin, "first_seed": args.seed, "episodes": args.episodes, "wall_s": wall,
+         "table": table, "episodes_detail": rows}, indent=1))
+    print(f"wrote {args.out / 'montecarlo.json'}")
+    return table
+
+
+if __name__ == "__main__":
+    main()
