@@ -98,10 +98,10 @@ class BatchResult:
 
 
 def _check(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}") from exc
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}")
+    arr = raw.astype(np.float64, copy=False)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
     if not qp.all_finite(arr.reshape(-1)):

@@ -260,10 +260,10 @@ class SliderDockEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
     def _check_action(self, action) -> np.ndarray:
-        try:
-            u = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be 3 numbers (vbar_x, vbar_y, w_z), got {action!r}") from exc
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "biuf":
+            raise ValueError(f"action must be 3 numbers (vbar_x, vbar_y, w_z), got {action!r}")
+        u = raw.astype(np.float64)
         if u.shape != (3,):
             raise ValueError(f"action must have shape (3,) = (vbar_x, vbar_y, w_z), got shape {u.shape}: {action!r}")
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):

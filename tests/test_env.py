@@ -1,0 +1,615 @@
+"""Tests of SliderDock-v0 (slider_gym.env.SliderDockEnv) and its small wrappers.
+
+Every test checks a property that breaks if the feature breaks: registration, the
+action box and its validation, the inertial-to-body rotation of the command, the
+observation, reset sampling and validation, info, episode end, reward shaping, the
+Gymnasium and SB3 checkers, determinism, render, 2*pi invariance, HoldAction and
+ExactState.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import slider_gym
+from shields.barriers import barrier_values, wrap_angle
+from slider_gym import SliderConfig, SliderDockEnv
+from slider_gym.wrappers import ExactState, HoldAction
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CFG = SliderConfig()
+ZERO = np.zeros(3, dtype=np.float32)
+FAR_STATE = np.array([3.5, 0.0, math.pi, 0.0, 0.0, 0.0])  # on the +x axis, facing the port
+INFO_KEYS = {"h", "violation", "locked", "docked", "collided", "time", "state", "action_clipped", "action"}
+
+
+def _raw(**kwargs) -> SliderDockEnv:
+    return SliderDockEnv(**kwargs)
+
+
+def _start(env, state, seed=0):
+    return env.reset(seed=seed, options={"state": np.asarray(state, dtype=np.float64)})
+
+
+def _rot(theta):
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+# ---------------------------------------------------------------- registration
+def test_make_after_import_gives_slider_env():
+    env = gym.make("SliderDock-v0")
+    assert slider_gym.ENV_ID == "SliderDock-v0"
+    assert isinstance(env.unwrapped, SliderDockEnv)
+    assert env.unwrapped.config == SliderConfig()
+    env.close()
+
+
+def test_make_with_module_prefix_in_fresh_subprocess(tmp_path):
+    code = (
+        "import sys, gymnasium as gym\n"
+        "assert 'slider_gym' not in sys.modules\n"
+        "env = gym.make('slider_gym:SliderDock-v0')\n"
+        "obs, info = env.reset(seed=0)\n"
+        "print(type(env.unwrapped).__name__, env.spec.max_episode_steps, obs.shape)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["SliderDockEnv", "6000", "(8,)"]
+
+
+def test_config_fields_pass_through_make_kwargs():
+    env = gym.make("SliderDock-v0", a=0.8, theta_v=0.3, terminate_on_collision=False, u_max=0.4)
+    cfg = env.unwrapped.config
+    assert cfg.a == 0.8
+    assert cfg.theta_v == 0.3
+    assert cfg.terminate_on_collision is False
+    assert cfg.u_max == (0.4, 0.4, 0.4)
+    np.testing.assert_array_equal(env.action_space.high, np.full(3, 0.4, dtype=np.float32))
+    whole = gym.make("SliderDock-v0", config=SliderConfig(a=0.7))
+    assert whole.unwrapped.config.a == 0.7
+
+
+def test_unknown_make_kwarg_raises_value_error_naming_it():
+    with pytest.raises(ValueError, match="not_a_field"):
+        gym.make("SliderDock-v0", not_a_field=1.0)
+
+
+def test_time_limit_truncates_at_6000_steps_at_60_seconds():
+    env = gym.make("SliderDock-v0")
+    assert env.spec.max_episode_steps == 6000 == slider_gym.MAX_EPISODE_STEPS
+    _start(env, FAR_STATE)
+    n = 0
+    while True:
+        _, _, terminated, truncated, info = env.step(ZERO)
+        n += 1
+        assert not terminated
+        if truncated:
+            break
+        assert n < 6000
+    assert n == 6000
+    assert info["time"] == pytest.approx(60.0, abs=1e-6)
+
+
+# ---------------------------------------------------------------- action
+def test_action_space_is_box_U():
+    env = gym.make("SliderDock-v0")
+    assert isinstance(env.action_space, spaces.Box)
+    assert env.action_space.shape == (3,)
+    np.testing.assert_array_equal(env.action_space.low, -0.5 * np.ones(3))
+    np.testing.assert_array_equal(env.action_space.high, 0.5 * np.ones(3))
+
+
+def test_out_of_box_action_is_clipped_and_reported():
+    env = _raw()
+    _start(env, FAR_STATE)
+    _, _, _, _, info = env.step(np.array([2.0, -0.7, 0.1]))
+    assert info["action_clipped"] is True
+    assert info["action"].dtype == np.float64
+    np.testing.assert_array_equal(info["action"], [0.5, -0.5, 0.1])
+    # The clipped command is what the plant got: same next state as the in-box command.
+    twin = _raw()
+    _start(twin, FAR_STATE)
+    _, _, _, _, info_in = twin.step(np.array([0.5, -0.5, 0.1]))
+    assert info_in["action_clipped"] is False
+    np.testing.assert_array_equal(info["state"], info_in["state"])
+    np.testing.assert_array_equal(info_in["action"], [0.5, -0.5, 0.1])
+
+
+def test_in_box_float32_action_is_not_clipped():
+    env = _raw()
+    _start(env, FAR_STATE)
+    a = np.array([0.5, -0.5, 0.25], dtype=np.float32)
+    _, _, _, _, info = env.step(a)
+    assert info["action_clipped"] is False
+    assert info["action"].dtype == np.float64
+    np.testing.assert_array_equal(info["action"], a.astype(np.float64))
+
+
+BAD_ACTIONS = [
+    np.array([np.nan, 0.0, 0.0]),
+    np.array([0.0, np.inf, 0.0]),
+    np.array([0.0, 0.0, -np.inf]),
+    np.zeros(2),
+    np.zeros((3, 1)),
+    np.zeros(4),
+    "abc",
+    ["a", "b", "c"],
+]
+
+
+@pytest.mark.parametrize("make", ["raw", "gym.make"])
+@pytest.mark.parametrize("action", BAD_ACTIONS, ids=lambda a: repr(a).replace(" ", ""))
+def test_bad_action_raises_and_leaves_state_unchanged(make, action):
+    env = _raw() if make == "raw" else gym.make("SliderDock-v0")
+    env.reset(seed=3)
+    env.step(np.array([0.1, 0.2, 0.3]))  # moving, so an erroneous step would change the state
+    before, t_before = env.unwrapped.state.copy(), env.unwrapped.time
+    with pytest.raises(ValueError):
+        env.step(action)
+    np.testing.assert_array_equal(env.unwrapped.state, before)
+    assert env.unwrapped.time == t_before
+
+
+def test_step_before_reset_raises():
+    with pytest.raises(gym.error.ResetNeeded):
+        gym.make("SliderDock-v0").step(ZERO)
+    with pytest.raises(gym.error.ResetNeeded):
+        SliderDockEnv().step(ZERO)
+
+
+# ---------------------------------------------------------------- frames
+def test_inertial_command_is_rotated_into_body_frame():
+    theta0 = 2.0
+    u = np.array([0.3, -0.2, 0.0])
+    env = _raw()
+    _start(env, [3.0, 2.0, theta0, 0.0, 0.0, 0.0])
+    for _ in range(100):
+        obs, _, _, _, info = env.step(u)
+    s = info["state"]
+    assert s[2] == pytest.approx(theta0, abs=1e-12)
+    # Inertial velocity converges to the command; the body velocity is R(theta)^T of it.
+    np.testing.assert_allclose(obs[4:6], u[:2], atol=1e-6)
+    np.testing.assert_allclose(s[3:5], _rot(theta0).T @ u[:2], atol=1e-7)
+    assert np.linalg.norm(s[3:5] - u[:2]) > 0.1  # not taken as a body-frame command
+
+
+def test_inertial_command_with_yaw_rate_converges():
+    u = np.array([0.25, 0.3, 0.2])
+    env = _raw()
+    _start(env, [3.0, -2.0, -1.0, 0.0, 0.0, 0.0])
+    for _ in range(300):
+        obs, _, _, _, info = env.step(u)
+    s = info["state"]
+    assert obs[6] == pytest.approx(0.2, abs=1e-6)
+    # theta turned 0.2 rad/s for 3 s, less the first-order lag of 1/c3 = 0.05 s
+    assert s[2] == pytest.approx(-1.0 + 0.2 * (3.0 - 1.0 / CFG.c[2]), abs=1e-3)
+    # Tracking lag of a turning command is about |u| w / c = 4e-3 m/s.
+    np.testing.assert_allclose(obs[4:6], u[:2], atol=1e-2)
+    # obs[4:6] is R(theta) (v_x, v_y)
+    np.testing.assert_allclose(obs[4:6], _rot(s[2]) @ s[3:5], atol=1e-6)
+
+
+def test_obs_bearing_is_wrapped_psi_minus_theta():
+    env = _raw(start_view="any")
+    env.reset(seed=11)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        obs, _, _, _, info = env.step(rng.uniform(-0.5, 0.5, 3))
+        s = info["state"]
+        psi = math.atan2(-s[1], -s[0])
+        assert obs[7] == pytest.approx(float(wrap_angle(psi - s[2])), abs=1e-6)
+    # A heading many turns away still gives a bearing in [-pi, pi)
+    obs, _ = _start(env, [2.0, 1.0, 7 * math.pi + 0.3, 0, 0, 0])
+    expected = float(wrap_angle(math.atan2(-1.0, -2.0) - (7 * math.pi + 0.3)))
+    assert obs[7] == pytest.approx(expected, abs=1e-6)
+    assert -math.pi <= obs[7] <= math.pi
+
+
+# ---------------------------------------------------------------- observation
+def test_observation_layout_dtype_and_space():
+    env = gym.make("SliderDock-v0", start_view="any")
+    obs, info = env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        assert obs.shape == (8,)
+        assert obs.dtype == np.float32
+        assert env.observation_space.contains(obs)
+        s = info["state"]
+        np.testing.assert_allclose(obs[:2], s[:2], rtol=1e-6)
+        np.testing.assert_allclose(obs[2:4], [math.cos(s[2]), math.sin(s[2])], atol=1e-7)
+        assert obs[6] == pytest.approx(s[5], abs=1e-7)
+        obs, _, _, _, info = env.step(rng.uniform(-0.6, 0.6, 3))
+
+
+def test_info_state_is_float64_copy_of_env_state():
+    env = _raw()
+    _, info = env.reset(seed=2)
+    for _ in range(2):
+        st = info["state"]
+        assert st.dtype == np.float64 and st.shape == (6,)
+        np.testing.assert_array_equal(st, env.state)
+        assert not np.shares_memory(st, env.state)
+        saved = env.state.copy()
+        st[:] = 123.0
+        np.testing.assert_array_equal(env.state, saved)
+        _, _, _, _, info = env.step(np.array([0.1, 0.0, 0.0]))
+
+
+# ---------------------------------------------------------------- reset
+def test_seeded_reset_is_deterministic():
+    e1, e2 = _raw(), _raw()
+    o1, i1 = e1.reset(seed=42)
+    o2, i2 = e2.reset(seed=42)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(i1["state"], i2["state"])
+    o3, _ = e1.reset(seed=42)
+    np.testing.assert_array_equal(o1, o3)
+    o4, i4 = e1.reset(seed=43)
+    assert not np.array_equal(i1["state"], i4["state"])
+    # the unseeded resets that follow a seeded one are reproducible too
+    e1.reset(seed=7), e2.reset(seed=7)
+    np.testing.assert_array_equal(e1.reset()[1]["state"], e2.reset()[1]["state"])
+
+
+def _sample_starts(n, **kwargs):
+    env = _raw(**kwargs)
+    env.reset(seed=1234)
+    return np.array([env.reset()[1]["state"] for _ in range(n)]), env.config
+
+
+def test_sampled_starts_cover_all_sides_outside_keep_out():
+    starts, cfg = _sample_starts(500)
+    assert len({tuple(s) for s in starts}) == 500
+    rx, ry = starts[:, 0], starts[:, 1]
+    r = np.hypot(rx, ry)
+    phi = np.arctan2(ry, rx)
+    h = barrier_values(starts, cfg.a, cfg.theta_v)
+    assert np.all(h[:, 0] > 0.0)
+    assert np.all(r - 2 * cfg.a * (1 - np.cos(phi)) >= cfg.start_margin - 1e-12)
+    assert np.all((r >= 1.5) & (r <= 4.0))
+    assert np.sum(rx < -3.0) >= 5  # behind the station
+    for sx in (1, -1):
+        for sy in (1, -1):
+            assert np.sum((sx * rx > 0) & (sy * ry > 0)) >= 50
+    np.testing.assert_array_equal(starts[:, 3:], 0.0)
+    # in view by default
+    bearing = wrap_angle(np.arctan2(-ry, -rx) - starts[:, 2])
+    assert np.all(np.abs(bearing) < cfg.theta_v)
+    assert np.all(h[:, 1:] > 0.0)
+
+
+def test_out_of_view_starts_have_port_out_of_view():
+    starts, cfg = _sample_starts(300, start_view="out_of_view")
+    bearing = wrap_angle(np.arctan2(-starts[:, 1], -starts[:, 0]) - starts[:, 2])
+    assert np.all(np.abs(bearing) > cfg.theta_v)
+    assert np.any(bearing > 0) and np.any(bearing < 0)
+    assert np.all(barrier_values(starts, cfg.a, cfg.theta_v)[:, 0] > 0)
+
+
+def test_reset_with_exact_state():
+    env = gym.make("SliderDock-v0")
+    s = np.array([2.0, -1.25, 0.7, 0.1, -0.05, 0.02])
+    obs, info = env.reset(seed=0, options={"state": s})
+    np.testing.assert_array_equal(info["state"], s)
+    np.testing.assert_array_equal(env.unwrapped.state, s)
+    assert info["time"] == 0.0 and env.unwrapped.time == 0.0
+    s[0] = 9.0  # the env keeps its own copy
+    assert env.unwrapped.state[0] == 2.0
+    # reset after steps brings time back to 0
+    env.step(ZERO)
+    _, info = env.reset(options={"state": [2.0, -1.25, 0.7, 0.1, -0.05, 0.02]})
+    assert info["time"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "state, match",
+    [
+        ((-1.0, 0.0, 0.0, 0.0, 0.0, 0.0), "keep-out"),
+        ((0.0, 1.4, 0.0, 0.0, 0.0, 0.0), "keep-out"),
+        ((np.nan, 2.0, 0.0, 0.0, 0.0, 0.0), "finite"),
+        ((2.0, 2.0, 0.0, np.inf, 0.0, 0.0), "finite"),
+        ((2.0, 2.0, 0.0), "shape"),
+        (np.zeros((6, 1)) + 2.0, "shape"),
+    ],
+)
+def test_reset_rejects_bad_state(state, match):
+    env = _raw()
+    with pytest.raises(ValueError, match=match):
+        env.reset(options={"state": state})
+
+
+# ---------------------------------------------------------------- info
+def test_info_keys_and_values_every_step():
+    env = gym.make("SliderDock-v0", start_view="out_of_view")
+    _, info = env.reset(seed=9)
+    keys = set(info)
+    assert INFO_KEYS <= keys
+    cfg = env.unwrapped.config
+    rng = np.random.default_rng(3)
+    seen_unlocked = False
+    for t in range(60):
+        assert set(info) == keys
+        h = info["h"]
+        assert h.shape == (3,)
+        np.testing.assert_allclose(h, barrier_values(info["state"], cfg.a, cfg.theta_v), rtol=1e-12, atol=1e-15)
+        assert info["violation"].dtype == np.bool_ and info["violation"].shape == (3,)
+        np.testing.assert_array_equal(info["violation"], h < 0)
+        assert info["locked"] == bool(h[1] >= 0 and h[2] >= 0)
+        seen_unlocked |= not info["locked"]
+        assert info["collided"] == bool(h[0] < 0)
+        assert info["time"] == pytest.approx(t * cfg.dt)
+        assert info["action"].shape == (3,)
+        info = env.step(rng.uniform(-0.8, 0.8, 3).astype(np.float32))[4]
+    assert seen_unlocked  # violation[1:] was exercised with True values
+
+
+# ---------------------------------------------------------------- episode end
+DOCK_STATE = (0.02, 0.0, math.pi, 0.0, 0.0, 0.0)
+
+
+def test_docking_terminates_with_bonus():
+    env = gym.make("SliderDock-v0")
+    _start(env, DOCK_STATE)
+    _, reward, terminated, truncated, info = env.step(ZERO)
+    assert terminated and not truncated
+    assert info["docked"] is True and info["collided"] is False
+    assert reward == pytest.approx(100.0 - CFG.reward_time, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [
+        (0.02, 0.0, math.pi + 0.2, 0.0, 0.0, 0.0),  # heading off by 0.2 rad
+        (0.02, 0.0, math.pi - 0.2, 0.0, 0.0, 0.0),
+        (0.02, 0.0, math.pi, -0.2, 0.0, 0.0),  # 0.2 m/s (moving away)
+        (0.02, 0.0, math.pi, 0.0, 0.2, 0.0),  # 0.2 m/s sideways
+        (0.1, 0.0, math.pi, 0.0, 0.0, 0.0),  # too far
+    ],
+)
+def test_not_docked_outside_tolerance(state):
+    env = gym.make("SliderDock-v0")
+    _start(env, state)
+    _, reward, terminated, _, info = env.step(ZERO)
+    assert info["docked"] is False
+    assert not terminated
+    assert reward < 1.0
+
+
+def _drive_into_cardioid(env):
+    """From just outside the boundary at (0, 2a) drive in along -y; return per-step results."""
+    y0 = 2 * env.unwrapped.config.a + 0.003
+    _start(env, (0.0, y0, -math.pi / 2, 0.0, 0.0, 0.0))
+    out = []
+    for _ in range(40):
+        res = env.step(np.array([0.0, -0.5, 0.0], dtype=np.float32))
+        out.append(res)
+        if res[2]:
+            break
+    return out
+
+
+def test_collision_terminates_by_default():
+    env = gym.make("SliderDock-v0")
+    results = _drive_into_cardioid(env)
+    *before, last = results
+    _, reward, terminated, _, info = last
+    assert terminated and info["collided"] and info["h"][0] < 0 and info["violation"][0]
+    assert reward < -99.0
+    assert before, "should take a few steps to reach the boundary"
+    for _, _, term, _, inf in before:
+        assert not term and not inf["collided"] and inf["h"][0] >= 0
+
+
+def test_collision_without_termination_keeps_reporting():
+    env = gym.make("SliderDock-v0", terminate_on_collision=False)
+    results = _drive_into_cardioid(env)
+    assert not any(r[2] for r in results)
+    collided = [r[4]["collided"] for r in results]
+    first = collided.index(True)
+    assert all(collided[first:]) and len(collided) - first >= 10
+    for _, reward, _, _, info in results[first:]:
+        assert info["h"][0] < 0 and reward < -99.0
+
+
+def test_lost_visual_lock_does_not_terminate():
+    env = gym.make("SliderDock-v0")
+    _start(env, (3.0, 0.0, 0.0, 0.0, 0.0, 0.0))  # facing away from the port
+    for _ in range(20):
+        _, reward, terminated, truncated, info = env.step(ZERO)
+        assert not info["locked"] and info["violation"][1:].any()
+        assert not terminated and not truncated
+        assert reward == pytest.approx(-CFG.reward_time - CFG.reward_lock, abs=1e-12)
+
+
+# ---------------------------------------------------------------- reward
+def _run_fixed(command, steps=100):
+    env = _raw()
+    _start(env, (2.5, 0.0, math.pi, 0.0, 0.0, 0.0))
+    rewards, states = [], [env.state.copy()]
+    for _ in range(steps):
+        _, r, _, _, info = env.step(np.asarray(command))
+        rewards.append(r)
+        states.append(info["state"])
+    return np.array(rewards), np.array(states)
+
+
+def test_reward_positive_toward_port_negative_away():
+    toward, _ = _run_fixed([-0.3, 0.0, 0.0])
+    away, _ = _run_fixed([0.3, 0.0, 0.0])
+    assert np.all(toward[5:] > 0) and toward.sum() > 2.0  # about 10 * 0.3 m
+    assert np.all(away < 0) and away.sum() < -2.0
+
+
+def test_reward_is_potential_difference():
+    rng = np.random.default_rng(4)
+    env = _raw(start_view="any")
+    env.reset(seed=4)
+    cfg = env.config
+    prev = env.state.copy()
+
+    def phi(s):
+        return -(cfg.reward_progress * math.hypot(s[0], s[1]) + cfg.reward_heading * abs(float(wrap_angle(s[2] - math.pi))))
+
+    for _ in range(50):
+        _, r, term, _, info = env.step(rng.uniform(-0.5, 0.5, 3))
+        s = info["state"]
+        expected = phi(s) - phi(prev) - cfg.reward_time - (0 if info["locked"] else cfg.reward_lock)
+        assert r == pytest.approx(expected, abs=1e-9)
+        assert not term
+        prev = s
+
+
+# ---------------------------------------------------------------- checkers
+_GYM_INF_BOUNDS = ("observation space minimum value is -infinity", "observation space maximum value is infinity")
+
+
+def test_gymnasium_check_env_passes():
+    from gymnasium.utils.env_checker import check_env
+
+    for mode, skip_render in ((None, True), ("rgb_array", False)):
+        env = gym.make("SliderDock-v0", render_mode=mode).unwrapped
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            check_env(env, skip_render_check=skip_render)
+        env.close()
+        # The only warnings are gymnasium's generic remark on the documented (-inf, inf)
+        # bounds of the position/velocity observations; nothing from env behaviour.
+        unexpected = [str(w.message) for w in record if not any(m in str(w.message) for m in _GYM_INF_BOUNDS)]
+        assert unexpected == []
+        assert not any("slider_gym" in w.filename or "shields" in w.filename for w in record)
+
+
+def test_sb3_check_env_only_warns_about_unnormalised_actions():
+    from stable_baselines3.common.env_checker import check_env
+
+    env = gym.make("SliderDock-v0")
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        check_env(env, warn=True)
+    unexpected = [str(w.message) for w in record if "symmetric and normalized Box action space" not in str(w.message)]
+    assert unexpected == []
+
+
+# ---------------------------------------------------------------- determinism
+def test_same_seed_same_actions_bit_identical():
+    actions = np.random.default_rng(0).uniform(-0.7, 0.7, (400, 3))
+    runs = []
+    for _ in range(2):
+        env = gym.make("SliderDock-v0", start_view="any", terminate_on_collision=False)
+        obs, info = env.reset(seed=2024)
+        traj = [(obs.tobytes(), info["state"].tobytes(), 0.0)]
+        for a in actions:
+            obs, r, term, trunc, info = env.step(a)
+            traj.append((obs.tobytes(), info["state"].tobytes(), r, term, trunc))
+        runs.append(traj)
+    assert runs[0] == runs[1]
+    # and the trajectory actually moved
+    assert runs[0][0][1] != runs[0][-1][1]
+
+
+# ---------------------------------------------------------------- render
+def test_render_rgb_array_frames_change():
+    env = gym.make("SliderDock-v0", render_mode="rgb_array")
+    _start(env, (2.5, 1.0, math.pi, 0.0, 0.0, 0.0))
+    f0 = env.render()
+    assert isinstance(f0, np.ndarray) and f0.dtype == np.uint8
+    assert f0.ndim == 3 and f0.shape[2] == 3 and f0.shape[0] > 50 and f0.shape[1] > 50
+    for _ in range(30):
+        env.step(np.array([-0.5, -0.5, 0.5], dtype=np.float32))
+    f1 = env.render()
+    assert f1.shape == f0.shape and f1.dtype == np.uint8
+    assert np.count_nonzero(np.any(f0 != f1, axis=2)) > 20
+    env.close()
+
+
+def test_render_without_mode_warns_and_returns_none():
+    env = _raw()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_invalid_render_mode_raises():
+    with pytest.raises(ValueError, match="render_mode"):
+        SliderDockEnv(render_mode="rgb")
+    with pytest.raises(ValueError, match="render_mode"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's own pre-warning about the mode
+        gym.make("SliderDock-v0", render_mode="ansi")
+
+
+# ---------------------------------------------------------------- 2*pi invariance
+@pytest.mark.parametrize("k", [-3, -1, 1, 2, 5])
+def test_theta_shift_by_2pi_k_is_invisible(k):
+    base = np.array([1.8, -1.1, math.pi - 0.4, 0.1, -0.05, 0.03])
+    shifted = base.copy()
+    shifted[2] += 2 * math.pi * k
+    u = np.array([-0.3, 0.2, 0.1])
+    out = []
+    for s in (base, shifted):
+        env = _raw()
+        obs0, info0 = _start(env, s)
+        obs1, r, term, trunc, info1 = env.step(u)
+        out.append((obs0, info0, obs1, r, term, info1))
+    (o0a, i0a, o1a, ra, ta, i1a), (o0b, i0b, o1b, rb, tb, i1b) = out
+    np.testing.assert_allclose(o0a, o0b, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(o1a, o1b, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(i0a["h"], i0b["h"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(i1a["h"], i1b["h"], rtol=1e-12, atol=1e-12)
+    assert ra == pytest.approx(rb, abs=1e-9)
+    assert ta == tb and i1a["locked"] == i1b["locked"]
+    # the unwrapped heading is kept as given
+    assert i1b["state"][2] - i1a["state"][2] == pytest.approx(2 * math.pi * k, abs=1e-9)
+
+
+# ---------------------------------------------------------------- wrappers
+def test_hold_action_runs_n_periods_and_sums_reward():
+    n = 7
+    u = np.array([-0.3, 0.1, 0.2])
+    held = HoldAction(gym.make("SliderDock-v0"), n)
+    twin = gym.make("SliderDock-v0")
+    _start(held, FAR_STATE)
+    _start(twin, FAR_STATE)
+    for j in range(1, 4):
+        obs, reward, term, trunc, info = held.step(u)
+        total = 0.0
+        for _ in range(n):
+            obs_t, r, _, _, info_t = twin.step(u)
+            total += r
+        assert info["hold_periods"] == n
+        assert info["time"] == pytest.approx(j * n * CFG.dt, abs=1e-12)
+        assert reward == total
+        np.testing.assert_array_equal(info["state"], info_t["state"])
+        np.testing.assert_array_equal(obs, obs_t)
+
+
+def test_hold_action_stops_at_termination():
+    held = HoldAction(gym.make("SliderDock-v0"), 10)
+    _start(held, DOCK_STATE)
+    _, reward, terminated, _, info = held.step(ZERO)
+    assert terminated and info["hold_periods"] == 1
+    assert info["time"] == pytest.approx(CFG.dt)
+    with pytest.raises(ValueError):
+        HoldAction(gym.make("SliderDock-v0"), 0)
+
+
+def test_exact_state_observes_float64_state():
+    env = ExactState(gym.make("SliderDock-v0"))
+    obs, info = env.reset(seed=8)
+    for _ in range(3):
+        assert obs.dtype == np.float64 and obs.shape == (6,)
+        assert env.observation_space.contains(obs)
+        np.testing.assert_array_equal(obs, env.unwrapped.state)
+        np.testing.assert_array_equal(obs, info["state"])
+        obs[0] = 99.0
+        assert env.unwrapped.state[0] != 99.0
+        obs, _, _, _, info = env.step(np.array([0.2, -0.1, 0.05]))
