@@ -89,8 +89,10 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
     collided_any = False
     terminated = truncated = False
     docked = False
+    first = True
     while not (terminated or truncated):
-        action, _ = agent.predict(obs, deterministic=True)
+        action, _ = agent.predict(obs, episode_start=np.array([first]), deterministic=True)
+        first = False
         obs, reward, terminated, truncated, info = env.step(action)
         states.append(info["state"])
         hs.append(info["h"])

@@ -1,0 +1,165 @@
+"""Train Stable-Baselines3 PPO on SliderDock-v0 under the CBF shield (or, with --no-shield, without).
+
+    python train.py                       # shielded, the shipped configuration
+    python train.py --no-shield           # the unshielded baseline, same budget
+    python train.py --help                # every option, with its help text
+
+The policy acts in [-1, 1]^3 (RescaleAction) every ``hold`` control periods; the
+shield, inside, re-projects the held action at 100 Hz. Progress is shown with a
+progress bar; TensorBoard logs, checkpoints, the evaluation curve and the final
+model with its observation statistics go to ``out``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+ROOT = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """PPO on SliderDock-v0. The defaults are the configuration of the shipped models."""
+
+    shield: bool = True
+    """Train under the CBF shield (--no-shield for the unshielded baseline)."""
+    total_timesteps: int = 600_000
+    """Policy steps to train for (each is `hold` control periods)."""
+    seed: int = 0
+    """Seed of PPO and of the training environments (env i uses seed + i)."""
+    hold: int = 10
+    """Control periods (10 ms each) per policy action: the policy acts at 100/hold Hz."""
+    n_envs: int = 8
+    """Parallel training environments."""
+    vec_env: Literal["dummy", "subproc"] = "dummy"
+    """DummyVecEnv (one process) or SubprocVecEnv (one process per env)."""
+    normalize: bool = True
+    """Normalise observations and rewards with VecNormalize."""
+    learning_rate: float = 3e-4
+    """Adam step size."""
+    n_steps: int = 256
+    """Rollout length per environment between updates."""
+    batch_size: int = 256
+    """Minibatch size."""
+    n_epochs: int = 10
+    """Passes over each rollout."""
+    gamma: float = 0.995
+    """Discount per policy step."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    ent_coef: float = 0.0
+    """Entropy bonus."""
+    clip_range: float = 0.2
+    """PPO clip range."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layers of the policy and value networks."""
+    log_std_init: float = -0.5
+    """Initial log standard deviation of the Gaussian policy."""
+    start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
+    """Start distribution of the training episodes."""
+    eval_freq: int = 50_000
+    """Evaluate (deterministic, at the control rate) every this many policy steps."""
+    eval_episodes: int = 20
+    """Episodes per evaluation; seeds 900_000 + i, away from training and evaluate.py's seeds."""
+    checkpoint_freq: int = 100_000
+    """Save a checkpoint every this many policy steps."""
+    out: Path = Path("runs/ppo")
+    """Folder for TensorBoard logs, checkpoints, curve, config and the final model."""
+    export: Path | None = None
+    """Also export the final model as <export>.zip + <export>.json (e.g. models/ppo_shielded)."""
+    progress_bar: bool = True
+    """Show a progress bar."""
+    verbose: int = 1
+    """SB3 verbosity (0 quiet, 1 info)."""
+
+    def __post_init__(self) -> None:
+        for name in ("total_timesteps", "hold", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_freq",
+                     "eval_episodes", "checkpoint_freq"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 < self.gae_lambda <= 1:
+            raise ValueError(f"gamma and gae_lambda must be in (0, 1], got {self.gamma}, {self.gae_lambda}")
+        if self.learning_rate <= 0 or self.clip_range <= 0 or self.ent_coef < 0:
+            raise ValueError("learning_rate and clip_range must be > 0 and ent_coef >= 0")
+        if not self.net_arch or min(self.net_arch) <= 0:
+            raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch}")
+
+
+def main(cfg: TrainConfig) -> dict:
+    """Train; return a summary (paths, wall time, last evaluation)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    from agents.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
+                                 make_train_env)
+    from slider_gym.config import SliderConfig
+
+    torch.set_num_threads(1)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_config = SliderConfig()  # the paper's defaults; terminate_on_collision stays on for training
+    vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
+    venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, start_view=cfg.start_view), n_envs=cfg.n_envs,
+                        seed=cfg.seed, vec_env_cls=vec_cls)
+    vec_norm = None
+    if cfg.normalize:
+        venv = vec_norm = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
+
+    model = PPO("MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
+                clip_range=cfg.clip_range, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
+                tensorboard_log=str(out / "tb"),
+                policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init})
+    meta = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+            "env_config": env_config.to_dict(), "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+            "revision": code_revision(ROOT)}
+    (out / "config.json").write_text(json.dumps(meta, indent=1))
+
+    evaluator = SafetyEvalCallback(cfg.eval_freq, [900_000 + i for i in range(cfg.eval_episodes)], cfg.shield,
+                                   cfg.hold, env_config.u_max, out, {"start_view": cfg.start_view},
+                                   verbose=cfg.verbose)
+    checkpoints = CheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
+                                     name_prefix="ppo", save_vecnormalize=cfg.normalize)
+    t0 = time.perf_counter()
+    model.learn(cfg.total_timesteps, callback=CallbackList([checkpoints, evaluator]),
+                progress_bar=cfg.progress_bar, tb_log_name="shielded" if cfg.shield else "unshielded")
+    wall = time.perf_counter() - t0
+    meta["wall_s"] = wall
+    meta["curve"] = evaluator.history
+    zip_path, json_path = export_model(model, vec_norm, out / "final_model", meta)
+    if vec_norm is not None:
+        vec_norm.save(str(out / "vecnormalize.pkl"))
+    exported = None
+    if cfg.export is not None:
+        exported = [str(p) for p in export_model(model, vec_norm, Path(cfg.export), meta)]
+    label = "shielded" if cfg.shield else "unshielded"
+    learning_curve_figure(evaluator.history, out / "learning_curve.png",
+                          f"PPO {label}, seed {cfg.seed}: {wall / 60:.1f} min wall")
+    venv.close()
+    last = evaluator.history[-1] if evaluator.history else {}
+    print(f"trained {cfg.total_timesteps} policy steps in {wall / 60:.1f} min; last eval: {last}")
+    print(f"wrote {out}/ (final_model.zip, final_model.json, learning_curve.png, curve.json, tb/, checkpoints/)"
+          + (f" and exported {exported}" if exported else ""))
+    return {"out": str(out), "wall_s": wall, "last_eval": last, "model": str(zip_path), "meta": str(json_path),
+            "exported": exported}
+
+
+def cli(argv: list[str] | None = None) -> dict:
+    try:
+        return main(tyro.cli(TrainConfig, args=argv, prog="train.py"))
+    except ValueError as exc:
+        raise SystemExit(f"train.py: error: {exc}") from None
+
+
+if __name__ == "__main__":
+    cli()
