@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from shields.barriers import barrier_kernel
+
 __all__ = ["draw_scene", "draw_fov_wedge", "cardioid_xy", "FrameRenderer"]
 
 _MPL_MISSING = "matplotlib is not installed, run `pip install matplotlib`"
@@ -123,16 +125,12 @@ def _wedge_xy(x: float, y: float, th: float, theta_v: float, length: float, n: i
 
 def _port_in_view(x: float, y: float, th: float, theta_v: float) -> bool:
     """Whether the port is within ``theta_v`` of the heading (``h2, h3 >= 0``)."""
-    if x == 0.0 and y == 0.0:
-        return True
-    e = math.atan2(-y, -x) - th
-    e = e - 2.0 * math.pi * math.floor((e + math.pi) / (2.0 * math.pi))
-    return abs(e) <= theta_v
+    _, h2, h3, *_ = barrier_kernel(x, y, th, 1.0, theta_v)
+    return h2 >= 0.0 and h3 >= 0.0
 
 
 def _in_keepout(x: float, y: float, a: float) -> bool:
-    r2 = x * x + y * y
-    return r2 * r2 + 4.0 * a * x * r2 - 4.0 * a * a * y * y < 0.0
+    return barrier_kernel(x, y, 0.0, a, 0.1)[0] < 0.0
 
 
 def _station_box(a: float) -> tuple[float, float, float, float]:

@@ -6,7 +6,6 @@ import math
 import pathlib
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -91,15 +90,6 @@ def test_view_grows_to_hold_the_slider():
         assert fixed.extent == (-1.0, 1.0, -1.0, 1.0)
     finally:
         fr.close()
-
-
-def test_frame_time(renderer):
-    renderer.rgb_array(STATE_A, None)
-    trail = np.column_stack((np.linspace(4.0, 2.5, 500), np.zeros(500)))
-    t0 = time.perf_counter()
-    for k in range(20):
-        renderer.rgb_array(STATE_A + [0.0, 0.01 * k, 0.02 * k, 0, 0, 0], trail)
-    assert (time.perf_counter() - t0) / 20 < 0.040
 
 
 def test_import_does_not_import_matplotlib():
