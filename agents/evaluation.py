@@ -89,6 +89,7 @@ class Job:
     seed: int
     backend: str = "fast"
     env_kwargs: tuple[tuple[str, Any], ...] = ()
+    shield_overrides: tuple[tuple[str, Any], ...] = ()
     models_dir: str = str(MODELS_DIR)
     keep_trajectory: bool = False
 
@@ -99,7 +100,8 @@ def run_job(job: Job) -> dict[str, Any]:
     env_kwargs.setdefault("terminate_on_collision", False)
     probe = SliderConfig.from_dict(env_kwargs)
     agent = make_agent(job.agent, job.seed, probe, Path(job.models_dir))
-    env = make_env(shield=job.shield, backend=job.backend, observation_kind=agent.observation_kind, **env_kwargs)
+    env = make_env(shield=job.shield, backend=job.backend, observation_kind=agent.observation_kind,
+                   shield_overrides=dict(job.shield_overrides) if job.shield else None, **env_kwargs)
     try:
         ep = run_episode(env, agent, seed=job.seed)
     finally:

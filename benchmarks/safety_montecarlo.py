@@ -10,6 +10,8 @@ short. It reports per row:
   number of episodes with any;
 - how often the visual lock was lost after it had been held (episodes, steps),
   counting only steps where the shield's capture rule was not in force;
+
+(the metrics of :func:`agents.evaluation.episode_metrics`);
 - the docking rate.
 
     python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
@@ -26,40 +28,24 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
+
+from agents.evaluation import Job, run_job
 
 POLICIES = ("nominal", "random", "adversarial")
 
 
-def run_one(job: tuple[str, bool, int, float]) -> dict:
-    name, shield, seed, margin = job
-    from agents import AdversarialAgent, NominalController, RandomAgent
-    from slider_gym.rollout import make_env, run_episode
-
-    agent = {"nominal": NominalController, "random": lambda: RandomAgent(seed=seed),
-             "adversarial": lambda: AdversarialAgent(seed=seed)}[name]()
-    env = make_env(shield=shield, observation_kind=agent.observation_kind, terminate_on_collision=False,
-                   shield_overrides={"margin": margin} if shield else None)
-    ep = run_episode(env, agent, seed=seed)
-    cfg = env.unwrapped.config
-    out = np.hypot(ep.states[1:, 0], ep.states[1:, 1]) > cfg.capture
-    h1 = ep.h[1:, 0][out]
-    lock = np.minimum(ep.h[1:, 1], ep.h[1:, 2])
-    held_before = np.maximum.accumulate(np.concatenate([[ep.h[0, 1:].min() >= 0], lock >= 0]))[:-1]
-    lost = held_before & (lock < 0) & ~ep.in_capture
-    return {"policy": name, "shield": shield, "seed": seed,
-            "min_h1": float(h1.min()) if h1.size else float("inf"),
-            "violating_steps": int((h1 < 0).sum()), "steps": ep.steps,
-            "lock_lost_steps": int(lost.sum()), "docked": ep.docked,
-            "relaxed": int((ep.status == "relaxed").sum()), "fallback": int((ep.status == "fallback").sum())}
+def run_one(args: tuple[str, bool, int, float]) -> dict:
+    name, shield, seed, margin = args
+    return run_job(Job(name, shield, seed, env_kwargs=(("terminate_on_collision", False),),
+                       shield_overrides=(("margin", margin),)))
 
 
 def summarise(rows: list[dict]) -> list[dict]:
     table = []
     for name in POLICIES:
         for shield in (True, False):
-            sel = [r for r in rows if r["policy"] == name and r["shield"] == shield]
+            sel = [r for r in rows if r["agent"] == name and r["shield"] == shield]
             if not sel:
                 continue
             table.append({
@@ -68,7 +54,7 @@ def summarise(rows: list[dict]) -> list[dict]:
                 "violating_steps": sum(r["violating_steps"] for r in sel),
                 "episodes_with_violation": sum(r["violating_steps"] > 0 for r in sel),
                 "steps": sum(r["steps"] for r in sel),
-                "lock_lost_episodes": sum(r["lock_lost_steps"] > 0 for r in sel),
+                "lock_lost_episodes": sum(r["lock_lost"] for r in sel),
                 "lock_lost_steps": sum(r["lock_lost_steps"] for r in sel),
                 "docked": sum(r["docked"] for r in sel),
                 "relaxed_solves": sum(r["relaxed"] for r in sel),
