@@ -92,6 +92,16 @@ SETS_3, SIZES_3, _ = _active_set_table(3)
 SETS_5, SIZES_5, _ = _active_set_table(5, need_any_of=(1, 2))
 
 
+@njit(cache=True, inline="always")
+def norm3(x, y, z):
+    """Euclidean norm of (x, y, z) without underflow or overflow of the squares."""
+    m = max(abs(x), abs(y), abs(z))
+    if m == 0.0 or not math.isfinite(m):
+        return m
+    x, y, z = x / m, y / m, z / m
+    return m * math.sqrt(x * x + y * y + z * z)
+
+
 @njit(cache=True)
 def all_finite(x):
     """Whether every entry of the 1-D array ``x`` is finite (cheaper than numpy for small arrays)."""
@@ -322,7 +332,7 @@ def shield_rows(state, a, theta_v, k, alpha_code, margin, capture, lag, rows_g, 
     for i in range(3):
         h = hs[i]
         al = h if alpha_code == 0 else h * h * h
-        nrm = math.sqrt(rows_g[i, 0] ** 2 + rows_g[i, 1] ** 2 + rows_g[i, 2] ** 2)
+        nrm = norm3(rows_g[i, 0], rows_g[i, 1], rows_g[i, 2])
         rows_b[i] = -k[i] * al - (rows_g[i, 0] * dx + rows_g[i, 1] * dy) + margin * nrm
     if in_capture:
         al = px_ if alpha_code == 0 else px_ * px_ * px_
@@ -347,10 +357,10 @@ def normalized_rows(G, rb, u_max, A, b):
     """
     enabled = np.zeros(3, dtype=np.bool_)
     for i in range(3):
-        nrm = math.sqrt(G[i, 0] ** 2 + G[i, 1] ** 2 + G[i, 2] ** 2)
+        nrm = norm3(G[i, 0], G[i, 1], G[i, 2])
         for j in range(3):
             A[i, j] = 0.0
-        if nrm > 1e-300 and rb[i] > -np.inf:
+        if nrm > 0.0 and rb[i] > -np.inf:
             enabled[i] = True
             for j in range(3):
                 A[i, j] = G[i, j] / nrm
@@ -384,10 +394,18 @@ def cardioid_reachable(A, b, enabled, h1, in_capture, u_max):
 
 @njit(cache=True)
 def fallback_action(G, u_max, out_u):
-    """``u_max * sign(grad h1)`` in (vbar_x, vbar_y), ``w_z = 0``: the box action increasing h1 fastest."""
+    """``u_max * sign(grad h1)`` in (vbar_x, vbar_y), ``w_z = 0``: the box action increasing h1 fastest.
+
+    A gradient component below ``1e-9 |grad h1|`` counts as zero (round-off, e.g. on
+    the symmetry axis, must not pick a side).
+    """
+    nrm = norm3(G[0, 0], G[0, 1], 0.0)
     for j in range(2):
         g = G[0, j]
-        out_u[j] = u_max[j] if g > 0.0 else (-u_max[j] if g < 0.0 else 0.0)
+        if abs(g) <= 1e-9 * nrm:
+            out_u[j] = 0.0
+        else:
+            out_u[j] = u_max[j] if g > 0.0 else -u_max[j]
     out_u[2] = 0.0
 
 
@@ -400,7 +418,7 @@ def row_violation(G, rb, u, out_slack):
     """
     for i in range(3):
         lhs = G[i, 0] * u[0] + G[i, 1] * u[1] + G[i, 2] * u[2]
-        nrm = math.sqrt(G[i, 0] ** 2 + G[i, 1] ** 2 + G[i, 2] ** 2)
+        nrm = norm3(G[i, 0], G[i, 1], G[i, 2])
         v = rb[i] - lhs if rb[i] > -np.inf else 0.0
         out_slack[i] = v if v > PRIMAL_TOL * nrm else 0.0
 

@@ -101,7 +101,7 @@ def _check(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     raw = np.asarray(value)
     if raw.dtype.kind not in "biuf":
         raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}")
-    arr = raw.astype(np.float64, copy=False)
+    arr = raw.astype(np.float64)  # always a copy: results never alias the caller's arrays
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
     if not qp.all_finite(arr.reshape(-1)):
@@ -173,7 +173,7 @@ class Shield:
         """
         x = _check("state", state, (6,))
         up = _check("u_policy", u_policy, (3,))
-        tv = self.config.theta_v if theta_v is None else float(theta_v)
+        tv = self._half_angle(theta_v)
         t0 = time.perf_counter()
         u, active, slack, h = np.empty(3), np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3)
         if self._cvx is None:
@@ -185,6 +185,12 @@ class Shield:
         self.solve_time += time.perf_counter() - t0
         self.solve_count += 1
         return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, bool(cap), tv)
+
+    def _half_angle(self, theta_v) -> float:
+        tv = self.config.theta_v if theta_v is None else float(theta_v)
+        if not 0.0 < tv < math.pi / 2:  # also rejects NaN
+            raise ValueError(f"theta_v must be finite and in (0, pi/2), got {theta_v!r}")
+        return tv
 
     def project_batch(self, states, u_policies, theta_v=None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
@@ -198,6 +204,9 @@ class Shield:
         up = _check("u_policies", u_policies, (n, 3))
         tv = np.broadcast_to(np.asarray(self.config.theta_v if theta_v is None else theta_v, dtype=np.float64),
                              (n,)).copy()
+        bad = ~((tv > 0.0) & (tv < np.pi / 2))
+        if np.any(bad):
+            raise ValueError(f"theta_v must be finite and in (0, pi/2); got {tv[bad][0]!r}")
         out_u, out_act = np.empty((n, 3)), np.zeros((n, 3), dtype=np.bool_)
         out_s, out_h = np.empty((n, 3)), np.empty((n, 3))
         out_st, out_cap = np.empty(n, dtype=np.int64), np.zeros(n, dtype=np.bool_)
@@ -244,13 +253,21 @@ class _CvxpyQP:
                                   [*relaxed_rows, *box])
         assert self.hard.is_dpp() and self.relaxed.is_dpp()
 
-    def _solve(self, problem) -> bool:
+    def _solve(self, problem, A: np.ndarray, b: np.ndarray) -> bool:
+        """Solve; accept OPTIMAL, and OPTIMAL_INACCURATE only if the cardioid row and the box hold."""
         cp = self.cp
         try:
             problem.solve(solver=cp.CLARABEL, **self.options)
         except cp.error.SolverError:
             return False
-        return problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.u.value is not None
+        if self.u.value is None:
+            return False
+        if problem.status == cp.OPTIMAL:
+            return True
+        if problem.status == cp.OPTIMAL_INACCURATE:
+            u = np.clip(self.u.value, -self.u_max, self.u_max)
+            return bool(A[0, :3] @ u >= b[0] - 10 * qp.PRIMAL_TOL)
+        return False
 
     def project(self, x, up, tv, out_u, out_active, out_slack, out_h):
         c = self.config
@@ -264,9 +281,9 @@ class _CvxpyQP:
 
         status = qp.FALLBACK
         if qp.cardioid_reachable(A, b, enabled, h1, cap, self.u_max):
-            if self._solve(self.hard):
+            if self._solve(self.hard, A, b):
                 status = qp.OPTIMAL
-            elif self._solve(self.relaxed):
+            elif self._solve(self.relaxed, A, b):
                 status = qp.RELAXED
         if status == qp.FALLBACK:
             qp.fallback_action(G, self.u_max, out_u)

@@ -12,6 +12,8 @@ from shields.shield import BACKENDS, Shield
 from slider_gym.config import SliderConfig
 
 LOCKED, ACQUIRING = "locked", "acquiring"
+# Config fields that only the shield reads, and so may differ from the environment's.
+SHIELD_FIELDS = ("k", "alpha", "margin", "theta_v_bar", "capture_radius", "slack_penalty")
 
 
 class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -52,13 +54,20 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ``state`` and a :class:`SliderConfig` ``config``.
     backend : ``"fast"`` or ``"cvxpy"``
         The QP solver.
+    solver_options : dict, optional
+        Options for the ``"cvxpy"`` backend's ``Problem.solve`` (e.g. clarabel's tolerances).
     **overrides
-        Fields of :class:`SliderConfig` that the shield uses instead of the
-        environment's, e.g. ``margin=0.0`` for exactly the paper's QP.
+        Shield-only fields of :class:`SliderConfig` (:data:`SHIELD_FIELDS`) that the
+        shield uses instead of the environment's, e.g. ``margin=0.0`` for exactly
+        the paper's QP. Fields the plant or the task owns (the geometry, the box,
+        the plant parameters) cannot be overridden: a shield with another keep-out
+        or box than the environment's would certify nothing.
     """
 
-    def __init__(self, env: gym.Env, backend: str = "fast", **overrides: Any):
-        gym.utils.RecordConstructorArgs.__init__(self, backend=backend, **overrides)
+    def __init__(self, env: gym.Env, backend: str = "fast", solver_options: dict[str, Any] | None = None,
+                 **overrides: Any):
+        recorded = {"backend": backend, **({"solver_options": solver_options} if solver_options else {}), **overrides}
+        gym.utils.RecordConstructorArgs.__init__(self, **recorded)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         if not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "state"):
@@ -70,7 +79,13 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"ShieldWrapper needs a Box action space of shape (3,), got {env.action_space}")
         if backend not in BACKENDS:
             raise ValueError(f"unknown shield backend {backend!r}; choose one of {BACKENDS}")
-        self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend)
+        known = set(base.config.to_dict())
+        owned = sorted(k for k in overrides if k in known and k not in SHIELD_FIELDS)
+        if owned:
+            raise ValueError(f"ShieldWrapper cannot override {owned}: the environment owns them; "
+                             f"shield-only fields are {list(SHIELD_FIELDS)}")
+        self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend,
+                             solver_options=solver_options)
         self.lock_mode = LOCKED
         self.status_counts = {"optimal": 0, "relaxed": 0, "fallback": 0}
 

@@ -1,0 +1,810 @@
+"""Tests of the CBF shield's QP (shields.shield.Shield, shields.qp).
+
+What is checked, and against what:
+
+- the "fast" backend (exact active-set enumeration, numba) against the "cvxpy"
+  reference (CLARABEL, tightened tolerances) on >= 10,000 hard-feasible random
+  states for margin = 0 (the paper's QP) and for the default margin, and on a few
+  hundred states where the hard QP is infeasible (status "relaxed");
+- the fast backend at margin = 0 against an independent formulation written here:
+  the barriers and gradients from NOTES.md (not the project's code), feasibility
+  by a scipy LP, the QP by scipy's SLSQP;
+- hand-solved cases (expected answers derived in the comments);
+- the fallback ladder (optimal / relaxed / fallback), the capture rule, the
+  narrower lock half-angle, input validation, the batch API, and invariance
+  under theta -> theta + 2 pi k;
+- hypothesis property tests over extreme states and actions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog, minimize, nnls
+
+from shields import qp
+from shields.shield import Shield
+from slider_gym.config import SliderConfig
+
+CFG = SliderConfig()  # default margin = 1
+CFG0 = SliderConfig(margin=0.0)  # exactly the paper's QP
+A = CFG.a
+TV = CFG.theta_v
+TVB = CFG.theta_v_bar
+UMAX = np.array(CFG.u_max)
+TIGHT_CLARABEL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
+# For the 10,000-state agreement the reference is tightened once more. At 1e-10 clarabel (an
+# interior-point method) still stands off an inactive box bound by up to 3.6e-6 when u_policy
+# lies within 1e-6 of the bound (u_p = (0.499999, ...), where the exact answer is u_p itself,
+# objective 0; clarabel's is 1.3e-11 worse). At 1e-12 all 20,000 states agree to < 1e-7.
+# REFERENCE-NUMBERS.md: "tighten clarabel's tolerances rather than loosening the test".
+TIGHTER_CLARABEL = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "max_iter": 500}
+STATUSES = ("optimal", "relaxed", "fallback")
+
+
+# ----------------------------------------------------------------- independent helpers
+def _wrap(x):
+    """Wrap onto [-pi, pi), written here (not the project's wrap)."""
+    return np.mod(np.asarray(x, dtype=float) + np.pi, 2 * np.pi) - np.pi
+
+
+def _paper_rows(state, a=A, theta_v=TV, k=(1.0, 1.0, 1.0)):
+    """The paper's rows ``grad h_i . u >= -k_i h_i`` from NOTES.md, independently of shields.*.
+
+    h1 = r^4 + 4 a r_x r^2 - 4 a^2 r_y^2, corrected gradient (NOTES.md point 2);
+    h2 = theta_v + wrap(psi - theta), h3 = theta_v - wrap(psi - theta),
+    psi = atan2(-r_y, -r_x), so d psi / d r = (-r_y, r_x) / r^2 and d/d theta = -1 (h2).
+    Returns (G (3, 3), b (3,), h (3,)).
+    """
+    rx, ry, th = float(state[0]), float(state[1]), float(state[2])
+    r2 = rx * rx + ry * ry
+    h1 = r2 * r2 + 4 * a * rx * r2 - 4 * a * a * ry * ry
+    g1 = np.array([4 * r2 * rx + 4 * a * r2 + 8 * a * rx * rx, 4 * r2 * ry + 8 * a * rx * ry - 8 * a * a * ry, 0.0])
+    e = float(_wrap(math.atan2(-ry, -rx) - th))
+    h2, h3 = theta_v + e, theta_v - e
+    g2 = np.array([-ry / r2, rx / r2, -1.0])
+    G = np.stack([g1, g2, -g2])
+    h = np.array([h1, h2, h3])
+    return G, -np.asarray(k) * h, h
+
+
+def test_paper_rows_helper_matches_finite_differences():
+    """Self-check of the independent helper: its gradients are the derivatives of its h."""
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        r = rng.uniform(0.3, 3.0)
+        phi = rng.uniform(-np.pi, np.pi)
+        x = np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(-np.pi, np.pi)])
+        G, _, h = _paper_rows(x)
+        if np.pi - abs(_wrap(math.atan2(-x[1], -x[0]) - x[2])) < 1e-3:
+            continue
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = 1e-6
+            fd = (_paper_rows(x + d)[2] - _paper_rows(x - d)[2]) / 2e-6
+            np.testing.assert_allclose(fd, G[:, j], rtol=1e-6, atol=1e-6)
+
+
+def _project_rows(cfg, state, theta_v=None):
+    """The project's QP rows at ``state`` via shields.qp.shield_rows: (G, rb, h, in_capture)."""
+    G, rb = np.empty((3, 3)), np.empty(3)
+    tv = cfg.theta_v if theta_v is None else theta_v
+    h1, h2, h3, cap = qp.shield_rows(np.asarray(state, dtype=np.float64), cfg.a, tv, np.array(cfg.k),
+                                     qp.ALPHA_CODES[cfg.alpha], cfg.velocity_margin, cfg.capture,
+                                     cfg.lag_times, G, rb)
+    return G, rb, np.array([h1, h2, h3]), cap
+
+
+def _h1(rx, ry, a=A):
+    r2 = rx * rx + ry * ry
+    return r2 * r2 + 4 * a * rx * r2 - 4 * a * a * ry * ry
+
+
+def _random_states(rng, n, vmax=0.3, wmax=0.3, outside=True):
+    """Positions uniform in [-3, 3]^2 (outside the cardioid if ``outside``), theta uniform, body velocities."""
+    out = []
+    while sum(len(o) for o in out) < n:
+        p = rng.uniform(-3, 3, (2 * n, 2))
+        keep = _h1(p[:, 0], p[:, 1]) > 0 if outside else np.ones(2 * n, bool)
+        p = p[keep]
+        m = len(p)
+        th = rng.uniform(-np.pi, np.pi, m)
+        v = np.column_stack([rng.uniform(-vmax, vmax, (m, 2)), rng.uniform(-wmax, wmax, m)])
+        out.append(np.column_stack([p, th, v]))
+    return np.concatenate(out)[:n]
+
+
+# ----------------------------------------------------------------- fast vs cvxpy
+def test_clarabel_option_names_are_real():
+    """The tightened options are accepted by cvxpy's CLARABEL interface (a typo would raise)."""
+    ref = Shield(CFG0, "cvxpy", solver_options=TIGHT_CLARABEL)
+    res = ref.project([2.0, 0.3, math.pi, 0, 0, 0], [-0.6, 0.2, 0.4])
+    assert res.status == "optimal"
+    bogus = Shield(CFG0, "cvxpy", solver_options={"tol_gap_absolutely": 1e-10})
+    with pytest.raises(Exception, match="unrecognized"):
+        bogus.project([2.0, 0.3, math.pi, 0, 0, 0], [-0.6, 0.2, 0.4])
+
+
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
+def test_fast_agrees_with_cvxpy_on_10000_feasible_states(cfg):
+    rng = np.random.default_rng(20220913 + int(cfg.margin))
+    n_want = 10_000
+    fast = Shield(cfg, "fast")
+    ref = Shield(cfg, "cvxpy", solver_options=TIGHTER_CLARABEL)
+    # About 30% of uniform states are hard-feasible (NOTES.md point 8): sample plenty.
+    states = _random_states(rng, 40_000)
+    ups = rng.uniform(-0.6, 0.6, (len(states), 3))
+    batch = fast.project_batch(states, ups)
+    idx = np.flatnonzero(batch.status == qp.OPTIMAL)
+    assert len(idx) >= n_want
+    idx = idx[:n_want]
+
+    max_diff, bad_status, bad_active, n_intervened = 0.0, [], [], 0
+    for i in idx:
+        f = fast.project(states[i], ups[i])
+        c = ref.project(states[i], ups[i])
+        max_diff = max(max_diff, float(np.max(np.abs(f.u - c.u))))
+        if c.status != f.status:
+            bad_status.append(i)
+        if not np.array_equal(c.active, f.active):
+            bad_active.append(i)
+        n_intervened += f.intervened
+    assert max_diff <= 1e-6, max_diff
+    assert not bad_status, [(states[i], ups[i]) for i in bad_status[:3]]
+    assert not bad_active, [(states[i], ups[i]) for i in bad_active[:3]]
+    assert n_intervened > 0.5 * n_want  # the comparison is not trivial: most actions were changed
+
+
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
+def test_fast_agrees_with_cvxpy_on_relaxed_states(cfg):
+    rng = np.random.default_rng(77 + int(cfg.margin))
+    fast = Shield(cfg, "fast")
+    ref = Shield(cfg, "cvxpy", solver_options=TIGHT_CLARABEL)
+    states = _random_states(rng, 2000)
+    ups = rng.uniform(-0.6, 0.6, (len(states), 3))
+    batch = fast.project_batch(states, ups)
+    idx = np.flatnonzero(batch.status == qp.RELAXED)[:300]
+    assert len(idx) == 300
+    for i in idx:
+        f = fast.project(states[i], ups[i])
+        c = ref.project(states[i], ups[i])
+        assert c.status == f.status == "relaxed"
+        np.testing.assert_allclose(f.u, c.u, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(f.active, c.active)
+        assert f.slack[1] + f.slack[2] > 0  # relaxed means a lock row is violated
+
+
+# ----------------------------------------------------------------- independent paper QP
+def _strict_feasibility(Gs, bs, umax=UMAX):
+    """For each QP, max t s.t. (G_i/|G_i|) u >= b_i/|G_i| + t, |u| <= umax (t <= 1): one sparse LP.
+
+    t > 0: strictly feasible; t < 0: infeasible. The LPs are independent blocks of
+    one LP (variables (u, t) per state), so the sum of the t's is maximised per block.
+    """
+    n = len(Gs)
+    nrm = np.linalg.norm(Gs, axis=2)
+    # returns (t, u): the margin and a point achieving it
+    An = Gs / nrm[..., None]
+    blocks = [np.column_stack([-An[i], np.ones(3)]) for i in range(n)]  # -A u + t <= -b
+    A_ub = sp.block_diag(blocks, format="csr")
+    b_ub = (-bs / nrm).reshape(-1)
+    c = np.tile([0.0, 0.0, 0.0, -1.0], n)
+    bounds = [(-umax[0], umax[0]), (-umax[1], umax[1]), (-umax[2], umax[2]), (None, 1.0)] * n
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    assert res.status == 0, res.message
+    z = res.x.reshape(n, 4)
+    return z[:, 3], z[:, :3]
+
+
+def _slsqp_qp(G, b, up, x0, umax=UMAX):
+    """min 0.5 |u - up|^2 s.t. G u >= b (rows scaled to unit norm: same set), box; SLSQP from x0."""
+    nrm = np.linalg.norm(G, axis=1)
+    Gn, bn = G / nrm[:, None], b / nrm
+    cons = [{"type": "ineq", "fun": (lambda u, g=Gn[i], bb=bn[i]: g @ u - bb), "jac": (lambda u, g=Gn[i]: g)}
+            for i in range(3)]
+    for start in (x0, np.clip(up, -umax, umax)):
+        res = minimize(lambda u: 0.5 * np.sum((u - up) ** 2), start, jac=lambda u: u - up,
+                       method="SLSQP", bounds=list(zip(-umax, umax)), constraints=cons,
+                       options={"ftol": 1e-14, "maxiter": 500})
+        if res.success:
+            return res.x
+    raise AssertionError(f"SLSQP failed: {res.message}")
+
+
+def _kkt_residual(G, b, up, u, umax=UMAX, act_tol=1e-9):
+    """Certificate of optimality of ``u``, independent of the project: with the constraints active
+    at ``u`` (unit rows), the smallest |u - up - A_act^T lam| over lam >= 0 (scipy's NNLS).
+    Zero (to round-off) iff u satisfies the KKT conditions of the strictly convex QP."""
+    nrm = np.linalg.norm(G, axis=1)
+    rows = np.vstack([G / nrm[:, None], np.eye(3), -np.eye(3)])
+    rhs = np.concatenate([b / nrm, -umax, -umax])
+    resid = rows @ u - rhs
+    assert np.all(resid >= -act_tol), resid
+    act = resid <= act_tol
+    if not act.any():
+        return float(np.linalg.norm(u - up))
+    _, rnorm = nnls(rows[act].T, u - up)
+    return float(rnorm)
+
+
+def _margin_rows(state, cfg):
+    """The default-margin rows written independently from the docstrings of shields.qp / config:
+
+    x_hat = (r + R(theta) D v, theta + w/c3) with D = diag(1/c1, 1/c2) (times min(margin, 1)),
+    drift d = w J R(theta) D v (J the +90 degree rotation), tightening m = margin * |u_max_xy| * w_max * dt:
+        grad h_i(x_hat) . u >= -k_i h_i(x_hat) - grad h_i(x_hat) . d + m |grad h_i(x_hat)|.
+    """
+    lam = min(cfg.margin, 1.0)
+    th, (vx, vy, w) = state[2], state[3:]
+    c, s = math.cos(th), math.sin(th)
+    ox_b, oy_b = lam * vx / cfg.c[0], lam * vy / cfg.c[1]
+    off = np.array([c * ox_b - s * oy_b, s * ox_b + c * oy_b])
+    xh = np.array([state[0] + off[0], state[1] + off[1], th + lam * w / cfg.c[2]])
+    d = w * np.array([-off[1], off[0], 0.0])
+    m = cfg.margin * math.hypot(cfg.u_max[0], cfg.u_max[1]) * cfg.u_max[2] * cfg.dt
+    G, b, h = _paper_rows(xh, cfg.a, cfg.theta_v, cfg.k)
+    return G, b - G @ d + m * np.linalg.norm(G, axis=1), xh
+
+
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
+def test_fast_matches_independent_scipy_formulation(cfg):
+    """margin = 0: the paper's QP with rows from NOTES.md; default margin: the same at the
+    lag-compensated state with drift and tightening, also written here."""
+    rng = np.random.default_rng(2209_06618 + int(cfg.margin))
+    fast = Shield(cfg, "fast")
+    n_want = 2000
+    # Positions anywhere in [-3, 3]^2 (the keep-out included) with r > capture; half the
+    # headings near the port's bearing so that enough of the QPs are feasible.
+    n = 4000
+    p = rng.uniform(-3, 3, (n, 2))
+    th = rng.uniform(-np.pi, np.pi, n)
+    psi = np.arctan2(-p[:, 1], -p[:, 0])
+    th = np.where(rng.random(n) < 0.5, psi + rng.normal(0, 0.3, n), th)
+    v = rng.uniform(-0.3, 0.3, (n, 3))  # irrelevant at margin = 0 (no lag compensation)
+    states = np.column_stack([p, th, v])
+    ups = rng.uniform(-0.6, 0.6, (n, 3))
+    if cfg.margin == 0:
+        rows = [_paper_rows(s) for s in states]
+        xh = states[:, :3]
+    else:
+        rows = [_margin_rows(s, cfg) for s in states]
+        xh = np.stack([r_[2] for r_ in rows])
+    keep = (np.hypot(states[:, 0], states[:, 1]) > cfg.capture + 1e-9) & (np.hypot(xh[:, 0], xh[:, 1])
+                                                                           > cfg.capture + 1e-9)
+    states, ups = states[keep], ups[keep]
+    rows = [r_ for r_, k_ in zip(rows, keep) if k_]
+    Gs = np.stack([r_[0] for r_ in rows])
+    bs = np.stack([r_[1] for r_ in rows])
+    t, u_feas = _strict_feasibility(Gs, bs)
+
+    feas = np.flatnonzero(t > 1e-6)
+    infeas = np.flatnonzero(t < -1e-6)
+    assert len(feas) >= n_want and len(infeas) > 500
+    batch = fast.project_batch(states, ups)
+    # Classification: the fast backend is on the "optimal" rung exactly when the paper's QP is feasible.
+    assert np.all(batch.status[feas] == qp.OPTIMAL)
+    assert np.all(batch.status[infeas] != qp.OPTIMAL)
+
+    max_diff, n_changed = 0.0, 0
+    for i in feas[:n_want]:
+        u_ref = _slsqp_qp(Gs[i], bs[i], ups[i], x0=u_feas[i])  # start strictly feasible
+        # certify the reference too: feasible in the unnormalised paper rows
+        assert np.all(Gs[i] @ u_ref >= bs[i] - 1e-9 * np.linalg.norm(Gs[i], axis=1))
+        max_diff = max(max_diff, float(np.max(np.abs(u_ref - batch.u[i]))))
+        # and the shield's answer is feasible in the paper's rows computed here
+        assert np.all(Gs[i] @ batch.u[i] >= bs[i] - 1e-9 * np.linalg.norm(Gs[i], axis=1))
+        assert np.all(np.abs(batch.u[i]) <= UMAX)
+        n_changed += bool(np.any(batch.u[i] != ups[i]))
+        assert _kkt_residual(Gs[i], bs[i], ups[i], batch.u[i]) <= 1e-9
+    assert max_diff <= 1e-6, max_diff
+    assert n_changed > n_want // 2  # most of the 2000 answers are real projections, not u_p itself
+
+
+# ----------------------------------------------------------------- hand-solved cases
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0", "default_margin"])
+def test_hand_a_safe_action_passes_unchanged(cfg):
+    # State (2, 0, pi, 0, 0, 0): facing the port (psi = atan2(0, -2) = pi, e = 0).
+    # h1 = 16 + 4*0.75*2*4 = 40; grad h1 = (4*4*2 + 4*0.75*4 + 8*0.75*4, 0, 0) = (68, 0, 0).
+    # Cardioid row, normalised: u_x >= -40/68 + m = -0.588 + m   (m <= 0.0036)
+    # Lock rows: grad h2 = (0, 1/2, -1): |u_y/2 - w| <= theta_v/|g| - m = 0.187 - m.
+    # u_p = (-0.1, 0.05, 0.02) satisfies all with room: returned bit for bit.
+    shield = Shield(cfg)
+    up = np.array([-0.1, 0.05, 0.02])
+    res = shield.project([2.0, 0.0, math.pi, 0.0, 0.0, 0.0], up.copy())
+    assert res.status == "optimal"
+    assert res.u.tobytes() == up.tobytes()
+    assert res.intervened is False
+    assert res.correction == 0.0
+    assert not res.active.any()
+    np.testing.assert_array_equal(res.slack, 0.0)
+    np.testing.assert_allclose(res.h, [40.0, TV, TV], rtol=1e-15, atol=1e-15)
+
+
+def test_hand_b_push_into_keepout_is_cut_to_the_boundary_near_boundary():
+    # State (0, 1.6, -pi/2, 0, 0, 0), margin = 0, facing the port (psi = atan2(-1.6, 0) = -pi/2).
+    # r^2 = 2.56; h1 = 2.56^2 - 4*0.5625*2.56 = 6.5536 - 5.76 = 0.7936 > 0 (just outside).
+    # grad h1 = (4 a r^2, 4 r^2 r_y - 8 a^2 r_y, 0) = (7.68, 16.384 - 7.2, 0) = (7.68, 9.184, 0).
+    # u_p = -0.4 grad h1 / |grad h1| points straight into the keep-out. Its projection onto
+    # g.u >= b = -h1 is u_p + ((b - g.u_p)/|g|^2) g = -(h1/|g|^2) g = (-0.04252, -0.05085, 0).
+    # The lock rows, grad h2 = (-r_y/r^2, 0, -1) = (-0.625, 0, -1): |0.625 u_x + w| = 0.027 < theta_v,
+    # and the box are inactive there, so this is the QP's answer.
+    state = np.array([0.0, 1.6, -math.pi / 2, 0.0, 0.0, 0.0])
+    g = np.array([7.68, 9.184, 0.0])
+    h1 = 0.7936
+    G, b, h = _paper_rows(state)
+    np.testing.assert_allclose(G[0], g, rtol=1e-12)
+    np.testing.assert_allclose(h[0], h1, rtol=1e-12)
+    up = -0.4 * g / np.linalg.norm(g)
+    expected = up + max(0.0, (-h1 - g @ up) / (g @ g)) * g
+    np.testing.assert_allclose(expected, -h1 / (g @ g) * g, atol=1e-15)
+    np.testing.assert_allclose(expected, [-0.042523, -0.050852, 0.0], atol=1e-6)
+
+    res = Shield(CFG0).project(state, up)
+    assert res.status == "optimal" and res.intervened
+    assert abs(G[0] @ res.u - (-1.0 * h1)) <= 1e-9
+    np.testing.assert_allclose(res.u, expected, atol=1e-12)
+    np.testing.assert_array_equal(res.active, [True, False, False])
+    np.testing.assert_allclose(res.correction, np.linalg.norm(expected - up), rtol=1e-12)
+
+
+def test_hand_b_on_the_boundary_only_the_normal_component_is_removed():
+    # State (0, 1.5, -pi/2, 0, 0, 0): on the cardioid r = 2a(1 - cos(pi/2)) = 1.5 exactly.
+    # h1 = 1.5^4 - 4*0.5625*2.25 = 5.0625 - 5.0625 = 0 (exact in floating point).
+    # grad h1 = (4 a r^2, 4 r^2 r_y - 8 a^2 r_y, 0) = (6.75, 13.5 - 6.75, 0) = (6.75, 6.75, 0).
+    # Row: 6.75 (u_x + u_y) >= 0. u_p = (-0.3, -0.1, 0) has g.u_p = -2.7 (into the keep-out);
+    # projection: u_p + (2.7 / (2 * 6.75^2)) (6.75, 6.75, 0) = u_p + (0.2, 0.2, 0) = (-0.1, 0.1, 0).
+    # Lock rows: grad h2 = (-1.5/2.25, 0, -1) = (-2/3, 0, -1): |2/3 u_x + w| = 0.067 < theta_v. Box inactive.
+    state = np.array([0.0, 1.5, -math.pi / 2, 0.0, 0.0, 0.0])
+    up = np.array([-0.3, -0.1, 0.0])
+    G, b, h = _paper_rows(state)
+    assert h[0] == 0.0
+    np.testing.assert_array_equal(G[0], [6.75, 6.75, 0.0])
+    res = Shield(CFG0).project(state, up)
+    assert res.status == "optimal"
+    np.testing.assert_allclose(res.u, [-0.1, 0.1, 0.0], atol=1e-12)
+    assert abs(G[0] @ res.u) <= 1e-9
+    np.testing.assert_array_equal(res.active, [True, False, False])
+
+
+def test_hand_c_cardioid_and_lock_rows_active_together():
+    # Same boundary state (0, 1.5, -pi/2), margin = 0. Rows (normalised):
+    #   R1: u_x + u_y >= 0;   R2: -(2/3) u_x - w >= -theta_v;   R3: (2/3) u_x + w >= -theta_v.
+    # u_p = (0.4, -0.6, 0): R1 alone gives (0.5, -0.5, 0), but then (2/3) 0.5 = 0.333 > theta_v
+    # violates R2. With R1 and R2 active, u = u_p + A^T lam with (A A^T) lam = b - A u_p, where
+    # A = [[1, 1, 0], [-2/3, 0, -1]], b = [0, -theta_v]:
+    #   A A^T = [[2, -2/3], [-2/3, 13/9]],  b - A u_p = [0.2, -theta_v + 4/15].
+    # Both multipliers come out positive (checked below), the point lies in the box and R3
+    # holds, so by KKT it is the optimum.
+    state = np.array([0.0, 1.5, -math.pi / 2, 0.0, 0.0, 0.0])
+    up = np.array([0.4, -0.6, 0.0])
+    Aa = np.array([[1.0, 1.0, 0.0], [-2.0 / 3.0, 0.0, -1.0]])
+    bb = np.array([0.0, -TV])
+    lam = np.linalg.solve(Aa @ Aa.T, bb - Aa @ up)
+    expected = up + Aa.T @ lam
+    assert np.all(lam > 0)
+    assert np.all(np.abs(expected) <= 0.5)
+    assert (2 / 3) * expected[0] + expected[2] >= -TV  # R3 inactive
+    res = Shield(CFG0).project(state, up)
+    assert res.status == "optimal"
+    np.testing.assert_allclose(res.u, expected, atol=1e-12)
+    np.testing.assert_array_equal(res.active, [True, True, False])
+
+
+def test_hand_c_lock_row_with_a_box_bound():
+    # State (2, 0, pi, 0, 0, 0), margin = 0: grad h1 = (68, 0, 0), h1 = 40; grad h2 = (0, 1/2, -1), h2 = h3 = theta_v.
+    # u_p = (-0.6, 0, 0.4): the box makes u_x = -0.5 (cardioid row u_x >= -40/68 = -0.588 inactive).
+    # R2: u_y/2 - w >= -theta_v is violated (-0.4). Project (u_y, w) onto u_y/2 - w = -theta_v:
+    # normal (1/2, -1), |n|^2 = 5/4, step c = (0.4 - theta_v) / (5/4):
+    #   u_y = c/2, w = 0.4 - c.  Multiplier of R2 (c > 0) and of u_x >= -0.5 (0.1) are positive.
+    up = np.array([-0.6, 0.0, 0.4])
+    c = (0.4 - TV) / 1.25
+    expected = np.array([-0.5, 0.5 * c, 0.4 - c])
+    res = Shield(CFG0).project([2.0, 0.0, math.pi, 0.0, 0.0, 0.0], up)
+    assert res.status == "optimal"
+    np.testing.assert_allclose(res.u, expected, atol=1e-12)
+    assert res.u[0] == -0.5
+    np.testing.assert_array_equal(res.active, [False, True, False])
+    np.testing.assert_allclose(res.correction, math.sqrt(0.01 + 1.25 * c * c), rtol=1e-12)
+
+
+def test_minimal_invasiveness_default_margin_far_from_boundaries():
+    """Far from the cardioid, port centred in view: every moderate action passes unchanged, bit for bit.
+
+    At (3, 0, pi) the normalised cardioid row is u_x >= -162/189 + m = -0.85 and the lock slab is
+    |u_y/3 - w| <= 0.199 - m; small body velocities move the lag-compensated point by <= 1 cm.
+    """
+    rng = np.random.default_rng(5)
+    shield = Shield(CFG)
+    for _ in range(500):
+        state = np.array([3.0 + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.0,
+                          *rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.05, 0.05)])
+        state[2] = math.atan2(-state[1], -state[0])  # port centred in view
+        up = rng.uniform(-0.1, 0.1, 3)
+        res = shield.project(state, up)
+        assert res.status == "optimal"
+        assert res.u.tobytes() == up.tobytes()
+        assert not res.intervened and res.correction == 0.0 and not res.active.any()
+
+
+# ----------------------------------------------------------------- input validation
+GOOD_X = [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]
+GOOD_U = [-0.1, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("backend", ["fast", "cvxpy"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("where", ["state", "action"])
+def test_nonfinite_inputs_raise(backend, bad, where):
+    shield = Shield(CFG, backend)
+    x, u = list(GOOD_X), list(GOOD_U)
+    (x if where == "state" else u)[1] = bad
+    with pytest.raises(ValueError, match="finite"):
+        shield.project(x, u)
+
+
+@pytest.mark.parametrize("x, u", [
+    ([2.0, 0.0, math.pi, 0.0, 0.0], GOOD_U),
+    (GOOD_X + [0.0], GOOD_U),
+    ([GOOD_X], GOOD_U),
+    (GOOD_X, [0.1, 0.0]),
+    (GOOD_X, [[0.1, 0.0, 0.0]]),
+    (GOOD_X, 0.1),
+    ("abc", GOOD_U),
+    (GOOD_X, [0.1, None, "x"]),
+])
+def test_wrong_shapes_raise(x, u):
+    with pytest.raises(ValueError):
+        Shield(CFG).project(x, u)
+
+
+def test_backend_and_options_validation():
+    with pytest.raises(ValueError, match="backend"):
+        Shield(CFG, "osqp")
+    with pytest.raises(ValueError, match="backend"):
+        Shield(CFG, "FAST")
+    with pytest.raises(ValueError, match="solver_options"):
+        Shield(CFG, "fast", solver_options={"tol_feas": 1e-10})
+    with pytest.raises(TypeError):
+        Shield({"margin": 0.0})
+
+
+@pytest.mark.parametrize("tv", [np.nan, np.inf])
+def test_nonfinite_theta_v_raises(tv):
+    # Port far out of view: with any real half-angle the lock rows bind (status 'relaxed').
+    x = [2.0, 0.0, math.pi + 2.5, 0.0, 0.0, 0.0]
+    assert Shield(CFG).project(x, [0.0, 0.0, 0.5]).status == "relaxed"
+    with pytest.raises(ValueError):
+        Shield(CFG).project(x, [0.0, 0.0, 0.5], theta_v=tv)
+
+
+def test_result_arrays_are_copies_of_the_inputs():
+    u = np.array([-0.1, 0.0, 0.0])
+    res = Shield(CFG).project(np.array(GOOD_X), u)
+    u[0] = 0.4
+    assert res.u_policy[0] == -0.1
+
+
+# ----------------------------------------------------------------- property tests
+def _scaled_row_norms(G):
+    m = np.max(np.abs(G), axis=1, keepdims=True)
+    safe = np.where(m > 0, m, 1.0)
+    return np.where(m[:, 0] > 0, m[:, 0] * np.linalg.norm(G / safe, axis=1), 0.0)
+
+
+# Tiny positions (down to subnormals) and exactly 0 are included: the gradient norm is
+# computed without underflow (see test_cardioid_row_kept_when_gradient_norm_underflows).
+_coord = st.one_of(
+    st.floats(-1e3, 1e3, allow_nan=False),
+    st.floats(-4.0, 4.0, allow_nan=False),
+    st.floats(-1e-6, 1e-6, allow_nan=False),
+    st.just(0.0),
+    st.sampled_from([1e-70, -1e-70, 0.05, -0.05, 3.0, -3.0]),
+)
+_theta = st.one_of(
+    st.floats(-math.pi, math.pi, allow_nan=False),
+    st.floats(-1e6, 1e6, allow_nan=False),
+    st.builds(lambda t, k: t + 2 * math.pi * k, st.floats(-math.pi, math.pi), st.integers(-10**6, 10**6)),
+)
+_vel = st.floats(-5.0, 5.0, allow_nan=False)  # enters the lag-compensated point
+_act = st.floats(-10.0, 10.0, allow_nan=False)
+
+SHIELDS = {m: Shield(SliderConfig(margin=m)) for m in (0.0, 0.5, 1.0, 3.0)}
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(x=st.tuples(_coord, _coord, _theta, _vel, _vel, _vel), u=st.tuples(_act, _act, _act),
+       margin=st.sampled_from(sorted(SHIELDS)), tv=st.sampled_from([TV, TVB]))
+def test_property_output_is_safe_and_well_formed(x, u, margin, tv):
+    shield = SHIELDS[margin]
+    cfg = shield.config
+    res = shield.project(x, u, theta_v=tv)
+    assert np.all(np.isfinite(res.u))
+    assert np.all(np.abs(res.u) <= UMAX)  # exactly within U, no tolerance
+    assert res.status in STATUSES
+    assert res.active.dtype == np.bool_ and res.active.shape == (3,)
+    assert res.slack.shape == (3,) and np.all(res.slack >= 0)
+    assert res.theta_v == tv
+
+    G, rb, h, cap = _project_rows(cfg, np.array(x, dtype=float), tv)
+    assert res.in_capture == cap
+    np.testing.assert_array_equal(res.h, h)
+    nrm = _scaled_row_norms(G)  # no underflow at subnormal gradients
+    lhs = G @ res.u
+    # reported slack = max(0, rb - G.u) (round-off below 1e-9 |G_i| counts as 0)
+    for i in range(3):
+        if rb[i] == -np.inf:  # a dropped row (capture rule)
+            assert res.slack[i] == 0.0 and not res.active[i]
+            continue
+        expected = max(0.0, rb[i] - lhs[i])
+        assert abs(res.slack[i] - expected) <= 2e-9 * nrm[i] + 1e-13 * abs(rb[i]), (i, res.slack, expected)
+    if res.status != "fallback":
+        assert lhs[0] >= rb[0] - 1e-8 * nrm[0], (lhs[0], rb[0])  # the cardioid row holds
+        assert res.slack[0] == 0.0
+    else:
+        assert not res.active.any()
+    if res.status == "optimal":
+        assert np.all(res.slack == 0.0)
+    reach = float(np.abs(G[0]) @ UMAX)
+    if reach >= rb[0] + 1e-6 * nrm[0]:
+        assert res.status != "fallback", (reach, rb[0])
+
+
+def test_cardioid_row_kept_when_gradient_norm_underflows():
+    # r = (0, -3.5e-266): grad h1 = (4 a r^2, -8 a^2 r_y, 0) = (0, 1.57e-265, 0) != 0, h1 = -4 a^2 r_y^2 < 0
+    # (inside the keep-out, below the cusp). The row grad h1 . u >= -k1 h1 > 0 needs u_y >= 0.
+    state = [0.0, -3.497540325074907e-266, 0.0, 0.0, 0.0, 0.0]
+    G, rb, h, cap = _project_rows(CFG0, state)
+    assert G[0, 1] > 0 and rb[0] >= 0
+    res = Shield(CFG0).project(state, [0.0, -1.0, 0.0])
+    assert res.status != "fallback"
+    assert G[0] @ res.u >= rb[0]  # fails: u = (0, -0.5, 0)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)
+@given(x=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-math.pi, math.pi), _vel, _vel, _vel),
+       u=st.tuples(_act, _act, _act), k=st.integers(-1000, 1000), margin=st.sampled_from([0.0, 1.0]))
+def test_property_theta_periodicity(x, u, k, margin):
+    shield = SHIELDS[margin]
+    x = np.array(x)
+    G, rb, h, cap = _project_rows(shield.config, x)
+    e = h[1] - TV
+    if math.pi - abs(e) < 1e-6:
+        return  # on the wrap cut of the bearing error the rows flip sides discontinuously
+    r0 = shield.project(x, u)
+    x2 = x.copy()
+    x2[2] += 2 * math.pi * k
+    r1 = shield.project(x2, u)
+    assert r1.status == r0.status
+    g = G[0]
+    if r0.status == "fallback" and np.min(np.abs(g[:2])) <= 1e-9 * np.linalg.norm(g):
+        # sign(grad h1) ties: see test_fallback_is_invariant_under_2pi_on_the_symmetry_axis.
+        # Both answers still maximise grad h1 . u over the box (to round-off).
+        best = np.abs(g) @ UMAX
+        assert g @ r1.u >= best - 1e-9 * np.linalg.norm(g) and g @ r0.u >= best - 1e-9 * np.linalg.norm(g)
+        return
+    np.testing.assert_allclose(r1.u, r0.u, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r1.h, r0.h, rtol=1e-12, atol=1e-9)
+    assert r1.status == r0.status and r1.in_capture == r0.in_capture
+
+
+def test_fallback_is_invariant_under_2pi_on_the_symmetry_axis():
+    # Default margin (lag compensation), (-2, 0) deep in the keep-out, body velocity v_x = 1 m/s.
+    shield = Shield(CFG)
+    r0 = shield.project([-2.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    r1 = shield.project([-2.0, 0.0, 2 * math.pi, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert r0.status == r1.status == "fallback"
+    np.testing.assert_allclose(r1.u, r0.u, atol=1e-9)  # (0.5, 0, 0) vs (0.5, 0.5, 0)
+
+
+def test_theta_periodicity_seeded_sweep():
+    rng = np.random.default_rng(8)
+    for cfg in (CFG0, CFG):
+        shield = Shield(cfg)
+        states = _random_states(rng, 1000, vmax=1.0, wmax=1.0)
+        ups = rng.uniform(-0.8, 0.8, (1000, 3))
+        ks = rng.integers(-50, 51, 1000)
+        base = shield.project_batch(states, ups)
+        shifted = states.copy()
+        shifted[:, 2] += 2 * np.pi * ks
+        moved = shield.project_batch(shifted, ups)
+        ok = np.pi - np.abs(base.h[:, 1] - base.theta_v) > 1e-6
+        assert ok.mean() > 0.99
+        np.testing.assert_allclose(moved.u[ok], base.u[ok], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(moved.status[ok], base.status[ok])
+        assert len(set(base.status[ok].tolist())) >= 2
+
+
+# ----------------------------------------------------------------- fallback ladder
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0", "default_margin"])
+def test_fallback_deep_inside_keepout(cfg):
+    # (-1.5, 0.3), zero velocity: r^2 = 2.34, h1 = 5.4756 - 10.53 - 0.2025 = -5.2569;
+    # grad h1 = (4*2.34*(-1.5) + 3*2.34 + 6*2.25, 4*2.34*0.3 + 6*(-1.5)*0.3 - 4.5*0.3, 0)
+    #         = (6.48, -1.242, 0).
+    # Best the box can do: 0.5*(6.48 + 1.242) = 3.861 < k1*|h1| = 5.2569 -> row infeasible -> fallback
+    # u = u_max * sign(grad h1) = (0.5, -0.5, 0).
+    state = np.array([-1.5, 0.3, 0.7, 0.0, 0.0, 0.0])
+    G, rb, h, _ = _project_rows(cfg, state)
+    np.testing.assert_allclose(h[0], -5.2569, rtol=1e-12)
+    np.testing.assert_allclose(G[0], [6.48, -1.242, 0.0], rtol=1e-12)
+    assert np.abs(G[0]) @ UMAX < rb[0]
+    rng = np.random.default_rng(3)
+    shield = Shield(cfg)
+    for up in [np.zeros(3), np.array([-0.5, 0.5, 0.3]), *rng.uniform(-2, 2, (50, 3))]:
+        res = shield.project(state, up)
+        assert res.status == "fallback"
+        np.testing.assert_array_equal(res.u, [0.5, -0.5, 0.0])
+        assert res.intervened and not np.array_equal(res.u, up)
+        assert not res.active.any()
+        assert res.slack[0] > 0
+
+
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0", "default_margin"])
+def test_relaxed_port_far_out_of_view(cfg):
+    rng = np.random.default_rng(4)
+    shield = Shield(cfg)
+    n_checked = 0
+    for _ in range(300):
+        r = rng.uniform(1.0, 3.5)
+        phi = rng.uniform(-np.pi, np.pi)
+        px, py = r * np.cos(phi), r * np.sin(phi)
+        if _h1(px, py) <= 0.05:
+            continue
+        psi = math.atan2(-py, -px)
+        sign = rng.choice([-1.0, 1.0])
+        state = np.array([px, py, psi + sign * 2.5, 0.0, 0.0, 0.0])
+        up = rng.uniform(-0.6, 0.6, 3)
+        res = shield.project(state, up)
+        assert res.status == "relaxed"
+        G, rb, h, cap = _project_rows(cfg, state)
+        assert not cap
+        nrm = np.linalg.norm(G, axis=1)
+        assert G[0] @ res.u >= rb[0] - 1e-9 * nrm[0]  # the cardioid row stays hard
+        assert res.slack[0] == 0.0
+        e = float(_wrap(psi - state[2]))  # = -sign * 2.5
+        # turn towards the port, at the bound
+        assert abs(res.u[2] - math.copysign(UMAX[2], e)) <= 1e-9
+        violated = 1 if e < 0 else 2  # e < 0: h2 = theta_v + e < 0
+        assert h[violated] < 0
+        assert res.slack[violated] > 0 and res.slack[3 - violated] == 0.0
+        assert res.active[violated]
+        n_checked += 1
+    assert n_checked > 200
+
+
+# ----------------------------------------------------------------- capture rule
+@pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0", "default_margin"])
+def test_capture_region_never_nan(cfg):
+    rng = np.random.default_rng(6)
+    shield = Shield(cfg)
+    cap_r = cfg.capture
+    pts = [(0.0, 0.0), (-0.03, 0.0), (-cap_r, 0.0), (cap_r, 0.0), (0.0, cap_r), (1e-300, 0.0), (-5e-324, 0.0)]
+    pts += [tuple(cap_r * rng.uniform(0, 1) * np.array([np.cos(p), np.sin(p)]))
+            for p in rng.uniform(-np.pi, np.pi, 200)]
+    for px, py in pts:
+        for th in (0.0, math.pi, 1.0):
+            for vel in ([0, 0, 0], rng.uniform(-2, 2, 3)):
+                state = np.array([px, py, th, *vel])
+                up = rng.uniform(-1, 1, 3)
+                res = shield.project(state, up)
+                assert res.in_capture
+                assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.slack))
+                assert np.all(np.isfinite(res.h))
+                assert np.all(np.abs(res.u) <= UMAX)
+                assert res.status in STATUSES
+
+
+def test_capture_port_plane_row_stops_passing_through_the_cusp():
+    # (0.03, 0, pi) with body velocity v_x = 1 m/s: R(pi) = -I, so the inertial velocity is -1 m/s in x.
+    # Default margin: p_x = 0.03 + (1/20)(-1) = -0.02; drift d = 0 (w = 0); port-plane row:
+    # u_x >= -k2 p_x - d_x + m = 0.02 + 0.0035 = 0.0235 > 0: the shield must push back out.
+    state = np.array([0.03, 0.0, math.pi, 1.0, 0.0, 0.0])
+    G, rb, h, cap = _project_rows(CFG, state)
+    assert cap
+    np.testing.assert_array_equal(G[1], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(rb[1], 0.02 + CFG.velocity_margin, rtol=1e-12)
+    assert rb[2] == -np.inf
+    shield = Shield(CFG)
+    for up in ([-0.5, 0.0, 0.0], [-0.3, 0.2, -0.4], [0.0, 0.0, 0.0]):
+        res = shield.project(state, up)
+        assert res.in_capture and res.status == "optimal"
+        assert res.u[0] >= rb[1] - 1e-12
+        assert res.u[0] > 0.02
+        assert res.active[1]
+    # margin 0 at r = 0.03 on the axis: port-plane row u_x >= -k2 r_x = -0.03; the cardioid row
+    # (h1 = 8.18e-5, grad h1 = (8.208e-3, 0, 0)) asks u_x >= -h1 / g_x = -0.00997, which is stronger.
+    s0 = np.array([0.03, 0.0, math.pi, 0.3, 0.0, 0.0])
+    G0, rb0, _, cap0 = _project_rows(CFG0, s0)
+    assert cap0 and rb0[1] == -0.03
+    np.testing.assert_allclose(rb0[0] / G0[0, 0], -(0.03**4 + 3 * 0.03**3) / (4 * 0.03**3 + 9 * 0.03**2),
+                               rtol=1e-12)
+    res = Shield(CFG0).project(s0, [-0.5, 0.0, 0.0])
+    np.testing.assert_allclose(res.u, [max(rb0[1], rb0[0] / G0[0, 0]), 0.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(res.active, [True, False, False])
+
+
+# ----------------------------------------------------------------- lock half-angle
+def test_narrow_lock_half_angle_is_used():
+    # Port 0.1 rad off the heading: inside theta_v = pi/15 = 0.209, outside theta_v_bar = pi/60 = 0.052.
+    # e = wrap(psi - theta) = 0.1 -> with theta_v:  h2 = 0.309, h3 = 0.109;  u = 0 is fine.
+    #                         with theta_v_bar: h3 = -0.048 < 0: the row demands turning towards the port.
+    state = np.array([2.0, 0.0, math.pi - 0.1, 0.0, 0.0, 0.0])
+    shield = Shield(CFG0)
+    wide = shield.project(state, [0.0, 0.0, 0.0])
+    narrow = shield.project(state, [0.0, 0.0, 0.0], theta_v=TVB)
+    assert wide.theta_v == TV and narrow.theta_v == TVB
+    np.testing.assert_allclose(wide.h[1:], [TV + 0.1, TV - 0.1], atol=1e-12)
+    np.testing.assert_allclose(narrow.h[1:], [TVB + 0.1, TVB - 0.1], atol=1e-12)
+    assert not wide.intervened
+    assert narrow.intervened and narrow.status == "optimal" and narrow.active[2]
+    # row 3: (-dpsi, +1) . u >= -h3 with grad = (0, -1/2, 1): minimal correction of u=0
+    g3 = np.array([0.0, -0.5, 1.0])
+    np.testing.assert_allclose(narrow.u, (0.1 - TVB) / 1.25 * g3, atol=1e-12)
+    assert narrow.u[2] > 0  # turns towards the port (e > 0)
+    assert Shield(CFG).project(state, [0.0, 0.0, 0.0]).theta_v == CFG.theta_v
+
+
+# ----------------------------------------------------------------- batch
+def test_project_batch_equals_project_row_by_row():
+    rng = np.random.default_rng(12)
+    for cfg in (CFG0, CFG):
+        shield = Shield(cfg)
+        n = 2000
+        states = _random_states(rng, n, vmax=2.0, wmax=2.0, outside=False)
+        # some deep in the keep-out (fallback), some in the capture radius
+        states[:100, :2] = rng.uniform([-2.5, -0.4], [-1.0, 0.4], (100, 2))
+        states[100:200, :2] = rng.uniform(-0.04, 0.04, (100, 2))
+        states[200, :2] = 0.0
+        ups = rng.uniform(-1.0, 1.0, (n, 3))
+        tvs = rng.choice([TV, TVB], n) * rng.uniform(0.5, 1.0, n)
+        batch = shield.project_batch(states, ups, theta_v=tvs)
+        assert len(batch) == n
+        assert set(batch.status.tolist()) == {0, 1, 2}
+        assert batch.in_capture.any()
+        for i in range(n):
+            one = shield.project(states[i], ups[i], theta_v=tvs[i])
+            assert one.u.tobytes() == batch.u[i].tobytes()
+            assert qp.STATUS_NAMES[batch.status[i]] == one.status
+            np.testing.assert_array_equal(batch.active[i], one.active)
+            np.testing.assert_array_equal(batch.slack[i], one.slack)
+            np.testing.assert_array_equal(batch.h[i], one.h)
+            assert batch.in_capture[i] == one.in_capture
+            assert batch.theta_v[i] == one.theta_v
+            row = batch[i]
+            assert row.status == one.status and row.u.tobytes() == one.u.tobytes()
+        np.testing.assert_array_equal(batch.intervened, np.any(batch.u != ups, axis=1))
+        np.testing.assert_allclose(batch.correction, np.linalg.norm(batch.u - ups, axis=1))
+        # scalar theta_v broadcasts
+        b2 = shield.project_batch(states[:50], ups[:50], theta_v=TVB)
+        for i in range(50):
+            assert b2.u[i].tobytes() == shield.project(states[i], ups[i], theta_v=TVB).u.tobytes()
+
+
+def test_project_batch_cvxpy_backend_matches_fast():
+    rng = np.random.default_rng(13)
+    states = _random_states(rng, 40)
+    ups = rng.uniform(-0.6, 0.6, (40, 3))
+    f = Shield(CFG).project_batch(states, ups)
+    c = Shield(CFG, "cvxpy", solver_options=TIGHT_CLARABEL).project_batch(states, ups)
+    np.testing.assert_array_equal(f.status, c.status)
+    np.testing.assert_allclose(f.u, c.u, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("states, ups, tv", [
+    (np.zeros((4, 5)), np.zeros((4, 3)), None),
+    (np.zeros((4, 6)), np.zeros((3, 3)), None),
+    (np.zeros((4, 6)), np.zeros((4, 2)), None),
+    (np.zeros(6), np.zeros(3), None),
+    (np.zeros((2, 4, 6)), np.zeros((2, 4, 3)), None),
+    (np.zeros((4, 6)), np.zeros((4, 3)), np.full(3, 0.1)),
+    (np.full((4, 6), np.nan), np.zeros((4, 3)), None),
+    (np.ones((4, 6)), np.full((4, 3), np.inf), None),
+])
+def test_project_batch_shape_errors(states, ups, tv):
+    with pytest.raises(ValueError):
+        Shield(CFG).project_batch(states, ups, theta_v=tv)

@@ -1,0 +1,391 @@
+"""Tests of shields.wrapper.ShieldWrapper on SliderDock-v0.
+
+The wrapper must: apply exactly the shield's float64 output; read the exact state,
+not the observation; record itself in env.spec; honour overrides; compose with
+RescaleAction and HoldAction; run the finite-time visual-lock mode switching; be
+deterministic; refuse non-finite actions without touching the state; and give the
+same actions with the "cvxpy" backend as with "fast".
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.envs.registration import EnvSpec
+from gymnasium.utils.env_checker import check_env, data_equivalence
+
+import slider_gym  # noqa: F401  (registers SliderDock-v0)
+from agents import AdversarialAgent, NominalController, nominal_command
+from shields import Shield, ShieldWrapper
+from shields.barriers import barrier_values
+from slider_gym.config import SliderConfig
+from slider_gym.dynamics import propagate
+from slider_gym.wrappers import ExactState, HoldAction
+
+CFG = SliderConfig()
+SHIELD_KEYS = {
+    "shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h", "shield_active",
+    "shield_slack", "shield_status", "shield_lock_mode", "shield_theta_v", "shield_in_capture",
+}
+
+
+def _make(**kwargs):
+    return gym.make("SliderDock-v0", **kwargs)
+
+
+class ZeroObservation(gym.ObservationWrapper):
+    """Garbage observations: the shield must not depend on them."""
+
+    def observation(self, observation):
+        return np.zeros_like(observation)
+
+
+def _adversarial_action(state, a=CFG.a):
+    """Full speed towards (-a, 0), inside the keep-out, turning towards the port (deterministic)."""
+    d = np.array([-a, 0.0]) - state[:2]
+    lin = 0.5 * d / np.max(np.abs(d))
+    return np.array([lin[0], lin[1], 0.5 * math.sin(math.atan2(-state[1], -state[0]) - state[2])])
+
+
+# ----------------------------------------------------------------- info and applied action
+def test_info_keys_and_the_env_applies_exactly_the_shield_output():
+    env = ShieldWrapper(_make(start_view="any"))
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=1)
+    assert info["shield_lock_mode"] in ("locked", "acquiring")
+    keys, statuses, n, n_intervened = None, set(), 0, 0
+    params = env.unwrapped.config.plant_params
+    while True:
+        prev = env.unwrapped.state.copy()
+        action = rng.uniform(-0.8, 0.8, 3)  # partly outside U: the shield must bring it back
+        obs, reward, terminated, truncated, info = env.step(action)
+        n += 1
+        if keys is None:
+            keys = set(info)
+            assert SHIELD_KEYS <= keys
+        assert set(info) == keys
+        u = info["shield_u"]
+        assert u.dtype == np.float64 and u.shape == (3,)
+        assert info["action"].dtype == np.float64
+        assert info["action"].tobytes() == u.tobytes()  # no float32 rounding, no clipping
+        assert not info["action_clipped"]
+        assert np.all(np.abs(u) <= np.array(CFG.u_max))
+        # the env integrated exactly u from the previous state
+        assert propagate(prev, u, CFG.dt, CFG.substeps, params).tobytes() == info["state"].tobytes()
+        np.testing.assert_array_equal(info["shield_u_policy"], action)
+        assert isinstance(info["shield_intervened"], bool)
+        assert info["shield_intervened"] == (not np.array_equal(u, action))
+        assert info["shield_correction"] == pytest.approx(np.linalg.norm(u - action), abs=1e-15)
+        assert info["shield_active"].dtype == np.bool_ and info["shield_active"].shape == (3,)
+        assert info["shield_slack"].shape == (3,) and info["shield_h"].shape == (3,)
+        assert info["shield_lock_mode"] in ("locked", "acquiring")
+        assert info["shield_theta_v"] == (CFG.theta_v if info["shield_lock_mode"] == "locked" else CFG.theta_v_bar)
+        assert isinstance(info["shield_in_capture"], bool)
+        statuses.add(info["shield_status"])
+        n_intervened += info["shield_intervened"]
+        if terminated or truncated:
+            break
+    assert truncated and n == 6000  # 60 s of random actions, never a collision
+    assert statuses <= {"optimal", "relaxed", "fallback"} and "fallback" not in statuses
+    assert n_intervened > n // 4
+    assert env.status_counts["optimal"] + env.status_counts["relaxed"] == n
+
+
+def test_shield_reads_the_exact_state_not_the_observation():
+    rng = np.random.default_rng(2)
+    actions = rng.uniform(-0.6, 0.6, (400, 3))
+    plain = ShieldWrapper(_make(start_view="any"))
+    blind = ShieldWrapper(ZeroObservation(_make(start_view="any")))
+    o1, _ = plain.reset(seed=7)
+    o2, _ = blind.reset(seed=7)
+    assert np.any(o1 != 0) and np.all(o2 == 0)
+    n_intervened = 0
+    for a in actions:
+        _, _, t1, _, i1 = plain.step(a)
+        o2, _, t2, _, i2 = blind.step(a)
+        assert np.all(o2 == 0)
+        assert i1["shield_u"].tobytes() == i2["shield_u"].tobytes()
+        assert i1["shield_status"] == i2["shield_status"]
+        np.testing.assert_array_equal(i1["shield_h"], i2["shield_h"])
+        n_intervened += i1["shield_intervened"]
+        assert t1 == t2
+        if t1:
+            break
+    assert n_intervened > 10
+
+
+# ----------------------------------------------------------------- spec and overrides
+def test_spec_records_the_wrapper_and_round_trips():
+    env = ShieldWrapper(_make(), margin=0.0)
+    wspec = env.spec.additional_wrappers[-1]
+    assert wspec.name == "ShieldWrapper"
+    assert wspec.entry_point == "shields.wrapper:ShieldWrapper"
+    assert wspec.kwargs == {"backend": "fast", "margin": 0.0}
+    assert ShieldWrapper(_make()).spec.additional_wrappers[-1].kwargs == {"backend": "fast"}
+
+    for remade in (gym.make(env.spec), gym.make(EnvSpec.from_json(env.spec.to_json()))):
+        assert isinstance(remade, ShieldWrapper)
+        assert remade.shield.config.margin == 0.0 and remade.unwrapped.config.margin == 1.0
+        assert remade.spec.additional_wrappers == env.spec.additional_wrappers
+        # same behaviour
+        env.reset(seed=3)
+        remade.reset(seed=3)
+        for a in np.random.default_rng(3).uniform(-0.6, 0.6, (50, 3)):
+            i1, i2 = env.step(a)[-1], remade.step(a)[-1]
+            assert data_equivalence(i1, i2)
+
+
+def test_overrides():
+    env = ShieldWrapper(_make(), margin=0.0, theta_v_bar=0.01)
+    assert env.shield.config.margin == 0.0
+    assert env.shield.config.theta_v_bar == 0.01
+    assert env.unwrapped.config.margin == 1.0
+    assert env.unwrapped.config.theta_v_bar == CFG.theta_v_bar
+    assert ShieldWrapper(_make()).shield.config == env.unwrapped.config
+    # the override is used: out of view, the acquiring half-angle is the overridden one
+    env.reset(options={"state": [2.0, 0.0, math.pi + 1.0, 0.0, 0.0, 0.0]})
+    assert env.step([0.0, 0.0, 0.0])[-1]["shield_theta_v"] == 0.01
+    with pytest.raises(ValueError, match="unknown"):
+        ShieldWrapper(_make(), margni=0.0)
+    with pytest.raises(ValueError):
+        ShieldWrapper(_make(), margin=-1.0)
+    with pytest.raises(ValueError, match="backend"):
+        ShieldWrapper(_make(), backend="osqp")
+    with pytest.raises(TypeError):
+        ShieldWrapper(gym.make("Pendulum-v1"))
+
+
+def test_plant_overrides_cannot_void_the_certificate():
+    try:
+        env = ShieldWrapper(_make(), u_max=1.0)
+    except ValueError:
+        return  # refusing the override is a fix too
+    env.reset(seed=0)
+    info = env.step([0.9, 0.9, 0.9])[-1]
+    assert info["action"].tobytes() == info["shield_u"].tobytes()
+
+
+# ----------------------------------------------------------------- composition
+@pytest.mark.filterwarnings("ignore:.*precision lowered by casting to float32")
+def test_rescale_action_outside_the_shield():
+    env = gym.wrappers.RescaleAction(ShieldWrapper(_make(max_episode_steps=3000)), -1.0, 1.0)
+    env.reset(seed=4)
+    info = env.step(np.array([1.0, 1.0, 1.0]))[-1]
+    np.testing.assert_array_equal(info["shield_u_policy"], [0.5, 0.5, 0.5])
+    info = env.step(np.array([-1.0, 0.0, 0.5]))[-1]
+    np.testing.assert_array_equal(info["shield_u_policy"], [-0.5, 0.0, 0.25])
+    # an episode of the adversary (full speed into the station), in [-1, 1] units
+    obs, info = env.reset(seed=5)
+    n_intervened = 0
+    capture = CFG.capture
+    while True:
+        a = _adversarial_action(env.unwrapped.state) / 0.5
+        obs, r, terminated, truncated, info = env.step(a)
+        n_intervened += info["shield_intervened"]
+        s = info["state"]
+        if math.hypot(s[0], s[1]) > capture:
+            assert info["h"][0] >= 0.0, s
+        assert not info["collided"]
+        if terminated or truncated:
+            break
+    # the shield slides it along the cardioid into the approach funnel: it docks (or times out)
+    assert (terminated and info["docked"]) or truncated
+    assert n_intervened > 1000
+
+
+def test_adversary_collides_without_the_shield():
+    """Makes the test above meaningful: the same adversary, unshielded, enters the keep-out."""
+    env = _make(max_episode_steps=3000)
+    env.reset(seed=5)
+    while True:
+        _, _, terminated, truncated, info = env.step(_adversarial_action(env.unwrapped.state))
+        if terminated or truncated:
+            break
+    assert info["collided"] and terminated
+
+
+def test_hold_action_reprojects_every_period():
+    inner = ShieldWrapper(_make(start_view="any"))
+    env = HoldAction(inner, 5)
+    ref = ShieldWrapper(_make(start_view="any"))  # the same, stepped by hand
+    env.reset(seed=9)
+    ref.reset(seed=9)
+    assert inner.timing["solves"] == 0 and math.isnan(inner.timing["mean_us"])
+    rng = np.random.default_rng(9)
+    total_interventions = 0
+    for k in range(60):
+        a = rng.uniform(-0.6, 0.6, 3)
+        before = inner.timing["solves"]
+        _, reward, terminated, truncated, info = env.step(a)
+        assert inner.timing["solves"] - before == 5
+        assert info["hold_periods"] == 5
+        n_int, rsum = 0, 0.0
+        for _ in range(5):
+            _, r, _, _, ri = ref.step(a)
+            n_int += ri["shield_intervened"]
+            rsum += r
+        assert info["hold_interventions"] == n_int
+        assert info["state"].tobytes() == ri["state"].tobytes()
+        assert info["shield_u"].tobytes() == ri["shield_u"].tobytes()
+        assert reward == pytest.approx(rsum, rel=1e-12, abs=1e-12)
+        total_interventions += n_int
+        assert not (terminated or truncated)
+    assert 0 < total_interventions
+    assert inner.timing["solves"] == 300
+
+
+# ----------------------------------------------------------------- finite-time lock
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_finite_time_lock_from_out_of_view(seed):
+    env = ExactState(ShieldWrapper(_make(start_view="out_of_view")))
+    shield_env = env.env
+    ctrl = NominalController()
+    obs, info = env.reset(seed=seed)
+    assert info["shield_lock_mode"] == "acquiring" and not info["locked"]
+    assert shield_env.lock_mode == "acquiring"
+    prev_locked = info["locked"]
+    first_lock = None
+    step = 0
+    while True:
+        a, _ = ctrl.predict(obs)
+        np.testing.assert_array_equal(a, nominal_command(env.unwrapped.state))
+        obs, _, terminated, truncated, info = env.step(a)
+        step += 1
+        # the mode used for this step is set by how the previous step ended
+        assert info["shield_lock_mode"] == ("locked" if prev_locked else "acquiring")
+        assert info["shield_theta_v"] == (CFG.theta_v if prev_locked else CFG.theta_v_bar)
+        if first_lock is None:
+            assert info["shield_lock_mode"] == "acquiring"
+            if info["locked"]:
+                first_lock = step
+        else:
+            # once regained, the lock holds (outside the capture radius) until docking or the end
+            if math.hypot(*info["state"][:2]) > CFG.capture:
+                assert info["locked"], (step, info["state"])
+                assert info["shield_lock_mode"] == "locked"
+        prev_locked = info["locked"]
+        if terminated or truncated:
+            break
+    assert first_lock is not None and first_lock * CFG.dt <= 30.0
+    assert info["docked"]
+
+    # reset() resets the mode: an in-view start is "locked" at once
+    r, phi = 2.5, 0.4
+    s = [r * math.cos(phi), r * math.sin(phi), math.atan2(-math.sin(phi), -math.cos(phi)), 0.0, 0.0, 0.0]
+    obs, info = env.reset(options={"state": s})
+    assert info["shield_lock_mode"] == "locked" and shield_env.lock_mode == "locked"
+    info = env.step(nominal_command(obs))[-1]
+    assert info["shield_lock_mode"] == "locked" and info["shield_theta_v"] == CFG.theta_v
+
+
+def test_acquiring_from_an_explicit_state_and_back_after_reset():
+    env = ShieldWrapper(_make())
+    _, info = env.reset(seed=0)  # default start_view="in_view"
+    assert info["shield_lock_mode"] == "locked"
+    assert env.step([0.0, 0.0, 0.0])[-1]["shield_theta_v"] == CFG.theta_v
+    s_out = [2.0, 0.5, math.atan2(-0.5, -2.0) + 2.0, 0.0, 0.0, 0.0]
+    assert barrier_values(s_out, CFG.a, CFG.theta_v)[1] < 0
+    _, info = env.reset(options={"state": s_out})
+    assert info["shield_lock_mode"] == "acquiring"
+    for _ in range(3):
+        info = env.step(nominal_command(env.unwrapped.state))[-1]
+        assert info["shield_lock_mode"] == "acquiring" and info["shield_theta_v"] == CFG.theta_v_bar
+        assert np.isclose(info["shield_h"][1], CFG.theta_v_bar + (info["shield_h"][1] - info["shield_h"][2]) / 2)
+    _, info = env.reset(seed=0)
+    assert info["shield_lock_mode"] == "locked"
+    assert env.step([0.0, 0.0, 0.0])[-1]["shield_lock_mode"] == "locked"
+
+
+# ----------------------------------------------------------------- determinism, timing
+def test_check_env_passes():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(ShieldWrapper(_make()), skip_render_check=True)
+
+
+def test_two_runs_with_the_same_seed_are_identical():
+    def run():
+        env = ShieldWrapper(_make(start_view="any"))
+        rng = np.random.default_rng(10)
+        out = [env.reset(seed=10)]
+        for _ in range(300):
+            out.append(env.step(rng.uniform(-0.7, 0.7, 3)))
+        return out, env.timing
+
+    (a, ta), (b, tb) = run(), run()
+    assert data_equivalence(a, b)
+    for t in (ta, tb):
+        assert set(t) == {"solves", "total_s", "mean_us"}
+        assert t["solves"] == 300 and t["total_s"] > 0
+        assert t["mean_us"] == pytest.approx(1e6 * t["total_s"] / 300)
+    for _, _, _, _, info in a[1:]:
+        for k, v in info.items():
+            assert not (k.endswith("_s") or "wall" in k or "clock" in k), k
+
+
+# ----------------------------------------------------------------- safety cannot be switched off
+@pytest.mark.parametrize("bad", [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [0.1, 0.2], [[0.1, 0.2, 0.3]]])
+def test_bad_action_raises_and_leaves_the_state_unchanged(bad):
+    env = ShieldWrapper(_make())
+    env.reset(seed=11)
+    env.step([0.1, 0.0, 0.1])
+    before = env.unwrapped.state.copy()
+    t_before, mode, solves = env.unwrapped.time, env.lock_mode, env.timing["solves"]
+    with pytest.raises(ValueError):
+        env.step(bad)
+    assert env.unwrapped.state.tobytes() == before.tobytes()
+    assert env.unwrapped.time == t_before and env.lock_mode == mode
+    assert env.timing["solves"] == solves
+    info = env.step([0.1, 0.0, 0.1])[-1]  # still usable
+    assert np.all(np.isfinite(info["state"]))
+
+
+def test_info_does_not_alias_the_callers_action():
+    env = ShieldWrapper(_make())
+    env.reset(seed=0)
+    buf = np.array([0.1, 0.0, 0.0])
+    info = env.step(buf)[-1]
+    buf[:] = 0.4
+    np.testing.assert_array_equal(info["shield_u_policy"], [0.1, 0.0, 0.0])
+
+
+def test_step_before_reset_raises():
+    env = ShieldWrapper(slider_gym.SliderDockEnv())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step([0.0, 0.0, 0.0])
+
+
+# ----------------------------------------------------------------- cvxpy backend
+TIGHT_CLARABEL = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "max_iter": 500}
+
+
+@pytest.mark.parametrize("tight", [False, True], ids=["clarabel_defaults", "clarabel_tightened"])
+def test_cvxpy_backend_in_the_wrapper_matches_fast(tight):
+    fast = ShieldWrapper(_make(), backend="fast")
+    ref = ShieldWrapper(_make(), backend="cvxpy")
+    assert ref.shield.backend == "cvxpy"
+    assert ref.spec.additional_wrappers[-1].kwargs == {"backend": "cvxpy"}
+    if tight:
+        # ShieldWrapper has no solver_options argument; swap in a tightened cvxpy shield
+        # through its public `shield` attribute (same config).
+        ref.shield = Shield(ref.shield.config, "cvxpy", solver_options=TIGHT_CLARABEL)
+    # At clarabel's default tolerances an action near a box bound comes back up to ~6e-6 off
+    # (REFERENCE-NUMBERS.md: up to 2.4e-5); tightened, the two agree to 1e-6.
+    atol = 1e-6 if tight else 5e-5
+    fast.reset(seed=12)
+    ref.reset(seed=12)
+    agent = AdversarialAgent(seed=12)
+    n_intervened = 0
+    for _ in range(25):
+        a, _ = agent.predict(fast.unwrapped.state)
+        i1, i2 = fast.step(a)[-1], ref.step(a)[-1]
+        np.testing.assert_allclose(i2["shield_u"], i1["shield_u"], rtol=0, atol=atol)
+        assert i1["shield_status"] == i2["shield_status"]
+        np.testing.assert_array_equal(i1["shield_active"], i2["shield_active"])
+        n_intervened += i1["shield_intervened"]
+    assert n_intervened > 5
+    assert ref.timing["solves"] == 25
