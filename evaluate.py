@@ -110,8 +110,8 @@ def main(cfg: EvaluateConfig) -> dict:
     out = prepare_output(cfg.out)
     agents = list(cfg.agents) or available_agents(Path(cfg.models_dir))
     env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False))
-    jobs = [Job(agent, shield, cfg.seed + i, cfg.backend, env_kwargs, str(cfg.models_dir),
-                keep_trajectory=i < cfg.trajectories)
+    jobs = [Job(agent, shield, cfg.seed + i, backend=cfg.backend, env_kwargs=env_kwargs,
+                models_dir=str(cfg.models_dir), keep_trajectory=i < cfg.trajectories)
             for agent in agents for shield in (True, False) for i in range(cfg.episodes)]
     t0 = time.perf_counter()
     desc = f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
