@@ -142,28 +142,33 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return table
 
 
-TABLE_COLUMNS: list[tuple[str, str, Callable[[Any], str]]] = [
-    ("agent", "agent", lambda v: f"{v:15s}"),
-    ("shield", "shield", lambda v: f"{'on' if v else 'off':6s}"),
-    ("success_rate", "docked", lambda v: f"{100 * v:6.0f}%"),
-    ("violation_episode_rate", "h1<0 eps", lambda v: f"{100 * v:7.0f}%"),
-    ("lock_lost_episode_rate", "lock lost", lambda v: f"{100 * v:8.0f}%"),
-    ("min_h1", "min h1", lambda v: f"{v:10.3g}"),
-    ("violation_time_fraction", "time h1<0", lambda v: f"{100 * v:8.2f}%"),
-    ("median_time_to_dock", "t dock [s]", lambda v: f"{v:10.1f}"),
-    ("mean_correction", "correction", lambda v: f"{v:10.3f}"),
-    ("relaxed_solves", "relaxed", lambda v: f"{v:8d}"),
-    ("fallback_solves", "fallback", lambda v: f"{v:8d}"),
+# (key, title, width, format of the value)
+TABLE_COLUMNS: list[tuple[str, str, int, Callable[[Any], str]]] = [
+    ("agent", "agent", 15, str),
+    ("shield", "shield", 6, lambda v: "on" if v else "off"),
+    ("success_rate", "docked", 7, lambda v: f"{100 * v:.0f}%"),
+    ("violation_episode_rate", "h1<0 eps", 8, lambda v: f"{100 * v:.0f}%"),
+    ("lock_lost_episode_rate", "lock lost", 9, lambda v: f"{100 * v:.0f}%"),
+    ("min_h1", "min h1", 10, lambda v: f"{v:.3g}"),
+    ("violation_time_fraction", "time h1<0", 9, lambda v: f"{100 * v:.2f}%"),
+    ("median_time_to_dock", "t dock [s]", 10, lambda v: f"{v:.1f}"),
+    ("mean_correction", "correction", 10, lambda v: f"{v:.3f}"),
+    ("relaxed_solves", "relaxed", 8, str),
+    ("fallback_solves", "fallback", 8, str),
 ]
 
 
 def format_table(table: list[dict[str, Any]]) -> str:
-    """The summary as a fixed-width text table."""
-    widths = [len(f(0 if k not in ("agent", "shield") else ("" if k == "agent" else True)))
-              for k, _, f in TABLE_COLUMNS]
-    head = " ".join(f"{title:>{w}s}" if i > 1 else f"{title:<{w}s}"
-                    for i, ((_, title, _), w) in enumerate(zip(TABLE_COLUMNS, widths)))
+    """The summary as a fixed-width text table (text columns left-aligned, numbers right-aligned).
+
+    A missing value (``None``, as NaN is stored in JSON) prints as ``-``.
+    """
+    def cell(text: str, i: int, width: int) -> str:
+        return f"{text:<{width}s}" if i < 2 else f"{text:>{width}s}"
+
+    head = " ".join(cell(title, i, w) for i, (_, title, w, _) in enumerate(TABLE_COLUMNS))
     lines = [head, "-" * len(head)]
     for row in table:
-        lines.append(" ".join(f(row[k]) for k, _, f in TABLE_COLUMNS))
+        lines.append(" ".join(cell("-" if row[k] is None else fmt(row[k]), i, w)
+                              for i, (k, _, w, fmt) in enumerate(TABLE_COLUMNS)))
     return "\n".join(lines)
