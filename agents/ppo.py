@@ -82,10 +82,6 @@ class PPOAgent:
         self._age += 1
         return self._held.copy(), state
 
-    def reset(self) -> None:
-        """Forget the held action (call at the start of an episode)."""
-        self._held = None
-
 
 def load_policy(path: str | Path, name: str | None = None) -> PPOAgent:
     """Load ``<stem>.zip`` and its ``<stem>.json`` as a :class:`PPOAgent`.

@@ -148,13 +148,3 @@ def visual_lock(states, theta_v: float) -> np.ndarray:
 def bearing_error(states) -> np.ndarray:
     """``wrap(psi - theta)`` [rad]: where the port is, relative to the heading."""
     return barrier_values(states, 1.0, 0.0)[..., 1]
-
-
-def class_k(h, kind: str = "linear"):
-    """The extended class-K function ``alpha``: ``"linear"`` h, ``"cubic"`` h^3."""
-    h = np.asarray(h, dtype=np.float64)
-    if kind == "linear":
-        return h
-    if kind == "cubic":
-        return h**3
-    raise ValueError(f"unknown class-K function {kind!r}; use 'linear' or 'cubic'")
