@@ -5,9 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
-from shields.barriers import barrier_kernel
 from shields.shield import BACKENDS, Shield
 from slider_gym.config import SliderConfig
 
@@ -97,7 +95,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.lock_mode = LOCKED if self._locked(self.env.unwrapped.state) else ACQUIRING
+        self.lock_mode = LOCKED if info["locked"] else ACQUIRING
         info["shield_lock_mode"] = self.lock_mode
         return obs, info
 
@@ -111,7 +109,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # float64 on purpose: a float32 cast would move a boundary-exact action.
         obs, reward, terminated, truncated, info = self.env.step(res.u)
         self.status_counts[res.status] += 1
-        self.lock_mode = LOCKED if self._locked(self.env.unwrapped.state) else ACQUIRING
+        # The env reports the lock at the new state with theta_v (not a shield override).
+        self.lock_mode = LOCKED if info["locked"] else ACQUIRING
         info.update(
             shield_u_policy=res.u_policy,
             shield_u=res.u,
@@ -126,8 +125,3 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             shield_in_capture=res.in_capture,
         )
         return obs, reward, terminated, truncated, info
-
-    def _locked(self, state: np.ndarray) -> bool:
-        c = self.shield.config
-        _, h2, h3, *_ = barrier_kernel(state[0], state[1], state[2], c.a, c.theta_v)
-        return bool(h2 >= 0.0 and h3 >= 0.0)
