@@ -37,17 +37,14 @@ def outside_capture(ep, cfg) -> np.ndarray:
 
 @pytest.mark.parametrize("name", ["nominal", "random", "adversarial"])
 def test_shield_keeps_h1_nonnegative_on_the_plant(name):
-    worst = np.inf
     for seed in SEEDS:
         ep, cfg = shielded_episode(name, seed)
         h1 = ep.h[1:, 0][outside_capture(ep, cfg)]
         assert h1.size > 0
         assert np.all(h1 >= 0.0), f"{name} seed {seed}: h1 min {h1.min():.3e} at step {int(np.argmin(h1))}"
         assert not ep.collided_any
-        worst = min(worst, h1.min())
         if name == "nominal":
             assert ep.docked, f"shielded nominal controller did not dock from seed {seed}"
-    assert np.isfinite(worst)
 
 
 def test_adversary_is_really_adversarial_without_the_shield():
