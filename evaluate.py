@@ -27,7 +27,7 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from agents.evaluation import (BUILTIN_AGENTS, MODELS_DIR, PPO_AGENTS, Job, available_agents, format_table, run_job,
+from experiments.evaluation import (BUILTIN_AGENTS, MODELS_DIR, PPO_AGENTS, Job, available_agents, format_table, run_job,
                                summarise)
 from slider_gym.config import SliderConfig
 
@@ -137,7 +137,7 @@ def main(cfg: EvaluateConfig) -> dict:
               "env_config": SliderConfig(start_view=cfg.start_view, terminate_on_collision=False).to_dict()}
     (out / "summary.json").write_text(json.dumps(_jsonable(result), indent=1))
 
-    from slider_gym.figures import rates_figure, trajectories_figure
+    from experiments.figures import rates_figure, trajectories_figure
 
     rates_figure(table, out / "rates.png")
     focus = "nominal" if "nominal" in agents else agents[0]
@@ -152,8 +152,8 @@ def main(cfg: EvaluateConfig) -> dict:
 
 def reproduce(cfg: ReproduceConfig) -> dict:
     """The paper's two studies: run them, save case1.png and case2.png, return the facts shown."""
-    from agents.studies import CASES, run_case
-    from slider_gym.figures import study_figure
+    from experiments.studies import CASES, run_case
+    from experiments.figures import study_figure
 
     out = prepare_output(cfg.out)
     facts = {}

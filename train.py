@@ -100,7 +100,7 @@ def main(cfg: TrainConfig) -> dict:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    from agents.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
+    from experiments.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
                                  make_train_env)
     from slider_gym.config import SliderConfig
 

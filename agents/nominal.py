@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import as_batch
-from shields.barriers import wrap_angle
+from slider_gym.barriers import wrap_angle
 
 
 def nominal_command(state, p=(0.15, 0.15, 0.15)) -> np.ndarray:

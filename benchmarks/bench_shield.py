@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from shields import Shield
-from shields.barriers import barrier_values, bearing_error
+from slider_gym.barriers import barrier_values, bearing_error
 from slider_gym.config import SliderConfig
 
 

@@ -11,7 +11,7 @@ short. It reports per row:
 - how often the visual lock was lost after it had been held (episodes, steps),
   counting only steps where the shield's capture rule was not in force;
 
-(the metrics of :func:`agents.evaluation.episode_metrics`);
+(the metrics of :func:`experiments.evaluation.episode_metrics`);
 - the docking rate.
 
     python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
@@ -30,7 +30,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from agents.evaluation import Job, run_job
+from experiments.evaluation import Job, run_job
 
 POLICIES = ("nominal", "random", "adversarial")
 

@@ -1,6 +1,8 @@
-"""The CBF safety shield: barrier functions, the QP, and a Gymnasium wrapper.
+"""The CBF safety shield: the QP and a Gymnasium wrapper.
 
-- :mod:`shields.barriers`: h1 (cardioid), h2, h3 (visual lock) and their gradients.
+The barrier functions h1 (cardioid), h2, h3 (visual lock) and their gradients are
+part of the model and live in :mod:`slider_gym.barriers`.
+
 - :mod:`shields.qp`: the exact compiled QP and its fallback ladder.
 - :mod:`shields.shield`: :class:`Shield`, the stateless filter, with backends
   ``"fast"`` and ``"cvxpy"``.

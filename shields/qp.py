@@ -47,7 +47,7 @@ import math
 import numpy as np
 from numba import njit
 
-from shields.barriers import barrier_kernel
+from slider_gym.barriers import barrier_kernel
 
 OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")

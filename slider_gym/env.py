@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from shields.barriers import barrier_kernel
+from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import propagate
 
@@ -311,5 +311,5 @@ class SliderDockEnv(gym.Env):
 
 
 def _wrap(x: float) -> float:
-    """Scalar wrap onto [-pi, pi) (``shields.barriers.wrap_angle`` for arrays)."""
+    """Scalar wrap onto [-pi, pi) (``slider_gym.barriers.wrap_angle`` for arrays)."""
     return x - 2.0 * math.pi * math.floor((x + math.pi) / (2.0 * math.pi))

@@ -4,7 +4,7 @@ A pure drawing module, shared by :meth:`SliderDockEnv.render` and the figure scr
 Lengths are in metres and angles in radians, in the inertial frame of the port. The
 port is at the origin and the docking station lies just behind it, on the ``-x`` side.
 The keep-out is the inside of the cardioid ``r = 2a(1 - cos(phi))`` (``h1 < 0``, see
-:mod:`shields.barriers`). It reaches ``(-4a, 0)`` and has its cusp at the port,
+:mod:`slider_gym.barriers`). It reaches ``(-4a, 0)`` and has its cusp at the port,
 opening towards ``+x``.
 
 - :func:`draw_scene` draws on a matplotlib ``Axes`` you supply.
@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from shields.barriers import barrier_kernel
+from slider_gym.barriers import barrier_kernel
 
 __all__ = ["draw_scene", "draw_fov_wedge", "cardioid_xy", "FrameRenderer"]
 

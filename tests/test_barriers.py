@@ -1,4 +1,4 @@
-"""Tests of the three barriers and their gradients (shields.barriers).
+"""Tests of the three barriers and their gradients (slider_gym.barriers).
 
 Reference values are computed here independently (numpy, from the paper's
 equations ``barrier_1`` to ``barrier_3`` and NOTES.md points 2, 4 and 5).
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from shields.barriers import (
+from slider_gym.barriers import (
     barrier_jacobian,
     barrier_values,
     bearing_error,

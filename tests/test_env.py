@@ -21,7 +21,7 @@ import pytest
 from gymnasium import spaces
 
 import slider_gym
-from shields.barriers import barrier_values, wrap_angle
+from slider_gym.barriers import barrier_values, wrap_angle
 from slider_gym import SliderConfig, SliderDockEnv
 from slider_gym.wrappers import ExactState, HoldAction
 

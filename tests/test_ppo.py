@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.evaluation import MODELS_DIR, PPO_AGENTS, episode_metrics, make_agent
+from experiments.evaluation import MODELS_DIR, PPO_AGENTS, episode_metrics, make_agent
 from agents.ppo import load_policy
 from slider_gym.config import SliderConfig
-from slider_gym.rollout import make_env, run_episode
+from experiments.rollout import make_env, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,7 @@ def test_reloaded_policy_predicts_the_same_actions(smoke_run):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from agents.training import agent_from_training, make_train_env
+    from experiments.training import agent_from_training, make_train_env
 
     trained = PPO.load(out / "final_model.zip", device="cpu")
     vn = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([make_train_env(True, 10)]))

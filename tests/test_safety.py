@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agents import AdversarialAgent, NominalController, RandomAgent
-from slider_gym.rollout import make_env, run_episode
+from experiments.rollout import make_env, run_episode
 
 SEEDS = range(20)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.studies import run_case
+from experiments.studies import run_case
 from slider_gym.config import SliderConfig
 
 CFG = SliderConfig()

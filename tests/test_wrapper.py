@@ -21,7 +21,7 @@ from gymnasium.utils.env_checker import check_env, data_equivalence
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents import AdversarialAgent, NominalController, nominal_command
 from shields import Shield, ShieldWrapper
-from shields.barriers import barrier_values
+from slider_gym.barriers import barrier_values
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import propagate
 from slider_gym.wrappers import ExactState, HoldAction

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.nominal import NominalController
-from shields.barriers import bearing_error
+from slider_gym.barriers import bearing_error
 from slider_gym.dynamics import inertial_velocity
-from slider_gym.rollout import Episode, make_env, run_episode
+from experiments.rollout import Episode, make_env, run_episode
 
 
 def _case1_state() -> np.ndarray:

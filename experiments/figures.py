@@ -23,7 +23,7 @@ def _plt():
 def study_figure(result, config: SliderConfig | None = None, path: str | Path | None = None):
     """Four panels: xy path with FOV wedges, states, commanded vs tracked velocities, barriers.
 
-    ``result`` is an :class:`agents.studies.CaseResult`. Saves a PNG to ``path`` if given.
+    ``result`` is an :class:`experiments.studies.CaseResult`. Saves a PNG to ``path`` if given.
     """
     cfg = config or SliderConfig()
     plt = _plt()

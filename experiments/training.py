@@ -12,9 +12,9 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.evaluation import episode_metrics
+from experiments.evaluation import episode_metrics
 from agents.ppo import PPOAgent
-from slider_gym.rollout import make_env, run_episode
+from experiments.rollout import make_env, run_episode
 from slider_gym.wrappers import HoldAction
 
 

@@ -18,9 +18,9 @@ import numpy as np
 from agents.baselines import AdversarialAgent, RandomAgent
 from agents.nominal import NominalController
 from slider_gym.config import SliderConfig
-from slider_gym.rollout import Episode, make_env, run_episode
+from experiments.rollout import Episode, make_env, run_episode
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+MODELS_DIR = Path(__file__).resolve().parent.parent / "agents" / "models"
 BUILTIN_AGENTS = ("nominal", "random", "adversarial")
 PPO_AGENTS = {"ppo-shielded": "ppo_shielded.zip", "ppo-unshielded": "ppo_unshielded.zip"}
 
