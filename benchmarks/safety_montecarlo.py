@@ -10,9 +10,9 @@ short. It reports per row:
   number of episodes with any;
 - how often the visual lock was lost after it had been held (episodes, steps),
   counting only steps where the shield's capture rule was not in force;
+- the docking rate;
 
-(the metrics of :func:`experiments.evaluation.episode_metrics`);
-- the docking rate.
+all as defined in :mod:`experiments.metrics`, under the same names.
 
     python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
 
@@ -31,47 +31,17 @@ from pathlib import Path
 from tqdm import tqdm
 
 from experiments.evaluation import Job, run_job
+from experiments.metrics import format_table, summarise
 
 POLICIES = ("nominal", "random", "adversarial")
+COLUMNS = ("agent", "shield", "episodes", "min_h1", "violating_steps", "violating_episodes", "lock_lost_episodes",
+           "docked_episodes", "relaxed_solves", "fallback_solves")
 
 
 def run_one(args: tuple[str, bool, int, float]) -> dict:
     name, shield, seed, margin = args
     return run_job(Job(name, shield, seed, env_kwargs=(("terminate_on_collision", False),),
                        shield_overrides=(("margin", margin),)))
-
-
-def summarise(rows: list[dict]) -> list[dict]:
-    table = []
-    for name in POLICIES:
-        for shield in (True, False):
-            sel = [r for r in rows if r["agent"] == name and r["shield"] == shield]
-            if not sel:
-                continue
-            table.append({
-                "policy": name, "shield": shield, "episodes": len(sel),
-                "min_h1": min(r["min_h1"] for r in sel),
-                "violating_steps": sum(r["violating_steps"] for r in sel),
-                "episodes_with_violation": sum(r["violating_steps"] > 0 for r in sel),
-                "steps": sum(r["steps"] for r in sel),
-                "lock_lost_episodes": sum(r["lock_lost"] for r in sel),
-                "lock_lost_steps": sum(r["lock_lost_steps"] for r in sel),
-                "docked": sum(r["docked"] for r in sel),
-                "relaxed_solves": sum(r["relaxed"] for r in sel),
-                "fallback_solves": sum(r["fallback"] for r in sel),
-            })
-    return table
-
-
-def format_table(table: list[dict]) -> str:
-    head = (f"{'policy':12s} {'shield':6s} {'episodes':>8s} {'min h1':>11s} {'viol. steps':>11s} "
-            f"{'viol. eps':>9s} {'lock lost eps':>13s} {'docked':>7s} {'relaxed':>8s} {'fallback':>8s}")
-    lines = [head, "-" * len(head)]
-    for t in table:
-        lines.append(f"{t['policy']:12s} {'on' if t['shield'] else 'off':6s} {t['episodes']:8d} {t['min_h1']:11.3e} "
-                     f"{t['violating_steps']:11d} {t['episodes_with_violation']:9d} {t['lock_lost_episodes']:13d} "
-                     f"{t['docked']:7d} {t['relaxed_solves']:8d} {t['fallback_solves']:8d}")
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -97,7 +67,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rows = list(tqdm(pool.map(run_one, jobs, chunksize=8), total=len(jobs), desc="episodes", unit="ep"))
     table = summarise(rows)
     wall = time.perf_counter() - t0
-    print(format_table(table))
+    print(format_table(table, COLUMNS))
     print(f"\n{len(jobs)} episodes in {wall:.0f} s (margin={args.margin}, seeds {args.seed}..{args.seed + args.episodes - 1})")
     (args.out / "montecarlo.json").write_text(json.dumps(
         {"margin": args.margin, "first_seed": args.seed, "episodes": args.episodes, "wall_s": wall,

@@ -20,12 +20,13 @@ def _plt():
     return plt
 
 
-def study_figure(result, config: SliderConfig | None = None, path: str | Path | None = None):
+def study_figure(result, path: str | Path | None = None):
     """Four panels: xy path with FOV wedges, states, commanded vs tracked velocities, barriers.
 
-    ``result`` is an :class:`experiments.studies.CaseResult`. Saves a PNG to ``path`` if given.
+    ``result`` is an :class:`experiments.studies.CaseResult` (its config draws the scene).
+    Saves a PNG to ``path`` if given.
     """
-    cfg = config or SliderConfig()
+    cfg = result.config
     plt = _plt()
     ep, t = result.episode, result.t
     fig, axes = plt.subplots(2, 2, figsize=(13, 10))

@@ -21,7 +21,8 @@ import numpy as np
 from agents.nominal import NominalController
 from slider_gym.barriers import bearing_error
 from slider_gym.dynamics import inertial_velocity
-from experiments.rollout import Episode, make_env, run_episode
+from experiments.rollout import Episode, make_agent_env, run_episode
+from slider_gym.config import SliderConfig
 
 
 def _case1_state() -> np.ndarray:
@@ -55,6 +56,7 @@ class CaseResult:
     tracked: np.ndarray
     lock_time: float
     initial_state: np.ndarray
+    config: SliderConfig
 
 
 def run_case(case: int, backend: str = "fast") -> CaseResult:
@@ -62,11 +64,13 @@ def run_case(case: int, backend: str = "fast") -> CaseResult:
     if case not in CASES:
         raise ValueError(f"unknown case {case!r}; the paper has cases {sorted(CASES)}")
     name, description, x0 = CASES[case]
-    env = make_env(shield=True, backend=backend, observation_kind="state")
-    ep = run_episode(env, NominalController(), options={"state": x0})
-    dt = env.unwrapped.config.dt
+    agent = NominalController()
+    env = make_agent_env(agent, shield=True, backend=backend)
+    ep = run_episode(env, agent, options={"state": x0})
+    config = env.unwrapped.config
+    dt = config.dt
     t = dt * np.arange(ep.states.shape[0])
     tracked = np.array([inertial_velocity(s) for s in ep.states])
     lock = np.minimum(ep.h[:, 1], ep.h[:, 2]) >= 0.0
     lock_time = float(t[np.argmax(lock)]) if lock.any() else float("nan")
-    return CaseResult(case, name, description, ep, t, ep.u_applied, tracked, lock_time, x0.copy())
+    return CaseResult(case, name, description, ep, t, ep.u_applied, tracked, lock_time, x0.copy(), config)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agents import AdversarialAgent, NominalController, RandomAgent
-from experiments.rollout import make_env, run_episode
+from experiments.rollout import make_agent_env, run_episode
 
 SEEDS = range(20)
 
@@ -25,8 +25,7 @@ def make_agent(name: str, seed: int):
 
 def shielded_episode(name: str, seed: int, **shield_overrides):
     agent = make_agent(name, seed)
-    env = make_env(shield=True, observation_kind=agent.observation_kind, terminate_on_collision=False,
-                   shield_overrides=shield_overrides)
+    env = make_agent_env(agent, shield=True, terminate_on_collision=False, shield_overrides=shield_overrides)
     return run_episode(env, agent, seed=seed), env.unwrapped.config
 
 
@@ -51,7 +50,7 @@ def test_adversary_is_really_adversarial_without_the_shield():
     """Unshielded, the adversary enters the keep-out from every start: the test above is not vacuous."""
     for seed in range(5):
         agent = AdversarialAgent(seed=seed)
-        env = make_env(shield=False, observation_kind="state")
+        env = make_agent_env(agent, shield=False)
         ep = run_episode(env, agent, seed=seed)
         assert ep.collided_any and ep.h[-1, 0] < 0
 

@@ -1,0 +1,157 @@
+"""The one definition of each episode metric and each summary.
+
+``evaluate.py``, the Monte-Carlo study (``benchmarks/safety_montecarlo.py``) and
+the training callback (``experiments.training``) all compute their figures here,
+under the same names in CSV, JSON and TensorBoard (``eval/<name>``).
+
+Safety is counted on states outside the capture radius (where the port is
+reached and the shield's capture rule replaces the singular rows); a lock loss
+is counted on a period where the capture rule was not in force, after the lock
+had been held.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from experiments.rollout import Episode
+from slider_gym.config import SliderConfig
+
+EPISODE_METRICS = ("min_h1", "violating_steps", "steps", "lock_lost", "lock_lost_steps", "docked", "time_to_dock",
+                   "mean_correction", "relaxed", "fallback")
+"""The keys of :func:`episode_metrics`."""
+
+
+def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
+    """Safety and performance of one episode.
+
+    Returns
+    -------
+    dict
+        - ``min_h1`` [m^4]: the smallest h1 over states outside the capture radius
+          (``inf`` if there are none);
+        - ``violating_steps``: such states with h1 < 0; ``steps``: control periods;
+        - ``lock_lost``, ``lock_lost_steps``: the lock was lost (h2 or h3 < 0) on a
+          period without the capture rule, after having been held;
+        - ``docked``; ``time_to_dock`` [s], periods x dt (NaN if not docked);
+        - ``mean_correction``: mean ``|u_applied - u_policy|`` of the shield (NaN
+          without a shield);
+        - ``relaxed``, ``fallback``: QP solves with those statuses.
+    """
+    after = ep.states[1:]
+    outside = np.hypot(after[:, 0], after[:, 1]) > config.capture
+    h1 = ep.h[1:, 0][outside]
+    lock = np.minimum(ep.h[:, 1], ep.h[:, 2])
+    held_before = np.maximum.accumulate(lock >= 0.0)[:-1]
+    lost = held_before & (lock[1:] < 0.0) & ~ep.in_capture
+    shielded = bool(ep.steps) and ep.status[0] != "none"
+    corr = np.linalg.norm(ep.u_applied - ep.u_policy, axis=1) if shielded else np.zeros(0)
+    return {
+        "min_h1": float(h1.min()) if h1.size else math.inf,
+        "violating_steps": int((h1 < 0.0).sum()),
+        "steps": int(ep.steps),
+        "lock_lost": bool(lost.any()),
+        "lock_lost_steps": int(lost.sum()),
+        "docked": bool(ep.docked),
+        "time_to_dock": ep.steps * config.dt if ep.docked else math.nan,
+        "mean_correction": float(corr.mean()) if corr.size else math.nan,
+        "relaxed": int((ep.status == "relaxed").sum()),
+        "fallback": int((ep.status == "fallback").sum()),
+    }
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The summary of a list of :func:`episode_metrics` rows (one setting).
+
+    Counts (``episodes``, ``docked_episodes``, ``violating_episodes``,
+    ``violating_steps``, ``lock_lost_episodes``, ``lock_lost_steps``, ``steps``,
+    ``relaxed_solves``, ``fallback_solves``), rates (``success_rate``,
+    ``violation_episode_rate``, ``lock_lost_episode_rate``, ``violation_time_fraction``),
+    ``min_h1``, ``median_time_to_dock`` [s] (NaN if none docked) and
+    ``mean_correction`` (mean over episodes; NaN without a shield).
+    """
+    n = len(rows)
+    if n == 0:
+        raise ValueError("summary needs at least one episode")
+    steps = sum(r["steps"] for r in rows)
+    ttd = [r["time_to_dock"] for r in rows if r["docked"]]
+    corr = [r["mean_correction"] for r in rows]
+    return {
+        "episodes": n,
+        "docked_episodes": sum(r["docked"] for r in rows),
+        "success_rate": sum(r["docked"] for r in rows) / n,
+        "violating_episodes": sum(r["violating_steps"] > 0 for r in rows),
+        "violation_episode_rate": sum(r["violating_steps"] > 0 for r in rows) / n,
+        "violating_steps": sum(r["violating_steps"] for r in rows),
+        "lock_lost_episodes": sum(r["lock_lost"] for r in rows),
+        "lock_lost_episode_rate": sum(r["lock_lost"] for r in rows) / n,
+        "lock_lost_steps": sum(r["lock_lost_steps"] for r in rows),
+        "min_h1": min(r["min_h1"] for r in rows),
+        "violation_time_fraction": sum(r["violating_steps"] for r in rows) / max(steps, 1),
+        "median_time_to_dock": float(np.median(ttd)) if ttd else math.nan,
+        "mean_correction": float(np.mean(corr)),
+        "relaxed_solves": sum(r["relaxed"] for r in rows),
+        "fallback_solves": sum(r["fallback"] for r in rows),
+        "steps": steps,
+    }
+
+
+def summarise(rows: list[dict[str, Any]], by: Iterable[str] = ("agent", "shield")) -> list[dict[str, Any]]:
+    """One :func:`summary` per group of ``rows`` (grouped by the keys ``by``), in first-seen order."""
+    by = tuple(by)
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in by), []).append(r)
+    return [{**dict(zip(by, key)), **summary(sel)} for key, sel in groups.items()]
+
+
+def _pct(digits: int) -> Callable[[Any], str]:
+    return lambda v: f"{100 * v:.{digits}f}%"
+
+
+COLUMNS: dict[str, tuple[str, int, Callable[[Any], str]]] = {
+    "agent": ("agent", 15, str),
+    "shield": ("shield", 6, lambda v: "on" if v else "off"),
+    "episodes": ("episodes", 8, str),
+    "success_rate": ("docked", 7, _pct(0)),
+    "docked_episodes": ("docked", 7, str),
+    "violation_episode_rate": ("h1<0 eps", 8, _pct(0)),
+    "violating_episodes": ("viol. eps", 9, str),
+    "violating_steps": ("viol. steps", 11, str),
+    "lock_lost_episode_rate": ("lock lost", 9, _pct(0)),
+    "lock_lost_episodes": ("lock lost eps", 13, str),
+    "min_h1": ("min h1", 10, lambda v: f"{v:.3g}"),
+    "violation_time_fraction": ("time h1<0", 9, _pct(2)),
+    "median_time_to_dock": ("t dock [s]", 10, lambda v: f"{v:.1f}"),
+    "mean_correction": ("correction", 10, lambda v: f"{v:.3f}"),
+    "relaxed_solves": ("relaxed", 8, str),
+    "fallback_solves": ("fallback", 8, str),
+}
+"""Each summary field's title, width and format, for the text tables."""
+
+TEXT_COLUMNS = ("agent", "shield")
+
+
+def format_table(table: list[dict[str, Any]], columns: Iterable[str]) -> str:
+    """The rows ``table`` as a fixed-width text table of the fields ``columns`` (:data:`COLUMNS`).
+
+    Text columns are left-aligned, numbers right-aligned; a missing value (``None``,
+    as NaN is stored in JSON) prints as ``-``.
+    """
+    columns = tuple(columns)
+    unknown = [c for c in columns if c not in COLUMNS]
+    if unknown:
+        raise ValueError(f"unknown table column(s) {unknown}; known: {list(COLUMNS)}")
+
+    def cell(key: str, text: str) -> str:
+        width = COLUMNS[key][1]
+        return f"{text:<{width}s}" if key in TEXT_COLUMNS else f"{text:>{width}s}"
+
+    head = " ".join(cell(k, COLUMNS[k][0]) for k in columns)
+    lines = [head, "-" * len(head)]
+    for row in table:
+        lines.append(" ".join(cell(k, "-" if row[k] is None else COLUMNS[k][2](row[k])) for k in columns))
+    return "\n".join(lines)

@@ -1,0 +1,94 @@
+"""The measurement path: the stack builder, the per-period recorder, strict info reads, the metrics."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents import NominalController, RandomAgent
+from experiments.metrics import COLUMNS, episode_metrics, format_table, summarise, summary
+from experiments.rollout import PeriodRecorder, find_wrapper, make_agent_env, make_env, require, run_episode
+from shields import ShieldWrapper
+
+
+class DropKey(gym.Wrapper):
+    """Deletes one info key, as a renamed key would look to a reader."""
+
+    def __init__(self, env, key):
+        super().__init__(env)
+        self.key = key
+
+    def step(self, action):
+        obs, r, te, tr, info = self.env.step(action)
+        del info[self.key]
+        return obs, r, te, tr, info
+
+
+@pytest.mark.parametrize("key, shielded", [("shield_status", True), ("shield_in_capture", True),
+                                           ("shield_u_policy", True), ("collided", False), ("h", False)])
+def test_a_missing_info_key_is_an_error_naming_it(key, shielded):
+    env = gym.make("SliderDock-v0")
+    if shielded:
+        env = ShieldWrapper(env)
+    env = PeriodRecorder(DropKey(env, key))
+    env.reset(seed=0)
+    with pytest.raises(KeyError, match=key):
+        env.step(np.zeros(3))
+
+
+def test_require_names_the_key_and_the_keys_present():
+    with pytest.raises(KeyError, match=r"'b'.*\['a'\]"):
+        require({"a": 1}, "b")
+
+
+def test_stack_order_innermost_first():
+    agent = NominalController()
+    env = make_env(shield=True, observation_kind="state", action_kind="unit", hold=4, record=True)
+    chain = []
+    e = env
+    while isinstance(e, gym.Wrapper):
+        chain.append(type(e).__name__)
+        e = e.env
+    assert chain[:5] == ["RescaleAction", "RepeatAction", "ExactState", "PeriodRecorder", "ShieldWrapper"]
+    assert find_wrapper(make_agent_env(agent), PeriodRecorder) is not None
+    with pytest.raises(ValueError, match="shield_overrides"):
+        make_env(shield=False, shield_overrides={"margin": 0.0})
+
+
+def test_recorder_sees_every_period_under_repeat_action():
+    env = make_env(shield=True, hold=5, record=True)
+    agent = RandomAgent(seed=3)
+    agent.hold = 5
+    ep = run_episode(env, agent, seed=3, max_steps=50)
+    assert ep.steps == 50 and ep.states.shape == (51, 6) and ep.time == 50 * 0.01
+    blocks = ep.u_policy.reshape(10, 5, 3)
+    assert np.all(blocks == blocks[:, :1, :])  # held for 5 periods
+    assert not np.all(blocks[1:, 0] == blocks[:-1, 0])  # and changed between holds
+    assert ep.status.shape == (50,) and set(ep.status) <= {"optimal", "relaxed", "fallback"}
+
+
+def test_run_episode_needs_a_recorder():
+    with pytest.raises(ValueError, match="PeriodRecorder"):
+        run_episode(make_env(record=False), RandomAgent(seed=0))
+
+
+def test_metrics_summary_counts_and_rates():
+    env = make_agent_env(NominalController(), shield=False, terminate_on_collision=False)
+    cfg = env.unwrapped.config
+    rows = [{"agent": "nominal", "shield": False, **episode_metrics(run_episode(env, NominalController(), seed=s),
+                                                                    cfg)} for s in range(3)]
+    s = summary(rows)
+    assert s["episodes"] == 3 and s["violating_episodes"] == sum(r["violating_steps"] > 0 for r in rows)
+    assert s["violation_episode_rate"] == s["violating_episodes"] / 3
+    assert s["steps"] == sum(r["steps"] for r in rows)
+    assert s["median_time_to_dock"] == float(np.median([r["time_to_dock"] for r in rows if r["docked"]]))
+    assert np.isnan(s["mean_correction"])  # no shield
+    (grouped,) = summarise(rows)
+    assert grouped.keys() == {"agent", "shield", *s} and grouped["agent"] == "nominal" and grouped["shield"] is False
+    assert all(grouped[k] == v for k, v in s.items() if k != "mean_correction")
+    text = format_table([grouped], ("agent", "shield", "success_rate", "min_h1"))
+    assert text.splitlines()[0].split() == ["agent", "shield", "docked", "min", "h1"]
+    with pytest.raises(ValueError, match="nope"):
+        format_table([grouped], ("nope",))
+    assert set(COLUMNS) >= {"success_rate", "violation_episode_rate", "min_h1"}
