@@ -4,8 +4,9 @@
     python train.py --no-shield           # the unshielded baseline, same budget
     python train.py --help                # every option, with its help text
 
-The policy acts in [-1, 1]^3 (RescaleAction) every ``hold`` control periods; the
-shield, inside, re-projects the held action at 100 Hz. Progress is shown with a
+The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
+-> RescaleAction(-1, 1) under SB3's VecNormalize: the policy acts in [-1, 1]^3 every
+``hold`` control periods, and the shield, inside, re-projects the held action at 100 Hz. Progress is shown with a
 progress bar; TensorBoard logs, checkpoints, the evaluation curve and the final
 model with its observation statistics go to ``out``.
 """
@@ -73,7 +74,8 @@ class TrainConfig:
     out: Path = Path("runs/ppo")
     """Folder for TensorBoard logs, checkpoints, curve, config and the final model."""
     export: Path | None = None
-    """Also export the final model as <export>.zip + <export>.json (e.g. models/ppo_shielded)."""
+    """Also export the final model as <export>.zip, <export>_vecnormalize.pkl and <export>.json
+    (e.g. agents/models/ppo_shielded)."""
     progress_bar: bool = True
     """Show a progress bar."""
     verbose: int = 1
@@ -107,9 +109,12 @@ def main(cfg: TrainConfig) -> dict:
     torch.set_num_threads(1)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    env_config = SliderConfig()  # the paper's defaults; terminate_on_collision stays on for training
+    # The paper's defaults but for the start distribution; terminate_on_collision stays on for training.
+    # This one config builds the training and evaluation environments and is recorded in the metadata.
+    env_overrides = {"start_view": cfg.start_view}
+    env_config = SliderConfig(**env_overrides)
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
-    venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, start_view=cfg.start_view), n_envs=cfg.n_envs,
+    venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,
                         seed=cfg.seed, vec_env_cls=vec_cls)
     vec_norm = None
     if cfg.normalize:
@@ -126,8 +131,7 @@ def main(cfg: TrainConfig) -> dict:
     (out / "config.json").write_text(json.dumps(meta, indent=1))
 
     evaluator = SafetyEvalCallback(cfg.eval_freq, [900_000 + i for i in range(cfg.eval_episodes)], cfg.shield,
-                                   cfg.hold, env_config.u_max, out, {"start_view": cfg.start_view},
-                                   verbose=cfg.verbose)
+                                   cfg.hold, out, env_overrides, verbose=cfg.verbose)
     checkpoints = CheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
                                      name_prefix="ppo", save_vecnormalize=cfg.normalize)
     t0 = time.perf_counter()
@@ -136,22 +140,20 @@ def main(cfg: TrainConfig) -> dict:
     wall = time.perf_counter() - t0
     meta["wall_s"] = wall
     meta["curve"] = evaluator.history
-    zip_path, json_path = export_model(model, vec_norm, out / "final_model", meta)
-    if vec_norm is not None:
-        vec_norm.save(str(out / "vecnormalize.pkl"))
+    final = export_model(model, vec_norm, out / "final_model", meta)
     exported = None
     if cfg.export is not None:
-        exported = [str(p) for p in export_model(model, vec_norm, Path(cfg.export), meta)]
+        exported = [str(p) for p in export_model(model, vec_norm, Path(cfg.export), meta).values()]
     label = "shielded" if cfg.shield else "unshielded"
     learning_curve_figure(evaluator.history, out / "learning_curve.png",
                           f"PPO {label}, seed {cfg.seed}: {wall / 60:.1f} min wall")
     venv.close()
     last = evaluator.history[-1] if evaluator.history else {}
     print(f"trained {cfg.total_timesteps} policy steps in {wall / 60:.1f} min; last eval: {last}")
-    print(f"wrote {out}/ (final_model.zip, final_model.json, learning_curve.png, curve.json, tb/, checkpoints/)"
-          + (f" and exported {exported}" if exported else ""))
-    return {"out": str(out), "wall_s": wall, "last_eval": last, "model": str(zip_path), "meta": str(json_path),
-            "exported": exported}
+    print(f"wrote {out}/ ({', '.join(p.name for p in final.values())}, learning_curve.png, curve.json, tb/, "
+          f"checkpoints/)" + (f" and exported {exported}" if exported else ""))
+    return {"out": str(out), "wall_s": wall, "last_eval": last, "model": str(final["zip"]),
+            "meta": str(final["json"]), "exported": exported}
 
 
 def cli(argv: list[str] | None = None) -> dict:

@@ -11,14 +11,21 @@ import numpy as np
 class Agent(Protocol):
     """Anything with Stable-Baselines3's ``predict`` is a policy here.
 
-    ``observation_kind`` says what the agent must be given as ``obs``:
+    Three attributes say which environment stack the agent must run in
+    (``experiments.rollout.make_env`` builds it from them):
 
-    - ``"obs"``: SliderDock-v0's own observation (a trained network);
-    - ``"state"``: the exact float64 6-state, as produced by
-      :class:`slider_gym.wrappers.ExactState`.
+    - ``observation_kind``: ``"obs"``, SliderDock-v0's own observation (a trained
+      network), or ``"state"``, the exact float64 6-state, as produced by
+      :class:`slider_gym.wrappers.ExactState`;
+    - ``action_kind``: ``"physical"``, a velocity command in U [m/s, m/s, rad/s],
+      or ``"unit"``, an action in ``[-1, 1]^3`` that ``RescaleAction`` maps onto U;
+    - ``hold``: control periods each action is held for (``RepeatAction``); 1 for
+      an agent that acts every 10 ms period.
     """
 
     observation_kind: str
+    action_kind: str
+    hold: int
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]: ...

@@ -13,6 +13,8 @@ class RandomAgent:
     """Uniform random actions in the box ``U = [-u_max, u_max]``, from its own seeded generator."""
 
     observation_kind = "obs"
+    action_kind = "physical"
+    hold = 1
     name = "random"
 
     def __init__(self, u_max=(0.5, 0.5, 0.5), seed: int | None = None):
@@ -37,6 +39,8 @@ class AdversarialAgent:
     """
 
     observation_kind = "state"
+    action_kind = "physical"
+    hold = 1
     name = "adversarial"
 
     def __init__(self, a: float = 0.75, u_max=(0.5, 0.5, 0.5), seed: int | None = None, target=None):

@@ -42,6 +42,8 @@ class NominalController:
     """
 
     observation_kind = "state"
+    action_kind = "physical"
+    hold = 1
     name = "nominal"
 
     def __init__(self, p=(0.15, 0.15, 0.15)):

@@ -1,116 +1,157 @@
-"""A trained Stable-Baselines3 PPO policy as an agent that acts at the control rate.
+"""A trained Stable-Baselines3 PPO policy, with SB3's own observation normalisation.
 
-Training (``train.py``) uses the stack
-``RescaleAction(HoldAction(ShieldWrapper(SliderDock-v0), hold), -1, 1)`` under
-``VecNormalize``: the network sees normalised observations, acts in ``[-1, 1]^3``
-every ``hold`` control periods, and the shield re-projects the held action every
-period. :class:`PPOAgent` reproduces exactly that outside the vectorised
-training stack, so evaluation can step (and check safety) at every 100 Hz
-control period: it normalises the observation with the saved statistics, maps
-the action to physical units (``u = a * u_max``, what ``RescaleAction`` does for a
-symmetric box) and holds it for ``hold`` calls.
+Training (``train.py``) uses the stack, innermost first,
+``SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold) -> RescaleAction(-1, 1)``
+under SB3's ``VecNormalize``: the network sees normalised observations and acts
+in ``[-1, 1]^3`` every ``hold`` control periods, and the shield, inside,
+re-projects the held action every period.
 
-A model ships as two files with one stem: ``<stem>.zip`` (the SB3 model) and
-``<stem>.json`` (the training config, command, seed and code revision, and the
-observation-normalisation statistics).
+:class:`PPOAgent` is that policy outside the training vector env: it normalises
+each observation with the saved ``VecNormalize`` statistics
+(:meth:`VecNormalize.normalize_obs`, the very function ``VecNormalize`` applies in
+training) and calls the model's own :meth:`predict`. It acts in ``[-1, 1]^3`` at the
+policy rate; the environment it runs in must hold each action for ``hold``
+periods and rescale it to U, as in training (``experiments.rollout.make_env``
+builds that stack from the agent's :attr:`hold` and :attr:`action_kind`).
+
+A shipped model is three files with one stem, in ``agents/models/`` (package data,
+so a non-editable install has them too):
+
+- ``<stem>.zip``: the SB3 model (``PPO.load``);
+- ``<stem>_vecnormalize.pkl``: SB3's ``VecNormalize`` (``VecNormalize.load``), saved
+  with ``training=False`` and ``norm_reward=False``, ready for evaluation;
+- ``<stem>.json``: the training command, config, environment config, seed,
+  code revision, wall time and evaluation curve.
 """
 
 from __future__ import annotations
 
 import json
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-OBS_CLIP = 10.0  # VecNormalize's default clip_obs
-OBS_EPS = 1e-8  # VecNormalize's default epsilon
+SHIPPED_MODELS = {"ppo-shielded": "ppo_shielded", "ppo-unshielded": "ppo_unshielded"}
+"""Agent name -> file stem of the PPO policies shipped in ``agents/models/``."""
+
+
+def models_dir() -> Path:
+    """The folder of the shipped models inside the installed ``agents`` package."""
+    return Path(str(resources.files("agents") / "models"))
+
+
+def model_files(stem_path: str | Path) -> dict[str, Path]:
+    """The three files of a model with stem ``stem_path`` (a trailing ``.zip`` is accepted)."""
+    p = Path(stem_path)
+    if p.suffix == ".zip":
+        p = p.with_suffix("")
+    return {"zip": p.with_name(p.name + ".zip"), "json": p.with_name(p.name + ".json"),
+            "vecnormalize": p.with_name(p.name + "_vecnormalize.pkl")}
 
 
 class PPOAgent:
-    """SB3 ``predict`` at the control rate, for a PPO model trained by ``train.py``.
+    """SB3 ``predict`` for a PPO model trained by ``train.py``, with its ``VecNormalize`` statistics.
 
     Parameters
     ----------
     model : stable_baselines3.PPO
-        The trained model (its action space is ``[-1, 1]^3``).
-    obs_mean, obs_var : (8,) arrays or None
-        ``VecNormalize`` observation statistics (None if trained without).
+        The trained model; its action space is ``[-1, 1]^3``.
+    vec_normalize : stable_baselines3.common.vec_env.VecNormalize or None
+        The observation statistics the model was trained with, or None if it was
+        trained without normalisation.
     hold : int
-        Control periods per policy action.
-    u_max : 3 floats
-        The velocity box the actions are scaled to.
+        Control periods per policy action (``RepeatAction``'s ``num_repeats``).
     name : str
         For tables.
     """
 
     observation_kind = "obs"
+    action_kind = "unit"  # actions in [-1, 1]^3, rescaled to U by RescaleAction
 
-    def __init__(self, model, obs_mean=None, obs_var=None, hold: int = 1, u_max=(0.5, 0.5, 0.5),
-                 name: str = "ppo"):
-        if int(hold) != hold or hold < 1:
+    def __init__(self, model, vec_normalize, hold: int, name: str = "ppo"):
+        if isinstance(hold, bool) or int(hold) != hold or hold < 1:
             raise ValueError(f"hold must be a positive integer, got {hold!r}")
         self.model = model
-        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64)
-        self.obs_var = None if obs_var is None else np.asarray(obs_var, dtype=np.float64)
+        self.vec_normalize = vec_normalize
         self.hold = int(hold)
-        self.u_max = np.asarray(u_max, dtype=np.float64)
         self.name = name
-        self._held: np.ndarray | None = None
-        self._age = 0
 
-    def normalise(self, observation: np.ndarray) -> np.ndarray:
-        obs = np.asarray(observation, dtype=np.float64)
-        if self.obs_mean is None:
-            return obs.astype(np.float32)
-        return np.clip((obs - self.obs_mean) / np.sqrt(self.obs_var + OBS_EPS), -OBS_CLIP, OBS_CLIP).astype(np.float32)
-
-    def policy_action(self, observation, deterministic: bool = True) -> np.ndarray:
-        """The network's action in ``[-1, 1]^3`` for one observation (no holding)."""
-        a, _ = self.model.predict(self.normalise(observation), deterministic=deterministic)
-        return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+    def normalize(self, observation) -> np.ndarray:
+        """The observation as the network sees it (``VecNormalize.normalize_obs``, statistics not updated)."""
+        if self.vec_normalize is None:
+            return np.asarray(observation, dtype=np.float32)
+        return self.vec_normalize.normalize_obs(np.asarray(observation))
 
     def predict(self, observation, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        obs = np.asarray(observation)
-        if obs.shape != (8,):
-            raise ValueError(f"PPOAgent expects one SliderDock-v0 observation of shape (8,), got {obs.shape}")
-        if episode_start is not None and bool(np.any(episode_start)):
-            self._held = None
-        if self._held is None or self._age >= self.hold:
-            self._held = self.policy_action(obs, deterministic) * self.u_max
-            self._age = 0
-        self._age += 1
-        return self._held.copy(), state
+        """The model's own ``predict`` on the normalised observation: an action in ``[-1, 1]^3``."""
+        return self.model.predict(self.normalize(observation), state=state, episode_start=episode_start,
+                                  deterministic=deterministic)
+
+
+def _observation_venv():
+    """A one-env DummyVecEnv with SliderDock-v0's spaces, for ``VecNormalize.load`` to attach to."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import slider_gym  # noqa: F401  (registers SliderDock-v0)
+
+    def thunk():
+        env = gym.make("SliderDock-v0")
+        ones = np.ones(3, dtype=np.float32)
+        return gym.wrappers.RescaleAction(env, -ones, ones)
+
+    return DummyVecEnv([thunk])
 
 
 def load_policy(path: str | Path, name: str | None = None) -> PPOAgent:
-    """Load ``<stem>.zip`` and its ``<stem>.json`` as a :class:`PPOAgent`.
+    """Load a model saved by ``train.py`` (``<stem>.zip``, ``.json``, ``_vecnormalize.pkl``) as a :class:`PPOAgent`.
 
     Raises
     ------
     FileNotFoundError
-        If either file is missing (the message names the path).
+        If a file the model needs is missing (the message names the path): the zip
+        and the json always, the ``VecNormalize`` file when the json says the model
+        was trained with normalisation.
     ValueError
-        If a file cannot be read as a model or its metadata is incomplete.
+        If a file cannot be read (the message names the path).
     """
-    path = Path(path)
-    meta_path = path.with_suffix(".json")
-    for p in (path, meta_path):
-        if not p.is_file():
-            raise FileNotFoundError(f"PPO model file {str(p)!r} does not exist (train one with train.py)")
+    files = model_files(path)
+    for key in ("zip", "json"):
+        if not files[key].is_file():
+            raise FileNotFoundError(f"PPO model file {str(files[key])!r} does not exist (train one with train.py)")
     try:
-        meta = json.loads(meta_path.read_text())
-        hold = int(meta["config"]["hold"])
-        u_max = meta["env_config"]["u_max"]
-        norm = meta.get("obs_normalization")
+        meta = json.loads(files["json"].read_text())
+        hold = meta["config"]["hold"]
+        normalized = meta["config"]["normalize"]
+        if not isinstance(normalized, bool):
+            raise TypeError(f"config.normalize must be true or false, got {normalized!r}")
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"model metadata {str(meta_path)!r} is corrupt or incomplete: {exc}") from exc
+        raise ValueError(f"model metadata {str(files['json'])!r} is corrupt or incomplete: {exc!r}") from exc
     from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
 
     try:
-        model = PPO.load(path, device="cpu")
+        model = PPO.load(files["zip"], device="cpu")
     except Exception as exc:  # SB3 raises assorted errors for a damaged zip
-        raise ValueError(f"model file {str(path)!r} could not be loaded as a PPO model: {exc}") from exc
-    mean = None if norm is None else norm["mean"]
-    var = None if norm is None else norm["var"]
-    return PPOAgent(model, mean, var, hold=hold, u_max=u_max, name=name or path.stem)
+        raise ValueError(f"model file {str(files['zip'])!r} could not be loaded as a PPO model: {exc}") from exc
+    vec_normalize = None
+    if normalized:
+        if not files["vecnormalize"].is_file():
+            raise FileNotFoundError(f"the model was trained with VecNormalize but its statistics file "
+                                    f"{str(files['vecnormalize'])!r} does not exist")
+        try:
+            vec_normalize = VecNormalize.load(str(files["vecnormalize"]), _observation_venv())
+        except Exception as exc:  # a damaged pickle raises assorted errors
+            raise ValueError(f"VecNormalize file {str(files['vecnormalize'])!r} could not be loaded: {exc}") from exc
+        vec_normalize.training = False
+        vec_normalize.norm_reward = False
+    return PPOAgent(model, vec_normalize, hold=hold, name=name or files["zip"].stem)
+
+
+def load_shipped(name: str) -> PPOAgent:
+    """One of the policies shipped with the package, by agent name (:data:`SHIPPED_MODELS`)."""
+    if name not in SHIPPED_MODELS:
+        raise ValueError(f"unknown shipped model {name!r}; choose from {list(SHIPPED_MODELS)}")
+    return load_policy(models_dir() / SHIPPED_MODELS[name], name=name)

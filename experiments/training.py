@@ -9,75 +9,58 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from experiments.evaluation import episode_metrics
-from agents.ppo import PPOAgent
-from experiments.rollout import make_env, run_episode
-from slider_gym.wrappers import HoldAction
+from agents.ppo import PPOAgent, model_files
+from experiments.metrics import episode_metrics, summary
+from experiments.rollout import make_agent_env, make_env, run_episode
+
+EVAL_METRICS = ("success_rate", "violation_episode_rate", "violating_steps", "lock_lost_episode_rate",
+                "median_time_to_dock", "mean_correction")
+"""The :func:`experiments.metrics.summary` fields the training callback logs as ``eval/<name>``."""
 
 
 def make_train_env(shield: bool, hold: int, backend: str = "fast", **config: Any) -> Callable[[], gym.Env]:
-    """A thunk building ``RescaleAction(HoldAction(ShieldWrapper(SliderDock-v0), hold), -1, 1)``.
+    """A thunk building the training stack, innermost first:
+    ``SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold) -> RescaleAction(-1, 1)``.
 
     Without ``shield`` the ShieldWrapper is left out. ``config`` goes to the environment.
     """
 
     def thunk() -> gym.Env:
-        env = make_env(shield=shield, backend=backend, **config)
-        env = HoldAction(env, hold)
-        ones = np.ones(env.action_space.shape, dtype=np.float32)
-        return gym.wrappers.RescaleAction(env, -ones, ones)
+        return make_env(shield=shield, backend=backend, action_kind="unit", hold=hold, **config)
 
     return thunk
 
 
-def agent_from_training(model, vec_normalize, hold: int, u_max, name: str = "ppo") -> PPOAgent:
-    """A :class:`PPOAgent` for the model being trained, with the current normalisation statistics."""
-    if vec_normalize is None:
-        return PPOAgent(model, hold=hold, u_max=u_max, name=name)
-    rms = vec_normalize.obs_rms
-    return PPOAgent(model, rms.mean.copy(), rms.var.copy(), hold=hold, u_max=u_max, name=name)
-
-
-def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, float]:
-    """Run ``agent`` at the control rate on seeded episodes; success, violations, correction."""
-    env = make_env(shield=shield, observation_kind="obs", terminate_on_collision=False, **config)
+def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, Any]:
+    """Run ``agent`` in its stack on seeded episodes, every control period recorded; the metrics' summary."""
+    env = make_agent_env(agent, shield=shield, terminate_on_collision=False, **config)
     rows = []
-    for seed in seeds:
-        ep = run_episode(env, agent, seed=int(seed))
-        rows.append(episode_metrics(ep, env.unwrapped.config))
-    env.close()
-    ttd = [r["time_to_dock"] for r in rows if r["docked"]]
-    corr = [r["mean_correction"] for r in rows if math.isfinite(r["mean_correction"])]
-    return {
-        "success_rate": float(np.mean([r["docked"] for r in rows])),
-        "violation_episode_rate": float(np.mean([r["violating_steps"] > 0 for r in rows])),
-        "violating_steps": int(sum(r["violating_steps"] for r in rows)),
-        "lock_lost_episode_rate": float(np.mean([r["lock_lost"] for r in rows])),
-        "median_time_to_dock": float(np.median(ttd)) if ttd else math.nan,
-        "mean_correction": float(np.mean(corr)) if corr else math.nan,
-    }
+    try:
+        for seed in seeds:
+            ep = run_episode(env, agent, seed=int(seed))
+            rows.append(episode_metrics(ep, env.unwrapped.config))
+    finally:
+        env.close()
+    return summary(rows)
 
 
 class SafetyEvalCallback(BaseCallback):
     """Every ``eval_freq`` environment steps, evaluate the deterministic policy at the control rate.
 
-    Logs ``eval/success_rate``, ``eval/violation_episode_rate``, ``eval/violating_steps``,
-    ``eval/lock_lost_episode_rate``, ``eval/median_time_to_dock`` and ``eval/mean_correction``
+    Logs the :data:`EVAL_METRICS` of :func:`experiments.metrics.summary` as ``eval/<name>``
     to TensorBoard, appends them to :attr:`history` (and to ``curve.json`` in
     ``log_dir``), and saves ``best_model.zip`` when the success rate improves.
     """
 
-    def __init__(self, eval_freq: int, seeds, shield: bool, hold: int, u_max, log_dir: Path,
+    def __init__(self, eval_freq: int, seeds, shield: bool, hold: int, log_dir: Path,
                  env_config: dict[str, Any] | None = None, verbose: int = 0):
         super().__init__(verbose)
         self.eval_freq = int(eval_freq)
         self.seeds = list(seeds)
         self.shield = shield
         self.hold = hold
-        self.u_max = u_max
         self.log_dir = Path(log_dir)
         self.env_config = env_config or {}
         self.history: list[dict[str, float]] = []
@@ -96,12 +79,13 @@ class SafetyEvalCallback(BaseCallback):
             self.run_eval()
 
     def run_eval(self) -> dict[str, float]:
-        agent = agent_from_training(self.model, self.model.get_vec_normalize_env(), self.hold, self.u_max)
-        res = evaluate_policy_safety(agent, self.seeds, self.shield, **self.env_config)
+        agent = PPOAgent(self.model, self.model.get_vec_normalize_env(), hold=self.hold)
+        summ = evaluate_policy_safety(agent, self.seeds, self.shield, **self.env_config)
+        res = {k: summ[k] for k in EVAL_METRICS}
         res["timesteps"] = int(self.num_timesteps)
-        for k, v in res.items():
-            if k != "timesteps" and math.isfinite(v):
-                self.logger.record(f"eval/{k}", v)
+        for k in EVAL_METRICS:
+            if math.isfinite(res[k]):
+                self.logger.record(f"eval/{k}", res[k])
         self.logger.dump(self.num_timesteps)
         self.history.append(res)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -124,19 +108,23 @@ def code_revision(repo: Path) -> str:
         return "unknown"
 
 
-def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> tuple[Path, Path]:
-    """Write ``<stem>.zip`` and ``<stem>.json`` (``meta`` plus the observation statistics)."""
-    stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    zip_path = stem.with_suffix(".zip")
-    model.save(zip_path)
-    meta = dict(meta)
+def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> dict[str, Path]:
+    """Write ``<stem>.zip`` (SB3), ``<stem>_vecnormalize.pkl`` (SB3's VecNormalize, set for evaluation:
+    ``training=False``, ``norm_reward=False``) and ``<stem>.json`` (``meta``). Returns the paths by kind."""
+    files = model_files(stem)
+    files["zip"].parent.mkdir(parents=True, exist_ok=True)
+    model.save(files["zip"])
     if vec_normalize is not None:
-        meta["obs_normalization"] = {"mean": vec_normalize.obs_rms.mean.tolist(),
-                                     "var": vec_normalize.obs_rms.var.tolist()}
-    json_path = stem.with_suffix(".json")
-    json_path.write_text(json.dumps(meta, indent=1))
-    return zip_path, json_path
+        training, norm_reward = vec_normalize.training, vec_normalize.norm_reward
+        vec_normalize.training, vec_normalize.norm_reward = False, False
+        try:
+            vec_normalize.save(str(files["vecnormalize"]))
+        finally:
+            vec_normalize.training, vec_normalize.norm_reward = training, norm_reward
+    else:
+        del files["vecnormalize"]
+    files["json"].write_text(json.dumps(meta, indent=1))
+    return files
 
 
 def learning_curve_figure(history: list[dict[str, float]], path: Path, title: str) -> None:

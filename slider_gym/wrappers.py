@@ -1,4 +1,7 @@
-"""Small Gymnasium wrappers for SliderDock-v0 that are not about safety."""
+"""Small Gymnasium wrappers for SliderDock-v0 that are not about safety.
+
+The policy-rate hold is Gymnasium's own ``gymnasium.wrappers.RepeatAction``.
+"""
 
 from __future__ import annotations
 
@@ -6,39 +9,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-
-
-class HoldAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Hold each agent action for ``periods`` control periods.
-
-    The policy then acts at ``1 / (periods * dt)`` Hz while everything inside this
-    wrapper (the environment, and a :class:`shields.ShieldWrapper` if it sits
-    inside) still runs every period: a shield inside re-projects the held action
-    at 100 Hz. The rewards of the periods are summed; the episode stops at the
-    first period that terminates or truncates. ``info`` is the last period's,
-    with ``hold_periods`` (how many ran) and, when a shield is inside,
-    ``hold_interventions`` (in how many of them it changed the action).
-    """
-
-    def __init__(self, env: gym.Env, periods: int):
-        if isinstance(periods, bool) or int(periods) != periods or periods < 1:
-            raise ValueError(f"periods must be a positive integer, got {periods!r}")
-        gym.utils.RecordConstructorArgs.__init__(self, periods=int(periods))
-        gym.Wrapper.__init__(self, env)
-        self.periods = int(periods)
-
-    def step(self, action) -> tuple[Any, float, bool, bool, dict]:
-        total = 0.0
-        interventions = 0
-        for i in range(self.periods):
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            total += float(reward)
-            interventions += int(bool(info.get("shield_intervened", False)))
-            if terminated or truncated:
-                break
-        info["hold_periods"] = i + 1
-        info["hold_interventions"] = interventions
-        return obs, total, terminated, truncated, info
 
 
 class ExactState(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):

@@ -1,17 +1,18 @@
-"""PPO: a smoke training run, save/reload, the shipped models, and clear errors for bad model files."""
+"""PPO: a smoke training run, SB3's own normalisation at evaluation, the shipped models, clear errors."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from experiments.evaluation import MODELS_DIR, PPO_AGENTS, episode_metrics, make_agent
-from agents.ppo import load_policy
+from agents import SHIPPED_MODELS, load_policy, load_shipped
+from agents.ppo import model_files, models_dir
+from experiments.evaluation import make_agent
+from experiments.metrics import episode_metrics
+from experiments.rollout import make_agent_env, make_env, run_episode
 from slider_gym.config import SliderConfig
-from experiments.rollout import make_env, run_episode
 
 
 @pytest.fixture(scope="module")
@@ -19,78 +20,122 @@ def smoke_run(tmp_path_factory):
     from train import TrainConfig, main
 
     out = tmp_path_factory.mktemp("ppo")
+    # start_view="any" (not the default) so that the metadata must record what was used
     cfg = TrainConfig(total_timesteps=2048, n_envs=2, n_steps=256, batch_size=128, n_epochs=2, net_arch=(16,),
                       eval_freq=1024, eval_episodes=1, checkpoint_freq=1024, out=out, export=out / "exported",
-                      progress_bar=False, verbose=0)
+                      start_view="any", progress_bar=False, verbose=0)
     return out, main(cfg)
 
 
 def test_smoke_training_writes_everything(smoke_run):
     out, summary = smoke_run
-    for name in ("final_model.zip", "final_model.json", "config.json", "curve.json", "learning_curve.png",
-                 "vecnormalize.pkl", "exported.zip", "exported.json"):
+    for name in ("final_model.zip", "final_model.json", "final_model_vecnormalize.pkl", "config.json", "curve.json",
+                 "learning_curve.png", "exported.zip", "exported.json", "exported_vecnormalize.pkl"):
         assert (out / name).stat().st_size > 0, name
     assert any((out / "checkpoints").iterdir())
     assert any((out / "tb").rglob("events.out.tfevents.*"))
     meta = json.loads((out / "exported.json").read_text())
     assert meta["config"]["seed"] == 0 and meta["config"]["shield"] is True and meta["revision"]
-    assert len(meta["obs_normalization"]["mean"]) == 8
     assert [h["timesteps"] for h in meta["curve"]][-1] == summary["last_eval"]["timesteps"]
 
 
-def test_reloaded_policy_predicts_the_same_actions(smoke_run):
+def test_metadata_records_the_config_actually_used(smoke_run):
     out, _ = smoke_run
-    from stable_baselines3 import PPO
+    meta = json.loads((out / "exported.json").read_text())
+    assert meta["config"]["start_view"] == "any"
+    assert meta["env_config"]["start_view"] == "any"
+    assert SliderConfig.from_dict(meta["env_config"]) == SliderConfig(start_view="any")
+
+
+def _vecnormalize_stack(files, seed):
+    """The training stack as an SB3 vector env, with the saved VecNormalize (as a user of plain SB3 would)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from experiments.training import agent_from_training, make_train_env
+    from experiments.training import make_train_env
 
-    trained = PPO.load(out / "final_model.zip", device="cpu")
-    vn = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([make_train_env(True, 10)]))
-    live = agent_from_training(trained, vn, hold=10, u_max=(0.5, 0.5, 0.5))
-    shipped = load_policy(out / "exported.zip")
-    rng = np.random.default_rng(0)
-    env = make_env()
-    obs, _ = env.reset(seed=3)
-    for _ in range(50):
-        a1, a2 = live.policy_action(obs), shipped.policy_action(obs)
-        np.testing.assert_array_equal(a1, a2)
-        obs, *_ = env.step(rng.uniform(-0.5, 0.5, 3))
+    venv = VecNormalize.load(str(files["vecnormalize"]), DummyVecEnv([make_train_env(True, 10)]))
+    venv.training = False
+    venv.norm_reward = False
+    venv.seed(seed)
+    return venv
 
 
-def test_agent_holds_its_action(smoke_run):
-    out, _ = smoke_run
-    agent = load_policy(out / "exported.zip")
-    env = make_env()
-    obs, _ = env.reset(seed=1)
-    actions = []
-    for t in range(25):
-        u, _ = agent.predict(obs, episode_start=np.array([t == 0]))
-        actions.append(u)
-        obs, *_ = env.step(u)
-    actions = np.array(actions)
-    assert np.all(np.abs(actions) <= 0.5)
-    for block in range(2):
-        seg = actions[10 * block:10 * block + 10]
-        assert np.all(seg == seg[0])
+@pytest.mark.parametrize("source", ["smoke", "shipped"])
+def test_agent_acts_exactly_like_model_predict_on_the_vecnormalize_env(source, smoke_run):
+    """PPOAgent (VecNormalize.normalize_obs + model.predict in the rollout stack) takes, bit for bit, the actions
+    that model.predict takes on the VecNormalize-wrapped vector env; a wrong normalisation would break this."""
+    from stable_baselines3 import PPO
+
+    stem = smoke_run[0] / "exported" if source == "smoke" else models_dir() / SHIPPED_MODELS["ppo-shielded"]
+    files = model_files(stem)
+    model = PPO.load(files["zip"], device="cpu")
+    venv = _vecnormalize_stack(files, seed=5)
+    obs = venv.reset()
+    reference = []
+    for _ in range(30):
+        action, _ = model.predict(obs, deterministic=True)
+        reference.append(action[0])
+        obs, _, done, _ = venv.step(action)
+        assert not done[0]
+    agent = load_policy(files["zip"])
+    env = make_agent_env(agent, shield=True)
+    ep = run_episode(env, agent, seed=5, max_steps=300)
+    held = ep.u_policy[::10]  # the policy's action, rescaled to U by RescaleAction, once per hold of 10 periods
+    np.testing.assert_array_equal(held, np.asarray(reference) * 0.5)
+    assert np.all(ep.u_policy.reshape(30, 10, 3) == ep.u_policy[::10][:, None, :])
 
 
-@pytest.mark.parametrize("name", sorted(PPO_AGENTS))
+def test_normalisation_is_vecnormalize_not_identity(smoke_run):
+    agent = load_policy(smoke_run[0] / "exported.zip")
+    obs, _ = make_env().reset(seed=2)
+    norm = agent.normalize(obs)
+    rms = agent.vec_normalize.obs_rms
+    np.testing.assert_array_equal(norm, np.clip((obs - rms.mean) / np.sqrt(rms.var + 1e-8), -10, 10)
+                                  .astype(np.float32))
+    assert not np.allclose(norm, obs)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
 def test_shipped_model_runs_shielded_without_violation(name):
-    cfg = SliderConfig()
-    agent = make_agent(name, seed=0, config=cfg)
-    env = make_env(shield=True, terminate_on_collision=False)
+    agent = make_agent(name, seed=0, config=SliderConfig())
+    env = make_agent_env(agent, shield=True, terminate_on_collision=False)
     for seed in range(3):
         m = episode_metrics(run_episode(env, agent, seed=777_000 + seed), env.unwrapped.config)
         assert m["violating_steps"] == 0 and m["min_h1"] >= 0.0
-    meta = json.loads((MODELS_DIR / PPO_AGENTS[name]).with_suffix(".json").read_text())
+    files = model_files(models_dir() / SHIPPED_MODELS[name])
+    meta = json.loads(files["json"].read_text())
     assert meta["command"].startswith("train.py") and meta["revision"] and "seed" in meta["config"]
+    assert files["vecnormalize"].is_file() and meta["config"]["normalize"] is True
 
 
 def test_shielded_model_docks():
-    agent = make_agent("ppo-shielded", seed=0, config=SliderConfig())
-    env = make_env(shield=True)
+    agent = load_shipped("ppo-shielded")
+    env = make_agent_env(agent, shield=True)
     assert all(run_episode(env, agent, seed=778_000 + s).docked for s in range(3))
+
+
+def test_plain_sb3_evaluate_policy_reads_is_success():
+    """A plain-SB3 user: PPO.load, VecNormalize.load and evaluate_policy on the documented stack; the episodes
+    end with info["is_success"], which is what SB3's and rl-zoo3's success rates read."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from experiments.training import make_train_env
+
+    files = model_files(models_dir() / SHIPPED_MODELS["ppo-shielded"])
+    model = PPO.load(files["zip"], device="cpu")
+    venv = VecNormalize.load(str(files["vecnormalize"]), DummyVecEnv([make_train_env(True, 10)]))
+    assert venv.training is False and venv.norm_reward is False
+    venv.seed(778_000)
+    successes = []
+
+    def callback(local, _):
+        if local["done"]:
+            successes.append(local["info"]["is_success"])
+
+    evaluate_policy(model, venv, n_eval_episodes=2, deterministic=True, callback=callback, warn=False)
+    assert successes == [True, True]
 
 
 def test_missing_model_file_names_the_path(tmp_path):
@@ -98,12 +143,30 @@ def test_missing_model_file_names_the_path(tmp_path):
         load_policy(tmp_path / "nothing.zip")
 
 
-def test_corrupt_model_file_names_the_path(tmp_path, smoke_run):
+def test_missing_vecnormalize_file_is_an_error_not_unnormalised(tmp_path, smoke_run):
+    out, _ = smoke_run
+    for suffix in (".zip", ".json"):
+        (tmp_path / f"m{suffix}").write_bytes((out / f"exported{suffix}").read_bytes())
+    with pytest.raises(FileNotFoundError, match="m_vecnormalize.pkl"):
+        load_policy(tmp_path / "m.zip")
+
+
+def test_corrupt_model_files_name_the_path(tmp_path, smoke_run):
     out, _ = smoke_run
     bad = tmp_path / "bad.zip"
     bad.write_bytes(b"this is not a zip file")
     (tmp_path / "bad.json").write_text((out / "exported.json").read_text())
+    (tmp_path / "bad_vecnormalize.pkl").write_bytes((out / "exported_vecnormalize.pkl").read_bytes())
     with pytest.raises(ValueError, match="bad.zip"):
+        load_policy(bad)
+    (tmp_path / "bad.zip").write_bytes((out / "exported.zip").read_bytes())
+    (tmp_path / "bad_vecnormalize.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(ValueError, match="bad_vecnormalize.pkl"):
+        load_policy(bad)
+    meta = json.loads((out / "exported.json").read_text())
+    del meta["config"]["normalize"]
+    (tmp_path / "bad.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="bad.json"):
         load_policy(bad)
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="bad.json"):
@@ -117,3 +180,25 @@ def test_train_config_rejects_bad_values():
         TrainConfig(total_timesteps=0)
     with pytest.raises(SystemExit):
         cli(["--no-such-flag"])
+
+
+def test_rl_zoo3_hyperparameters_match_train_py_defaults():
+    """hyperparams/ppo.yml is train.py's configuration in rl-zoo3's format (it cannot drift unseen)."""
+    import pathlib
+
+    import yaml
+
+    from train import TrainConfig
+
+    spec = yaml.safe_load((pathlib.Path(__file__).resolve().parent.parent / "hyperparams" / "ppo.yml").read_text())
+    hp = spec["SliderDock-v0"]
+    d = TrainConfig()
+    assert hp["env_wrapper"] == ["shields.ShieldWrapper",
+                                 {"gymnasium.wrappers.RepeatAction": {"num_repeats": d.hold}},
+                                 {"gymnasium.wrappers.RescaleAction": {"min_action": -1.0, "max_action": 1.0}}]
+    for key in ("n_envs", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range", "ent_coef",
+                "learning_rate"):
+        assert hp[key] == getattr(d, key), key
+    assert hp["n_timesteps"] == d.total_timesteps
+    assert eval(hp["normalize"]) == {"norm_obs": True, "norm_reward": True, "gamma": d.gamma}  # noqa: S307
+    assert eval(hp["policy_kwargs"]) == {"net_arch": list(d.net_arch), "log_std_init": d.log_std_init}  # noqa: S307

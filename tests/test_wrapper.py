@@ -2,7 +2,7 @@
 
 The wrapper must: apply exactly the shield's float64 output; read the exact state,
 not the observation; record itself in env.spec; honour overrides; compose with
-RescaleAction and HoldAction; run the finite-time visual-lock mode switching; be
+RescaleAction and RepeatAction; run the finite-time visual-lock mode switching; be
 deterministic; refuse non-finite actions without touching the state; and give the
 same actions with the "cvxpy" backend as with "fast".
 """
@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils.env_checker import check_env, data_equivalence
+from gymnasium.wrappers import RepeatAction
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents import AdversarialAgent, NominalController, nominal_command
@@ -24,7 +25,7 @@ from shields import Shield, ShieldWrapper
 from slider_gym.barriers import barrier_values
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import propagate
-from slider_gym.wrappers import ExactState, HoldAction
+from slider_gym.wrappers import ExactState
 
 CFG = SliderConfig()
 SHIELD_KEYS = {
@@ -208,9 +209,9 @@ def test_adversary_collides_without_the_shield():
     assert info["collided"] and terminated
 
 
-def test_hold_action_reprojects_every_period():
+def test_repeat_action_reprojects_every_period():
     inner = ShieldWrapper(_make(start_view="any"))
-    env = HoldAction(inner, 5)
+    env = RepeatAction(inner, 5)
     ref = ShieldWrapper(_make(start_view="any"))  # the same, stepped by hand
     env.reset(seed=9)
     ref.reset(seed=9)
@@ -222,13 +223,11 @@ def test_hold_action_reprojects_every_period():
         before = inner.timing["solves"]
         _, reward, terminated, truncated, info = env.step(a)
         assert inner.timing["solves"] - before == 5
-        assert info["hold_periods"] == 5
         n_int, rsum = 0, 0.0
         for _ in range(5):
             _, r, _, _, ri = ref.step(a)
             n_int += ri["shield_intervened"]
             rsum += r
-        assert info["hold_interventions"] == n_int
         assert info["state"].tobytes() == ri["state"].tobytes()
         assert info["shield_u"].tobytes() == ri["shield_u"].tobytes()
         assert reward == pytest.approx(rsum, rel=1e-12, abs=1e-12)
