@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import gymnasium as gym
 import numpy as np
@@ -136,9 +136,11 @@ class SliderDockEnv(gym.Env):
     ## Info
 
     Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `time`
-    [s], `h` (`(h1, h2, h3)` at the new state), `violation` (bool (3,), `h < 0`),
-    `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `collided`, `action_clipped`, and
-    `action` (the float64 command actually applied, after clipping).
+    [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
+    (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
+    (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
+    the end of an episode), `collided`, `action_clipped`, and `action` (the float64
+    command actually applied, after clipping).
 
     ## Arguments
 
@@ -150,7 +152,9 @@ class SliderDockEnv(gym.Env):
 
     `render_mode` is `None`, `"rgb_array"` or `"human"`. Any field of
     `slider_gym.SliderConfig` may be passed as a keyword, or a whole config as
-    `config=`; unknown keywords raise `ValueError`.
+    `config=` (a `SliderConfig` or a mapping of its fields, so that
+    `gym.make(env.spec)` round-trips through the spec's JSON); unknown keywords raise
+    `ValueError`.
 
     ## Version History
 
@@ -159,13 +163,17 @@ class SliderDockEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
 
-    def __init__(self, render_mode: str | None = None, config: SliderConfig | None = None, **kwargs: Any):
+    def __init__(self, render_mode: str | None = None, config: SliderConfig | Mapping[str, Any] | None = None,
+                 **kwargs: Any):
+        if isinstance(config, Mapping):
+            # The env spec's JSON stores a config as a dict: gym.make(env.spec) must round-trip.
+            config = SliderConfig.from_dict(config)
         if config is None:
             config = SliderConfig.from_dict(kwargs)
+        elif not isinstance(config, SliderConfig):
+            raise TypeError(f"config must be a SliderConfig or a mapping of its fields, got {type(config).__name__}")
         elif kwargs:
             config = config.replace(**kwargs)
-        if not isinstance(config, SliderConfig):
-            raise TypeError(f"config must be a SliderConfig, got {type(config).__name__}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = config
@@ -178,9 +186,14 @@ class SliderDockEnv(gym.Env):
         self._u_lo = -np.array(config.u_max, dtype=np.float64)
         self._u_hi = np.array(config.u_max, dtype=np.float64)
         self.state: np.ndarray | None = None
-        self.time = 0.0
+        self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the reset [s]: control periods x dt (not a running sum)."""
+        return self.steps * self.config.dt
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -193,7 +206,7 @@ class SliderDockEnv(gym.Env):
             self.state = validate_state(options["state"], self.config.a)
         else:
             self.state = self._sample_start()
-        self.time = 0.0
+        self.steps = 0
         self._trail = [(self.state[0], self.state[1])]
         h, locked, bearing, _ = self._barriers(self.state)
         info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3))
@@ -212,7 +225,7 @@ class SliderDockEnv(gym.Env):
         prev = self.state
         new = propagate(prev, clipped, cfg.dt, cfg.substeps, self._params)
         self.state = new
-        self.time += cfg.dt
+        self.steps += 1
         if self.render_mode is not None:
             self._trail.append((new[0], new[1]))
 
@@ -285,6 +298,7 @@ class SliderDockEnv(gym.Env):
         return {
             "state": self.state.copy(),
             "time": self.time,
+            "is_success": bool(docked),
             "h": h,
             "violation": h < 0.0,
             "locked": locked,

@@ -3,7 +3,7 @@
 Every test checks a property that breaks if the feature breaks: registration, the
 action box and its validation, the inertial-to-body rotation of the command, the
 observation, reset sampling and validation, info, episode end, reward shaping, the
-Gymnasium and SB3 checkers, determinism, render, 2*pi invariance, HoldAction and
+Gymnasium and SB3 checkers, determinism, render, 2*pi invariance, RepeatAction and
 ExactState.
 """
 
@@ -19,11 +19,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+from gymnasium.wrappers import RepeatAction
 
 import slider_gym
 from slider_gym.barriers import barrier_values, wrap_angle
 from slider_gym import SliderConfig, SliderDockEnv
-from slider_gym.wrappers import ExactState, HoldAction
+from slider_gym.wrappers import ExactState
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = SliderConfig()
@@ -572,10 +573,11 @@ def test_theta_shift_by_2pi_k_is_invisible(k):
 
 
 # ---------------------------------------------------------------- wrappers
-def test_hold_action_runs_n_periods_and_sums_reward():
+def test_repeat_action_runs_n_periods_and_sums_reward():
+    """Gymnasium's RepeatAction is the policy-rate hold (train.py, experiments.rollout)."""
     n = 7
     u = np.array([-0.3, 0.1, 0.2])
-    held = HoldAction(gym.make("SliderDock-v0"), n)
+    held = RepeatAction(gym.make("SliderDock-v0"), n)
     twin = gym.make("SliderDock-v0")
     _start(held, FAR_STATE)
     _start(twin, FAR_STATE)
@@ -585,21 +587,18 @@ def test_hold_action_runs_n_periods_and_sums_reward():
         for _ in range(n):
             obs_t, r, _, _, info_t = twin.step(u)
             total += r
-        assert info["hold_periods"] == n
-        assert info["time"] == pytest.approx(j * n * CFG.dt, abs=1e-12)
+        assert info["time"] == j * n * CFG.dt
         assert reward == total
         np.testing.assert_array_equal(info["state"], info_t["state"])
         np.testing.assert_array_equal(obs, obs_t)
 
 
-def test_hold_action_stops_at_termination():
-    held = HoldAction(gym.make("SliderDock-v0"), 10)
+def test_repeat_action_stops_at_termination():
+    held = RepeatAction(gym.make("SliderDock-v0"), 10)
     _start(held, DOCK_STATE)
     _, reward, terminated, _, info = held.step(ZERO)
-    assert terminated and info["hold_periods"] == 1
-    assert info["time"] == pytest.approx(CFG.dt)
-    with pytest.raises(ValueError):
-        HoldAction(gym.make("SliderDock-v0"), 0)
+    assert terminated and info["docked"] and info["is_success"]
+    assert info["time"] == CFG.dt
 
 
 def test_exact_state_observes_float64_state():
@@ -613,3 +612,41 @@ def test_exact_state_observes_float64_state():
         obs[0] = 99.0
         assert env.unwrapped.state[0] != 99.0
         obs, _, _, _, info = env.step(np.array([0.2, -0.1, 0.05]))
+
+
+# ---------------------------------------------------------------- conventions users expect (rl-zoo3, SB3)
+def test_spec_json_round_trip_with_a_config_object():
+    """gym.make(env.spec) through the spec's JSON, for an env built with config=SliderConfig(...)."""
+    from gymnasium.envs.registration import EnvSpec
+
+    cfg = SliderConfig(k=(2.0, 3.0, 4.0), start_view="any", dock_radius=0.04)
+    env = gym.make("SliderDock-v0", config=cfg)
+    remade = gym.make(EnvSpec.from_json(env.spec.to_json()))
+    assert remade.unwrapped.config == cfg
+    assert gym.make(env.spec).unwrapped.config == cfg
+    with pytest.raises(ValueError, match="no_such_field"):
+        gym.make("SliderDock-v0", config={"no_such_field": 1})
+    with pytest.raises(TypeError, match="config must be"):
+        gym.make("SliderDock-v0", config=3.0)
+
+
+def test_is_success_in_every_info_and_true_when_docked():
+    env = gym.make("SliderDock-v0")
+    _, info = env.reset(seed=0)
+    assert info["is_success"] is False
+    _, _, _, _, info = env.step(ZERO)
+    assert info["is_success"] is False
+    _start(env, DOCK_STATE)
+    _, _, terminated, _, info = env.step(ZERO)
+    assert terminated and info["is_success"] is True and info["docked"] is True
+
+
+def test_time_is_periods_times_dt_not_a_running_sum():
+    env = gym.make("SliderDock-v0", dt=0.01, terminate_on_collision=False)
+    env.reset(seed=1)
+    running = 0.0
+    for n in range(1, 2898):
+        _, _, _, _, info = env.step(ZERO)
+        running += 0.01
+    assert info["time"] == 2897 * 0.01
+    assert running != 2897 * 0.01  # the sum drifts: the reason for counting periods
