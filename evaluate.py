@@ -27,8 +27,9 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from experiments.evaluation import (BUILTIN_AGENTS, MODELS_DIR, PPO_AGENTS, Job, available_agents, format_table, run_job,
-                               summarise)
+from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, ppo_model_path,
+                                    run_job)
+from experiments.metrics import format_table, summarise
 from slider_gym.config import SliderConfig
 
 
@@ -38,7 +39,7 @@ class EvaluateConfig:
 
     agents: tuple[str, ...] = ()
     """Agents to compare (nominal, random, adversarial, ppo-shielded, ppo-unshielded). Default: nominal, random
-    and every PPO model shipped in models/."""
+    and every PPO model present (the shipped ones are in agents/models/)."""
     episodes: int = 100
     """Episodes per row (N)."""
     seed: int = 100_000
@@ -53,8 +54,8 @@ class EvaluateConfig:
     """Worker processes for the episodes."""
     trajectories: int = 10
     """Episodes per setting drawn in the trajectory overlay."""
-    models_dir: Path = MODELS_DIR
-    """Where the trained PPO models are."""
+    models_dir: Path | None = None
+    """Where the trained PPO models are (default: the ones shipped in the installed agents package)."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -68,8 +69,8 @@ class EvaluateConfig:
         if self.trajectories < 0:
             raise ValueError(f"trajectories must be >= 0, got {self.trajectories}")
         for name in self.agents:
-            if name in PPO_AGENTS and not (Path(self.models_dir) / PPO_AGENTS[name]).is_file():
-                raise ValueError(f"agent {name!r} needs the model file {Path(self.models_dir) / PPO_AGENTS[name]}, "
+            if name in PPO_AGENTS and not ppo_model_path(name, self.models_dir).is_file():
+                raise ValueError(f"agent {name!r} needs the model file {ppo_model_path(name, self.models_dir)}, "
                                  f"which does not exist (train it with train.py)")
 
 
@@ -108,10 +109,11 @@ def _worker_init() -> None:
 def main(cfg: EvaluateConfig) -> dict:
     """Run the comparison; return the summary table and per-episode rows (also written to ``cfg.out``)."""
     out = prepare_output(cfg.out)
-    agents = list(cfg.agents) or available_agents(Path(cfg.models_dir))
+    agents = list(cfg.agents) or available_agents(cfg.models_dir)
     env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False))
     jobs = [Job(agent, shield, cfg.seed + i, backend=cfg.backend, env_kwargs=env_kwargs,
-                models_dir=str(cfg.models_dir), keep_trajectory=i < cfg.trajectories)
+                models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
+                keep_trajectory=i < cfg.trajectories)
             for agent in agents for shield in (True, False) for i in range(cfg.episodes)]
     t0 = time.perf_counter()
     desc = f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
@@ -123,7 +125,7 @@ def main(cfg: EvaluateConfig) -> dict:
     wall = time.perf_counter() - t0
     table = summarise(rows)
 
-    print(format_table(table))
+    print(format_table(table, EVALUATE_COLUMNS))
     print(f"\n{len(jobs)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
           f"start_view={cfg.start_view}, backend={cfg.backend}; safety counted outside the capture radius")
 
@@ -133,8 +135,9 @@ def main(cfg: EvaluateConfig) -> dict:
         writer.writerows(table)
     episodes = [{k: v for k, v in r.items() if k != "xy"} for r in rows]
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,
-              "env_config": SliderConfig(start_view=cfg.start_view, terminate_on_collision=False).to_dict()}
+              "env_config": env_config.to_dict()}
     (out / "summary.json").write_text(json.dumps(_jsonable(result), indent=1))
 
     from experiments.figures import rates_figure, trajectories_figure
@@ -144,7 +147,7 @@ def main(cfg: EvaluateConfig) -> dict:
     paths = {f"{focus}, shield {'on' if s else 'off'}": [r["xy"] for r in rows
                                                        if r["agent"] == focus and r["shield"] == s and "xy" in r]
              for s in (True, False)}
-    trajectories_figure(paths, SliderConfig(), out / "trajectories.png",
+    trajectories_figure(paths, env_config, out / "trajectories.png",
                         title=f"{focus}: {cfg.trajectories} seeded episodes with and without the shield")
     print(f"wrote {out}/: summary.csv, summary.json, rates.png, trajectories.png")
     return result
@@ -160,6 +163,7 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     for case in sorted(CASES):
         res = run_case(case, backend=cfg.backend)
         ep = res.episode
+        dt = res.config.dt
         path = out / f"case{case}.png"
         study_figure(res, path=path)
         lock = np.minimum(ep.h[:, 1], ep.h[:, 2])
@@ -167,7 +171,7 @@ def reproduce(cfg: ReproduceConfig) -> dict:
             "name": res.name, "initial_state": res.initial_state.tolist(), "docked": ep.docked,
             "time_to_dock_s": ep.time, "min_h1": float(ep.h[:, 0].min()), "min_lock": float(lock.min()),
             "lock_time_s": res.lock_time,
-            "min_lock_after_lock": float(lock[int(round(res.lock_time / 0.01)):].min()),
+            "min_lock_after_lock": float(lock[int(round(res.lock_time / dt)):].min()),
             "max_abs_command": float(np.abs(res.commanded).max()), "figure": str(path),
         }
         f = facts[case]
