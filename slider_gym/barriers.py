@@ -67,6 +67,19 @@ def barrier_kernel(rx, ry, th, a, theta_v):
     return h1, theta_v + e, theta_v - e, g1x, g1y, px, py, e
 
 
+@njit(cache=True, inline="always")
+def keepout_violated(h1, rx, ry, capture):
+    """Whether ``h1`` [m^4] at ``(rx, ry)`` [m] is a violation of the keep-out: ``h1 < 0``
+    outside the capture radius ``capture`` [m].
+
+    This is the one definition of a collision: the environment's ``collided`` flag
+    and its penalty, and the violation count of :mod:`experiments.metrics`, use it.
+    Inside the capture radius the port is being reached (the docking zone), and the
+    keep-out does not count. A NaN ``h1`` counts as a violation.
+    """
+    return not (h1 >= 0.0) and rx * rx + ry * ry > capture * capture
+
+
 @njit(cache=True)
 def _values_loop(x, a, theta_v, out):
     for i in range(x.shape[0]):

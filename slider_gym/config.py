@@ -35,6 +35,85 @@ def _tuple3(name: str, value: Any) -> tuple[float, float, float]:
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
+def _interval(name: str, value: Any) -> tuple[float, float]:
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"{name} must be an interval (lo, hi), got {value!r}")
+    lo, hi = value
+    for v in (lo, hi):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{name} must hold two numbers, got {value!r}")
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not 0.0 < lo <= hi:
+        raise ValueError(f"{name} must be an interval 0 < lo <= hi of finite numbers, got {value!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Declared bounds on how the real plant and its state estimate differ from the model.
+
+    The environment simulates a plant drawn within these bounds (seeded per
+    episode, or set exactly with ``reset(options={"plant": ...})``) and feeds the
+    shield and the policy a state estimate whose error stays within them; the
+    shield's derived margin covers all of it (``docs/safety.md``). The default is
+    the exact model: every interval ``(1, 1)`` and every bound 0.
+
+    - ``gain_ratio`` (lo, hi): the true inner-loop gains are ``ratio * c_i`` [-],
+      one ratio for all three axes (the inner loop runs faster or slower than the
+      shield believes).
+    - ``mass_ratio`` (lo, hi): true mass / model mass [-]; the inner loop computes
+      its forces with the model mass.
+    - ``inertia_ratio`` (lo, hi): true I_zz / model I_zz [-].
+    - ``force`` [N]: bound on a constant disturbance force (the tether, an uneven
+      table), inertial frame; ``torque`` [N m]: bound on a constant disturbance torque.
+    - ``position_error`` [m], ``heading_error`` [rad], ``velocity_error`` [m/s]
+      (Euclidean, body frame) and ``yaw_rate_error`` [rad/s]: bounds on the error
+      of the state estimate. The outer loop rotates its command into the body
+      frame with the estimated heading.
+    """
+
+    gain_ratio: tuple[float, float] = (1.0, 1.0)
+    mass_ratio: tuple[float, float] = (1.0, 1.0)
+    inertia_ratio: tuple[float, float] = (1.0, 1.0)
+    force: float = 0.0
+    torque: float = 0.0
+    position_error: float = 0.0
+    heading_error: float = 0.0
+    velocity_error: float = 0.0
+    yaw_rate_error: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("gain_ratio", "mass_ratio", "inertia_ratio"):
+            object.__setattr__(self, name, _interval(name, getattr(self, name)))
+        for name in ("force", "torque", "position_error", "heading_error", "velocity_error", "yaw_rate_error"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ValueError(f"uncertainty {name} must be a number, got {v!r}")
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"uncertainty {name} must be finite and >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.heading_error >= 0.5:
+            raise ValueError(f"uncertainty heading_error must be < 0.5 rad, got {self.heading_error!r}")
+
+    @property
+    def exact(self) -> bool:
+        """Whether this is the exact model (no declared uncertainty at all)."""
+        return self == Uncertainty()
+
+    @property
+    def noisy(self) -> bool:
+        """Whether the state estimate has a declared error."""
+        return (self.position_error, self.heading_error, self.velocity_error, self.yaw_rate_error) != (0, 0, 0, 0)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> "Uncertainty":
+        """Build from a mapping and/or keywords; unknown keys raise ``ValueError``."""
+        return cls(**{**(values or {}), **kwargs})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
 @dataclass(frozen=True)
 class SliderConfig:
     """Parameters of SliderDock-v0 and its shield. Units are SI.
@@ -59,19 +138,29 @@ class SliderConfig:
     - ``k``: barrier gains (k1, k2, k3) [1/s] in grad(h_i) . u >= -k_i alpha(h_i).
     - ``alpha``: the class-K function, ``"linear"`` alpha(h) = h (default) or
       ``"cubic"`` alpha(h) = h^3.
-    - ``margin``: robustness margin [-] that closes the gap between the paper's
-      continuous-time kinematic model and the sampled plant with its inner loop.
-      ``0`` solves exactly the paper's QP. ``1`` (default) writes the rows at the
-      lag-compensated state ``x + (v/c)`` (the inner loop's first-order lag, exact)
-      and tightens each normalised row by the sampling bound
-      ``|u_max_xy| * w_max * dt`` [m/s] (how far the zero-order-hold body command
-      turns away from the inertial one within a period). Values between scale both;
-      above 1 the look-ahead stays exact and only the tightening grows.
+    - ``margin``: ``0`` solves exactly the paper's QP (continuous-time, kinematic).
+      ``1`` (default) is the derived design of ``docs/safety.md``: each barrier
+      becomes a second-order barrier matched to the inner loop's lag, and each row
+      is tightened by a bound, derived from the config and the declared
+      ``uncertainty``, on how much its condition can change within one control
+      period and within the estimate's error, so that h1 stays >= 0 at and between
+      samples on the plant. Above 1 the derived tightening is multiplied by
+      ``margin`` (a safety factor). Values strictly between 0 and 1 are rejected:
+      they would certify nothing.
+    - ``port_speed_gain``: near the port the derived design limits the commanded
+      speed to ``port_speed_gain * |r|`` per axis [1/s] (the cardioid's curvature
+      relative to its gradient grows like 1/r^2 at the cusp, so no sampled-data
+      margin is feasible there at full speed); ``margin = 0`` does not limit it.
+    - ``uncertainty``: the declared :class:`Uncertainty` of the plant and the state
+      estimate; the environment simulates it and the shield covers it.
     - ``theta_v_bar``: the narrower half-angle [rad] used while the lock is being
       re-acquired (section "Visual lock in finite time"); 0 < theta_v_bar < theta_v.
-    - ``capture_radius``: inside this distance to the port [m] the shield drops the
-      singular visual-lock rows (the port is reached; the paper says the lock need
-      not be considered there). ``None`` means ``dock_radius``.
+    - ``capture_radius``: the docking zone around the port [m]. Inside it the
+      keep-out does not count (the port is being reached; ``collided`` and the
+      violation count use this one definition, :func:`slider_gym.barriers.keepout_violated`),
+      and the shield may drop the singular visual-lock rows, as long as it leaves
+      the zone only into the safe set. ``None`` means ``dock_radius``. The task owns
+      it: a shield cannot override it.
     - ``slack_penalty``: weight [-] of the squared slack on the visual-lock rows when
       they are infeasible and must be relaxed.
 
@@ -103,6 +192,7 @@ class SliderConfig:
     k: tuple[float, float, float] = (1.0, 1.0, 1.0)
     alpha: str = "linear"
     margin: float = 1.0
+    port_speed_gain: float = 0.5
     theta_v_bar: float = math.pi / 60
     capture_radius: float | None = None
     slack_penalty: float = 1e4
@@ -121,14 +211,20 @@ class SliderConfig:
     reward_lock: float = 0.002
     reward_dock: float = 100.0
     reward_collision: float = 100.0
+    # declared uncertainty of the plant and the state estimate (the exact model by default)
+    uncertainty: Uncertainty = Uncertainty()
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         for name in ("c", "u_max", "k"):
             set_(name, _tuple3(name, getattr(self, name)))
+        if isinstance(self.uncertainty, Mapping):  # from JSON or a spec round trip
+            set_("uncertainty", Uncertainty.from_dict(self.uncertainty))
+        if not isinstance(self.uncertainty, Uncertainty):
+            raise ValueError(f"uncertainty must be an Uncertainty or a mapping of its fields, got {self.uncertainty!r}")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in ("c", "u_max", "k", "alpha", "start_view"):
+            if f.name in ("c", "u_max", "k", "alpha", "start_view", "uncertainty"):
                 continue
             if f.name == "terminate_on_collision":
                 if not isinstance(v, (bool, np.bool_)):
@@ -150,7 +246,7 @@ class SliderConfig:
             set_(f.name, float(v))
 
         positive = ("mass", "inertia", "dt", "a", "dock_radius", "dock_heading_tol",
-                    "dock_speed_tol", "start_r_min", "slack_penalty", "theta_v_bar")
+                    "dock_speed_tol", "start_r_min", "slack_penalty", "theta_v_bar", "port_speed_gain")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -161,10 +257,10 @@ class SliderConfig:
             raise ValueError(f"theta_v must be in (0, pi/2), got {self.theta_v!r}")
         if not self.theta_v_bar < self.theta_v:
             raise ValueError(f"theta_v_bar must be in (0, theta_v={self.theta_v}), got {self.theta_v_bar!r}")
-        if self.margin < 0 or self.velocity_margin >= min(self.u_max):
+        if not (self.margin == 0.0 or self.margin >= 1.0):
             raise ValueError(
-                f"margin must be >= 0 with margin * sampling bound < min(u_max) "
-                f"(margin < {min(self.u_max) / self.sampling_bound:.4g}), got {self.margin!r}"
+                f"margin must be 0 (the paper's plain QP) or >= 1 (the derived margin, times a safety factor); "
+                f"a value in (0, 1) would certify nothing, got {self.margin!r}"
             )
         if self.capture_radius is not None and self.capture_radius < 0:
             raise ValueError(f"capture_radius must be >= 0 or None, got {self.capture_radius!r}")
@@ -199,28 +295,14 @@ class SliderConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as plain Python values (JSON-serialisable)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["uncertainty"] = self.uncertainty.to_dict()
+        return out
 
     @property
     def capture(self) -> float:
         """The effective capture radius [m]."""
         return self.dock_radius if self.capture_radius is None else self.capture_radius
-
-    @property
-    def sampling_bound(self) -> float:
-        """``hypot(u_max_x, u_max_y) * u_max_w * dt`` [m/s]: the largest change of the inertial
-        velocity of a held body-frame command within one period, as the Slider turns."""
-        return math.hypot(self.u_max[0], self.u_max[1]) * self.u_max[2] * self.dt
-
-    @property
-    def velocity_margin(self) -> float:
-        """``margin * sampling_bound`` [m/s]: the tightening of every normalised QP row."""
-        return self.margin * self.sampling_bound
-
-    @property
-    def lag_times(self) -> np.ndarray:
-        """``min(margin, 1) * (1/c1, 1/c2, 1/c3)`` [s]: the look-ahead of the lag compensation."""
-        return min(self.margin, 1.0) / np.array(self.c, dtype=np.float64)
 
     @property
     def plant_params(self) -> np.ndarray:
@@ -246,4 +328,5 @@ def _reject_unknown_keys(cls):
     return cls
 
 
+_reject_unknown_keys(Uncertainty)
 _reject_unknown_keys(SliderConfig)

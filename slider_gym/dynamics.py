@@ -8,7 +8,14 @@ State ``s = (r_x, r_y, theta, v_x, v_y, w_z)``: inertial position [m], heading
 Input ``f = (f_x, f_y, tau_z)``: body-frame forces [N] and torque [N m].
 Plant parameters ``p = (m, I_zz, c1, c2, c3)`` as a float64 array
 (:attr:`slider_gym.config.SliderConfig.plant_params`): mass [kg], inertia [kg m^2],
-inner-loop gains [1/s].
+inner-loop gains [1/s]. A plant that differs from the model (declared
+uncertainty, :class:`slider_gym.config.Uncertainty`) is the 10-vector
+``(m, I_zz, c1, c2, c3, m_true, I_true, F_x, F_y, tau)``: the inner loop computes
+its forces with the model's ``m, I_zz`` and the gains ``c_i`` (the true ones,
+which the shield may not know exactly), the rigid body responds with its true
+mass and inertia, and a constant disturbance force ``(F_x, F_y)`` [N] (inertial
+frame) and torque ``tau`` [N m] act on it. With ``m_true = m``, ``I_true = I_zz``
+and no disturbance it is the 5-vector's plant, bit for bit.
 
 The outer loop (a policy, the shield) commands the inertial velocity
 ``u = (vbar_x, vbar_y, w_z)`` of the reduced model (equation ``Slider_reduce``).
@@ -29,9 +36,8 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
-def _rigid_body(th, vx, vy, w, fx, fy, tz, m, izz):
-    # Equation Slider_dynamics, the only place it is written.
-    c, s = np.cos(th), np.sin(th)
+def _rigid_body(c, s, vx, vy, w, fx, fy, tz, m, izz):
+    # Equation Slider_dynamics, the only place it is written (c, s = cos, sin of the heading).
     return (vx * c - vy * s, vx * s + vy * c, w,
             w * vy + fx / m, -w * vx + fy / m, tz / izz)
 
@@ -45,9 +51,11 @@ def _tracking(vx, vy, w, vxd, vyd, wd, m, izz, c1, c2, c3):
 
 
 @njit(cache=True, inline="always")
-def _closed_loop(x0, x1, x2, x3, x4, x5, cx, cy, cw, m, izz, c1, c2, c3):
+def _closed_loop(x0, x1, x2, x3, x4, x5, cx, cy, cw, m, izz, c1, c2, c3, mt, it, dfx, dfy, dtz):
     fx, fy, tz = _tracking(x3, x4, x5, cx, cy, cw, m, izz, c1, c2, c3)
-    return _rigid_body(x2, x3, x4, x5, fx, fy, tz, m, izz)
+    c, s = np.cos(x2), np.sin(x2)
+    # the disturbance force is given in the inertial frame; the body feels R(theta)^T F
+    return _rigid_body(c, s, x3, x4, x5, fx + (c * dfx + s * dfy), fy + (c * dfy - s * dfx), tz + dtz, mt, it)
 
 
 @njit(cache=True)
@@ -69,7 +77,7 @@ def slider_dynamics(state: np.ndarray, force: np.ndarray, params: np.ndarray) ->
         ``d(state)/dt`` in [m/s, m/s, rad/s, m/s^2, m/s^2, rad/s^2]. The Coriolis
         terms are ``+w v_y`` and ``-w v_x``.
     """
-    d = _rigid_body(state[2], state[3], state[4], state[5], force[0], force[1], force[2],
+    d = _rigid_body(np.cos(state[2]), np.sin(state[2]), state[3], state[4], state[5], force[0], force[1], force[2],
                     params[0], params[1])
     return np.array(d)
 
@@ -158,28 +166,55 @@ def propagate(state: np.ndarray, u: np.ndarray, dt: float, substeps: int, params
         Control period [s].
     substeps : int
         Number of classical RK4 steps of ``dt / substeps`` each.
-    params : (5,) float64
-        ``(m, I_zz, c1, c2, c3)``.
+    params : (5,) or (10,) float64
+        ``(m, I_zz, c1, c2, c3)``, or a plant that differs from the model (module docstring).
 
     Returns
     -------
     (6,) float64
         The state at the end of the period. Heading is not wrapped.
     """
-    cmd = inertial_to_body(state[2], u)
+    return propagate_body(state, inertial_to_body(state[2], u), dt, substeps, params)
+
+
+@njit(cache=True)
+def propagate_body(state: np.ndarray, cmd: np.ndarray, dt: float, substeps: int, params: np.ndarray) -> np.ndarray:
+    """:func:`propagate` with the held command already in the body frame.
+
+    A controller that knows its heading only through an estimate rotates with that
+    estimate, ``cmd = inertial_to_body(theta_hat, u)``; :func:`propagate` rotates with
+    the true heading.
+
+    Parameters
+    ----------
+    state : (6,) float64
+        The 6-state at the start of the period.
+    cmd : (3,) float64
+        ``(v_x^d [m/s], v_y^d [m/s], w^d [rad/s])`` in the body frame, held for the period.
+    dt, substeps, params
+        As in :func:`propagate`.
+    """
     cx, cy, cw = cmd[0], cmd[1], cmd[2]
     m, izz, c1, c2, c3 = params[0], params[1], params[2], params[3], params[4]
+    if params.shape[0] >= 10:
+        mt, it, dfx, dfy, dtz = params[5], params[6], params[7], params[8], params[9]
+    else:
+        mt, it, dfx, dfy, dtz = m, izz, 0.0, 0.0, 0.0
     h = dt / substeps
     x0, x1, x2, x3, x4, x5 = state[0], state[1], state[2], state[3], state[4], state[5]
     for _ in range(substeps):
-        a0, a1, a2, a3, a4, a5 = _closed_loop(x0, x1, x2, x3, x4, x5, cx, cy, cw, m, izz, c1, c2, c3)
+        a0, a1, a2, a3, a4, a5 = _closed_loop(x0, x1, x2, x3, x4, x5, cx, cy, cw, m, izz, c1, c2, c3,
+                                              mt, it, dfx, dfy, dtz)
         q = 0.5 * h
         b0, b1, b2, b3, b4, b5 = _closed_loop(x0 + q * a0, x1 + q * a1, x2 + q * a2, x3 + q * a3,
-                                              x4 + q * a4, x5 + q * a5, cx, cy, cw, m, izz, c1, c2, c3)
+                                              x4 + q * a4, x5 + q * a5, cx, cy, cw, m, izz, c1, c2, c3,
+                                              mt, it, dfx, dfy, dtz)
         d0, d1, d2, d3, d4, d5 = _closed_loop(x0 + q * b0, x1 + q * b1, x2 + q * b2, x3 + q * b3,
-                                              x4 + q * b4, x5 + q * b5, cx, cy, cw, m, izz, c1, c2, c3)
+                                              x4 + q * b4, x5 + q * b5, cx, cy, cw, m, izz, c1, c2, c3,
+                                              mt, it, dfx, dfy, dtz)
         e0, e1, e2, e3, e4, e5 = _closed_loop(x0 + h * d0, x1 + h * d1, x2 + h * d2, x3 + h * d3,
-                                              x4 + h * d4, x5 + h * d5, cx, cy, cw, m, izz, c1, c2, c3)
+                                              x4 + h * d4, x5 + h * d5, cx, cy, cw, m, izz, c1, c2, c3,
+                                              mt, it, dfx, dfy, dtz)
         g = h / 6.0
         x0 += g * (a0 + 2.0 * b0 + 2.0 * d0 + e0)
         x1 += g * (a1 + 2.0 * b1 + 2.0 * d1 + e1)

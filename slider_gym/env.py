@@ -9,27 +9,89 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from slider_gym import kernels
 from slider_gym.barriers import barrier_kernel
-from slider_gym.config import SliderConfig
-from slider_gym.dynamics import propagate
+from slider_gym.config import SliderConfig, Uncertainty
+from slider_gym.dynamics import propagate_body
+
+
+class PlantDraw:
+    """The plant of one episode, within the declared :class:`Uncertainty` (the exact model by default).
+
+    ``gain_ratio``, ``mass_ratio``, ``inertia_ratio`` [-], ``force`` (2,) [N] (inertial
+    frame) and ``torque`` [N m]; :attr:`vector` is the layout the compiled plant takes.
+    """
+
+    __slots__ = ("gain_ratio", "mass_ratio", "inertia_ratio", "force", "torque", "vector")
+    FIELDS = ("gain_ratio", "mass_ratio", "inertia_ratio", "force", "torque")
+
+    def __init__(self, config: SliderConfig, gain_ratio=1.0, mass_ratio=1.0, inertia_ratio=1.0, force=(0.0, 0.0),
+                 torque=0.0, check: bool = True):
+        un = config.uncertainty
+        f = _real_array(force, "plant force", "2 numbers [N]")
+        if f.shape != (2,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"plant force must be 2 finite numbers [N], got {force!r}")
+        values = {}
+        for name, v in (("gain_ratio", gain_ratio), ("mass_ratio", mass_ratio), ("inertia_ratio", inertia_ratio),
+                        ("torque", torque)):
+            arr = _real_array(v, f"plant {name}", "a number")
+            if arr.shape != () or not math.isfinite(float(arr)):
+                raise ValueError(f"plant {name} must be a finite number, got {v!r}")
+            values[name] = float(arr)
+        if check:
+            for name in ("gain_ratio", "mass_ratio", "inertia_ratio"):
+                lo, hi = getattr(un, name)
+                if not lo <= values[name] <= hi:
+                    raise ValueError(f"plant {name} {values[name]!r} is outside the declared uncertainty [{lo}, {hi}]")
+            if math.hypot(*f) > un.force * (1 + 1e-12):
+                raise ValueError(f"plant force {f.tolist()} exceeds the declared bound {un.force} N")
+            if abs(values["torque"]) > un.torque * (1 + 1e-12):
+                raise ValueError(f"plant torque {values['torque']!r} exceeds the declared bound {un.torque} N m")
+        self.gain_ratio, self.mass_ratio, self.inertia_ratio = (values["gain_ratio"], values["mass_ratio"],
+                                                                 values["inertia_ratio"])
+        self.force = f
+        self.torque = values["torque"]
+        self.vector = kernels.plant_vector(config, self.gain_ratio, self.mass_ratio, self.inertia_ratio, f, self.torque)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"gain_ratio": self.gain_ratio, "mass_ratio": self.mass_ratio, "inertia_ratio": self.inertia_ratio,
+                "force": self.force.tolist(), "torque": self.torque}
+
+    def __repr__(self) -> str:
+        return f"PlantDraw({self.to_dict()})"
 
 _OBS_HIGH = np.array([np.inf, np.inf, 1.0, 1.0, np.inf, np.inf, np.inf, np.pi], dtype=np.float32)
+
+
+def _real_array(value, name: str, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or ``ValueError``: only real numbers (int, float), not bools,
+    complex numbers, strings (numeric or not) or objects."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be {what}, got {value!r}") from exc
+    if raw.dtype.kind not in "iuf":
+        kind = {"b": "bools", "c": "complex numbers", "U": "strings", "S": "strings", "O": "objects"}.get(
+            raw.dtype.kind, f"dtype {raw.dtype}")
+        raise ValueError(f"{name} must be {what} (real numbers, not {kind}), got {value!r}")
+    return raw.astype(np.float64)
 
 
 def validate_state(state, a: float) -> np.ndarray:
     """Return ``state`` as a float64 (6,) copy, or raise ``ValueError`` naming what is wrong.
 
-    A state must have shape (6,), be finite, and lie outside the keep-out (h1 >= 0).
+    A state must be 6 real numbers (not bools, complex numbers, strings or objects),
+    finite, with finite barriers and gradients (positions beyond about 1e77 m
+    overflow h1), and outside the keep-out (h1 >= 0).
     """
-    try:
-        s = np.array(state, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"state must be 6 numbers (r_x, r_y, theta, v_x, v_y, w_z), got {state!r}") from exc
+    s = _real_array(state, "state", "6 numbers (r_x, r_y, theta, v_x, v_y, w_z)")
     if s.shape != (6,):
         raise ValueError(f"state must have shape (6,) = (r_x, r_y, theta, v_x, v_y, w_z), got shape {s.shape}")
     if not np.all(np.isfinite(s)):
         raise ValueError(f"state must be finite, got {s.tolist()}")
-    h1 = barrier_kernel(s[0], s[1], s[2], a, 0.1)[0]
+    h1, h2, _, g1x, g1y, _, _, _ = barrier_kernel(s[0], s[1], s[2], a, 0.1)
+    if not all(math.isfinite(v) for v in (h1, h2, g1x, g1y, g1x * s[3], g1y * s[4])):
+        raise ValueError(f"state {s.tolist()} is out of range: its barriers overflow (h1 = {h1!r})")
     if h1 < 0.0:
         raise ValueError(
             f"state {s.tolist()} is inside the cardioid keep-out zone (h1 = {h1:.6g} < 0, a = {a})"
@@ -182,10 +244,12 @@ class SliderDockEnv(gym.Env):
         self.action_space = spaces.Box(-high, high, dtype=np.float32)
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
 
-        self._params = config.plant_params
-        self._u_lo = -np.array(config.u_max, dtype=np.float64)
-        self._u_hi = np.array(config.u_max, dtype=np.float64)
+        self._task = kernels.task_params(config)
+        self.plant = PlantDraw(config)
         self.state: np.ndarray | None = None
+        self.estimate: np.ndarray | None = None
+        self._out = np.empty(kernels.N_OUT)
+        self._obs = np.empty(8)
         self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
@@ -199,56 +263,52 @@ class SliderDockEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        unknown = set(options) - {"state"}
+        unknown = set(options) - {"state", "plant"}
         if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the only option is 'state'")
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are 'state' and 'plant'")
         if "state" in options:
-            self.state = validate_state(options["state"], self.config.a)
+            state = validate_state(options["state"], self.config.a)
         else:
-            self.state = self._sample_start()
+            state = self._sample_start()
+        if "plant" in options:
+            plant = options["plant"]
+            if not isinstance(plant, Mapping) or set(plant) - set(PlantDraw.FIELDS):
+                raise ValueError(f"reset option 'plant' must be a mapping with keys from {PlantDraw.FIELDS}, "
+                                 f"got {plant!r}")
+            self.plant = PlantDraw(self.config, **plant)
+        elif not self.config.uncertainty.exact:
+            self.plant = self._draw_plant()
+        self.state = state
+        self.estimate = self._estimate(state)
         self.steps = 0
         self._trail = [(self.state[0], self.state[1])]
-        h, locked, bearing, _ = self._barriers(self.state)
+        h, locked, _, _ = self._barriers(self.state)
         info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3))
         if self.render_mode == "human":
             self.render()
-        return self._observation(self.state, bearing), info
+        return self._observation(), info
 
     def step(self, action):
         if self.state is None:
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
         u = self._check_action(action)
-        clipped = np.clip(u, self._u_lo, self._u_hi)
-        was_clipped = bool(np.any(clipped != u))
-        cfg = self.config
-
-        prev = self.state
-        new = propagate(prev, clipped, cfg.dt, cfg.substeps, self._params)
+        out, new = self._out, np.empty(6)
+        code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        if code != kernels.OK:
+            raise ValueError(f"SliderDock-v0: the command {u.tolist()} from state {self.state.tolist()} would give a "
+                             f"non-finite state; the state is unchanged")
         self.state = new
+        self.estimate = self._estimate(new)
         self.steps += 1
         if self.render_mode is not None:
             self._trail.append((new[0], new[1]))
-
-        h, locked, bearing, heading_err = self._barriers(new)
-        dist = math.hypot(new[0], new[1])
-        speed = math.hypot(new[3], new[4])
-        docked = dist <= cfg.dock_radius and heading_err <= cfg.dock_heading_tol and speed <= cfg.dock_speed_tol
-        collided = (not docked) and h[0] < 0.0
-
-        prev_dist = math.hypot(prev[0], prev[1])
-        prev_heading = abs(_wrap(prev[2] - math.pi))
-        reward = (cfg.reward_progress * (prev_dist - dist) + cfg.reward_heading * (prev_heading - heading_err)
-                  - cfg.reward_time - (0.0 if locked else cfg.reward_lock))
-        if docked:
-            reward += cfg.reward_dock
-        if collided:
-            reward -= cfg.reward_collision
-        terminated = bool(docked or (collided and cfg.terminate_on_collision))
-
-        info = self._info(h, locked, docked, collided, was_clipped, clipped)
+        docked, collided = bool(out[kernels.O_DOCKED] > 0.5), bool(out[kernels.O_COLLIDED] > 0.5)
+        terminated = docked or (collided and self.config.terminate_on_collision)
+        info = self._info(out[kernels.O_H1:kernels.O_H3 + 1].copy(), bool(out[kernels.O_LOCKED] > 0.5), docked,
+                          collided, bool(out[kernels.O_CLIPPED] > 0.5), out[kernels.O_UX:kernels.O_UW + 1].copy())
         if self.render_mode == "human":
             self.render()
-        return self._observation(new, bearing), float(reward), terminated, False, info
+        return self._observation(), float(out[kernels.O_REWARD]), terminated, False, info
 
     def render(self):
         if self.render_mode is None:
@@ -273,10 +333,7 @@ class SliderDockEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
     def _check_action(self, action) -> np.ndarray:
-        raw = np.asarray(action)
-        if raw.dtype.kind not in "biuf":
-            raise ValueError(f"action must be 3 numbers (vbar_x, vbar_y, w_z), got {action!r}")
-        u = raw.astype(np.float64)
+        u = _real_array(action, "action", "3 numbers (vbar_x, vbar_y, w_z)")
         if u.shape != (3,):
             raise ValueError(f"action must have shape (3,) = (vbar_x, vbar_y, w_z), got shape {u.shape}: {action!r}")
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
@@ -288,15 +345,39 @@ class SliderDockEnv(gym.Env):
         h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0], s[1], s[2], self.config.a, self.config.theta_v)
         return np.array((h1, h2, h3)), bool(h2 >= 0.0 and h3 >= 0.0), bearing, abs(_wrap(s[2] - math.pi))
 
-    @staticmethod
-    def _observation(s: np.ndarray, bearing: float) -> np.ndarray:
-        c, sn = math.cos(s[2]), math.sin(s[2])
-        return np.array((s[0], s[1], c, sn, c * s[3] - sn * s[4], sn * s[3] + c * s[4], s[5], bearing),
-                        dtype=np.float32)
+    def _observation(self) -> np.ndarray:
+        """The observation of the state estimate (the exact state when no estimate error is declared)."""
+        kernels.observe(self.estimate, self._obs)
+        return self._obs.astype(np.float32)
+
+    def _estimate(self, state: np.ndarray) -> np.ndarray:
+        """The state estimate: ``state`` plus an error drawn uniformly within the declared bounds
+        (position and body velocity in discs, heading and yaw rate in intervals); ``state`` itself,
+        and no draw from ``np_random``, when no estimate error is declared."""
+        un = self.config.uncertainty
+        if not un.noisy:
+            return state
+        rng = self.np_random
+        e = np.zeros(6)
+        for i, radius in ((0, un.position_error), (3, un.velocity_error)):
+            rad, ang = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+            e[i], e[i + 1] = rad * math.cos(ang), rad * math.sin(ang)
+        e[2] = rng.uniform(-un.heading_error, un.heading_error)
+        e[5] = rng.uniform(-un.yaw_rate_error, un.yaw_rate_error)
+        return state + e
+
+    def _draw_plant(self) -> PlantDraw:
+        """A plant drawn uniformly within the declared uncertainty (the force uniformly in its disc)."""
+        un, rng = self.config.uncertainty, self.np_random
+        rad, ang = un.force * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+        return PlantDraw(self.config, rng.uniform(*un.gain_ratio), rng.uniform(*un.mass_ratio),
+                         rng.uniform(*un.inertia_ratio), (rad * math.cos(ang), rad * math.sin(ang)),
+                         rng.uniform(-un.torque, un.torque))
 
     def _info(self, h, locked, docked, collided, clipped, action) -> dict[str, Any]:
         return {
             "state": self.state.copy(),
+            "estimate": self.estimate.copy(),
             "time": self.time,
             "is_success": bool(docked),
             "h": h,
