@@ -47,11 +47,11 @@ import math
 import numpy as np
 from numba import njit
 
-from slider_gym.barriers import barrier_kernel
+from shields import margins
 
 OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
-ALPHA_CODES = {"linear": 0, "cubic": 1}
+ALPHA_CODES = margins.ALPHA_CODES
 
 PRIMAL_TOL = 1e-9  # feasibility tolerance on a normalised row [m/s or rad/s]
 DUAL_TOL = 1e-10  # tolerance on the sign of a multiplier
@@ -272,88 +272,84 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     return True, z, active
 
 
-@njit(cache=True)
-def virtual_state(state, lag):
-    """The lag-compensated state ``(p_x, p_y, theta_hat)`` and the drift of ``p`` [m/s].
-
-    With the inner loop, each body velocity lags its held command as a first-order
-    system, ``dv_i/dt = -c_i (v_i - v_i^d)``. The point ``p = r + R(theta) D v`` with
-    ``D = diag(1/c1, 1/c2)`` and the angle ``theta_hat = theta + w / c3`` then obey
-    ``dp/dt = R(theta) v^d + w J R(theta) D v`` and ``dtheta_hat/dt = w^d`` exactly:
-    the commanded velocity plus a known drift (``J`` the 90 degree rotation). So
-    the paper's kinematic model, for which the barrier conditions are proved, holds
-    for ``(p, theta_hat)`` on the lagged plant. ``lag = lambda * (1/c1, 1/c2, 1/c3)``
-    [s]; ``lambda = 0`` gives ``p = r``, ``theta_hat = theta``, no drift.
-
-    Returns ``(p_x, p_y, theta_hat, d_x, d_y)``.
-    """
-    c, s = math.cos(state[2]), math.sin(state[2])
-    ox_b, oy_b = lag[0] * state[3], lag[1] * state[4]
-    ox, oy = c * ox_b - s * oy_b, s * ox_b + c * oy_b
-    w = state[5]
-    return state[0] + ox, state[1] + oy, state[2] + lag[2] * w, -w * oy, w * ox
+KEEPOUT, CAPTURE = 0, 1
+MODE_NAMES = ("keepout", "capture")
+OB_B1, OB_B2, OB_B3, OB_LOCK_CERT, OB_TV, OB_MEMORY = range(6)
+N_OUTB = 6
+"""Layout of ``project_one``'s ``out_b``: the second-order barriers, the lock certificate at the config's
+``theta_v`` (1.0 / 0.0), the half-angle the rows used [rad], and the certificate memory for the next period."""
+MEM_KEEPOUT, MEM_LOCK, MEM_CAPTURE = 1, 2, 4
+"""Bits of the certificate memory: which sets the true state is known to be in at the next sample, because
+their rows held, certified, over the period just projected (``docs/safety.md``, "The capture rule")."""
+AUTO_LOCK = -1.0
+"""Pass as ``tv`` to let :func:`project_one` choose the half-angle (the finite-time lock mode)."""
 
 
 @njit(cache=True)
-def shield_rows(state, a, theta_v, k, alpha_code, margin, capture, lag, rows_g, rows_b):
-    """Barrier rows of the QP at ``state``; fills ``rows_g`` (3x3) and ``rows_b`` (3,).
+def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
+    """The barrier rows and the box of one mode, at the state estimate ``state``.
 
-    The rows are written at the lag-compensated state ``x_hat`` of
-    :func:`virtual_state` (``x_hat = x`` when ``lag = 0``) with its drift ``d``:
+    ``KEEPOUT``: rows h1, h2, h3 (:func:`shields.margins.derived_row`), and with the
+    derived margin the box U limited near the port to ``port_speed_gain * |r|`` on
+    each translational axis. ``CAPTURE`` (derived margin only): row 0 is the capture
+    disk, rows 1, 2 are off, the box is U limited to ``port_speed_gain * rho_c`` (the
+    keep-out box's limit at the disk's edge).
 
-        grad h_i(x_hat) . u >= -k_i alpha(h_i(x_hat)) - grad h_i(x_hat) . d + margin |grad h_i(x_hat)|
+    With ``margin = 0`` (the paper's QP) ``KEEPOUT`` has the paper's rows and the box
+    U, and inside the capture radius the two lock rows are off (the paper: the lock
+    need not be considered once the port is reached; their gradients are singular
+    there).
 
-    in the paper's units (``rows_g`` = grad h_i over (r_x, r_y, theta), ``rows_b`` the
-    right side). With ``lag = 0`` and ``margin = 0`` these are the paper's rows.
-
-    Capture rule: when the Slider or its virtual point is within ``capture`` [m]
-    of the port, the visual-lock rows (singular at the port) are replaced by the
-    port-plane row ``p_x >= 0``: ``u_x >= -k_2 p_x - d_x + margin``, which keeps the
-    Slider from passing through the cusp, where ``grad h1 = 0`` and the cardioid
-    row says nothing; the third row is dropped (``rows_g`` zero, ``rows_b = -inf``).
-
-    Returns ``(h1, h2, h3, in_capture)``: the barrier values at ``x_hat`` with
-    half-angle ``theta_v`` [m^4, rad, rad].
+    Fills ``G`` (3, 3) and ``rb`` (3,) (a row that is off has ``G_i = 0``, ``rb_i =
+    -inf``), ``ubox`` (3,), and per row the barrier value ``hv``, its second-order form
+    ``bv``, and the estimate-error bounds ``dh``, ``db``, and whether it is defined, ``ok``.
     """
-    px_, py_, th_, dx, dy = virtual_state(state, lag)
-    h1, h2, h3, g1x, g1y, px, py, _ = barrier_kernel(px_, py_, th_, a, theta_v)
-    cap2 = capture * capture
-    in_capture = (state[0] * state[0] + state[1] * state[1] <= cap2) or (px_ * px_ + py_ * py_ <= cap2)
-    hs = (h1, h2, h3)
-    rows_g[0, 0] = g1x
-    rows_g[0, 1] = g1y
-    rows_g[0, 2] = 0.0
-    rows_g[1, 0] = px
-    rows_g[1, 1] = py
-    rows_g[1, 2] = -1.0
-    rows_g[2, 0] = -px
-    rows_g[2, 1] = -py
-    rows_g[2, 2] = 1.0
+    margin = sp[margins.P_MARGIN]
+    diag = np.empty(8)
+    g = np.empty(3)
+    ubox[0], ubox[1], ubox[2] = sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W]
+    if margin > 0.0:
+        # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge)
+        dist = math.hypot(state[0], state[1]) if mode == KEEPOUT else sp[margins.P_CAPTURE]
+        lim = sp[margins.P_KAPPA] * dist
+        ubox[0] = min(ubox[0], lim)
+        ubox[1] = min(ubox[1], lim)
+    kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
     for i in range(3):
-        h = hs[i]
-        al = h if alpha_code == 0 else h * h * h
-        nrm = norm3(rows_g[i, 0], rows_g[i, 1], rows_g[i, 2])
-        rows_b[i] = -k[i] * al - (rows_g[i, 0] * dx + rows_g[i, 1] * dy) + margin * nrm
-    if in_capture:
-        al = px_ if alpha_code == 0 else px_ * px_ * px_
-        rows_g[1, 0] = 1.0
-        rows_g[1, 1] = 0.0
-        rows_g[1, 2] = 0.0
-        rows_b[1] = -k[1] * al - dx + margin
-        rows_g[2, 0] = 0.0
-        rows_g[2, 1] = 0.0
-        rows_g[2, 2] = 0.0
-        rows_b[2] = -np.inf
-    return h1, h2, h3, in_capture
+        if mode == CAPTURE and i > 0:
+            ok[i] = False
+        else:
+            kind = kinds[i] if mode == KEEPOUT else margins.DISK
+            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, tv, ubox, sp, g, diag)
+            ok[i] = oki
+            hv[i], bv[i], dh[i], db[i] = h, bval, dhi, dbi
+            if oki:
+                G[i, 0], G[i, 1], G[i, 2] = g[0], g[1], g[2]
+                rb[i] = b
+        if not ok[i]:
+            G[i, 0] = G[i, 1] = G[i, 2] = 0.0
+            rb[i] = -np.inf
+            if mode == CAPTURE or i > 0:
+                hv[i] = bv[i] = np.nan
+                dh[i] = db[i] = np.inf
+    if mode == KEEPOUT and margin == 0.0:
+        cap = sp[margins.P_CAPTURE]
+        if state[0] * state[0] + state[1] * state[1] <= cap * cap:
+            for i in range(1, 3):
+                G[i, 0] = G[i, 1] = G[i, 2] = 0.0
+                rb[i] = -np.inf
+                ok[i] = False
+    return True
 
 
 @njit(cache=True)
-def normalized_rows(G, rb, u_max, A, b):
+def normalized_rows(G, rb, ubox, A, b):
     """Fill the 9-constraint system ``A[:, :3] u >= b`` from the barrier rows and the box.
 
     Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row with a zero gradient or
-    a dropped row (``rb_i = -inf``) becomes ``0 . u >= -1``, always satisfied and
-    never active. Rows 3-8 are the box. Returns which barrier rows are enabled.
+    that is off (``rb_i = -inf``) becomes ``0 . u >= -1``, always satisfied and
+    never active. Rows 3-8 are the box ``-ubox <= u <= ubox``. Returns which barrier
+    rows are enabled.
     """
     enabled = np.zeros(3, dtype=np.bool_)
     for i in range(3):
@@ -369,52 +365,42 @@ def normalized_rows(G, rb, u_max, A, b):
             b[i] = -1.0
     for j in range(3):
         A[3 + j, j] = 1.0
-        b[3 + j] = -u_max[j]
+        b[3 + j] = -ubox[j]
         A[6 + j, j] = -1.0
-        b[6 + j] = -u_max[j]
+        b[6 + j] = -ubox[j]
     return enabled
 
 
 @njit(cache=True)
-def row_reachable(A, b, i, u_max):
+def row_reachable(A, b, i, ubox):
     """Whether some u in the box satisfies normalised row ``i`` alone."""
     reach = 0.0
     for j in range(3):
-        reach += abs(A[i, j]) * u_max[j]
+        reach += abs(A[i, j]) * ubox[j]
     return reach >= b[i] - PRIMAL_TOL
 
 
 @njit(cache=True)
-def cardioid_reachable(A, b, enabled, h1, in_capture, u_max):
-    """Whether some u in the box satisfies the (normalised) cardioid row."""
-    if enabled[0]:
-        return row_reachable(A, b, 0, u_max)
-    return not (h1 < 0.0 and not in_capture)  # a zero gradient inside the keep-out: no direction helps
-
-
-@njit(cache=True)
-def fallback_action(G, u_max, out_u):
-    """``u_max * sign(grad h1)`` in (vbar_x, vbar_y), ``w_z = 0``: the box action increasing h1 fastest.
-
-    A gradient component below ``1e-9 |grad h1|`` counts as zero (round-off, e.g. on
-    the symmetry axis, must not pick a side).
+def fallback_action(G, ubox, out_u):
+    """``ubox * sign(G_0)``: the box action that does most for row 0 (the cardioid, or the
+    capture disk). A component below ``1e-9 |G_0|`` counts as zero (round-off, e.g. on
+    the symmetry axis, must not pick a side); the yaw rate is 0 when row 0 ignores it.
     """
-    nrm = norm3(G[0, 0], G[0, 1], 0.0)
-    for j in range(2):
+    nrm = norm3(G[0, 0], G[0, 1], G[0, 2])
+    for j in range(3):
         g = G[0, j]
         if abs(g) <= 1e-9 * nrm:
             out_u[j] = 0.0
         else:
-            out_u[j] = u_max[j] if g > 0.0 else -u_max[j]
-    out_u[2] = 0.0
+            out_u[j] = ubox[j] if g > 0.0 else -ubox[j]
 
 
 @njit(cache=True)
 def row_violation(G, rb, u, out_slack):
     """``rb_i - G_i . u`` where positive, per barrier row, in the row's own units.
 
-    Zero for satisfied and dropped rows; round-off below the solver's tolerance
-    (``PRIMAL_TOL * |G_i|``) counts as satisfied.
+    Zero for satisfied rows and rows that are off; round-off below the solver's
+    tolerance (``PRIMAL_TOL * |G_i|``) counts as satisfied.
     """
     for i in range(3):
         lhs = G[i, 0] * u[0] + G[i, 1] * u[1] + G[i, 2] * u[2]
@@ -424,94 +410,193 @@ def row_violation(G, rb, u, out_slack):
 
 
 @njit(cache=True)
-def project_one(state, u_p, a, theta_v, k, alpha_code, margin, capture, lag, u_max, rho, out_u, out_active,
-                out_slack, out_h):
-    """Project ``u_p`` through the shield QP at ``state``; the compiled core of the shield.
+def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
+    """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved."""
+    if not row_reachable(A, b, 0, ubox):
+        return False
+    if not relaxed:
+        if not (row_reachable(A, b, 1, ubox) and row_reachable(A, b, 2, ubox)):
+            return False
+        found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
+    else:
+        Ar = A.copy()
+        inv = 1.0 / math.sqrt(rho)
+        for i in range(1, 3):
+            if enabled[i]:
+                Ar[i, 2 + i] = inv
+        zp = np.zeros(5)
+        for j in range(3):
+            zp[j] = u_p[j]
+        found, z, act = solve_enumerated(Ar, b, zp, SETS_5.shape[0], SETS_5, SIZES_5)
+    if found:
+        for j in range(3):
+            out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within PRIMAL_TOL already
+            out_active[j] = act[j]
+    return found
+
+
+@njit(cache=True)
+def lock_certified(hv, bv, dh, db, ok, shift):
+    """Whether the lock rows' values certify that the true ``h2, h3, B2, B3`` are >= 0 at a
+    half-angle ``shift`` [rad] wider than the one they were computed with."""
+    cert = ok[1] and ok[2]
+    for i in range(1, 3):
+        cert = cert and hv[i] + shift - dh[i] >= 0.0 and bv[i] + shift - db[i] >= 0.0
+    return cert
+
+
+@njit(cache=True)
+def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b):
+    """Project ``u_p`` through the shield QP at the state estimate ``state``; the compiled core.
 
     Parameters
     ----------
     state : (6,) float64
-        The exact 6-state.
+        The state estimate ``(r_x, r_y, theta, v_x, v_y, w_z)`` (the exact state
+        when there is no declared estimate error).
     u_p : (3,) float64
         Proposed inertial velocity ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``.
-    a, theta_v : float
-        Cardioid size [m] and the visual-lock half-angle in force [rad].
-    k : (3,) float64
-        Barrier gains [1/s].
-    alpha_code : int
-        0 for alpha(h) = h, 1 for alpha(h) = h^3.
-    margin : float
-        Velocity tightening of every normalised row [m/s, rad/s].
-    capture : float
-        Capture radius [m].
-    lag : (3,) float64
-        Look-ahead times [s] of the lag compensation (:func:`virtual_state`).
-    u_max : (3,) float64
-        Box half-widths.
-    rho : float
-        Slack penalty.
-    out_u, out_active, out_slack, out_h : (3,) arrays written in place
-        The safe action; which barrier rows are active; each row's violation
-        ``max(0, rhs - grad h . u)`` in the row's own units; the barrier values.
+    tv : float
+        The visual-lock half-angle in force [rad], or ``AUTO_LOCK``: the finite-time
+        lock mode (paper section "Visual lock in finite time") chooses it, the
+        config's ``theta_v`` where the estimate certifies the lock (true ``h2, h3, B2,
+        B3 >= 0``), ``theta_v_bar`` (which turns the port to the centre of the view)
+        elsewhere.
+    sp : (N_PARAMS,) float64
+        :func:`shields.margins.shield_params`.
+    memory : int
+        The certificate memory returned by the previous period's call (``out_b[OB_MEMORY]``),
+        0 for none: bits ``MEM_KEEPOUT``, ``MEM_LOCK``, ``MEM_CAPTURE`` say that the true
+        state is in the keep-out's set (h1, B1 >= 0), the lock's, the capture disk's,
+        because that set's rows held over the last period. The estimate alone may
+        not show it (its error bounds are conservative); without the memory a
+        stateless call could find no mode it can certify.
+    out_u, out_active, out_slack, out_h, out_b : arrays written in place
+        The safe action (3,); which barrier rows are active (3,); each row's
+        violation ``max(0, rhs - G . u)`` in the row's own units (3,); the barrier
+        values ``(h1, h2, h3)`` at the estimate, with the half-angle used (3,); and
+        ``out_b`` (N_OUTB,): their second-order forms ``(B1, B2, B3)``, the lock
+        certificate at the config's ``theta_v`` (1.0 if the estimate certifies that the
+        true ``h2, h3, B2, B3`` are all >= 0, else 0.0), the half-angle used, and the
+        memory to pass to the next period's call.
 
     Returns
     -------
     status : int
         0 optimal, 1 relaxed, 2 fallback.
-    in_capture : bool
+    mode : int
+        ``KEEPOUT`` or ``CAPTURE`` (the capture rule: the lock rows are off).
+
+    The ladder (``docs/safety.md``, "The capture rule"): where the true state is
+    certainly outside the capture disk, ``KEEPOUT`` (hard, then relaxed lock rows,
+    then fallback). Where it may be inside, each mode whose set certainly holds the
+    true state (by the estimate's bounds or by the memory) is a candidate:
+    ``KEEPOUT`` when h1, B1 and the lock are certified (so the Slider leaves the
+    disk only into the safe set, with the lock held), ``CAPTURE`` when the disk's
+    h_d, B_d are; the hard QP of each is solved and the answer closest to ``u_p``
+    wins. Only if none is feasible does the shield relax the lock rows (where the
+    keep-out's set is certified), then fall back.
     """
-    G = np.empty((3, 3))
-    rb = np.empty(3)
-    h1, h2, h3, in_capture = shield_rows(state, a, theta_v, k, alpha_code, margin, capture, lag, G, rb)
-    out_h[0] = h1
-    out_h[1] = h2
-    out_h[2] = h3
+    Gk = np.zeros((3, 3))
+    rbk = np.empty(3)
+    boxk = np.empty(3)
+    hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    okk = np.zeros(3, dtype=np.bool_)
+    theta_v = sp[margins.P_THETA_V]
+    mem_lock = (memory & MEM_LOCK) != 0
+    if tv < 0.0:
+        mode_rows(KEEPOUT, state, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        if not (mem_lock or lock_certified(hv, bv, dh, db, okk, 0.0)):
+            tv = sp[margins.P_THETA_V_BAR]
+            mode_rows(KEEPOUT, state, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        else:
+            tv = theta_v
+    else:
+        mode_rows(KEEPOUT, state, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+    for i in range(3):
+        out_h[i] = hv[i]
+        out_b[i] = bv[i]
+    lock_ok = mem_lock or lock_certified(hv, bv, dh, db, okk, theta_v - tv)
+    out_b[OB_LOCK_CERT] = 1.0 if lock_ok else 0.0
+    out_b[OB_TV] = tv
+    # which sets certainly hold the true state: by the estimate's bounds, or by the memory
+    lock_ok = lock_certified(hv, bv, dh, db, okk, 0.0) or (memory & MEM_LOCK) != 0
+    keep_ok = (okk[0] and hv[0] - dh[0] >= 0.0 and bv[0] - db[0] >= 0.0) or (memory & MEM_KEEPOUT) != 0
+
+    margin = sp[margins.P_MARGIN]
+    rc = sp[margins.P_CAPTURE]
+    inside = margin > 0.0 and math.hypot(state[0], state[1]) - sp[margins.P_EPS_R] <= rc  # may be inside
+    cap_ok = False
 
     A = np.zeros((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
     b = np.empty(N_CONSTRAINTS)
-    enabled = normalized_rows(G, rb, u_max, A, b)
+    u_try = np.empty(3)
+    act_try = np.zeros(3, dtype=np.bool_)
+    best = np.inf
+    status = FALLBACK
+    mode = KEEPOUT
 
-    status = OPTIMAL
-    cardioid_ok = cardioid_reachable(A, b, enabled, h1, in_capture, u_max)
-    found = False
-    if cardioid_ok:
-        # Screen: a lock row that no u in the box satisfies makes the hard QP infeasible.
-        hard_possible = row_reachable(A, b, 1, u_max) and row_reachable(A, b, 2, u_max)
-        if hard_possible:
-            found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
-            if found:
-                for j in range(3):
-                    out_u[j] = min(max(z[j], -u_max[j]), u_max[j])  # within PRIMAL_TOL already
-                    out_active[j] = act[j]
-        if not found:
-            inv = 1.0 / math.sqrt(rho)
-            for i in range(1, 3):
-                if enabled[i]:
-                    A[i, 2 + i] = inv
-            zp = np.zeros(5)
+    if (not inside) or (keep_ok and lock_ok):
+        enabled = normalized_rows(Gk, rbk, boxk, A, b)
+        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, False, u_try, act_try):
+            best = (u_try[0] - u_p[0]) ** 2 + (u_try[1] - u_p[1]) ** 2 + (u_try[2] - u_p[2]) ** 2
+            status, mode = OPTIMAL, KEEPOUT
             for j in range(3):
-                zp[j] = u_p[j]
-            found, z, act = solve_enumerated(A, b, zp, SETS_5.shape[0], SETS_5, SIZES_5)
-            if found:
-                status = RELAXED
-                for j in range(3):
-                    out_u[j] = min(max(z[j], -u_max[j]), u_max[j])
-                    out_active[j] = act[j]
-    if not found:
-        status = FALLBACK
-        fallback_action(G, u_max, out_u)
+                out_u[j], out_active[j] = u_try[j], act_try[j]
+    Gc = np.zeros((3, 3))
+    rbc = np.empty(3)
+    boxc = np.empty(3)
+    if inside:
+        hc, bc, dhc, dbc = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        okc = np.zeros(3, dtype=np.bool_)
+        mode_rows(CAPTURE, state, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc)
+        cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
+        if cap_ok:
+            enabled = normalized_rows(Gc, rbc, boxc, A, b)
+            if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxc, False, u_try, act_try):
+                cost = (u_try[0] - u_p[0]) ** 2 + (u_try[1] - u_p[1]) ** 2 + (u_try[2] - u_p[2]) ** 2
+                if cost < best:
+                    best = cost
+                    status, mode = OPTIMAL, CAPTURE
+                    for j in range(3):
+                        out_u[j], out_active[j] = u_try[j], act_try[j]
+    if status == FALLBACK and ((not inside) or keep_ok):
+        enabled = normalized_rows(Gk, rbk, boxk, A, b)
+        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, True, u_try, act_try):
+            status, mode = RELAXED, KEEPOUT
+            for j in range(3):
+                out_u[j], out_active[j] = u_try[j], act_try[j]
+    if status == FALLBACK:
+        if inside and rbc[0] > -np.inf:
+            mode = CAPTURE
+            fallback_action(Gc, boxc, out_u)
+        else:
+            mode = KEEPOUT
+            fallback_action(Gk, boxk, out_u)
         for j in range(3):
             out_active[j] = False
-    row_violation(G, rb, out_u, out_slack)
-    return status, in_capture
+    if mode == KEEPOUT:
+        row_violation(Gk, rbk, out_u, out_slack)
+    else:
+        row_violation(Gc, rbc, out_u, out_slack)
+    new_memory = 0
+    if margin > 0.0:
+        if mode == KEEPOUT and status != FALLBACK and keep_ok:
+            new_memory |= MEM_KEEPOUT
+            if status == OPTIMAL and lock_ok and okk[1] and okk[2]:
+                new_memory |= MEM_LOCK
+        elif mode == CAPTURE and status == OPTIMAL and cap_ok:
+            new_memory |= MEM_CAPTURE
+    out_b[OB_MEMORY] = new_memory
+    return status, mode
 
 
 @njit(cache=True)
-def project_batch(states, u_ps, thetas, a, k, alpha_code, margin, capture, lag, u_max, rho,
-                  out_u, out_active, out_slack, out_h, out_status, out_capture):
-    """:func:`project_one` over N states: states (N, 6), u_ps (N, 3), thetas (N,) half-angles."""
+def project_batch(states, u_ps, thetas, sp, memories, out_u, out_active, out_slack, out_h, out_b, out_status,
+                  out_mode):
+    """:func:`project_one` over N states: states (N, 6), u_ps (N, 3), thetas (N,) half-angles, memories (N,)."""
     for n in range(states.shape[0]):
-        st, cap = project_one(states[n], u_ps[n], a, thetas[n], k, alpha_code, margin, capture, lag, u_max, rho,
-                              out_u[n], out_active[n], out_slack[n], out_h[n])
+        st, md = project_one(states[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n], out_slack[n],
+                             out_h[n], out_b[n])
         out_status[n] = st
-        out_capture[n] = cap
+        out_mode[n] = md

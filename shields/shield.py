@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from shields import qp
+from shields import margins, qp
+from shields.certify import certify
 from slider_gym.config import SliderConfig
 
 BACKENDS = ("fast", "cvxpy")
@@ -40,8 +41,15 @@ class ShieldResult:
     h : (3,) ``(h1 [m^4], h2 [rad], h3 [rad])`` with the half-angle in force.
     active : (3,) bool, which barrier rows hold with equality.
     slack : (3,) each row's violation by ``u``, in the row's units (0 when satisfied).
-    in_capture : whether the state is inside the capture radius (lock rows dropped).
+    in_capture : whether the capture rule was in force (mode ``"capture"``: the
+        Slider is inside the capture disk and the lock rows are off).
     theta_v : the visual-lock half-angle the rows used [rad].
+    mode : ``"keepout"`` (the cardioid and lock rows) or ``"capture"`` (the capture disk row).
+    b : (3,) the second-order barriers ``(B1, B2, B3)`` at the estimate (equal to ``h``
+        with ``margin = 0``).
+    lock_certified : whether the estimate certifies that the true ``h2, h3, B2, B3``
+        are all >= 0 at the config's ``theta_v`` (the visual-lock guarantee's envelope).
+    memory : the certificate memory to pass to the next period's :meth:`Shield.project`.
     """
 
     u: np.ndarray
@@ -52,6 +60,10 @@ class ShieldResult:
     slack: np.ndarray
     in_capture: bool
     theta_v: float
+    mode: str
+    b: np.ndarray
+    lock_certified: bool
+    memory: int
 
     @property
     def correction(self) -> float:
@@ -68,7 +80,9 @@ class ShieldResult:
 class BatchResult:
     """:class:`ShieldResult` for N projections, as arrays with a leading axis N.
 
-    ``status`` holds codes 0 optimal, 1 relaxed, 2 fallback (``qp.STATUS_NAMES``).
+    ``status`` holds codes 0 optimal, 1 relaxed, 2 fallback (``qp.STATUS_NAMES``),
+    ``mode`` codes 0 keepout, 1 capture (``qp.MODE_NAMES``); ``b`` is (N, qp.N_OUTB): B1,
+    B2, B3, the lock certificate as 0.0 / 1.0, and the half-angle used (also in ``theta_v``).
     """
 
     u: np.ndarray
@@ -79,6 +93,8 @@ class BatchResult:
     slack: np.ndarray
     in_capture: np.ndarray
     theta_v: np.ndarray
+    mode: np.ndarray
+    b: np.ndarray
 
     @property
     def correction(self) -> np.ndarray:
@@ -94,13 +110,19 @@ class BatchResult:
     def __getitem__(self, i: int) -> ShieldResult:
         return ShieldResult(self.u[i].copy(), self.u_policy[i].copy(), qp.STATUS_NAMES[self.status[i]],
                             self.h[i].copy(), self.active[i].copy(), self.slack[i].copy(),
-                            bool(self.in_capture[i]), float(self.theta_v[i]))
+                            bool(self.in_capture[i]), float(self.theta_v[i]), qp.MODE_NAMES[self.mode[i]],
+                            self.b[i, :3].copy(), bool(self.b[i, qp.OB_LOCK_CERT] > 0.5),
+                            int(self.b[i, qp.OB_MEMORY]))
 
 
 def _check(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    raw = np.asarray(value)
-    if raw.dtype.kind not in "biuf":
-        raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}")
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a float array of shape {shape}, got {value!r}") from exc
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be an array of real numbers (not bools, complex numbers, strings or "
+                         f"objects) of shape {shape}, got {value!r}")
     arr = raw.astype(np.float64)  # always a copy: results never alias the caller's arrays
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape}")
@@ -124,6 +146,12 @@ class Shield:
         Keyword options passed to ``cvxpy.Problem.solve`` (``"cvxpy"`` backend only),
         for example clarabel's tolerances.
 
+    Raises
+    ------
+    ValueError
+        If the config's derived margin leaves no feasible action at the boundary of
+        the envelope (:func:`shields.certify.certify`): such a shield could certify nothing.
+
     Examples
     --------
     >>> from shields import Shield
@@ -143,17 +171,15 @@ class Shield:
             raise ValueError(f"unknown shield backend {backend!r}; choose one of {BACKENDS}")
         if solver_options and backend != "cvxpy":
             raise ValueError("solver_options apply only to the 'cvxpy' backend")
+        certify(config)  # a config whose derived margin leaves no feasible action is rejected here
         self.config = config
         self.backend = backend
-        self._k = np.array(config.k, dtype=np.float64)
-        self._u_max = np.array(config.u_max, dtype=np.float64)
-        self._alpha = qp.ALPHA_CODES[config.alpha]
-        self._args = (config.a, self._k, self._alpha, config.velocity_margin, config.capture, config.lag_times)
-        self._cvx = _CvxpyQP(config, solver_options or {}) if backend == "cvxpy" else None
+        self.params = margins.shield_params(config)
+        self._cvx = _CvxpyQP(config, self.params, solver_options or {}) if backend == "cvxpy" else None
         self.solve_count = 0
         self.solve_time = 0.0  # total wall-clock seconds spent in project() and project_batch()
 
-    def project(self, state, u_policy, theta_v: float | None = None) -> ShieldResult:
+    def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0) -> ShieldResult:
         """The safe action for one state.
 
         Parameters
@@ -162,82 +188,94 @@ class Shield:
             The exact 6-state ``(r_x, r_y, theta, v_x, v_y, w_z)``.
         u_policy : (3,) array_like
             Proposed inertial velocity ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``.
-        theta_v : float, optional
-            Visual-lock half-angle [rad]; default ``config.theta_v``. The wrapper
-            passes ``config.theta_v_bar`` while re-acquiring the lock.
+        theta_v : float or ``"auto"``, optional
+            Visual-lock half-angle [rad]; default ``config.theta_v``. ``"auto"`` is the
+            finite-time lock mode (what :class:`ShieldWrapper` uses): ``theta_v`` where
+            the estimate certifies the lock, ``config.theta_v_bar`` elsewhere.
+        memory : int, optional
+            The previous period's :attr:`ShieldResult.memory` (which sets the true state
+            is known to be in); 0, the default, for a stateless call.
 
         Raises
         ------
         ValueError
-            If the state or the action has the wrong shape or is not finite.
+            If the state or the action has the wrong shape, is not real or not finite.
         """
         x = _check("state", state, (6,))
         up = _check("u_policy", u_policy, (3,))
         tv = self._half_angle(theta_v)
         t0 = time.perf_counter()
         u, active, slack, h = np.empty(3), np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3)
+        bv = np.empty(qp.N_OUTB)
         if self._cvx is None:
-            a, k, alpha, margin, capture, lag = self._args
-            status, cap = qp.project_one(x, up, a, tv, k, alpha, margin, capture, lag, self._u_max,
-                                         self.config.slack_penalty, u, active, slack, h)
+            status, mode = qp.project_one(x, up, tv, self.params, int(memory), u, active, slack, h, bv)
         else:
-            status, cap = self._cvx.project(x, up, tv, u, active, slack, h)
+            status, mode = self._cvx.project(x, up, tv, int(memory), u, active, slack, h, bv)
         self.solve_time += time.perf_counter() - t0
         self.solve_count += 1
-        return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, bool(cap), tv)
+        return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, mode == qp.CAPTURE,
+                            float(bv[qp.OB_TV]), qp.MODE_NAMES[mode], bv[:3].copy(), bool(bv[qp.OB_LOCK_CERT] > 0.5),
+                            int(bv[qp.OB_MEMORY]))
 
     def _half_angle(self, theta_v) -> float:
-        tv = self.config.theta_v if theta_v is None else float(theta_v)
+        if theta_v is None:
+            return self.config.theta_v
+        if isinstance(theta_v, str) and theta_v == "auto":
+            return qp.AUTO_LOCK
+        if isinstance(theta_v, (bool, np.bool_)) or not isinstance(theta_v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"theta_v must be a real number in (0, pi/2) or 'auto', got {theta_v!r}")
+        tv = float(theta_v)
         if not 0.0 < tv < math.pi / 2:  # also rejects NaN
             raise ValueError(f"theta_v must be finite and in (0, pi/2), got {theta_v!r}")
         return tv
 
-    def project_batch(self, states, u_policies, theta_v=None) -> BatchResult:
+    def project_batch(self, states, u_policies, theta_v=None, memory=None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
 
-        ``theta_v`` is a half-angle [rad] or an (N,) array of them. The answers are
-        those of :meth:`project`, state by state.
+        ``theta_v`` is a half-angle [rad], an (N,) array of them, or ``"auto"``;
+        ``memory`` an (N,) array of certificate memories (default none). The answers
+        are those of :meth:`project`, state by state.
         """
-        x = np.asarray(states, dtype=np.float64)
-        n = x.shape[0] if x.ndim == 2 else -1
-        x = _check("states", x, (n, 6))
+        raw = np.asarray(states)
+        n = raw.shape[0] if raw.ndim == 2 else -1
+        x = _check("states", raw, (n, 6))
         up = _check("u_policies", u_policies, (n, 3))
-        tv = np.broadcast_to(np.asarray(self.config.theta_v if theta_v is None else theta_v, dtype=np.float64),
-                             (n,)).copy()
-        bad = ~((tv > 0.0) & (tv < np.pi / 2))
-        if np.any(bad):
-            raise ValueError(f"theta_v must be finite and in (0, pi/2); got {tv[bad][0]!r}")
+        if isinstance(theta_v, str):
+            tv = np.full(n, self._half_angle(theta_v))
+        else:
+            tv = _check("theta_v", np.broadcast_to(self.config.theta_v if theta_v is None else theta_v, (n,)), (n,))
+            bad = ~((tv > 0.0) & (tv < np.pi / 2))
+            if np.any(bad):
+                raise ValueError(f"theta_v must be finite and in (0, pi/2); got {tv[bad][0]!r}")
         out_u, out_act = np.empty((n, 3)), np.zeros((n, 3), dtype=np.bool_)
-        out_s, out_h = np.empty((n, 3)), np.empty((n, 3))
-        out_st, out_cap = np.empty(n, dtype=np.int64), np.zeros(n, dtype=np.bool_)
+        out_s, out_h, out_b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, qp.N_OUTB))
+        out_st, out_md = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        mem = np.zeros(n, dtype=np.int64) if memory is None else np.asarray(memory, dtype=np.int64).reshape(n)
         t0 = time.perf_counter()
         if self._cvx is None:
-            a, k, alpha, margin, capture, lag = self._args
-            qp.project_batch(x, up, tv, a, k, alpha, margin, capture, lag, self._u_max, self.config.slack_penalty,
-                             out_u, out_act, out_s, out_h, out_st, out_cap)
+            qp.project_batch(x, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
         else:
             for i in range(n):
-                out_st[i], out_cap[i] = self._cvx.project(x[i], up[i], tv[i], out_u[i], out_act[i], out_s[i],
-                                                          out_h[i])
+                out_st[i], out_md[i] = self._cvx.project(x[i], up[i], tv[i], int(mem[i]), out_u[i], out_act[i],
+                                                         out_s[i], out_h[i], out_b[i])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += n
-        return BatchResult(out_u, up, out_st, out_h, out_act, out_s, out_cap, tv)
+        return BatchResult(out_u, up, out_st, out_h, out_act, out_s, out_md == qp.CAPTURE, out_b[:, qp.OB_TV].copy(),
+                           out_md, out_b)
 
 
 class _CvxpyQP:
-    """The reference backend: the same QP and fallback ladder, in cvxpy with CLARABEL."""
+    """The reference backend: the same rows, modes and fallback ladder, each QP solved by cvxpy with CLARABEL."""
 
     ACTIVE_TOL = 1e-6
 
-    def __init__(self, config: SliderConfig, solver_options: dict[str, Any]):
+    def __init__(self, config: SliderConfig, params: np.ndarray, solver_options: dict[str, Any]):
         import cvxpy as cp
 
         self.cp = cp
         self.config = config
+        self.params = params
         self.options = solver_options
-        self.k = np.array(config.k, dtype=np.float64)
-        self.u_max = np.array(config.u_max, dtype=np.float64)
-        self.alpha = qp.ALPHA_CODES[config.alpha]
 
         u = cp.Variable(3, name="u")
         sigma = cp.Variable(2, name="sigma")
@@ -245,7 +283,8 @@ class _CvxpyQP:
         self.up = cp.Parameter(3, name="u_policy")
         self.A = cp.Parameter((3, 3), name="A")
         self.b = cp.Parameter(3, name="b")
-        box = [u >= -self.u_max, u <= self.u_max]
+        self.box = cp.Parameter(3, nonneg=True, name="box")
+        box = [u >= -self.box, u <= self.box]
         self.hard = cp.Problem(cp.Minimize(cp.sum_squares(u - self.up)), [self.A @ u >= self.b, *box])
         inv = 1.0 / math.sqrt(config.slack_penalty)
         relaxed_rows = [self.A[0, :] @ u >= self.b[0], self.A[1:, :] @ u + inv * sigma >= self.b[1:]]
@@ -253,46 +292,92 @@ class _CvxpyQP:
                                   [*relaxed_rows, *box])
         assert self.hard.is_dpp() and self.relaxed.is_dpp()
 
-    def _solve(self, problem, A: np.ndarray, b: np.ndarray) -> bool:
-        """Solve; accept OPTIMAL, and OPTIMAL_INACCURATE only if the cardioid row and the box hold."""
+    def _solve(self, problem, A: np.ndarray, b: np.ndarray, box: np.ndarray, up: np.ndarray):
+        """Solve one QP; the clipped answer, or None. OPTIMAL_INACCURATE counts only if row 0 and the box hold."""
         cp = self.cp
+        self.A.value, self.b.value, self.up.value, self.box.value = A[:3, :3].copy(), b[:3].copy(), up, box.copy()
         try:
             problem.solve(solver=cp.CLARABEL, **self.options)
         except cp.error.SolverError:
-            return False
-        if self.u.value is None:
-            return False
-        if problem.status == cp.OPTIMAL:
-            return True
-        if problem.status == cp.OPTIMAL_INACCURATE:
-            u = np.clip(self.u.value, -self.u_max, self.u_max)
-            return bool(A[0, :3] @ u >= b[0] - 10 * qp.PRIMAL_TOL)
-        return False
+            return None
+        if self.u.value is None or problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return None
+        u = np.clip(self.u.value, -box, box)
+        if problem.status == cp.OPTIMAL_INACCURATE and not A[0, :3] @ u >= b[0] - 10 * qp.PRIMAL_TOL:
+            return None
+        lhs = A[:3, :3] @ u
+        if problem is self.relaxed:
+            lhs[1:] += self.sigma.value / math.sqrt(self.config.slack_penalty)
+        return u, lhs - b[:3] < self.ACTIVE_TOL
 
-    def project(self, x, up, tv, out_u, out_active, out_slack, out_h):
-        c = self.config
-        G, rb = np.empty((3, 3)), np.empty(3)
-        h1, h2, h3, cap = qp.shield_rows(x, c.a, tv, self.k, self.alpha, c.velocity_margin, c.capture,
-                                         c.lag_times, G, rb)
-        out_h[:] = (h1, h2, h3)
-        A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
-        enabled = qp.normalized_rows(G, rb, self.u_max, A, b)
-        self.A.value, self.b.value, self.up.value = A[:3, :3].copy(), b[:3].copy(), up
-
-        status = qp.FALLBACK
-        if qp.cardioid_reachable(A, b, enabled, h1, cap, self.u_max):
-            if self._solve(self.hard, A, b):
-                status = qp.OPTIMAL
-            elif self._solve(self.relaxed, A, b):
-                status = qp.RELAXED
-        if status == qp.FALLBACK:
-            qp.fallback_action(G, self.u_max, out_u)
+    def project(self, x, up, tv, memory, out_u, out_active, out_slack, out_h, out_b):
+        p = self.params
+        G = {m: np.zeros((3, 3)) for m in (qp.KEEPOUT, qp.CAPTURE)}
+        rb = {m: np.empty(3) for m in G}
+        box = {m: np.empty(3) for m in G}
+        hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        ok = np.zeros(3, dtype=np.bool_)
+        theta_v = p[margins.P_THETA_V]
+        mem_lock = bool(memory & qp.MEM_LOCK)
+        if tv < 0:
+            qp.mode_rows(qp.KEEPOUT, x, theta_v, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
+            cert = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
+            tv = theta_v if cert else p[margins.P_THETA_V_BAR]
+        qp.mode_rows(qp.KEEPOUT, x, tv, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
+        out_h[:] = hv
+        out_b[:3] = bv
+        out_b[qp.OB_LOCK_CERT] = 1.0 if mem_lock or qp.lock_certified(hv, bv, dh, db, ok, theta_v - tv) else 0.0
+        out_b[qp.OB_TV] = tv
+        lock_ok = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
+        keep_ok = bool(ok[0] and hv[0] - dh[0] >= 0 and bv[0] - db[0] >= 0) or bool(memory & qp.MEM_KEEPOUT)
+        margin = p[margins.P_MARGIN]
+        inside = margin > 0 and math.hypot(x[0], x[1]) - p[margins.P_EPS_R] <= p[margins.P_CAPTURE]
+        candidates = []
+        cap_ok = False
+        if not inside or (keep_ok and lock_ok):
+            candidates.append(qp.KEEPOUT)
+        if inside:
+            hc, bc, dhc, dbc, okc = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
+            qp.mode_rows(qp.CAPTURE, x, tv, p, G[qp.CAPTURE], rb[qp.CAPTURE], box[qp.CAPTURE], hc, bc, dhc, dbc, okc)
+            cap_ok = bool(hc[0] - dhc[0] >= 0 and bc[0] - dbc[0] >= 0) or bool(memory & qp.MEM_CAPTURE)
+            if cap_ok:
+                candidates.append(qp.CAPTURE)
+        systems = {}
+        for m in (qp.KEEPOUT, qp.CAPTURE) if inside else (qp.KEEPOUT,):
+            A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
+            enabled = qp.normalized_rows(G[m], rb[m], box[m], A, b)
+            systems[m] = (A, b, enabled)
+        best, status, mode = None, qp.FALLBACK, qp.KEEPOUT
+        for m in candidates:
+            A, b, _ = systems[m]
+            if not all(qp.row_reachable(A, b, i, box[m]) for i in range(3)):
+                continue
+            res = self._solve(self.hard, A, b, box[m], up)
+            if res is not None:
+                cost = float(np.sum((res[0] - up) ** 2))
+                if best is None or cost < best[0]:
+                    best, status, mode = (cost, *res), qp.OPTIMAL, m
+        if best is None and (not inside or keep_ok):
+            A, b, _ = systems[qp.KEEPOUT]
+            if qp.row_reachable(A, b, 0, box[qp.KEEPOUT]):
+                res = self._solve(self.relaxed, A, b, box[qp.KEEPOUT], up)
+                if res is not None:
+                    best, status, mode = (0.0, *res), qp.RELAXED, qp.KEEPOUT
+        if best is None:
+            mode = qp.CAPTURE if inside and rb[qp.CAPTURE][0] > -np.inf else qp.KEEPOUT
+            qp.fallback_action(G[mode], box[mode], out_u)
             out_active[:] = False
         else:
-            out_u[:] = np.clip(self.u.value, -self.u_max, self.u_max)
-            lhs = A[:3, :3] @ out_u
-            if status == qp.RELAXED:
-                lhs[1:] += self.sigma.value / math.sqrt(c.slack_penalty)
-            out_active[:] = enabled & (lhs - b[:3] < self.ACTIVE_TOL)
-        qp.row_violation(G, rb, out_u, out_slack)
-        return status, cap
+            out_u[:] = best[1]
+            out_active[:] = systems[mode][2] & best[2]
+        qp.row_violation(G[mode], rb[mode], out_u, out_slack)
+        new_memory = 0
+        if margin > 0:
+            if mode == qp.KEEPOUT and status != qp.FALLBACK and keep_ok:
+                new_memory |= qp.MEM_KEEPOUT
+                if status == qp.OPTIMAL and lock_ok and ok[1] and ok[2]:
+                    new_memory |= qp.MEM_LOCK
+            elif mode == qp.CAPTURE and status == qp.OPTIMAL and cap_ok:
+                new_memory |= qp.MEM_CAPTURE
+        out_b[qp.OB_MEMORY] = new_memory
+        return status, mode

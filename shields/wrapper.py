@@ -5,42 +5,80 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
+from shields.envelope import envelope
 from shields.shield import BACKENDS, Shield
 from slider_gym.config import SliderConfig
 
 LOCKED, ACQUIRING = "locked", "acquiring"
-# Config fields that only the shield reads, and so may differ from the environment's.
-SHIELD_FIELDS = ("k", "alpha", "margin", "theta_v_bar", "capture_radius", "slack_penalty")
+# Config fields that only the shield reads, and so may differ from the environment's. The declared
+# uncertainty may be overridden to study a shield that believes less (or more) than the plant does.
+SHIELD_FIELDS = ("k", "alpha", "margin", "port_speed_gain", "theta_v_bar", "slack_penalty", "uncertainty")
+# Wrappers that may sit between the shield and the plant: they pass every action through unchanged,
+# one period per step. Anything else that touches actions there is refused.
+_TRANSPARENT = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker", "Monitor", "RecordEpisodeStatistics")
+
+
+def _check_action_path(env: gym.Env) -> None:
+    """Refuse an env whose actions reach the plant transformed or more than once per step."""
+    plant = env.unwrapped
+    e = env
+    while isinstance(e, gym.Wrapper):
+        name = type(e).__name__
+        transforms = (isinstance(e, gym.ActionWrapper) or name in ("RepeatAction", "StickyAction")
+                      or getattr(e, "_shield_wrapper", False))
+        if transforms or (name not in _TRANSPARENT and e.action_space != plant.action_space):
+            raise TypeError(
+                f"ShieldWrapper must sit directly on the plant's action path, but {name} is between it and "
+                f"{type(plant).__name__}: the shield would certify a command that is not the one applied. "
+                f"Put {name} outside the shield, e.g. {name}(ShieldWrapper(env), ...)")
+        if name not in _TRANSPARENT and not isinstance(e, gym.ObservationWrapper):
+            raise TypeError(
+                f"ShieldWrapper does not know whether {name} (between it and {type(plant).__name__}) passes actions "
+                f"through unchanged; put it outside the shield, or below it only if it is one of {_TRANSPARENT} "
+                f"or an ObservationWrapper")
+        e = e.env
+    if env.action_space != plant.action_space:
+        raise TypeError(f"ShieldWrapper needs the plant's action space U = {plant.action_space}, got {env.action_space}")
 
 
 class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replace each action by the shield's projection before the environment sees it.
 
-    The wrapper reads the exact 6-state from ``env.unwrapped.state`` (never from the
-    observation) and projects the policy's inertial velocity command through the
-    three-barrier QP of :class:`shields.Shield`, with the barrier parameters,
-    gains, bounds and margin of ``env.unwrapped.config``.
+    The wrapper reads the state estimate from ``env.unwrapped.estimate`` (the exact
+    state when no estimate error is declared; never the observation) and projects
+    the policy's inertial velocity command through the shield's QP
+    (:class:`shields.Shield`) with the barrier parameters, gains, bounds, margin and
+    declared uncertainty of ``env.unwrapped.config``.
 
-    It also carries the finite-time visual-lock mode (paper section "Visual lock
-    in finite time"). In mode ``"locked"`` the visual-lock rows use ``theta_v``.
-    When a step ends with the port outside ``theta_v``, the mode becomes
-    ``"acquiring"`` and the rows use the narrower ``theta_v_bar``, which drives the
-    port towards the centre of the view; as soon as the port is back within
-    ``theta_v`` the mode returns to ``"locked"``. The mode is set from the start
-    state on ``reset``.
+    It runs the finite-time visual-lock mode (paper section "Visual lock in finite
+    time"): where the estimate certifies the lock (``"locked"``) the lock rows use
+    ``theta_v``; elsewhere (``"acquiring"``) they use the narrower ``theta_v_bar``,
+    which drives the port towards the centre of the view.
 
-    Every step adds these keys to ``info`` (the same keys every step):
+    It must sit directly on the plant's action path: an action wrapper (or
+    ``RepeatAction``) between it and the plant would change the command after the
+    shield certified it, so the constructor refuses one and says where it belongs
+    (outside). ``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``, SB3's
+    ``Monitor`` and observation wrappers may sit below it.
+
+    ``reset`` adds ``shield_in_envelope`` and ``shield_lock_in_envelope`` (whether the
+    guarantees cover the start, :func:`shields.envelope`) and ``shield_envelope``
+    (why not, or ``""``) to ``info``, and ``shield_lock_mode``. Every step adds these
+    keys (the same keys every step):
 
     - ``shield_u_policy``, ``shield_u``: the proposed and the applied action (3,);
     - ``shield_intervened`` (bool), ``shield_correction`` (``|u - u_policy|``);
     - ``shield_h``: ``(h1, h2, h3)`` the QP used, with the half-angle in force;
+      ``shield_b``: their second-order forms;
     - ``shield_active`` (3,) bool: the barrier rows holding with equality;
     - ``shield_slack`` (3,): each row's violation by the applied action (0 if none);
     - ``shield_status``: ``"optimal"``, ``"relaxed"`` or ``"fallback"``;
-    - ``shield_lock_mode``: ``"locked"`` or ``"acquiring"``, the mode used for
-      this step; ``shield_theta_v``: its half-angle;
-    - ``shield_in_capture``: the state was inside the capture radius.
+    - ``shield_mode``: ``"keepout"`` or ``"capture"``; ``shield_in_capture``: the latter;
+    - ``shield_lock_mode``: ``"locked"`` or ``"acquiring"``, the mode used for this
+      step; ``shield_theta_v``: its half-angle; ``shield_lock_certified``: whether
+      the estimate certified the lock at ``theta_v``.
 
     ``info`` holds no wall-clock times, so runs stay deterministic; the solve
     count and time are in :attr:`timing`.
@@ -48,8 +86,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Parameters
     ----------
     env : gymnasium.Env
-        A SliderDock-v0 environment (possibly wrapped): its ``unwrapped`` must have
-        ``state`` and a :class:`SliderConfig` ``config``.
+        A SliderDock-v0 environment (possibly wrapped, see above).
     backend : ``"fast"`` or ``"cvxpy"``
         The QP solver.
     solver_options : dict, optional
@@ -58,23 +95,26 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         Shield-only fields of :class:`SliderConfig` (:data:`SHIELD_FIELDS`) that the
         shield uses instead of the environment's, e.g. ``margin=0.0`` for exactly
         the paper's QP. Fields the plant or the task owns (the geometry, the box,
-        the plant parameters) cannot be overridden: a shield with another keep-out
-        or box than the environment's would certify nothing.
+        the plant parameters, the capture radius) cannot be overridden: a shield
+        with another keep-out or box than the environment's would certify nothing.
     """
+
+    _shield_wrapper = True
 
     def __init__(self, env: gym.Env, backend: str = "fast", solver_options: dict[str, Any] | None = None,
                  **overrides: Any):
         recorded = {"backend": backend, **({"solver_options": solver_options} if solver_options else {}), **overrides}
         gym.utils.RecordConstructorArgs.__init__(self, **recorded)
-        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        if not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "state"):
+        if not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "estimate"):
             raise TypeError(
-                f"ShieldWrapper needs an environment whose unwrapped env has `state` and a SliderConfig "
+                f"ShieldWrapper needs an environment whose unwrapped env has `estimate` and a SliderConfig "
                 f"`config` (SliderDock-v0); got {type(base).__name__}"
             )
         if not isinstance(env.action_space, gym.spaces.Box) or env.action_space.shape != (3,):
             raise TypeError(f"ShieldWrapper needs a Box action space of shape (3,), got {env.action_space}")
+        _check_action_path(env)
+        gym.Wrapper.__init__(self, env)
         if backend not in BACKENDS:
             raise ValueError(f"unknown shield backend {backend!r}; choose one of {BACKENDS}")
         known = set(base.config.to_dict())
@@ -85,6 +125,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend,
                              solver_options=solver_options)
         self.lock_mode = LOCKED
+        self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
         self.status_counts = {"optimal": 0, "relaxed": 0, "fallback": 0}
 
     @property
@@ -95,33 +136,40 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.lock_mode = LOCKED if info["locked"] else ACQUIRING
+        cover = envelope(info["state"], self.shield.config)
+        self.lock_mode = LOCKED if cover.lock else ACQUIRING
+        self.memory = 0
         info["shield_lock_mode"] = self.lock_mode
+        info["shield_in_envelope"] = cover.keepout
+        info["shield_lock_in_envelope"] = cover.lock
+        info["shield_envelope"] = cover.reason
         return obs, info
 
     def step(self, action):
-        state = self.env.unwrapped.state
-        if state is None:
+        base = self.env.unwrapped
+        if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
-        cfg = self.shield.config
-        mode = self.lock_mode
-        res = self.shield.project(state, action, theta_v=cfg.theta_v if mode == LOCKED else cfg.theta_v_bar)
+        res = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory)
+        mode = LOCKED if res.theta_v == self.shield.config.theta_v else ACQUIRING
+        self.lock_mode = mode
+        self.memory = res.memory
         # float64 on purpose: a float32 cast would move a boundary-exact action.
         obs, reward, terminated, truncated, info = self.env.step(res.u)
         self.status_counts[res.status] += 1
-        # The env reports the lock at the new state with theta_v (not a shield override).
-        self.lock_mode = LOCKED if info["locked"] else ACQUIRING
         info.update(
             shield_u_policy=res.u_policy,
             shield_u=res.u,
             shield_intervened=res.intervened,
             shield_correction=res.correction,
             shield_h=res.h,
+            shield_b=res.b,
             shield_active=res.active,
             shield_slack=res.slack,
             shield_status=res.status,
+            shield_mode=res.mode,
             shield_lock_mode=mode,
             shield_theta_v=res.theta_v,
+            shield_lock_certified=res.lock_certified,
             shield_in_capture=res.in_capture,
         )
         return obs, reward, terminated, truncated, info

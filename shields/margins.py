@@ -1,0 +1,330 @@
+"""The shield's rows: the paper's barrier conditions, and the derived sampled-data, robust margin.
+
+``docs/safety.md`` derives everything here; each bound there names the function
+below that computes it. In short, for a barrier ``h(q)`` of the pose ``q = (r, theta)``:
+
+- **Second-order barrier matched to the lag.** With ``qdot = (rdot, w)`` (inertial
+  velocity, yaw rate) and a rate ``c_hat`` [1/s] (the inner loop's, see
+  :func:`shield_params`), ``B = h + grad h . qdot / c_hat``. If ``B >= 0`` along a
+  trajectory that starts with ``h >= 0``, then ``dh/dt = c_hat (B - h) >= -c_hat h``, so
+  ``h`` stays >= 0: pure kinematics, true for the real plant whatever its inner loop.
+- **The condition on B.** The shield keeps ``psi = dB/dt + k alpha(B) >= 0`` at every
+  instant. On the plant, ``dB/dt`` is affine in the held command ``u``
+  (:func:`derived_row` writes it out), so each barrier gives one linear row.
+- **Sampling, uncertainty and noise.** The row is written at the state estimate at
+  the start of the period; ``psi`` at the true state at any time in the period
+  differs from it by at most ``nu``, bounded from the config, the declared
+  :class:`slider_gym.config.Uncertainty` and one period's reachable set
+  (:func:`period_bounds`, :func:`ball_bounds`). The row asks for ``nu`` more.
+  Uncertain inner-loop gains enter as a factor ``gamma`` on the command's
+  coefficient; the cardioid and capture rows are robust to it exactly (the sign
+  of the required value picks ``gamma_lo`` or ``gamma_hi``), the lock rows
+  conservatively.
+
+Barrier kinds (``kind``): 0 the cardioid ``h1`` [m^4], 1 and 2 the visual lock
+``h2``, ``h3`` [rad], 3 the capture disk ``h_d = rho_c^2 - |r|^2`` [m^2] (inside the
+docking zone; see :mod:`shields.qp` for how the shield uses it).
+
+All functions are numba-compiled and pure. The parameters travel as one float64
+vector (:func:`shield_params`, indices ``P_*``) so that a compiled call takes few
+arguments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from slider_gym.barriers import barrier_kernel
+from slider_gym.config import SliderConfig
+
+CARDIOID, LOCK_LEFT, LOCK_RIGHT, DISK = 0, 1, 2, 3
+ALPHA_CODES = {"linear": 0, "cubic": 1}
+
+# ----------------------------------------------------------------------------- parameter vector
+(P_A, P_THETA_V, P_THETA_V_BAR, P_K1, P_K2, P_K3, P_ALPHA, P_MARGIN, P_CAPTURE, P_CHAT,
+ P_UMAX_X, P_UMAX_Y, P_UMAX_W, P_RHO, P_KAPPA, P_C1, P_C2, P_C3, P_DT,
+ P_GV_LO, P_GV_HI, P_GW_LO, P_GW_HI, P_CORIOLIS, P_ACC_V, P_ACC_W,
+ P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W) = range(30)
+N_PARAMS = 30
+SQRT768 = math.sqrt(768.0)
+
+
+def shield_params(config: SliderConfig) -> np.ndarray:
+    """The shield's parameters as the float64 vector the compiled functions read.
+
+    Derived entries (``docs/safety.md``, "Uncertainty"):
+
+    - ``gamma_v`` in ``[gain_lo / mass_hi, gain_hi / mass_lo]``: the factor on the
+      translational inner-loop gains; ``gamma_w`` likewise with the inertia ratio;
+    - ``c_hat = (gamma_v_lo min(c1, c2) + gamma_v_hi max(c1, c2)) / 2`` [1/s]: the rate
+      of the second-order barrier, the centre of the possible translational lag
+      rates (``c`` itself for the exact, isotropic default);
+    - the residual Coriolis factor ``max |1 - 1/mass_ratio|`` [-] and the disturbance
+      accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2].
+    """
+    c, un = config, config.uncertainty
+    gv = (un.gain_ratio[0] / un.mass_ratio[1], un.gain_ratio[1] / un.mass_ratio[0])
+    gw = (un.gain_ratio[0] / un.inertia_ratio[1], un.gain_ratio[1] / un.inertia_ratio[0])
+    c_hat = 0.5 * (gv[0] * min(c.c[0], c.c[1]) + gv[1] * max(c.c[0], c.c[1]))
+    p = np.zeros(N_PARAMS)
+    p[P_A], p[P_THETA_V], p[P_THETA_V_BAR] = c.a, c.theta_v, c.theta_v_bar
+    p[P_K1], p[P_K2], p[P_K3] = c.k
+    p[P_ALPHA] = ALPHA_CODES[c.alpha]
+    p[P_MARGIN] = c.margin
+    p[P_CAPTURE] = c.capture
+    p[P_CHAT] = c_hat
+    p[P_UMAX_X], p[P_UMAX_Y], p[P_UMAX_W] = c.u_max
+    p[P_RHO] = c.slack_penalty
+    p[P_KAPPA] = c.port_speed_gain
+    p[P_C1], p[P_C2], p[P_C3] = c.c
+    p[P_DT] = c.dt
+    p[P_GV_LO], p[P_GV_HI] = gv
+    p[P_GW_LO], p[P_GW_HI] = gw
+    p[P_CORIOLIS] = max(abs(1.0 - 1.0 / un.mass_ratio[0]), abs(1.0 - 1.0 / un.mass_ratio[1]))
+    p[P_ACC_V] = un.force / (c.mass * un.mass_ratio[0])
+    p[P_ACC_W] = un.torque / (c.inertia * un.inertia_ratio[0])
+    p[P_EPS_R], p[P_EPS_TH] = un.position_error, un.heading_error
+    p[P_EPS_V], p[P_EPS_W] = un.velocity_error, un.yaw_rate_error
+    return p
+
+
+# ----------------------------------------------------------------------------- barriers, locally
+@njit(cache=True)
+def barrier_local(kind, rx, ry, th, a, tv, rc, out):
+    """The barrier ``kind`` at the pose ``(rx, ry, th)``: fills ``out`` with
+    ``(h, g_x, g_y, g_theta, H_xx, H_xy, H_yy)``, the value, the gradient over
+    ``(r_x, r_y, theta)`` and the position Hessian (the barriers are linear in theta).
+    Returns False where the barrier is not differentiable (the lock at the port).
+    """
+    if kind == CARDIOID:
+        h1, _, _, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, th, a, tv)
+        out[0], out[1], out[2], out[3] = h1, g1x, g1y, 0.0
+        out[4] = 12.0 * rx * rx + 4.0 * ry * ry + 24.0 * a * rx
+        out[5] = 8.0 * rx * ry + 8.0 * a * ry
+        out[6] = 4.0 * rx * rx + 12.0 * ry * ry + 8.0 * a * rx - 8.0 * a * a
+        return True
+    if kind == DISK:
+        out[0] = rc * rc - rx * rx - ry * ry
+        out[1], out[2], out[3] = -2.0 * rx, -2.0 * ry, 0.0
+        out[4], out[5], out[6] = -2.0, 0.0, -2.0
+        return True
+    r2 = rx * rx + ry * ry
+    if not r2 > 0.0:
+        return False
+    _, h2, h3, _, _, px, py, _ = barrier_kernel(rx, ry, th, a, tv)
+    r4 = r2 * r2
+    sgn = 1.0 if kind == LOCK_LEFT else -1.0
+    out[0] = h2 if kind == LOCK_LEFT else h3
+    out[1], out[2], out[3] = sgn * px, sgn * py, -sgn
+    # Hessian of psi = atan2(-r_y, -r_x): (1/r^4) [[2xy, y^2 - x^2], [y^2 - x^2, -2xy]]
+    out[4] = sgn * 2.0 * rx * ry / r4
+    out[5] = sgn * (ry * ry - rx * rx) / r4
+    out[6] = -sgn * 2.0 * rx * ry / r4
+    return True
+
+
+@njit(cache=True, inline="always")
+def sym2_norm(hxx, hxy, hyy):
+    """Spectral norm of the symmetric 2x2 matrix [[hxx, hxy], [hxy, hyy]]."""
+    return 0.5 * abs(hxx + hyy) + math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
+
+
+@njit(cache=True)
+def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
+    """Bounds over the disc ``|r - r_hat| <= rho`` [m]: ``(G, H, T)``, the largest norm of
+    the position gradient, of the Hessian and of the third-derivative tensor.
+
+    - cardioid (a quartic): ``T = sqrt(768) (|r_hat + (a, 0)| + rho)`` (the Frobenius
+      norm of the third derivatives is ``sqrt(768) |r + (a, 0)|``, linear in r),
+      ``H = |H(r_hat)| + rho T``, ``G = |g(r_hat)| + rho H``;
+    - lock (the bearing is harmonic): with ``d = |r_hat| - rho``, ``G = 1/d``,
+      ``H = 1/d^2``, ``T = 2/d^3``; infinite if ``d <= 0``;
+    - capture disk: ``G = 2 (|r_hat| + rho)``, ``H = 2``, ``T = 0``.
+    """
+    if kind == CARDIOID:
+        t = SQRT768 * (math.hypot(rx + a, ry) + rho)
+        hb = h_norm + rho * t
+        return g_norm + rho * hb, hb, t
+    if kind == DISK:
+        return 2.0 * (math.hypot(rx, ry) + rho), 2.0, 0.0
+    d = math.hypot(rx, ry) - rho
+    if d <= 0.0:
+        return np.inf, np.inf, np.inf
+    return 1.0 / d, 1.0 / (d * d), 2.0 / (d * d * d)
+
+
+@njit(cache=True, inline="always")
+def _lag_integral(rate, dt):
+    """``int_0^dt exp(-rate t) dt = (1 - exp(-rate dt)) / rate`` [s] (``dt`` when ``rate`` is 0)."""
+    if rate * dt < 1e-12:
+        return dt
+    return -math.expm1(-rate * dt) / rate
+
+
+@njit(cache=True)
+def period_bounds(state, ubox, sp, out):
+    """One period's reachable set around the estimate, as bounds (``docs/safety.md``, "One period").
+
+    Fills ``out`` with ``(S, W, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd)``:
+    the largest speed |rdot| [m/s] and yaw rate |w| [rad/s] during the period; how
+    far the true position [m], heading [rad], inertial velocity [m/s] and yaw rate
+    [rad/s] can be from the estimate at any time in it (estimate error plus motion);
+    the residual accelerations [m/s^2, rad/s^2] the nominal inner loop does not
+    cancel (disturbance, mass mismatch); and the error of the estimated inertial
+    velocity at the sample [m/s].
+
+    Per axis the lagged body velocity is exactly ``v(t) = u + (v_0 - u) exp(-gamma c t)``
+    (plus the residual acceleration's integral), so ``|v(t)| <= |v_0| e(t) + |u| (1 - e(t))``
+    with the slowest decay for ``v_0`` and the fastest rise for ``u``; integrating
+    gives the distance travelled, ``|v_0| (1 - e^{-l dt}) / l + |u| (dt - (1 - e^{-L dt}) / L)``.
+    The velocity moves towards the command by at most the fraction
+    ``1 - exp(-gamma_hi c_max dt)`` of the gap ``|u| + |v_0|``, and turns with the heading.
+    """
+    vx, vy, w = state[3], state[4], state[5]
+    ux, uy, uw = ubox[0], ubox[1], ubox[2]
+    uxy = math.hypot(ux, uy)
+    dt = sp[P_DT]
+    ev, ew, eth = sp[P_EPS_V], sp[P_EPS_W], sp[P_EPS_TH]
+    c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
+    vn = math.hypot(vx, vy) + ev  # bound on the true |v| at the sample
+    wn = abs(w) + ew
+    s0 = max(vn, uxy) if c1 == c2 else math.hypot(max(abs(vx) + ev, uxy), max(abs(vy) + ev, uxy))
+    w0 = max(wn, uw)
+    e_v = sp[P_CORIOLIS] * w0 * s0 + sp[P_ACC_V]
+    e_w = sp[P_ACC_W]
+    slow_v, fast_v = sp[P_GV_LO] * min(c1, c2), sp[P_GV_HI] * max(c1, c2)
+    slow_w, fast_w = sp[P_GW_LO] * c3, sp[P_GW_HI] * c3
+    rho_th = eth + wn * _lag_integral(slow_w, dt) + uw * (dt - _lag_integral(fast_w, dt)) + 0.5 * dt * dt * e_w
+    rho_r = sp[P_EPS_R] + vn * _lag_integral(slow_v, dt) + uxy * (dt - _lag_integral(fast_v, dt)) + 0.5 * dt * dt * e_v
+    e_rd = ev + eth * (vn - ev)
+    rho_rd = e_rd + (1.0 - math.exp(-fast_v * dt)) * (uxy + vn) + dt * e_v + (rho_th - eth) * vn
+    rho_w = ew + (1.0 - math.exp(-fast_w * dt)) * (uw + wn) + dt * e_w
+    rd = math.hypot(vx, vy)  # |rdot_hat|
+    out[0] = min(s0 + dt * e_v, rd + rho_rd)
+    out[1] = min(w0 + dt * e_w, abs(w) + rho_w)
+    out[2], out[3], out[4], out[5] = rho_r, rho_th, rho_rd, rho_w
+    out[6], out[7], out[8] = e_v, e_w, e_rd
+
+
+@njit(cache=True, inline="always")
+def alpha_value(code, h):
+    return h if code == 0 else h * h * h
+
+
+@njit(cache=True)
+def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
+    """The shield's row ``out_g . u >= b`` for barrier ``kind`` at the state estimate ``state``.
+
+    ``tv`` is the visual-lock half-angle in force [rad]; ``ubox`` (3,) the box the
+    command is confined to in this mode (the derived margin depends on it).
+
+    With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``. Otherwise
+    it is the derived row of the module docstring: with ``a = K g / c_hat`` (``K =
+    R C R^T``, the translational lag rates in the inertial frame),
+
+        gamma_v a . (u - rdot) + gamma_w a_theta (u_w - w) + P0 - nu >= 0   for every gamma
+
+    where ``P0 = g . qdot + qdot^T H qdot / c_hat + (w / c_hat) g . J rdot + k alpha(B_lo)``,
+    ``nu`` bounds how far ``dB/dt`` can fall below its value at the estimate during the
+    period, and ``B_lo`` how far ``B`` itself can fall (``docs/safety.md``); both times
+    ``margin``.
+
+    Returns ``(b, h, B, dh_noise, dB_noise, ok)``: the right-hand side, the barrier
+    and its second-order form at the estimate, how far the true ``h`` and ``B`` can
+    be below them (estimate error), and False if the row is undefined here.
+    ``out_diag`` (8,) receives the margin's terms, for reports.
+    """
+    rx, ry, th, vx, vy, w = state[0], state[1], state[2], state[3], state[4], state[5]
+    loc = np.empty(7)
+    ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
+    for i in range(8):
+        out_diag[i] = 0.0
+    if not ok:
+        out_g[0] = out_g[1] = out_g[2] = 0.0
+        return -np.inf, np.nan, np.nan, np.inf, np.inf, False
+    h, gx, gy, gth, hxx, hxy, hyy = loc[0], loc[1], loc[2], loc[3], loc[4], loc[5], loc[6]
+    k = sp[P_K1] if kind == CARDIOID or kind == DISK else (sp[P_K2] if kind == LOCK_LEFT else sp[P_K3])
+    # the capture disk is the shield's own construct: always the linear class-K function (a cubic one has no
+    # budget near the disk's centre, where its gradient vanishes)
+    code = 0 if kind == DISK else int(sp[P_ALPHA])
+    margin = sp[P_MARGIN]
+    if margin == 0.0:
+        out_g[0], out_g[1], out_g[2] = gx, gy, gth
+        return -k * alpha_value(code, h), h, h, 0.0, 0.0, True
+
+    c_hat = sp[P_CHAT]
+    c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
+    cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
+    gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
+    cs, sn = math.cos(th), math.sin(th)
+    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy
+    rd = math.hypot(rdx, rdy)
+    uxy = math.hypot(ubox[0], ubox[1])
+    uw = ubox[2]
+
+    pb = np.empty(9)
+    period_bounds(state, ubox, sp, pb)
+    s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
+
+    g_norm = math.hypot(gx, gy)
+    h_norm = sym2_norm(hxx, hxy, hyy)
+    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_r)
+    gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
+    if not (math.isfinite(gb) and math.isfinite(hb) and math.isfinite(tb)):
+        out_g[0] = out_g[1] = out_g[2] = 0.0
+        return -np.inf, h, np.nan, np.inf, np.inf, False
+    agth = abs(gth)
+    mv = max(abs(1.0 - gvlo * cmin / c_hat), abs(1.0 - gvhi * cmax / c_hat))
+    mw = max(abs(1.0 - gwlo * c3 / c_hat), abs(1.0 - gwhi * c3 / c_hat))
+
+    # values at the estimate
+    qdg = gx * rdx + gy * rdy + gth * w
+    bval = h + qdg / c_hat
+    curv = (rdx * (hxx * rdx + hxy * rdy) + rdy * (hxy * rdx + hyy * rdy)) / c_hat
+    cor = (w / c_hat) * (-gx * rdy + gy * rdx)
+
+    # how much dB/dt can change within the period and the estimate's error
+    e_bar = (gb * e_v + agth * e_w) / c_hat
+    d_au = gvhi * ((cmax * hb * rho_r + cdiff * rho_th * gb) / c_hat * uxy + (cmax * gb / c_hat) * uxy * rho_th)
+    d_res = hb * rho_r * mv * s + gb * (gvhi * cdiff * rho_th / c_hat) * s + gb * mv * rho_rd + agth * mw * rho_w
+    d_curv = (tb * rho_r * s * s + h_norm * rho_rd * (s + rd)) / c_hat
+    d_cor = (rho_w * gb * s + wb * hb * rho_r * s + wb * gb * rho_rd) / c_hat
+    nu = margin * (d_au + d_res + d_curv + d_cor + e_bar)  # how far dB/dt can fall below its value at the estimate
+    dh_noise = margin * (gbn * sp[P_EPS_R] + agth * sp[P_EPS_TH])
+    db_noise = dh_noise + margin * (hbn * sp[P_EPS_R] * s + gbn * e_rd + agth * sp[P_EPS_W]) / c_hat
+    # B over the period stays above b_lo (B_lo + dt k alpha(B_lo) = B_hat - db_noise): the row asks for
+    # dB/dt >= -k alpha(b_lo), which then holds psi >= 0 at every instant (docs/safety.md, "The class-K term")
+    b_n = bval - db_noise
+    dt = sp[P_DT]
+    if b_n <= 0.0:
+        b_lo = b_n
+    elif code == 0:
+        b_lo = b_n / (1.0 + k * dt)
+    else:
+        b_lo = b_n / (1.0 + dt * k * b_n * b_n)
+    p0 = qdg + curv + cor + k * alpha_value(code, b_lo)
+    out_diag[0], out_diag[1], out_diag[2], out_diag[3] = d_au, d_res, d_curv, d_cor
+    out_diag[4], out_diag[5], out_diag[6], out_diag[7] = k * (alpha_value(code, bval) - alpha_value(code, b_lo)), e_bar, nu, p0
+
+    # the command's coefficient a = K g / c_hat, K = R C R^T
+    kxx = c1 * cs * cs + c2 * sn * sn
+    kyy = c1 * sn * sn + c2 * cs * cs
+    kxy = (c1 - c2) * cs * sn
+    ax, ay = (kxx * gx + kxy * gy) / c_hat, (kxy * gx + kyy * gy) / c_hat
+    a_rd = ax * rdx + ay * rdy
+    if gth == 0.0:
+        # one uncertain factor: gamma (a . (u - rdot)) >= nu - P0 for all gamma, exactly
+        need = nu - p0
+        gam = gvlo if need > 0.0 else gvhi
+        out_g[0], out_g[1], out_g[2] = ax, ay, 0.0
+        return a_rd + need / gam, h, bval, dh_noise, db_noise, True
+    # two uncertain factors (translation, yaw): the mid values, and their spread bounded over the box
+    athe = c3 * gth / c_hat
+    gvm, gvs = 0.5 * (gvlo + gvhi), 0.5 * (gvhi - gvlo)
+    gwm, gws = 0.5 * (gwlo + gwhi), 0.5 * (gwhi - gwlo)
+    out_g[0], out_g[1], out_g[2] = gvm * ax, gvm * ay, gwm * athe
+    spread = gvs * math.hypot(ax, ay) * (uxy + rd) + gws * abs(athe) * (uw + abs(w))
+    return gvm * a_rd + gwm * athe * w + spread + nu - p0, h, bval, dh_noise, db_noise, True
