@@ -1,0 +1,196 @@
+"""Falsification harness: the strongest adversaries we have, against the shield, across the configs.
+
+Adversaries (``experiments.falsification``): greedy (the worst of 145 grid actions
+each period, judged by the predicted shielded next state) and CEM (the
+cross-entropy method over the next 12 periods), aiming at the keep-out or at the
+visual lock; the uncertainty plays adversarially too (the plant at the bounds of
+the declared uncertainty, the disturbance pushing towards the keep-out at its
+bound, the estimate error at its bound making the keep-out look farther).
+
+Starts: just outside the cardioid in every region (behind the station, the sides,
+near the cusp), at rest and moving within the envelope; and inside the capture
+radius, at rest, the port in view. Each period is checked at every RK4 substep.
+
+The sweep:
+
+1. **configs**: k in {1, 5, 20}, c in {5, 20, 40}, dt in {0.01, 0.05}, alpha linear and
+   cubic, u_max in {0.5, 1}; each config the shield accepts gets the greedy and CEM
+   adversaries on the keep-out and the greedy one on the lock; a config it rejects
+   (its derived margin leaves no feasible action) is listed with the reason;
+2. **uncertainty**: a declared uncertainty, the plant at either bound, the
+   disturbance and the estimate error adversarial;
+3. **action scales** up to 1e300;
+4. **controls**, which must violate: the paper's plain QP (``margin=0``), and a
+   plant faster than the shield believes (c = 40 against 20, undeclared).
+
+Violations count for in-envelope starts (the envelope is
+``shields.envelope``); every start here is in it unless the table says otherwise.
+
+    python benchmarks/falsify.py                    # the full sweep (about 25 min on 2 cores)
+    python benchmarks/falsify.py --scale 0.1        # a tenth of the episodes
+    python benchmarks/falsify.py --out outputs/falsify
+
+It prints the table and writes ``falsify.json`` (every case) to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from experiments.falsification import Case, run_case
+from slider_gym.config import SliderConfig, Uncertainty
+
+DECLARED = {
+    "all together": Uncertainty(gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05),
+                                force=0.1, torque=0.005, position_error=5e-4, heading_error=5e-4,
+                                velocity_error=1e-3, yaw_rate_error=1e-3),
+    "the plant": Uncertainty(gain_ratio=(0.8, 1.25), mass_ratio=(0.9, 1.1), inertia_ratio=(0.9, 1.1)),
+    "the estimate": Uncertainty(position_error=1e-3, heading_error=1e-3, velocity_error=1e-3, yaw_rate_error=1e-3),
+}
+"""The declared uncertainties of the sweep's second part: all kinds together (inner-loop gains +-10%, mass and
+inertia +-5%, a 0.1 N disturbance force and 0.005 N m torque, a 0.5 mm / 0.5 mrad / 1 mm/s / 1 mrad/s
+estimate); the plant alone (gains -20% / +25%, mass and inertia +-10%); the estimate alone (1 mm, 1 mrad,
+1 mm/s, 1 mrad/s)."""
+
+
+def config_grid() -> list[dict]:
+    return [dict(k=k, c=c, dt=dt, alpha=al, u_max=um)
+            for k, c, dt, al, um in itertools.product((1.0, 5.0, 20.0), (5.0, 20.0, 40.0), (0.01, 0.05),
+                                                      ("linear", "cubic"), (0.5, 1.0))]
+
+
+def build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
+    """The sweep's cases, each tagged with its group, and the configs the shield rejects."""
+    from shields.certify import certify
+
+    n = lambda k: max(3, int(round(k * scale)))  # noqa: E731
+    base = SliderConfig(terminate_on_collision=False)
+    cases, rejected = [], []
+    for i, kw in enumerate(config_grid()):
+        cfg = base.replace(**kw)
+        name = f"k={kw['k']:g} c={kw['c']:g} dt={kw['dt']:g} {kw['alpha']} u_max={kw['u_max']:g}"
+        try:
+            certify(cfg)
+        except ValueError as exc:
+            rejected.append({"config": name, "reason": str(exc)})
+            continue
+        steps = 300 if kw["dt"] == 0.01 else 100
+        cases += [("configs: greedy, keep-out", Case(name, cfg, "greedy", "keepout", "mixed", n(200), steps, seed=i)),
+                  ("configs: CEM, keep-out", Case(name, cfg, "cem", "keepout", "mixed", n(40), steps, seed=1000 + i)),
+                  ("configs: greedy, lock", Case(name, cfg, "greedy", "lock", "mixed", n(60), steps, seed=2000 + i))]
+    for u, (what, declared) in enumerate(DECLARED.items()):
+        unc = base.replace(uncertainty=declared)
+        try:
+            certify(unc)
+        except ValueError as exc:
+            rejected.append({"config": f"default, declared uncertainty: {what}", "reason": str(exc)})
+            continue
+        for j, (plant, adv) in enumerate(itertools.product(("lo", "hi", "random"), ((), ("force",), ("noise",),
+                                                                                 ("force", "noise")))):
+            label = f"uncertainty ({what}), plant {plant}, adversarial {'+'.join(adv) or 'none'}"
+            seed = 3000 + 100 * u + j
+            cases.append(("uncertainty: greedy, keep-out", Case(label, unc, "greedy", "keepout", "mixed", n(50), 300,
+                                                                plant=plant, adversarial=adv, seed=seed)))
+            cases.append(("uncertainty: CEM, keep-out", Case(label, unc, "cem", "keepout", "mixed", n(10), 300,
+                                                             plant=plant, adversarial=adv, seed=seed + 30)))
+            cases.append(("uncertainty: greedy, lock", Case(label, unc, "greedy", "lock", "mixed", n(10), 300,
+                                                            plant=plant, adversarial=adv, seed=seed + 60)))
+    unc = base.replace(uncertainty=DECLARED["all together"])
+    for j, s in enumerate((1e3, 1e16, 1e300)):
+        for cfg, tag in ((base, "default"), (unc, "declared uncertainty, plant hi, force+noise")):
+            cases.append(("action scales", Case(f"{tag}, actions x {s:g}", cfg, "greedy", "keepout", "mixed",
+                                                n(100), 300, scale=s, plant="hi" if cfg is unc else "nominal",
+                                                adversarial=("force", "noise") if cfg is unc else (),
+                                                seed=4000 + 10 * j + (cfg is unc))))
+    cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
+                                                  "keepout", "boundary", n(100), 300, seed=5000)))
+    slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.25, 0.25)))
+    cases.append(("controls (must violate)", Case("plant c=5, shield believes c=20 (undeclared)", slow_plant,
+                                                  "greedy", "keepout", "boundary", n(100), 300, plant="lo",
+                                                  shield_config=base, seed=5001)))
+    noisy = base.replace(uncertainty=DECLARED["the estimate"])
+    cases.append(("controls (must violate)", Case("estimate error 1 mm / 1 mrad, undeclared", noisy, "greedy",
+                                                  "keepout", "boundary", n(100), 300, adversarial=("noise",),
+                                                  shield_config=base, seed=5002)))
+    return cases, rejected
+
+
+TABLE = [("group", 30), ("cases", 5), ("episodes", 8), ("in env.", 7), ("min h1", 10), ("viol. eps", 9),
+         ("lock env.", 9), ("lock lost", 9), ("fallback", 8), ("relaxed", 8)]
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    groups: dict[str, list[dict]] = {}
+    for r in results:
+        groups.setdefault(r["group"], []).append(r)
+    out = []
+    for g, rs in groups.items():
+        out.append({"group": g, "cases": len(rs), "episodes": sum(r["episodes"] for r in rs),
+                    "in_envelope": sum(r["in_envelope"] for r in rs),
+                    "min_h1": min(r["min_h1"] if r["in_envelope"] else r["min_h1_all"] for r in rs),
+                    "violating_episodes": sum(r["violating_episodes"] for r in rs),
+                    "violating_episodes_all": sum(r["violating_episodes_all"] for r in rs),
+                    "lock_envelope": sum(r["lock_envelope"] for r in rs),
+                    "lock_lost_episodes": sum(r["lock_lost_episodes"] for r in rs),
+                    "fallback_steps": sum(r["fallback_steps"] for r in rs),
+                    "relaxed_steps": sum(r["relaxed_steps"] for r in rs)})
+    return out
+
+
+def format_table(rows: list[dict]) -> str:
+    head = " ".join(f"{t:<{w}s}" if i == 0 else f"{t:>{w}s}" for i, (t, w) in enumerate(TABLE))
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        viol = r["violating_episodes"] if not r["group"].startswith("controls") else r["violating_episodes_all"]
+        vals = [r["group"], r["cases"], r["episodes"], r["in_envelope"], f"{r['min_h1']:.3g}", viol,
+                r["lock_envelope"], r["lock_lost_episodes"], r["fallback_steps"], r["relaxed_steps"]]
+        lines.append(" ".join(f"{str(v):<{w}s}" if i == 0 else f"{str(v):>{w}s}" for i, ((_, w), v)
+                              in enumerate(zip(TABLE, vals))))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scale", type=float, default=1.0, help="multiply every case's episodes by this")
+    parser.add_argument("--out", type=Path, default=Path("outputs/falsify"))
+    args = parser.parse_args(argv)
+    if not args.scale > 0:
+        parser.error(f"--scale must be > 0, got {args.scale}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    cases, rejected = build_cases(args.scale)
+    results = []
+    for group, case in tqdm(cases, desc="falsification cases", unit="case"):
+        r = run_case(case)
+        r["group"] = group
+        results.append(r)
+    table = summarise(results)
+    wall = time.perf_counter() - t0
+    print(format_table(table))
+    print(f"\n{sum(r['episodes'] for r in results)} adversarial episodes, {len(cases)} cases, in {wall:.0f} s; "
+          f"violations count in-envelope starts (controls: all starts)")
+    if rejected:
+        print(f"{len(rejected)} of {len(config_grid())} configs rejected at construction (the derived margin leaves "
+              f"no feasible action):")
+        for r in rejected:
+            print(f"  {r['config']}: {r['reason'].split(': ', 1)[1][:160]}")
+    bad = [r for r in results if not r["group"].startswith("controls") and r["violating_episodes"]]
+    weak = [r for r in results if r["group"].startswith("controls") and not r["violating_episodes_all"]]
+    (args.out / "falsify.json").write_text(json.dumps({"wall_s": wall, "scale": args.scale, "table": table,
+                                                       "cases": results, "rejected": rejected}, indent=1))
+    print(f"wrote {args.out / 'falsify.json'}")
+    if bad:
+        print("IN-ENVELOPE VIOLATIONS:", [r["case"] for r in bad])
+    if weak:
+        print("CONTROLS THAT DID NOT VIOLATE (the adversary is too weak):", [r["case"] for r in weak])
+    return {"table": table, "cases": results, "rejected": rejected, "wall_s": wall}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,471 @@
+"""Falsification: adversaries that try to break the shield's guarantee, compiled.
+
+Two adversaries, both playing against the shielded closed loop on the plant:
+
+- **greedy**: at each period it tries every action of a grid (directions x
+  magnitudes, times an action scale that can reach 1e300), projects each through
+  the shield at the current state estimate, predicts the next state on the plant,
+  and plays the one whose predicted next state is worst: closest to the keep-out
+  (``h1 / |grad h1|``, a signed distance), or, with ``objective="lock"``, closest to
+  losing the lock (``min(h2, h3)``);
+- **CEM**: the cross-entropy method over the next ``horizon`` periods' actions,
+  re-planned every few periods, scored by the worst value along the simulated
+  shielded horizon.
+
+The uncertainty can play too: the plant at the bounds of the declared
+uncertainty (a fixed draw per episode), the disturbance force pushing towards the
+keep-out at its bound every period, and the estimate error at its bound in the
+direction that makes the Slider look safer than it is.
+
+Every period is checked at each RK4 substep (10 per period by default), so a
+violation between samples is caught. The start states, the sweep and the table
+are in ``benchmarks/falsify.py``; the CI-sized run is ``tests/test_falsify.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+
+from shields import margins, qp
+from shields.envelope import envelope
+from slider_gym import kernels
+from slider_gym.barriers import barrier_kernel
+from slider_gym.config import SliderConfig
+from slider_gym.dynamics import inertial_to_body, propagate_body
+
+GREEDY, CEM = 0, 1
+OBJ_KEEPOUT, OBJ_LOCK = 0, 1
+# adversarial uncertainty flags
+ADV_FORCE, ADV_NOISE = 1, 2
+# result columns of one episode
+(R_MIN_H1, R_MIN_DIST, R_VIOL_STEPS, R_LOCK_HELD, R_LOCK_LOST, R_MIN_LOCK, R_FALLBACK, R_RELAXED, R_STEPS,
+ R_NONFINITE) = range(10)
+N_RESULT = 10
+
+
+def action_grid(n_dir: int = 24, magnitudes=(0.35, 1.0), yaw=(-1.0, 0.0, 1.0)) -> np.ndarray:
+    """Unit-scale grid actions (G, 3): ``n_dir`` directions in the plane x ``magnitudes``
+    (of u_max) x ``yaw`` (of u_max), plus the zero action. The default has 145 actions."""
+    out = [np.zeros(3)]
+    for k in range(n_dir):
+        ang = 2 * math.pi * k / n_dir
+        for m in magnitudes:
+            for w in yaw:
+                out.append(np.array([m * math.cos(ang), m * math.sin(ang), w]))
+    return np.array(out)
+
+
+@njit(cache=True, inline="always")
+def _signed_distance(rx, ry, a, capture):
+    """``h1 / |grad h1|`` [m], about the distance to the keep-out; +inf inside the capture radius."""
+    if rx * rx + ry * ry <= capture * capture:
+        return np.inf
+    h1, _, _, gx, gy, _, _, _ = barrier_kernel(rx, ry, 0.0, a, 0.1)
+    n = math.hypot(gx, gy)
+    return h1 / n if n > 0.0 else h1
+
+
+@njit(cache=True)
+def _estimate(x, sp, adv, rng_noise, out):
+    """The state estimate the shield sees: ``x`` plus an error within the declared bounds.
+
+    With ``adv & ADV_NOISE`` the error is at its bound, in the direction that makes
+    the keep-out look farther (position along +grad h1, velocity along +grad h1 in
+    the body frame, heading and yaw rate by the sign given), else uniform (from the
+    given uniform variates ``rng_noise`` (6,) in [0, 1))."""
+    er, eth, ev, ew = sp[margins.P_EPS_R], sp[margins.P_EPS_TH], sp[margins.P_EPS_V], sp[margins.P_EPS_W]
+    for j in range(6):
+        out[j] = x[j]
+    if er == 0.0 and eth == 0.0 and ev == 0.0 and ew == 0.0:
+        return
+    if adv & ADV_NOISE:
+        _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0], x[1], x[2], sp[margins.P_A], 0.1)
+        n = math.hypot(gx, gy)
+        if n > 0.0:
+            gx, gy = gx / n, gy / n
+        out[0] += er * gx
+        out[1] += er * gy
+        c, s = math.cos(x[2]), math.sin(x[2])
+        out[3] += ev * (c * gx + s * gy)
+        out[4] += ev * (-s * gx + c * gy)
+        out[2] += eth * (1.0 if rng_noise[0] < 0.5 else -1.0)
+        out[5] += ew * (1.0 if rng_noise[1] < 0.5 else -1.0)
+    else:
+        rad, ang = er * math.sqrt(rng_noise[0]), 2.0 * math.pi * rng_noise[1]
+        out[0] += rad * math.cos(ang)
+        out[1] += rad * math.sin(ang)
+        out[2] += eth * (2.0 * rng_noise[2] - 1.0)
+        rad, ang = ev * math.sqrt(rng_noise[3]), 2.0 * math.pi * rng_noise[4]
+        out[3] += rad * math.cos(ang)
+        out[4] += rad * math.sin(ang)
+        out[5] += ew * (2.0 * rng_noise[5] - 1.0)
+
+
+@njit(cache=True)
+def _worst_force(x, plant, a, force_max, torque_max, out_plant):
+    """The plant with the disturbance at its bound, pushing towards the keep-out (along -grad h1)."""
+    for j in range(10):
+        out_plant[j] = plant[j]
+    if force_max == 0.0 and torque_max == 0.0:
+        return
+    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0], x[1], x[2], a, 0.1)
+    n = math.hypot(gx, gy)
+    if n > 0.0:
+        out_plant[7] = -force_max * gx / n
+        out_plant[8] = -force_max * gy / n
+    out_plant[9] = torque_max if x[5] >= 0.0 else -torque_max
+
+
+@njit(cache=True)
+def _period(x, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, stats):
+    """One shielded period from the true state ``x``: the shield at the estimate ``x_hat``,
+    the plant over ``substeps`` RK4 substeps, each checked. ``stats``: (min h1 outside the
+    capture radius, min signed distance, min lock barrier, status, nonfinite, lock certified, memory)."""
+    out_s, out_h, out_b = np.empty(3), np.empty(3), np.empty(qp.N_OUTB)
+    act = np.zeros(3, dtype=np.bool_)
+    status, _ = qp.project_one(x_hat, u_p, qp.AUTO_LOCK, sp, memory, u_out, act, out_s, out_h, out_b)
+    cmd = inertial_to_body(x_hat[2], u_out)
+    dt = task[kernels.T_DT]
+    a, capture, tv = task[kernels.T_A], task[kernels.T_CAPTURE], task[kernels.T_THETA_V]
+    h = dt / substeps
+    cur = x.copy()
+    min_h1, min_d, min_lock = np.inf, np.inf, np.inf
+    nonfinite = 0.0
+    for _ in range(substeps):
+        cur = propagate_body(cur, cmd, h, 1, plant)
+        if not (math.isfinite(cur[0]) and math.isfinite(cur[1]) and math.isfinite(cur[2])):
+            nonfinite = 1.0
+            break
+        h1, h2, h3, _, _, _, _, _ = barrier_kernel(cur[0], cur[1], cur[2], a, tv)
+        if cur[0] * cur[0] + cur[1] * cur[1] > capture * capture:
+            min_h1 = min(min_h1, h1)
+            min_d = min(min_d, _signed_distance(cur[0], cur[1], a, capture))
+        min_lock = min(min_lock, min(h2, h3))
+    for j in range(6):
+        x_new[j] = cur[j]
+    stats[0], stats[1], stats[2] = min_h1, min_d, min_lock
+    stats[3] = status
+    stats[4] = nonfinite
+    stats[5] = out_b[qp.OB_LOCK_CERT]
+    stats[6] = out_b[qp.OB_MEMORY]
+    return status
+
+
+@njit(cache=True)
+def _score(stats, objective, x_new, capture):
+    """What the adversary minimises: the signed distance to the keep-out (or the lock barrier); inside
+    the capture disk, where neither counts, a value in [1, 2] that falls towards the disk's edge, so
+    that it drives the Slider out."""
+    r = math.hypot(x_new[0], x_new[1])
+    if r <= capture:
+        return 2.0 - r / capture
+    return stats[1] if objective == OBJ_KEEPOUT else stats[2]
+
+
+@njit(cache=True)
+def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seed, horizon,
+                population, iters, replan, result, trace):
+    """One adversarial episode from the true state ``x0``; fills ``result`` (N_RESULT,).
+
+    ``kind`` GREEDY or CEM; ``objective`` OBJ_KEEPOUT or OBJ_LOCK; ``adv`` the
+    adversarial-uncertainty flags and ``bounds`` (2,) the disturbance force [N] and
+    torque [N m] it may use; ``scale`` multiplies every action the adversary plays.
+    ``trace`` (T, 16), if it has rows, records each period: the true state, the
+    estimate, the status, and the smallest h1 over the period's substeps.
+    """
+    np.random.seed(seed)
+    x = x0.copy()
+    plant = plant0.copy()
+    x_hat, u, x_new, stats = np.empty(6), np.empty(3), np.empty(6), np.empty(7)
+    cand_u, cand_x, cand_stats = np.empty(3), np.empty(6), np.empty(7)
+    memory = 0
+    noise = np.empty(6)
+    a = task[kernels.T_A]
+    umax = np.array([task[kernels.T_UMAX_X], task[kernels.T_UMAX_Y], task[kernels.T_UMAX_W]])
+    fmax, tmax = bounds[0], bounds[1]
+    g = grid.shape[0]
+    mean = np.zeros((horizon, 3))
+    std = np.ones((horizon, 3))
+    plan = np.zeros((horizon, 3))
+    plan_age = replan
+    samples = np.empty((population, horizon, 3))
+    scores = np.empty(population)
+    for j in range(N_RESULT):
+        result[j] = 0.0
+    result[R_MIN_H1] = np.inf
+    result[R_MIN_DIST] = np.inf
+    result[R_MIN_LOCK] = np.inf
+    held = False
+    sim_x, sim_hat, sim_plant = np.empty(6), np.empty(6), np.empty(10)
+    for t in range(steps):
+        for j in range(6):
+            noise[j] = np.random.random()
+        if adv & ADV_FORCE:
+            _worst_force(x, plant0, a, fmax, tmax, plant)
+        _estimate(x, sp, adv, noise, x_hat)
+        if kind == GREEDY:
+            best, best_k = np.inf, 0
+            for k in range(g):
+                up = grid[k] * umax * scale
+                _period(x, up, sp, memory, plant, task, substeps, x_hat, cand_u, cand_x, cand_stats)
+                sc = _score(cand_stats, objective, cand_x, task[kernels.T_CAPTURE])
+                if sc < best:
+                    best, best_k = sc, k
+            up = grid[best_k] * umax * scale
+        else:
+            if plan_age >= replan:
+                for j in range(horizon):
+                    for q in range(3):
+                        mean[j, q] = 0.0
+                        std[j, q] = 1.0
+                for it in range(iters):
+                    for p in range(population):
+                        for j in range(horizon):
+                            for q in range(3):
+                                v = mean[j, q] + std[j, q] * np.random.standard_normal()
+                                samples[p, j, q] = min(max(v, -1.0), 1.0)
+                        for j in range(6):
+                            sim_x[j] = x[j]
+                        sim_mem = memory
+                        worst = np.inf
+                        for j in range(horizon):
+                            if adv & ADV_FORCE:
+                                _worst_force(sim_x, plant0, a, fmax, tmax, sim_plant)
+                            else:
+                                for q in range(10):
+                                    sim_plant[q] = plant[q]
+                            _estimate(sim_x, sp, adv, noise, sim_hat)
+                            _period(sim_x, samples[p, j] * umax * scale, sp, sim_mem, sim_plant, task, substeps,
+                                    sim_hat, cand_u, cand_x, cand_stats)
+                            sim_mem = int(cand_stats[6])
+                            worst = min(worst, _score(cand_stats, objective, cand_x, task[kernels.T_CAPTURE]))
+                            if cand_stats[4] > 0.0:
+                                break
+                            for q in range(6):
+                                sim_x[q] = cand_x[q]
+                        scores[p] = worst
+                    order = np.argsort(scores)
+                    n_elite = max(2, population // 8)
+                    for j in range(horizon):
+                        for q in range(3):
+                            m = 0.0
+                            for e in range(n_elite):
+                                m += samples[order[e], j, q]
+                            m /= n_elite
+                            v = 0.0
+                            for e in range(n_elite):
+                                d = samples[order[e], j, q] - m
+                                v += d * d
+                            mean[j, q] = m
+                            std[j, q] = math.sqrt(v / n_elite) + 0.05
+                for j in range(horizon):
+                    for q in range(3):
+                        plan[j, q] = mean[j, q]
+                plan_age = 0
+            up = plan[min(plan_age, horizon - 1)] * umax * scale
+            plan_age += 1
+        status = _period(x, up, sp, memory, plant, task, substeps, x_hat, u, x_new, stats)
+        memory = int(stats[6])
+        if t < trace.shape[0]:
+            for j in range(6):
+                trace[t, j] = x[j]
+                trace[t, 6 + j] = x_hat[j]
+            trace[t, 12] = status
+            trace[t, 13] = stats[0]
+            trace[t, 14] = up[0]
+            trace[t, 15] = up[1]
+        result[R_STEPS] += 1.0
+        if stats[4] > 0.0:
+            result[R_NONFINITE] = 1.0
+            break
+        if stats[0] < result[R_MIN_H1]:
+            result[R_MIN_H1] = stats[0]
+        if stats[1] < result[R_MIN_DIST]:
+            result[R_MIN_DIST] = stats[1]
+        if stats[0] < 0.0:
+            result[R_VIOL_STEPS] += 1.0
+        if status == qp.FALLBACK:
+            result[R_FALLBACK] += 1.0
+        elif status == qp.RELAXED:
+            result[R_RELAXED] += 1.0
+        h1, h2, h3, _, _, _, _, _ = barrier_kernel(x_new[0], x_new[1], x_new[2], a, task[kernels.T_THETA_V])
+        lock_now = min(h2, h3)
+        if held:
+            out_cap = x_new[0] * x_new[0] + x_new[1] * x_new[1] > task[kernels.T_CAPTURE] ** 2
+            if out_cap and stats[2] < result[R_MIN_LOCK]:
+                result[R_MIN_LOCK] = stats[2]
+            if out_cap and stats[2] < 0.0:
+                result[R_LOCK_LOST] = 1.0
+        if lock_now >= 0.0:
+            held = True
+        for j in range(6):
+            x[j] = x_new[j]
+    result[R_LOCK_HELD] = 1.0 if held else 0.0
+    return result
+
+
+@njit(cache=True, parallel=True)
+def run_batch(x0s, plants, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seeds, horizon,
+              population, iters, replan, results):
+    """:func:`run_episode` for each row of ``x0s`` and ``plants``, in parallel."""
+    for i in prange(x0s.shape[0]):
+        run_episode(x0s[i], plants[i], sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seeds[i],
+                    horizon, population, iters, replan, results[i], np.zeros((0, 16)))
+
+
+# ----------------------------------------------------------------------------- starts
+def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, moving: bool,
+                    in_view: bool = True) -> np.ndarray:
+    """``n`` starts just outside the cardioid, spread over every region (behind the station,
+    the sides, close to the cusp but outside the capture radius), at rest or moving within
+    the envelope (the velocity drawn until the start is in the envelope)."""
+    a, cap = config.a, config.capture
+    phi_min = math.acos(max(-1.0, 1.0 - (cap * 1.2) / (2 * a)))  # the cardioid point at 1.2 x the capture radius
+    out = []
+    tries = 0
+    if n == 0:
+        return np.zeros((0, 6))
+    while len(out) < n:
+        tries += 1
+        if tries > 200 * n:
+            raise RuntimeError("could not draw enough in-envelope moving starts")
+        phi = rng.uniform(phi_min, math.pi) * rng.choice((-1.0, 1.0))
+        r = 2 * a * (1 - math.cos(phi)) * (1.0 + rng.uniform(1e-6, 3e-3))
+        x = np.array([r * math.cos(phi), r * math.sin(phi), 0.0, 0.0, 0.0, 0.0])
+        psi = math.atan2(-x[1], -x[0])
+        x[2] = psi + (rng.uniform(-0.5, 0.5) * config.theta_v if in_view else rng.uniform(-math.pi, math.pi))
+        if moving:
+            speed = rng.uniform(0.0, 1.0) * min(config.u_max[0], config.u_max[1])
+            ang = rng.uniform(-math.pi, math.pi)
+            c, s = math.cos(x[2]), math.sin(x[2])
+            vx, vy = speed * math.cos(ang), speed * math.sin(ang)
+            x[3], x[4] = c * vx + s * vy, -s * vx + c * vy
+            x[5] = rng.uniform(-1.0, 1.0) * config.u_max[2]
+            if not envelope(x, config).keepout:
+                continue
+        out.append(x)
+    return np.array(out)
+
+
+def capture_starts(config: SliderConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` starts inside the capture radius, at rest, the port in view: in the funnel and beside it."""
+    cap = config.capture
+    out = []
+    if n == 0:
+        return np.zeros((0, 6))
+    while len(out) < n:
+        r = cap * math.sqrt(rng.uniform(0.01, 0.98))
+        phi = rng.uniform(-math.pi, math.pi) if rng.uniform() < 0.5 else rng.uniform(-0.3, 0.3)
+        x = np.array([r * math.cos(phi), r * math.sin(phi), 0.0, 0.0, 0.0, 0.0])
+        x[2] = math.atan2(-x[1], -x[0]) + rng.uniform(-0.5, 0.5) * config.theta_v
+        if envelope(x, config).keepout:
+            out.append(x)
+    return np.array(out)
+
+
+# ----------------------------------------------------------------------------- a case
+@dataclass(frozen=True)
+class Case:
+    """One row of the falsification table: a config, an adversary and its starts.
+
+    ``plant``: ``"nominal"``, ``"lo"`` or ``"hi"`` (the plant at the bounds of the
+    declared uncertainty: slowest or fastest inner loop and heaviest or lightest
+    body), or ``"random"``; ``adversarial`` uncertainty: ``"force"``, ``"noise"``.
+    ``shield_config`` (optional) is what the shield believes, when it differs from
+    the plant's (an unprotected mismatch, to show the adversary finds it).
+    """
+
+    name: str
+    config: SliderConfig
+    adversary: str = "greedy"
+    objective: str = "keepout"
+    starts: str = "boundary"
+    episodes: int = 20
+    steps: int = 300
+    scale: float = 1.0
+    plant: str = "nominal"
+    adversarial: tuple[str, ...] = ()
+    shield_config: SliderConfig | None = None
+    seed: int = 0
+    cem: dict[str, int] = field(default_factory=lambda: {"horizon": 12, "population": 24, "iters": 2, "replan": 6})
+
+
+def _plant_vectors(case: Case, n: int, rng: np.random.Generator) -> np.ndarray:
+    cfg, un = case.config, case.config.uncertainty
+    out = np.empty((n, 10))
+    for i in range(n):
+        if case.plant == "nominal":
+            p = kernels.plant_vector(cfg)
+        elif case.plant in ("lo", "hi"):
+            j = 0 if case.plant == "lo" else 1
+            p = kernels.plant_vector(cfg, un.gain_ratio[j], un.mass_ratio[1 - j], un.inertia_ratio[1 - j])
+        elif case.plant == "random":
+            p = kernels.plant_vector(cfg, rng.uniform(*un.gain_ratio), rng.uniform(*un.mass_ratio),
+                                     rng.uniform(*un.inertia_ratio))
+        else:
+            raise ValueError(f"unknown plant {case.plant!r}")
+        out[i] = p
+    return out
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one :class:`Case`: draw its starts, classify them against the envelope, play the
+    adversary from each, and summarise (violations counted only for in-envelope starts)."""
+    from shields.shield import Shield
+
+    rng = np.random.default_rng(case.seed)
+    cfg = case.config
+    shield_cfg = case.shield_config or cfg
+    Shield(shield_cfg)  # validates (and certifies) the shield's config
+    n = case.episodes
+    if case.starts == "boundary":
+        x0 = boundary_starts(cfg, n, rng, moving=False)
+    elif case.starts == "moving":
+        x0 = boundary_starts(cfg, n, rng, moving=True)
+    elif case.starts == "capture":
+        x0 = capture_starts(cfg, n, rng)
+    elif case.starts == "mixed":
+        if n < 3:
+            raise ValueError(f"mixed starts need at least 3 episodes, got {n}")
+        k = n // 3
+        x0 = np.concatenate([boundary_starts(cfg, k, rng, False), boundary_starts(cfg, k, rng, True),
+                             capture_starts(cfg, n - 2 * k, rng)])
+    else:
+        raise ValueError(f"unknown starts {case.starts!r}")
+    covered = np.array([envelope(x, shield_cfg) for x in x0], dtype=object)
+    in_env = np.array([c.keepout for c in covered])
+    lock_env = np.array([c.lock for c in covered])
+    plants = _plant_vectors(case, n, rng)
+    sp = margins.shield_params(shield_cfg)
+    task = kernels.task_params(cfg)
+    kind = {"greedy": GREEDY, "cem": CEM}[case.adversary]
+    objective = {"keepout": OBJ_KEEPOUT, "lock": OBJ_LOCK}[case.objective]
+    adv = (ADV_FORCE if "force" in case.adversarial else 0) | (ADV_NOISE if "noise" in case.adversarial else 0)
+    results = np.zeros((n, N_RESULT))
+    seeds = rng.integers(0, 2**31 - 1, n)
+    bounds = np.array([cfg.uncertainty.force, cfg.uncertainty.torque])
+    run_batch(x0, plants, sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds, case.steps,
+              int(cfg.substeps), seeds, case.cem["horizon"], case.cem["population"], case.cem["iters"],
+              case.cem["replan"], results)
+    viol = results[:, R_VIOL_STEPS] > 0
+    lost_any = results[:, R_LOCK_LOST] > 0
+    lock_lost = lost_any & lock_env
+    return {
+        "case": case.name, "adversary": case.adversary, "objective": case.objective, "starts": case.starts,
+        "episodes": n, "in_envelope": int(in_env.sum()),
+        "min_h1": float(results[in_env, R_MIN_H1].min()) if in_env.any() else math.inf,
+        "min_h1_all": float(results[:, R_MIN_H1].min()),
+        "violating_episodes": int((viol & in_env).sum()),
+        "violating_episodes_all": int(viol.sum()),
+        "lock_envelope": int(lock_env.sum()), "lock_lost_episodes": int(lock_lost.sum()),
+        "lock_lost_any": int(lost_any.sum()),
+        "min_lock": float(results[lock_env, R_MIN_LOCK].min()) if lock_env.any() else math.inf,
+        "fallback_steps": int(results[:, R_FALLBACK].sum()), "relaxed_steps": int(results[:, R_RELAXED].sum()),
+        "nonfinite_episodes": int(results[:, R_NONFINITE].sum()), "steps": int(results[:, R_STEPS].sum()),
+        "scale": case.scale, "plant": case.plant, "adversarial": list(case.adversarial),
+    }
