@@ -53,16 +53,21 @@ OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
 ALPHA_CODES = {"linear": 0, "cubic": 1}
 
-PRIMAL_TOL = 1e-9  # feasibility tolerance on a normalised row [m/s or rad/s]
-DUAL_TOL = 1e-10  # tolerance on the sign of a multiplier
-PIVOT_TOL = 1e-12  # below this pivot an active set is treated as singular
+PRIMAL_TOL = 1e-9  # feasibility tolerance of a normalised row, relative to max(1, |b_i|, |A_i| |u|) (the recheck)
+CERT_TOL = 1e-10  # the certificate's primal tolerance: tighter, so that clipping to the box cannot fail the recheck
+DUAL_TOL = 1e-11  # tolerance on the sign of a multiplier, relative to the two terms it is the difference of
+PIVOT_TOL = 1e-6  # a row within this sine of the span of the other rows of an active set makes the set singular
+EXACT_EXPONENT = 4  # |u_p| > 2**EXACT_EXPONENT: the quantities u_p multiplies are evaluated in exact arithmetic
 N_CONSTRAINTS = 9
 
 
-def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = (),
+                      max_hard: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All non-singular-by-construction active sets of size <= max_size, by size.
 
-    With ``need_any_of``, only sets holding at least one of those constraints.
+    With ``need_any_of``, only sets holding at least one of those constraints, and
+    at most ``max_hard`` of the others (the relaxed QP: rows 1, 2 carry their own
+    slack, the other rows constrain only the 3 velocities).
 
     Returns ``(sets, sizes, first_of_size)``: ``sets`` is (K, max_size) int64 padded
     with -1, ``first_of_size[k]`` the index of the first set of size k (and
@@ -76,6 +81,8 @@ def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = ()) -> tuple
             if any(3 + j in combo and 6 + j in combo for j in range(3)):
                 continue
             if need_any_of and not set(need_any_of) & set(combo):
+                continue
+            if need_any_of and len(set(combo) - set(need_any_of)) > max_hard:
                 continue
             rows.append(list(combo) + [-1] * (max_size - size))
     starts.append(len(rows))
@@ -111,65 +118,335 @@ def all_finite(x):
     return True
 
 
-@njit(cache=True)
-def _solve_on_set(gram, res, members, k, M, lam):
-    """Multipliers of the equality QP on ``members[:k]``: ``(A_S A_S^T) lam = -(A_S zp - b_S)``.
+# ----------------------------------------------------------------- exact arithmetic
+# Error-free transformations (Dekker, Knuth) and Shewchuk's expansions: a sum of
+# products of doubles is accumulated exactly as a non-overlapping expansion and
+# rounded once. Valid for factors below 2**996 in magnitude (no overflow in the
+# split); the solver only passes scaled data (|entries| <= 8). Underflow costs at
+# most a few multiples of 2**-1074 absolute, in the scaled units.
+_SPLITTER = 134217729.0  # 2**27 + 1
 
-    Gaussian elimination with partial pivoting; returns False if the set is singular.
+
+@njit(cache=True, inline="always")
+def _two_sum(a, b):
+    """``s + e == a + b`` exactly, ``s = fl(a + b)``."""
+    s = a + b
+    bv = s - a
+    return s, (a - (s - bv)) + (b - bv)
+
+
+@njit(cache=True, inline="always")
+def _two_prod(a, b):
+    """``p + e == a * b`` exactly (barring underflow), ``p = fl(a * b)``."""
+    p = a * b
+    t = _SPLITTER * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLITTER * b
+    bh = t - (t - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@njit(cache=True)
+def _grow(ex, m, x):
+    """Add ``x`` to the non-overlapping expansion ``ex[:m]`` exactly (Grow-Expansion, zeros dropped); new length."""
+    if x == 0.0:
+        return m
+    q = x
+    k = 0
+    for i in range(m):
+        q, hh = _two_sum(q, ex[i])
+        if hh != 0.0:
+            ex[k] = hh
+            k += 1
+    if q != 0.0:
+        ex[k] = q
+        k += 1
+    return k
+
+
+@njit(cache=True)
+def _add_prod(ex, m, x, y):
+    p, q = _two_prod(x, y)
+    return _grow(ex, _grow(ex, m, q), p)
+
+
+@njit(cache=True)
+def _add_triple(ex, m, x, y, z):
+    p, q = _two_prod(y, z)
+    return _add_prod(ex, _add_prod(ex, m, x, q), x, p)
+
+
+@njit(cache=True)
+def _estimate(ex, m):
+    """The expansion ``ex[:m]`` rounded: its components summed from the smallest."""
+    s = 0.0
+    for i in range(m):
+        s += ex[i]
+    return s
+
+
+@njit(cache=True)
+def _dot3(x0, x1, x2, y0, y1, y2, c, exact, ex):
+    """``x . y + c``; with ``exact``, computed exactly and rounded once."""
+    if not exact:
+        return x0 * y0 + x1 * y1 + x2 * y2 + c
+    m = _grow(ex, 0, c)
+    m = _add_prod(ex, m, x0, y0)
+    m = _add_prod(ex, m, x1, y1)
+    m = _add_prod(ex, m, x2, y2)
+    return _estimate(ex, m)
+
+
+@njit(cache=True)
+def _minor(x, y, u, v, exact, ex):
+    """``x y - u v``; with ``exact``, computed exactly and rounded once."""
+    if not exact:
+        return x * y - u * v
+    return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
+
+
+@njit(cache=True)
+def _det3(r0, r1, r2, s0, s1, s2, t0, t1, t2, exact, ex):
+    """``det[r; s; t]``; with ``exact``, computed exactly and rounded once."""
+    if not exact:
+        return r0 * (s1 * t2 - s2 * t1) + r1 * (s2 * t0 - s0 * t2) + r2 * (s0 * t1 - s1 * t0)
+    m = _add_triple(ex, 0, r0, s1, t2)
+    m = _add_triple(ex, m, -r0, s2, t1)
+    m = _add_triple(ex, m, r1, s2, t0)
+    m = _add_triple(ex, m, -r1, s0, t2)
+    m = _add_triple(ex, m, r2, s0, t1)
+    m = _add_triple(ex, m, -r2, s1, t0)
+    return _estimate(ex, m)
+
+
+# ----------------------------------------------------------------- one active set
+@njit(cache=True)
+def _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos, soft, spos, Q, Rm, us, ex):
+    """The equality-constrained minimiser on ``members[:k]`` and its KKT residuals, in scaled form.
+
+    Everything is in units of ``sigma = 1 / s1`` (a power of two): ``w = u_p / sigma``,
+    ``bs = b / sigma``, and the candidate ``us = u / sigma`` is written to ``us``.
+    Hard members H constrain u; soft members (``rho > 0``, the relaxed QP's
+    lock rows with their slack eliminated) add ``rho (bs_i - a_i . u)^2``.
+
+    The candidate is ``u = z0 + v``: ``z0`` the min-norm point of ``A_H u = b_H`` (QR
+    of ``A_H^T``), and ``v`` in the null space of ``A_H``, driven by ``g = P_N w``. In
+    exact arithmetic ``u = u_p + A^T lam``; that form cancels catastrophically for
+    large u_p, this one does not: ``g`` is formed from the exact minors of
+    ``(a, w)`` (|H| = 1) or the exact ``det[a1; a2; w]`` (|H| = 2), rounded once,
+    so it has a small relative error however large u_p is. The multipliers of H
+    are ``lam = R^-1 Q^T d - gamma``, ``d`` the moderate part of ``u - u_p``
+    and ``gamma`` the coefficients of ``w`` on the rows (Cramer's rule on exact
+    determinants), so a multiplier's sign is decided from a difference of two
+    accurate terms, and the tolerance is relative to those terms.
+
+    Returns ``(ok, worst_primal, row, worst_dual, position)``: ``ok`` is False
+    for a singular (or numerically failed) set; ``worst_primal`` the smallest
+    relative residual ``(a_j . u - b_j) / max(1, |b_j|, |a_j| |u|)`` over the rows
+    not in the set (``row`` its index, -1 if none); ``worst_dual`` the smallest
+    relative multiplier (``position`` its place in ``members``).
     """
+    for r in range(inset.shape[0]):
+        inset[r] = False
+    h = 0
+    ns = 0
     for i in range(k):
-        ri = members[i]
-        lam[i] = -res[ri]
-        for l in range(k):
-            M[i, l] = gram[ri, members[l]]
-    for c in range(k):
-        p = c
-        best = abs(M[c, c])
-        for r in range(c + 1, k):
-            if abs(M[r, c]) > best:
-                best = abs(M[r, c])
-                p = r
-        if best < PIVOT_TOL:
-            return False
-        if p != c:
-            for l in range(k):
-                tmp = M[c, l]
-                M[c, l] = M[p, l]
-                M[p, l] = tmp
-            tmp = lam[c]
-            lam[c] = lam[p]
-            lam[p] = tmp
-        for r in range(c + 1, k):
-            f = M[r, c] / M[c, c]
-            for l in range(c, k):
-                M[r, l] -= f * M[c, l]
-            lam[r] -= f * lam[c]
-    for c in range(k - 1, -1, -1):
-        acc = lam[c]
-        for l in range(c + 1, k):
-            acc -= M[c, l] * lam[l]
-        lam[c] = acc / M[c, c]
-    return True
+        r = members[i]
+        inset[r] = True
+        if rho[r] > 0.0:
+            soft[ns] = r
+            spos[ns] = i
+            ns += 1
+        else:
+            if h == 3 or not nrm[r] > 0.0:
+                return False, 0.0, -1, 0.0, -1
+            hard[h] = r
+            hpos[h] = i
+            h += 1
+    # QR of A_H^T by modified Gram-Schmidt, orthogonalised twice.
+    for j in range(h):
+        r = hard[j]
+        v0, v1, v2 = ar[r, 0], ar[r, 1], ar[r, 2]
+        for l in range(j):
+            Rm[l, j] = 0.0
+        for _ in range(2):
+            for l in range(j):
+                c = Q[0, l] * v0 + Q[1, l] * v1 + Q[2, l] * v2
+                Rm[l, j] += c
+                v0 -= c * Q[0, l]
+                v1 -= c * Q[1, l]
+                v2 -= c * Q[2, l]
+        nv = norm3(v0, v1, v2)
+        if not nv > PIVOT_TOL * nrm[r]:
+            return False, 0.0, -1, 0.0, -1
+        Rm[j, j] = nv
+        Q[0, j] = v0 / nv
+        Q[1, j] = v1 / nv
+        Q[2, j] = v2 / nv
+    w0, w1, w2 = w[0], w[1], w[2]
+    # g = P_N w, without cancellation.
+    n0 = n1 = n2 = 0.0
+    if h == 0:
+        g0, g1, g2 = w0, w1, w2
+    elif h == 1:
+        r = hard[0]
+        a0, a1, a2 = ar[r, 0], ar[r, 1], ar[r, 2]
+        c0 = _minor(a1, w2, a2, w1, exact, ex)  # c = a x w
+        c1 = _minor(a2, w0, a0, w2, exact, ex)
+        c2 = _minor(a0, w1, a1, w0, exact, ex)
+        aa = a0 * a0 + a1 * a1 + a2 * a2
+        g0 = (c1 * a2 - c2 * a1) / aa  # (a x w) x a = |a|^2 P_N w
+        g1 = (c2 * a0 - c0 * a2) / aa
+        g2 = (c0 * a1 - c1 * a0) / aa
+    elif h == 2:
+        r, q = hard[0], hard[1]
+        n0 = ar[r, 1] * ar[q, 2] - ar[r, 2] * ar[q, 1]  # n = a1 x a2 spans the null space
+        n1 = ar[r, 2] * ar[q, 0] - ar[r, 0] * ar[q, 2]
+        n2 = ar[r, 0] * ar[q, 1] - ar[r, 1] * ar[q, 0]
+        f = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], w0, w1, w2, exact, ex)
+        f /= n0 * n0 + n1 * n1 + n2 * n2
+        g0, g1, g2 = f * n0, f * n1, f * n2
+    else:
+        g0 = g1 = g2 = 0.0
+    # z0: R^T y = bs_H (forward substitution), z0 = Q y
+    z0 = z1 = z2 = 0.0
+    y = np.empty(3)
+    for j in range(h):
+        acc = bs[hard[j]]
+        for l in range(j):
+            acc -= Rm[l, j] * y[l]
+        y[j] = acc / Rm[j, j]
+        z0 += y[j] * Q[0, j]
+        z1 += y[j] * Q[1, j]
+        z2 += y[j] * Q[2, j]
+    if ns > 0 and h < 3:
+        # minimise |v - g|^2 + sum rho_i (r_i - pa_i . v)^2 over the null space: (I + sum rho pa pa^T) v = g + sum rho r pa
+        K = np.zeros((3, 3))
+        rhs = np.array([g0, g1, g2])
+        for i in range(ns):
+            r = soft[i]
+            p = np.array([ar[r, 0], ar[r, 1], ar[r, 2]])
+            for l in range(h):
+                c = Q[0, l] * p[0] + Q[1, l] * p[1] + Q[2, l] * p[2]
+                for jj in range(3):
+                    p[jj] -= c * Q[jj, l]
+            rr = bs[r] - (ar[r, 0] * z0 + ar[r, 1] * z1 + ar[r, 2] * z2)
+            for a_ in range(3):
+                rhs[a_] += rho[r] * rr * p[a_]
+                for b_ in range(3):
+                    K[a_, b_] += rho[r] * p[a_] * p[b_]
+        for a_ in range(3):
+            K[a_, a_] += 1.0
+        # Cholesky (K >= I)
+        for c in range(3):
+            acc = K[c, c]
+            for l in range(c):
+                acc -= K[c, l] * K[c, l]
+            K[c, c] = math.sqrt(acc)
+            for r2 in range(c + 1, 3):
+                acc = K[r2, c]
+                for l in range(c):
+                    acc -= K[r2, l] * K[c, l]
+                K[r2, c] = acc / K[c, c]
+        for c in range(3):
+            acc = rhs[c]
+            for l in range(c):
+                acc -= K[c, l] * rhs[l]
+            rhs[c] = acc / K[c, c]
+        for c in range(2, -1, -1):
+            acc = rhs[c]
+            for l in range(c + 1, 3):
+                acc -= K[l, c] * rhs[l]
+            rhs[c] = acc / K[c, c]
+        g0, g1, g2 = rhs[0], rhs[1], rhs[2]
+    us[0] = z0 + g0
+    us[1] = z1 + g1
+    us[2] = z2 + g2
+    if not (math.isfinite(us[0]) and math.isfinite(us[1]) and math.isfinite(us[2])):
+        return False, 0.0, -1, 0.0, -1
+    nu = norm3(us[0], us[1], us[2])
 
-
-@njit(cache=True)
-def _most_violated(gram, res, members, k, lam):
-    """Index of the most violated constraint at ``z = zp + A_S^T lam`` (-1 if none)."""
-    worst = -PRIMAL_TOL
-    idx = -1
-    for r in range(res.shape[0]):
-        acc = res[r]
-        for i in range(k):
-            acc += gram[r, members[i]] * lam[i]
-        if acc < worst:
-            worst = acc
-            idx = r
-    return idx
+    # Primal feasibility on u itself, residuals relative to max(1, |b_j|, |a_j| |u|) (in scaled units, 1 -> s1).
+    worst_p = math.inf
+    worst_row = -1
+    worst_d = math.inf
+    worst_pos = -1
+    d0, d1, d2 = us[0], us[1], us[2]  # d = u - sum_soft lam_i a_i, the moderate part of u - u_p
+    for r in range(ar.shape[0]):
+        lhs = ar[r, 0] * us[0] + ar[r, 1] * us[1] + ar[r, 2] * us[2]
+        if inset[r] and rho[r] > 0.0:
+            lam = rho[r] * (bs[r] - lhs)  # the soft row's multiplier; >= 0 iff the row is violated
+            rel = (bs[r] - lhs) / (s1 + abs(bs[r]) + abs(lhs))
+            if not rel >= -DUAL_TOL:
+                rel = -math.inf if not rel == rel else rel
+                if rel < worst_d:
+                    worst_d = rel
+                    for i in range(ns):
+                        if soft[i] == r:
+                            worst_pos = spos[i]
+            d0 -= lam * ar[r, 0]
+            d1 -= lam * ar[r, 1]
+            d2 -= lam * ar[r, 2]
+            continue
+        rel = (lhs - bs[r]) / max(s1, abs(bs[r]), nrm[r] * nu)
+        if not rel == rel:
+            rel = -math.inf
+        if inset[r]:
+            if not rel >= -CERT_TOL or not rel <= CERT_TOL:  # the equality solve failed
+                return False, 0.0, -1, 0.0, -1
+        elif rel < worst_p:
+            worst_p = rel
+            worst_row = r
+    if h > 0:
+        # lam_H = R^-1 Q^T d - gamma, gamma = (A_H^T)^+ w
+        t = np.empty(3)
+        gam = np.empty(3)
+        for j in range(h):
+            t[j] = Q[0, j] * d0 + Q[1, j] * d1 + Q[2, j] * d2
+            gam[j] = Q[0, j] * w0 + Q[1, j] * w1 + Q[2, j] * w2
+        for j in range(h - 1, -1, -1):
+            acc = t[j]
+            acc2 = gam[j]
+            for l in range(j + 1, h):
+                acc -= Rm[j, l] * t[l]
+                acc2 -= Rm[j, l] * gam[l]
+            t[j] = acc / Rm[j, j]
+            gam[j] = acc2 / Rm[j, j]
+        if exact:
+            # Cramer's rule on exact determinants: w = sum gamma_j a_j (+ gamma_3 n when |H| = 2)
+            r = hard[0]
+            if h == 1:
+                gam[0] = _dot3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, 0.0, True, ex) / (nrm[r] * nrm[r])
+            elif h == 2:
+                q = hard[1]
+                den = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], n0, n1, n2, True, ex)
+                gam[0] = _det3(w0, w1, w2, ar[q, 0], ar[q, 1], ar[q, 2], n0, n1, n2, True, ex) / den
+                gam[1] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, n0, n1, n2, True, ex) / den
+            else:
+                q, p_ = hard[1], hard[2]
+                den = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], ar[p_, 0], ar[p_, 1],
+                            ar[p_, 2], True, ex)
+                gam[0] = _det3(w0, w1, w2, ar[q, 0], ar[q, 1], ar[q, 2], ar[p_, 0], ar[p_, 1], ar[p_, 2],
+                               True, ex) / den
+                gam[1] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, ar[p_, 0], ar[p_, 1], ar[p_, 2],
+                               True, ex) / den
+                gam[2] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], w0, w1, w2,
+                               True, ex) / den
+        for j in range(h):
+            rel = (t[j] - gam[j]) / (s1 + abs(t[j]) + abs(gam[j]))
+            if not rel == rel:
+                rel = -math.inf
+            if rel < worst_d:
+                worst_d = rel
+                worst_pos = hpos[j]
+    return True, worst_p, worst_row, worst_d, worst_pos
 
 
 @njit(cache=True)
 def solve_enumerated(A, b, zp, n_sets, sets, sizes):
-    """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions.
+    """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions, for any finite input.
 
     A point ``z = zp + A_S^T lam`` with ``lam >= 0`` that satisfies every constraint
     is the unique optimum (strictly convex QP). Candidate sets S come first from a
@@ -177,14 +454,26 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     negative multiplier), then, if that has not certified a point, from the full
     table of sets in order of size, so the answer never depends on the heuristic.
 
+    Numerics. The problem is solved in scaled form: ``sigma = 2^e >= max(1, |zp|)``
+    (a power of two, so the scaling is exact), ``w = zp / sigma``. Each candidate
+    is formed without the cancelling sum ``zp + A_S^T lam``, the quantities
+    ``zp`` multiplies are evaluated exactly once ``sigma > 2**EXACT_EXPONENT``,
+    primal feasibility is checked on the candidate itself with residuals
+    relative to ``max(1, |b_i|, |A_i| |z|)`` (``CERT_TOL``), and each multiplier's
+    sign relative to the terms it is the difference of (``DUAL_TOL``); see
+    :func:`_evaluate_set`. No intermediate overflows: ``|w| <= 1``.
+
     Parameters
     ----------
-    A : (9, n) float64
+    A : (9, n) float64, n = 3 or 5
         Constraint rows (rows of zeros with ``b = -1`` are disabled constraints).
+        With n = 5 (the relaxed QP) columns 3 and 4 are slacks: a row with a
+        nonzero entry ``c`` there (at most one per row and per column) is a soft
+        row ``a . u + c t >= b``, every other row must be zero in those columns.
     b : (9,) float64
         Right-hand sides.
     zp : (n,) float64
-        The point to project.
+        The point to project (any finite values).
     n_sets : int
         How many sets of the table to try (the table is ordered by size).
     sets, sizes : the table from :func:`_active_set_table`.
@@ -200,47 +489,67 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     """
     n = zp.shape[0]
     m = A.shape[0]
-    # Gram matrix and residuals once; each candidate set then costs O(k^3 + m k).
-    gram = np.empty((m, m))
-    res = np.empty(m)  # A zp - b
+    big = 0.0
+    for j in range(n):
+        big = max(big, abs(zp[j]))
+    e = 0
+    if big > 1.0:
+        e = math.frexp(big)[1]  # big / 2^e in [0.5, 1)
+    s1 = math.ldexp(1.0, -e)
+    exact = e > EXACT_EXPONENT
+    ar = np.empty((m, 3))
+    bs = np.empty(m)
+    nrm = np.empty(m)
+    rho = np.zeros(m)
+    coef = np.zeros(m)
+    col = np.full(m, -1, dtype=np.int64)
+    w = np.empty(3)
+    for j in range(3):
+        w[j] = math.ldexp(zp[j], -e)
     for r in range(m):
-        acc = -b[r]
-        for j in range(n):
-            acc += A[r, j] * zp[j]
-        res[r] = acc
-        for q in range(r + 1):
-            acc = 0.0
-            for j in range(n):
-                acc += A[r, j] * A[q, j]
-            gram[r, q] = acc
-            gram[q, r] = acc
-    M = np.empty((5, 5))
-    lam = np.empty(5)
+        for j in range(3):
+            ar[r, j] = A[r, j]
+        nrm[r] = norm3(A[r, 0], A[r, 1], A[r, 2])
+        br = b[r]
+        for c in range(3, n):
+            if A[r, c] != 0.0:
+                col[r] = c
+                coef[r] = A[r, c]
+                rho[r] = 1.0 / (A[r, c] * A[r, c])
+                br = b[r] - A[r, c] * zp[c]  # the row in t - zp_t
+        bs[r] = math.ldexp(br, -e)
+
     members = np.empty(5, dtype=np.int64)
+    inset = np.zeros(m, dtype=np.bool_)
+    hard = np.empty(3, dtype=np.int64)
+    hpos = np.empty(3, dtype=np.int64)
+    soft = np.empty(5, dtype=np.int64)
+    spos = np.empty(5, dtype=np.int64)
+    Q = np.empty((3, 3))
+    Rm = np.empty((3, 3))
+    us = np.empty(3)
+    ex = np.empty(32)
     z = zp.copy()
     active = np.zeros(m, dtype=np.bool_)
 
     found = False
     k = 0
     for _ in range(4 * m):
-        if not _solve_on_set(gram, res, members, k, M, lam):
+        ok, wp, wr, wd, wpos = _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos,
+                                             soft, spos, Q, Rm, us, ex)
+        if not ok:
             break
-        neg = -1
-        for i in range(k):
-            if lam[i] < -DUAL_TOL and (neg < 0 or lam[i] < lam[neg]):
-                neg = i
-        if neg >= 0:
-            for i in range(neg, k - 1):
+        if wd < -DUAL_TOL:
+            for i in range(wpos, k - 1):
                 members[i] = members[i + 1]
             k -= 1
             continue
-        add = _most_violated(gram, res, members, k, lam)
-        if add < 0:
+        if wp >= -CERT_TOL:
             found = True
             break
-        if k == n:
+        if k == 5 or wr < 0:
             break
-        members[k] = add
+        members[k] = wr
         k += 1
 
     if not found:
@@ -250,26 +559,53 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
                 continue
             for i in range(k):
                 members[i] = sets[s, i]
-            if not _solve_on_set(gram, res, members, k, M, lam):
-                continue
-            ok = True
-            for i in range(k):
-                if lam[i] < -DUAL_TOL:
-                    ok = False
-                    break
-            if ok and _most_violated(gram, res, members, k, lam) < 0:
+            ok, wp, wr, wd, wpos = _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos,
+                                                 soft, spos, Q, Rm, us, ex)
+            if ok and wd >= -DUAL_TOL and wp >= -CERT_TOL:
                 found = True
                 break
     if not found:
         return False, z, active
-    for j in range(n):
-        acc = zp[j]
-        for i in range(k):
-            acc += A[members[i], j] * lam[i]
-        z[j] = acc
+    for j in range(3):
+        z[j] = math.ldexp(us[j], e)
     for i in range(k):
-        active[members[i]] = True
+        r = members[i]
+        active[r] = True
+        if col[r] >= 0:  # t = zp_t + (b - a . u) / c
+            lhs = ar[r, 0] * us[0] + ar[r, 1] * us[1] + ar[r, 2] * us[2]
+            z[col[r]] = zp[col[r]] + math.ldexp((bs[r] - lhs) / coef[r], e)
     return True, z, active
+
+
+@njit(cache=True)
+def rows_hold(A, b, u, lock_rows, tol):
+    """Recheck of an answer: whether ``u`` satisfies row 0, the box rows 3-8 and, with
+    ``lock_rows``, rows 1 and 2 of the normalised system ``A[:, :3] u >= b``.
+
+    A row holds if ``A_i . u - b_i >= -tol max(1, |b_i|, |A_i| |u|)`` (the shield
+    uses ``tol = PRIMAL_TOL``). The
+    residual is decided in floating point when its rounding error bound is clear of
+    the threshold and otherwise computed exactly, so the recheck is not itself
+    subject to cancellation. NaN anywhere fails it.
+    """
+    nu = norm3(u[0], u[1], u[2])
+    if not math.isfinite(nu):
+        return False
+    for i in range(A.shape[0]):
+        if (i == 1 or i == 2) and not lock_rows:
+            continue
+        a0, a1, a2 = A[i, 0], A[i, 1], A[i, 2]
+        p0, p1, p2 = a0 * u[0], a1 * u[1], a2 * u[2]
+        r = p0 + p1 + p2 - b[i]
+        thr = tol * max(1.0, abs(b[i]), norm3(a0, a1, a2) * nu)
+        err = 5e-16 * (abs(p0) + abs(p1) + abs(p2) + abs(b[i]))  # >= the rounding error of r
+        if r - err >= -thr:
+            continue
+        if not r + err >= -thr:
+            return False
+        if not _dot3(a0, a1, a2, u[0], u[1], u[2], -b[i], True, np.empty(8)) >= -thr:
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -481,8 +817,9 @@ def project_one(state, u_p, a, theta_v, k, alpha_code, margin, capture, lag, u_m
             found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
             if found:
                 for j in range(3):
-                    out_u[j] = min(max(z[j], -u_max[j]), u_max[j])  # within PRIMAL_TOL already
+                    out_u[j] = min(max(z[j], -u_max[j]), u_max[j])  # within CERT_TOL already
                     out_active[j] = act[j]
+                found = rows_hold(A, b, out_u, True, PRIMAL_TOL)  # recheck every hard row at the returned u
         if not found:
             inv = 1.0 / math.sqrt(rho)
             for i in range(1, 3):
@@ -497,6 +834,7 @@ def project_one(state, u_p, a, theta_v, k, alpha_code, margin, capture, lag, u_m
                 for j in range(3):
                     out_u[j] = min(max(z[j], -u_max[j]), u_max[j])
                     out_active[j] = act[j]
+                found = rows_hold(A, b, out_u, False, PRIMAL_TOL)  # recheck the cardioid row and the box
     if not found:
         status = FALLBACK
         fallback_action(G, u_max, out_u)

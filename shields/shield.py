@@ -242,32 +242,41 @@ class _CvxpyQP:
         u = cp.Variable(3, name="u")
         sigma = cp.Variable(2, name="sigma")
         self.u, self.sigma = u, sigma
-        self.up = cp.Parameter(3, name="u_policy")
+        # The objective is ||u - u_p||^2 / s up to a constant, s = max(1, max |u_p|): with w = u_p / s,
+        # inv_s |u|^2 - 2 w . u. Unscaled, u_p = 1e16 (written sum_squares(u - u_p)) puts 1e16 into the
+        # problem data and CLARABEL's answers violate the rows; scaled, every entry is O(1) or smaller.
+        # The quadratic term is on a copy v = u: CLARABEL (0.11, equilibration on) stalls on a few
+        # states with the quadratic directly on u, as the unscaled problem, lifted by cvxpy, never did.
+        self.w = cp.Parameter(3, name="w")
+        self.inv_s = cp.Parameter(nonneg=True, name="inv_s")
         self.A = cp.Parameter((3, 3), name="A")
         self.b = cp.Parameter(3, name="b")
-        box = [u >= -self.u_max, u <= self.u_max]
-        self.hard = cp.Problem(cp.Minimize(cp.sum_squares(u - self.up)), [self.A @ u >= self.b, *box])
+        v = cp.Variable(3, name="v")
+        box = [u >= -self.u_max, u <= self.u_max, v == u]
+        self.hard = cp.Problem(cp.Minimize(self.inv_s * cp.sum_squares(v) - 2 * self.w @ u),
+                               [self.A @ u >= self.b, *box])
         inv = 1.0 / math.sqrt(config.slack_penalty)
         relaxed_rows = [self.A[0, :] @ u >= self.b[0], self.A[1:, :] @ u + inv * sigma >= self.b[1:]]
-        self.relaxed = cp.Problem(cp.Minimize(cp.sum_squares(u - self.up) + cp.sum_squares(sigma)),
-                                  [*relaxed_rows, *box])
+        self.relaxed = cp.Problem(
+            cp.Minimize(self.inv_s * (cp.sum_squares(v) + cp.sum_squares(sigma)) - 2 * self.w @ u),
+            [*relaxed_rows, *box])
         assert self.hard.is_dpp() and self.relaxed.is_dpp()
+        # The recheck's tolerance: the shield's, or CLARABEL's own feasibility tolerance (default 1e-8)
+        # if that is looser; an interior-point answer is feasible only to that.
+        self.recheck_tol = max(qp.PRIMAL_TOL, 10 * float(solver_options.get("tol_feas", 1e-8)))
 
     def _solve(self, problem, A: np.ndarray, b: np.ndarray) -> bool:
-        """Solve; accept OPTIMAL, and OPTIMAL_INACCURATE only if the cardioid row and the box hold."""
+        """Solve; accept OPTIMAL or OPTIMAL_INACCURATE only if the rows recheck at the (clipped) answer:
+        every row for the hard QP, the cardioid row and the box for the relaxed one."""
         cp = self.cp
         try:
             problem.solve(solver=cp.CLARABEL, **self.options)
         except cp.error.SolverError:
             return False
-        if self.u.value is None:
+        if self.u.value is None or problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return False
-        if problem.status == cp.OPTIMAL:
-            return True
-        if problem.status == cp.OPTIMAL_INACCURATE:
-            u = np.clip(self.u.value, -self.u_max, self.u_max)
-            return bool(A[0, :3] @ u >= b[0] - 10 * qp.PRIMAL_TOL)
-        return False
+        u = np.clip(self.u.value, -self.u_max, self.u_max)
+        return bool(np.all(np.isfinite(u)) and qp.rows_hold(A, b, u, problem is self.hard, self.recheck_tol))
 
     def project(self, x, up, tv, out_u, out_active, out_slack, out_h):
         c = self.config
@@ -277,7 +286,8 @@ class _CvxpyQP:
         out_h[:] = (h1, h2, h3)
         A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
         enabled = qp.normalized_rows(G, rb, self.u_max, A, b)
-        self.A.value, self.b.value, self.up.value = A[:3, :3].copy(), b[:3].copy(), up
+        s = max(1.0, float(np.max(np.abs(up))))
+        self.A.value, self.b.value, self.w.value, self.inv_s.value = A[:3, :3].copy(), b[:3].copy(), up / s, 1.0 / s
 
         status = qp.FALLBACK
         if qp.cardioid_reachable(A, b, enabled, h1, cap, self.u_max):
