@@ -188,10 +188,8 @@ def _estimate(ex, m):
 
 
 @njit(cache=True)
-def _dot3(x0, x1, x2, y0, y1, y2, c, exact, ex):
-    """``x . y + c``; with ``exact``, computed exactly and rounded once."""
-    if not exact:
-        return x0 * y0 + x1 * y1 + x2 * y2 + c
+def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
+    """``x . y + c`` computed exactly and rounded once (``ex``: room for 7 components)."""
     m = _grow(ex, 0, c)
     m = _add_prod(ex, m, x0, y0)
     m = _add_prod(ex, m, x1, y1)
@@ -200,18 +198,8 @@ def _dot3(x0, x1, x2, y0, y1, y2, c, exact, ex):
 
 
 @njit(cache=True)
-def _minor(x, y, u, v, exact, ex):
-    """``x y - u v``; with ``exact``, computed exactly and rounded once."""
-    if not exact:
-        return x * y - u * v
-    return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
-
-
-@njit(cache=True)
-def _det3(r0, r1, r2, s0, s1, s2, t0, t1, t2, exact, ex):
-    """``det[r; s; t]``; with ``exact``, computed exactly and rounded once."""
-    if not exact:
-        return r0 * (s1 * t2 - s2 * t1) + r1 * (s2 * t0 - s0 * t2) + r2 * (s0 * t1 - s1 * t0)
+def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
+    """``det[r; s; t]`` computed exactly and rounded once (``ex``: room for 24 components)."""
     m = _add_triple(ex, 0, r0, s1, t2)
     m = _add_triple(ex, m, -r0, s2, t1)
     m = _add_triple(ex, m, r1, s2, t0)
@@ -221,13 +209,35 @@ def _det3(r0, r1, r2, s0, s1, s2, t0, t1, t2, exact, ex):
     return _estimate(ex, m)
 
 
-# ----------------------------------------------------------------- one active set
 @njit(cache=True)
-def _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos, soft, spos, Q, Rm, us, ex):
-    """The equality-constrained minimiser on ``members[:k]`` and its KKT residuals, in scaled form.
+def _minor_exact(x, y, u, v, ex):
+    """``x y - u v`` computed exactly and rounded once."""
+    return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
+
+
+# ----------------------------------------------------------------- one active set
+# _evaluate_set takes its data and work space packed into one float and one int
+# array: numba increments and decrements the reference count of every array argument
+# of a call (atomics, about 10 ns each), which dominated the cost of a candidate.
+# Float layout, for m rows (offsets below): the rows a (m x 3), the scaled right
+# sides bs, the row norms, rho (> 0 marks a soft row), w, Q (3 x 3), R (3 x 3), the
+# candidate us, scratch (24) and the exact-arithmetic expansion (32).
+# Int layout: members (5), hard rows (3), their positions (3), soft rows (5), their positions (5)
+# (and, in solve_enumerated only, a saved set (5)).
+@njit(cache=True, inline="always")
+def _safe_norm3(x, y, z):
+    s = x * x + y * y + z * z
+    if 1e-280 < s < 1e280:
+        return math.sqrt(s)
+    return norm3(x, y, z)
+
+
+@njit(cache=True)
+def _evaluate_set(F, I, m, s1, exact, k, full):
+    """The equality-constrained minimiser on the active set ``I[:k]`` and its KKT residuals, in scaled form.
 
     Everything is in units of ``sigma = 1 / s1`` (a power of two): ``w = u_p / sigma``,
-    ``bs = b / sigma``, and the candidate ``us = u / sigma`` is written to ``us``.
+    ``bs = b / sigma``, and the candidate ``us = u / sigma`` is written to ``F``.
     Hard members H constrain u; soft members (``rho > 0``, the relaxed QP's
     lock rows with their slack eliminated) add ``rho (bs_i - a_i . u)^2``.
 
@@ -242,205 +252,239 @@ def _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos,
     determinants), so a multiplier's sign is decided from a difference of two
     accurate terms, and the tolerance is relative to those terms.
 
+    ``full``: find the most violated row (the greedy pass) rather than stop at the
+    first (the table).
+
     Returns ``(ok, worst_primal, row, worst_dual, position)``: ``ok`` is False
-    for a singular (or numerically failed) set; ``worst_primal`` the smallest
-    relative residual ``(a_j . u - b_j) / max(1, |b_j|, |a_j| |u|)`` over the rows
-    not in the set (``row`` its index, -1 if none); ``worst_dual`` the smallest
-    relative multiplier (``position`` its place in ``members``).
+    for a singular (or numerically failed) set; ``worst_dual`` the smallest
+    relative multiplier (``position`` its place in the set); if that is
+    ``>= -DUAL_TOL``, ``worst_primal`` is the smallest relative residual
+    ``(a_j . u - b_j) / max(1, |b_j|, |a_j| |u|)`` over the rows not in the set
+    (``row`` its index, -1 if none), else ``-inf``.
     """
-    for r in range(inset.shape[0]):
-        inset[r] = False
+    BS, NRM, RHO, W, Q, RM, US, WK, EX = 3 * m, 4 * m, 5 * m, 6 * m, 6 * m + 3, 6 * m + 12, 6 * m + 21, \
+        6 * m + 24, 6 * m + 48
+    HARD, HPOS, SOFT, SPOS = 5, 8, 11, 16
+    mask = 0
     h = 0
     ns = 0
     for i in range(k):
-        r = members[i]
-        inset[r] = True
-        if rho[r] > 0.0:
-            soft[ns] = r
-            spos[ns] = i
+        r = I[i]
+        mask |= 1 << r
+        if F[RHO + r] > 0.0:
+            I[SOFT + ns] = r
+            I[SPOS + ns] = i
             ns += 1
         else:
-            if h == 3 or not nrm[r] > 0.0:
+            if h == 3 or not F[NRM + r] > 0.0:
                 return False, 0.0, -1, 0.0, -1
-            hard[h] = r
-            hpos[h] = i
+            I[HARD + h] = r
+            I[HPOS + h] = i
             h += 1
-    # QR of A_H^T by modified Gram-Schmidt, orthogonalised twice.
+    # QR of A_H^T by modified Gram-Schmidt, a second pass where the first cancelled ("twice is enough").
     for j in range(h):
-        r = hard[j]
-        v0, v1, v2 = ar[r, 0], ar[r, 1], ar[r, 2]
+        r = I[HARD + j]
+        v0, v1, v2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
         for l in range(j):
-            Rm[l, j] = 0.0
+            F[RM + 3 * l + j] = 0.0
+        nv = F[NRM + r]
         for _ in range(2):
+            if j == 0:
+                break
             for l in range(j):
-                c = Q[0, l] * v0 + Q[1, l] * v1 + Q[2, l] * v2
-                Rm[l, j] += c
-                v0 -= c * Q[0, l]
-                v1 -= c * Q[1, l]
-                v2 -= c * Q[2, l]
-        nv = norm3(v0, v1, v2)
-        if not nv > PIVOT_TOL * nrm[r]:
+                q0, q1, q2 = F[Q + l], F[Q + 3 + l], F[Q + 6 + l]
+                c = q0 * v0 + q1 * v1 + q2 * v2
+                F[RM + 3 * l + j] += c
+                v0 -= c * q0
+                v1 -= c * q1
+                v2 -= c * q2
+            nv0 = nv
+            nv = _safe_norm3(v0, v1, v2)
+            if nv > 0.5 * nv0:
+                break
+        if not nv > PIVOT_TOL * F[NRM + r]:
             return False, 0.0, -1, 0.0, -1
-        Rm[j, j] = nv
-        Q[0, j] = v0 / nv
-        Q[1, j] = v1 / nv
-        Q[2, j] = v2 / nv
-    w0, w1, w2 = w[0], w[1], w[2]
+        F[RM + 4 * j] = nv
+        inv = 1.0 / nv
+        F[Q + j] = v0 * inv
+        F[Q + 3 + j] = v1 * inv
+        F[Q + 6 + j] = v2 * inv
+    w0, w1, w2 = F[W], F[W + 1], F[W + 2]
     # g = P_N w, without cancellation.
     n0 = n1 = n2 = 0.0
     if h == 0:
         g0, g1, g2 = w0, w1, w2
     elif h == 1:
-        r = hard[0]
-        a0, a1, a2 = ar[r, 0], ar[r, 1], ar[r, 2]
-        c0 = _minor(a1, w2, a2, w1, exact, ex)  # c = a x w
-        c1 = _minor(a2, w0, a0, w2, exact, ex)
-        c2 = _minor(a0, w1, a1, w0, exact, ex)
-        aa = a0 * a0 + a1 * a1 + a2 * a2
-        g0 = (c1 * a2 - c2 * a1) / aa  # (a x w) x a = |a|^2 P_N w
-        g1 = (c2 * a0 - c0 * a2) / aa
-        g2 = (c0 * a1 - c1 * a0) / aa
+        r = I[HARD]
+        a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+        if exact:
+            ex = F[EX:EX + 32]
+            c0 = _minor_exact(a1, w2, a2, w1, ex)  # c = a x w
+            c1 = _minor_exact(a2, w0, a0, w2, ex)
+            c2 = _minor_exact(a0, w1, a1, w0, ex)
+        else:
+            c0 = a1 * w2 - a2 * w1
+            c1 = a2 * w0 - a0 * w2
+            c2 = a0 * w1 - a1 * w0
+        inv = 1.0 / (a0 * a0 + a1 * a1 + a2 * a2)
+        g0 = (c1 * a2 - c2 * a1) * inv  # (a x w) x a = |a|^2 P_N w
+        g1 = (c2 * a0 - c0 * a2) * inv
+        g2 = (c0 * a1 - c1 * a0) * inv
     elif h == 2:
-        r, q = hard[0], hard[1]
-        n0 = ar[r, 1] * ar[q, 2] - ar[r, 2] * ar[q, 1]  # n = a1 x a2 spans the null space
-        n1 = ar[r, 2] * ar[q, 0] - ar[r, 0] * ar[q, 2]
-        n2 = ar[r, 0] * ar[q, 1] - ar[r, 1] * ar[q, 0]
-        f = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], w0, w1, w2, exact, ex)
+        r, q = I[HARD], I[HARD + 1]
+        a0, a1, a2, b0, b1, b2 = F[3 * r], F[3 * r + 1], F[3 * r + 2], F[3 * q], F[3 * q + 1], F[3 * q + 2]
+        n0 = a1 * b2 - a2 * b1  # n = a1 x a2 spans the null space
+        n1 = a2 * b0 - a0 * b2
+        n2 = a0 * b1 - a1 * b0
+        if exact:
+            f = _det3_exact(a0, a1, a2, b0, b1, b2, w0, w1, w2, F[EX:EX + 32])
+        else:
+            f = n0 * w0 + n1 * w1 + n2 * w2
         f /= n0 * n0 + n1 * n1 + n2 * n2
         g0, g1, g2 = f * n0, f * n1, f * n2
     else:
         g0 = g1 = g2 = 0.0
-    # z0: R^T y = bs_H (forward substitution), z0 = Q y
+    # z0: R^T y = bs_H (forward substitution, y in scratch 0:3), z0 = Q y
     z0 = z1 = z2 = 0.0
-    y = np.empty(3)
     for j in range(h):
-        acc = bs[hard[j]]
+        acc = F[BS + I[HARD + j]]
         for l in range(j):
-            acc -= Rm[l, j] * y[l]
-        y[j] = acc / Rm[j, j]
-        z0 += y[j] * Q[0, j]
-        z1 += y[j] * Q[1, j]
-        z2 += y[j] * Q[2, j]
+            acc -= F[RM + 3 * l + j] * F[WK + l]
+        y = acc / F[RM + 4 * j]
+        F[WK + j] = y
+        z0 += y * F[Q + j]
+        z1 += y * F[Q + 3 + j]
+        z2 += y * F[Q + 6 + j]
     if ns > 0 and h < 3:
-        # minimise |v - g|^2 + sum rho_i (r_i - pa_i . v)^2 over the null space: (I + sum rho pa pa^T) v = g + sum rho r pa
-        K = np.zeros((3, 3))
-        rhs = np.array([g0, g1, g2])
+        # minimise |v - g|^2 + sum rho_i (r_i - pa_i . v)^2 over the null space, pa = P_N a_i:
+        # (I + sum rho pa pa^T) v = g + sum rho r pa. K (lower triangle) in scratch 9:18, the right side in 18:21.
+        K00 = K11 = K22 = 1.0
+        K10 = K20 = K21 = 0.0
+        r0, r1, r2 = g0, g1, g2
         for i in range(ns):
-            r = soft[i]
-            p = np.array([ar[r, 0], ar[r, 1], ar[r, 2]])
+            r = I[SOFT + i]
+            p0, p1, p2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
             for l in range(h):
-                c = Q[0, l] * p[0] + Q[1, l] * p[1] + Q[2, l] * p[2]
-                for jj in range(3):
-                    p[jj] -= c * Q[jj, l]
-            rr = bs[r] - (ar[r, 0] * z0 + ar[r, 1] * z1 + ar[r, 2] * z2)
-            for a_ in range(3):
-                rhs[a_] += rho[r] * rr * p[a_]
-                for b_ in range(3):
-                    K[a_, b_] += rho[r] * p[a_] * p[b_]
-        for a_ in range(3):
-            K[a_, a_] += 1.0
-        # Cholesky (K >= I)
-        for c in range(3):
-            acc = K[c, c]
-            for l in range(c):
-                acc -= K[c, l] * K[c, l]
-            K[c, c] = math.sqrt(acc)
-            for r2 in range(c + 1, 3):
-                acc = K[r2, c]
-                for l in range(c):
-                    acc -= K[r2, l] * K[c, l]
-                K[r2, c] = acc / K[c, c]
-        for c in range(3):
-            acc = rhs[c]
-            for l in range(c):
-                acc -= K[c, l] * rhs[l]
-            rhs[c] = acc / K[c, c]
-        for c in range(2, -1, -1):
-            acc = rhs[c]
-            for l in range(c + 1, 3):
-                acc -= K[l, c] * rhs[l]
-            rhs[c] = acc / K[c, c]
-        g0, g1, g2 = rhs[0], rhs[1], rhs[2]
-    us[0] = z0 + g0
-    us[1] = z1 + g1
-    us[2] = z2 + g2
-    if not (math.isfinite(us[0]) and math.isfinite(us[1]) and math.isfinite(us[2])):
+                q0, q1, q2 = F[Q + l], F[Q + 3 + l], F[Q + 6 + l]
+                c = q0 * p0 + q1 * p1 + q2 * p2
+                p0 -= c * q0
+                p1 -= c * q1
+                p2 -= c * q2
+            rh = F[RHO + r]
+            rr = rh * (F[BS + r] - (F[3 * r] * z0 + F[3 * r + 1] * z1 + F[3 * r + 2] * z2))
+            r0 += rr * p0
+            r1 += rr * p1
+            r2 += rr * p2
+            K00 += rh * p0 * p0
+            K11 += rh * p1 * p1
+            K22 += rh * p2 * p2
+            K10 += rh * p1 * p0
+            K20 += rh * p2 * p0
+            K21 += rh * p2 * p1
+        # Cholesky (K >= I) and the two triangular solves
+        L00 = math.sqrt(K00)
+        L10 = K10 / L00
+        L20 = K20 / L00
+        L11 = math.sqrt(K11 - L10 * L10)
+        L21 = (K21 - L20 * L10) / L11
+        L22 = math.sqrt(K22 - L20 * L20 - L21 * L21)
+        y0 = r0 / L00
+        y1 = (r1 - L10 * y0) / L11
+        y2 = (r2 - L20 * y0 - L21 * y1) / L22
+        g2 = y2 / L22
+        g1 = (y1 - L21 * g2) / L11
+        g0 = (y0 - L10 * g1 - L20 * g2) / L00
+    u0 = z0 + g0
+    u1 = z1 + g1
+    u2 = z2 + g2
+    F[US], F[US + 1], F[US + 2] = u0, u1, u2
+    if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)):
         return False, 0.0, -1, 0.0, -1
-    nu = norm3(us[0], us[1], us[2])
 
-    # Primal feasibility on u itself, residuals relative to max(1, |b_j|, |a_j| |u|) (in scaled units, 1 -> s1).
-    worst_p = math.inf
-    worst_row = -1
+    # Dual feasibility first (cheap, and all a negative multiplier needs).
     worst_d = math.inf
     worst_pos = -1
-    d0, d1, d2 = us[0], us[1], us[2]  # d = u - sum_soft lam_i a_i, the moderate part of u - u_p
-    for r in range(ar.shape[0]):
-        lhs = ar[r, 0] * us[0] + ar[r, 1] * us[1] + ar[r, 2] * us[2]
-        if inset[r] and rho[r] > 0.0:
-            lam = rho[r] * (bs[r] - lhs)  # the soft row's multiplier; >= 0 iff the row is violated
-            rel = (bs[r] - lhs) / (s1 + abs(bs[r]) + abs(lhs))
-            if not rel >= -DUAL_TOL:
-                rel = -math.inf if not rel == rel else rel
-                if rel < worst_d:
-                    worst_d = rel
-                    for i in range(ns):
-                        if soft[i] == r:
-                            worst_pos = spos[i]
-            d0 -= lam * ar[r, 0]
-            d1 -= lam * ar[r, 1]
-            d2 -= lam * ar[r, 2]
-            continue
-        rel = (lhs - bs[r]) / max(s1, abs(bs[r]), nrm[r] * nu)
-        if not rel == rel:
-            rel = -math.inf
-        if inset[r]:
-            if not rel >= -CERT_TOL or not rel <= CERT_TOL:  # the equality solve failed
-                return False, 0.0, -1, 0.0, -1
-        elif rel < worst_p:
-            worst_p = rel
-            worst_row = r
+    d0, d1, d2 = u0, u1, u2  # d = u - sum_soft lam_i a_i, the moderate part of u - u_p
+    for i in range(ns):
+        r = I[SOFT + i]
+        a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+        bsr = F[BS + r]
+        lhs = a0 * u0 + a1 * u1 + a2 * u2
+        lam = F[RHO + r] * (bsr - lhs)  # the soft row's multiplier; >= 0 iff the row is violated
+        rel = (bsr - lhs) / (s1 + abs(bsr) + abs(lhs))
+        if not rel >= worst_d:
+            worst_d = rel if rel == rel else -math.inf
+            worst_pos = I[SPOS + i]
+        d0 -= lam * a0
+        d1 -= lam * a1
+        d2 -= lam * a2
     if h > 0:
-        # lam_H = R^-1 Q^T d - gamma, gamma = (A_H^T)^+ w
-        t = np.empty(3)
-        gam = np.empty(3)
+        # lam_H = R^-1 Q^T d - gamma, gamma = (A_H^T)^+ w; t in scratch 3:6, gamma in 6:9
         for j in range(h):
-            t[j] = Q[0, j] * d0 + Q[1, j] * d1 + Q[2, j] * d2
-            gam[j] = Q[0, j] * w0 + Q[1, j] * w1 + Q[2, j] * w2
+            q0, q1, q2 = F[Q + j], F[Q + 3 + j], F[Q + 6 + j]
+            F[WK + 3 + j] = q0 * d0 + q1 * d1 + q2 * d2
+            F[WK + 6 + j] = q0 * w0 + q1 * w1 + q2 * w2
         for j in range(h - 1, -1, -1):
-            acc = t[j]
-            acc2 = gam[j]
+            acc = F[WK + 3 + j]
+            acc2 = F[WK + 6 + j]
             for l in range(j + 1, h):
-                acc -= Rm[j, l] * t[l]
-                acc2 -= Rm[j, l] * gam[l]
-            t[j] = acc / Rm[j, j]
-            gam[j] = acc2 / Rm[j, j]
+                rjl = F[RM + 3 * j + l]
+                acc -= rjl * F[WK + 3 + l]
+                acc2 -= rjl * F[WK + 6 + l]
+            inv = 1.0 / F[RM + 4 * j]
+            F[WK + 3 + j] = acc * inv
+            F[WK + 6 + j] = acc2 * inv
         if exact:
             # Cramer's rule on exact determinants: w = sum gamma_j a_j (+ gamma_3 n when |H| = 2)
-            r = hard[0]
+            ex = F[EX:EX + 32]
+            r = I[HARD]
+            a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
             if h == 1:
-                gam[0] = _dot3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, 0.0, True, ex) / (nrm[r] * nrm[r])
+                F[WK + 6] = _dot3_exact(a0, a1, a2, w0, w1, w2, 0.0, ex) / (a0 * a0 + a1 * a1 + a2 * a2)
             elif h == 2:
-                q = hard[1]
-                den = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], n0, n1, n2, True, ex)
-                gam[0] = _det3(w0, w1, w2, ar[q, 0], ar[q, 1], ar[q, 2], n0, n1, n2, True, ex) / den
-                gam[1] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, n0, n1, n2, True, ex) / den
+                q = I[HARD + 1]
+                b0, b1, b2 = F[3 * q], F[3 * q + 1], F[3 * q + 2]
+                den = _det3_exact(a0, a1, a2, b0, b1, b2, n0, n1, n2, ex)
+                F[WK + 6] = _det3_exact(w0, w1, w2, b0, b1, b2, n0, n1, n2, ex) / den
+                F[WK + 7] = _det3_exact(a0, a1, a2, w0, w1, w2, n0, n1, n2, ex) / den
             else:
-                q, p_ = hard[1], hard[2]
-                den = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], ar[p_, 0], ar[p_, 1],
-                            ar[p_, 2], True, ex)
-                gam[0] = _det3(w0, w1, w2, ar[q, 0], ar[q, 1], ar[q, 2], ar[p_, 0], ar[p_, 1], ar[p_, 2],
-                               True, ex) / den
-                gam[1] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], w0, w1, w2, ar[p_, 0], ar[p_, 1], ar[p_, 2],
-                               True, ex) / den
-                gam[2] = _det3(ar[r, 0], ar[r, 1], ar[r, 2], ar[q, 0], ar[q, 1], ar[q, 2], w0, w1, w2,
-                               True, ex) / den
+                q, p_ = I[HARD + 1], I[HARD + 2]
+                b0, b1, b2 = F[3 * q], F[3 * q + 1], F[3 * q + 2]
+                c0, c1, c2 = F[3 * p_], F[3 * p_ + 1], F[3 * p_ + 2]
+                den = _det3_exact(a0, a1, a2, b0, b1, b2, c0, c1, c2, ex)
+                F[WK + 6] = _det3_exact(w0, w1, w2, b0, b1, b2, c0, c1, c2, ex) / den
+                F[WK + 7] = _det3_exact(a0, a1, a2, w0, w1, w2, c0, c1, c2, ex) / den
+                F[WK + 8] = _det3_exact(a0, a1, a2, b0, b1, b2, w0, w1, w2, ex) / den
         for j in range(h):
-            rel = (t[j] - gam[j]) / (s1 + abs(t[j]) + abs(gam[j]))
-            if not rel == rel:
-                rel = -math.inf
-            if rel < worst_d:
-                worst_d = rel
-                worst_pos = hpos[j]
+            t, gm = F[WK + 3 + j], F[WK + 6 + j]
+            rel = (t - gm) / (s1 + abs(t) + abs(gm))
+            if not rel >= worst_d:
+                worst_d = rel if rel == rel else -math.inf
+                worst_pos = I[HPOS + j]
+    if worst_d < -DUAL_TOL:
+        return True, -math.inf, -1, worst_d, worst_pos
+
+    # Primal feasibility on u itself, residuals relative to max(1, |b_j|, |a_j| |u|) (in scaled units, 1 -> s1).
+    nu = _safe_norm3(u0, u1, u2)
+    worst_p = math.inf
+    worst_row = -1
+    for r in range(m):
+        inset = (mask >> r) & 1
+        if inset and F[RHO + r] > 0.0:
+            continue
+        bsr = F[BS + r]
+        res = F[3 * r] * u0 + F[3 * r + 1] * u1 + F[3 * r + 2] * u2 - bsr
+        scale = max(s1, abs(bsr), F[NRM + r] * nu)
+        if inset:
+            if not abs(res) <= CERT_TOL * scale:  # the equality solve failed
+                return False, 0.0, -1, 0.0, -1
+        elif not res >= -CERT_TOL * scale:  # violated (or NaN)
+            if not full:
+                return True, -math.inf, r, worst_d, worst_pos
+            rel = res / scale
+            if not rel >= worst_p:
+                worst_p = rel if rel == rel else -math.inf
+                worst_row = r
     return True, worst_p, worst_row, worst_d, worst_pos
 
 
@@ -497,83 +541,116 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
         e = math.frexp(big)[1]  # big / 2^e in [0.5, 1)
     s1 = math.ldexp(1.0, -e)
     exact = e > EXACT_EXPONENT
-    ar = np.empty((m, 3))
-    bs = np.empty(m)
-    nrm = np.empty(m)
-    rho = np.zeros(m)
-    coef = np.zeros(m)
-    col = np.full(m, -1, dtype=np.int64)
-    w = np.empty(3)
+    BS, NRM, RHO, W, US = 3 * m, 4 * m, 5 * m, 6 * m, 6 * m + 21
+    SAVED, COL, COEF = 21, 26, 6 * m + 80  # solve_enumerated's own parts of the work arrays
+    F = np.empty(7 * m + 80)
+    I = np.empty(26 + m, dtype=np.int64)
     for j in range(3):
-        w[j] = math.ldexp(zp[j], -e)
+        F[W + j] = math.ldexp(zp[j], -e) if e else zp[j]
     for r in range(m):
-        for j in range(3):
-            ar[r, j] = A[r, j]
-        nrm[r] = norm3(A[r, 0], A[r, 1], A[r, 2])
+        a0, a1, a2 = A[r, 0], A[r, 1], A[r, 2]
+        F[3 * r], F[3 * r + 1], F[3 * r + 2] = a0, a1, a2
+        F[NRM + r] = _safe_norm3(a0, a1, a2)
+        F[RHO + r] = 0.0
+        I[COL + r] = -1
         br = b[r]
         for c in range(3, n):
             if A[r, c] != 0.0:
-                col[r] = c
-                coef[r] = A[r, c]
-                rho[r] = 1.0 / (A[r, c] * A[r, c])
+                I[COL + r] = c
+                F[COEF + r] = A[r, c]
+                F[RHO + r] = 1.0 / (A[r, c] * A[r, c])
                 br = b[r] - A[r, c] * zp[c]  # the row in t - zp_t
-        bs[r] = math.ldexp(br, -e)
-
-    members = np.empty(5, dtype=np.int64)
-    inset = np.zeros(m, dtype=np.bool_)
-    hard = np.empty(3, dtype=np.int64)
-    hpos = np.empty(3, dtype=np.int64)
-    soft = np.empty(5, dtype=np.int64)
-    spos = np.empty(5, dtype=np.int64)
-    Q = np.empty((3, 3))
-    Rm = np.empty((3, 3))
-    us = np.empty(3)
-    ex = np.empty(32)
+        F[BS + r] = math.ldexp(br, -e) if e else br
     z = zp.copy()
     active = np.zeros(m, dtype=np.bool_)
 
+    # One loop, one call site: the greedy pass, then the table. Greedy: drop the most negative
+    # multiplier, else add the most violated row; if that makes the set singular (a 4th hard row, or
+    # one in the span of the others), exchange it for one of the others (the first exchange whose
+    # multipliers are all >= 0 is kept).
     found = False
+    greedy = True
+    swapping = False
+    just_added = False
+    steps = 0
+    nxt = 0
     k = 0
-    for _ in range(4 * m):
-        ok, wp, wr, wd, wpos = _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos,
-                                             soft, spos, Q, Rm, us, ex)
-        if not ok:
-            break
-        if wd < -DUAL_TOL:
-            for i in range(wpos, k - 1):
-                members[i] = members[i + 1]
-            k -= 1
-            continue
-        if wp >= -CERT_TOL:
-            found = True
-            break
-        if k == 5 or wr < 0:
-            break
-        members[k] = wr
-        k += 1
-
-    if not found:
-        for s in range(n_sets):
-            k = sizes[s]
-            if k > n:
-                continue
+    kb = 0
+    sj = 0
+    while True:
+        if not greedy:
+            while nxt < n_sets and sizes[nxt] > n:
+                nxt += 1
+            if nxt == n_sets:
+                break
+            k = sizes[nxt]
             for i in range(k):
-                members[i] = sets[s, i]
-            ok, wp, wr, wd, wpos = _evaluate_set(ar, bs, nrm, rho, w, s1, exact, members, k, inset, hard, hpos,
-                                                 soft, spos, Q, Rm, us, ex)
+                I[i] = sets[nxt, i]
+            nxt += 1
+        ok, wp, wr, wd, wpos = _evaluate_set(F, I, m, s1, exact, k, greedy)
+        if not greedy:
             if ok and wd >= -DUAL_TOL and wp >= -CERT_TOL:
                 found = True
                 break
+            continue
+        steps += 1
+        if steps > 4 * m:
+            greedy = False
+            continue
+        if swapping:
+            if not (ok and wd >= -DUAL_TOL):
+                sj += 1
+                if sj > kb - 2:
+                    greedy = False
+                    continue
+                k = 0
+                for i in range(kb):
+                    if i != sj:
+                        I[k] = I[SAVED + i]
+                        k += 1
+                continue
+            swapping = False
+        if ok:
+            if wd < -DUAL_TOL:  # drop the most negative multiplier
+                for i in range(wpos, k - 1):
+                    I[i] = I[i + 1]
+                k -= 1
+                just_added = False
+                continue
+            if wp >= -CERT_TOL:
+                found = True
+                break
+            if k < 5 and wr >= 0:  # add the most violated row
+                I[k] = wr
+                k += 1
+                just_added = True
+                continue
+        elif just_added and k >= 2:  # exchange the row just added for one of the others
+            kb = k
+            for i in range(kb):
+                I[SAVED + i] = I[i]
+            sj = 0
+            k = 0
+            for i in range(1, kb):
+                I[k] = I[SAVED + i]
+                k += 1
+            swapping = True
+            just_added = False
+            continue
+        greedy = False
     if not found:
         return False, z, active
-    for j in range(3):
-        z[j] = math.ldexp(us[j], e)
+    us0, us1, us2 = F[US], F[US + 1], F[US + 2]
+    z[0] = math.ldexp(us0, e) if e else us0
+    z[1] = math.ldexp(us1, e) if e else us1
+    z[2] = math.ldexp(us2, e) if e else us2
     for i in range(k):
-        r = members[i]
+        r = I[i]
         active[r] = True
-        if col[r] >= 0:  # t = zp_t + (b - a . u) / c
-            lhs = ar[r, 0] * us[0] + ar[r, 1] * us[1] + ar[r, 2] * us[2]
-            z[col[r]] = zp[col[r]] + math.ldexp((bs[r] - lhs) / coef[r], e)
+        c = I[COL + r]
+        if c >= 0:  # t = zp_t + (b - a . u) / coef
+            t = (F[BS + r] - (A[r, 0] * us0 + A[r, 1] * us1 + A[r, 2] * us2)) / F[COEF + r]
+            z[c] = zp[c] + (math.ldexp(t, e) if e else t)
     return True, z, active
 
 
@@ -588,7 +665,7 @@ def rows_hold(A, b, u, lock_rows, tol):
     the threshold and otherwise computed exactly, so the recheck is not itself
     subject to cancellation. NaN anywhere fails it.
     """
-    nu = norm3(u[0], u[1], u[2])
+    nu = _safe_norm3(u[0], u[1], u[2])
     if not math.isfinite(nu):
         return False
     for i in range(A.shape[0]):
@@ -597,13 +674,13 @@ def rows_hold(A, b, u, lock_rows, tol):
         a0, a1, a2 = A[i, 0], A[i, 1], A[i, 2]
         p0, p1, p2 = a0 * u[0], a1 * u[1], a2 * u[2]
         r = p0 + p1 + p2 - b[i]
-        thr = tol * max(1.0, abs(b[i]), norm3(a0, a1, a2) * nu)
+        thr = tol * max(1.0, abs(b[i]), _safe_norm3(a0, a1, a2) * nu)
         err = 5e-16 * (abs(p0) + abs(p1) + abs(p2) + abs(b[i]))  # >= the rounding error of r
         if r - err >= -thr:
             continue
         if not r + err >= -thr:
             return False
-        if not _dot3(a0, a1, a2, u[0], u[1], u[2], -b[i], True, np.empty(8)) >= -thr:
+        if not _dot3_exact(a0, a1, a2, u[0], u[1], u[2], -b[i], np.empty(8)) >= -thr:
             return False
     return True
 
