@@ -22,15 +22,33 @@ greedy active-set pass and then, if needed, from the table of all sets in order
 of size (:func:`solve_enumerated`), so the answer is certified, never guessed.
 A set holding both bounds of one coordinate is singular and never listed.
 
+Numerics (any finite ``u_p``, up to 1.7e308). Written as above, the candidate
+``u_p + A_S^T lam`` is a difference of two numbers of the size of ``u_p`` that is
+O(1): from ``|u_p| ~ 1e10`` it cancels to garbage, and so do the residuals
+``A u_p - b`` a certificate would be taken on. Instead the problem is scaled by
+``sigma = 2^e >= max(1, |u_p|)`` (exact), each candidate is formed as
+``z0 + P_N u_p`` (``z0`` the min-norm point of ``A_S u = b_S``, ``P_N`` the projector
+on the null space of ``A_S``), with the parts ``u_p`` multiplies (2x2 minors, 3x3
+determinants, dot products) evaluated in exact arithmetic and rounded once when
+``|u_p| > 16``, and the multipliers' signs decided from such exact quantities too.
+Feasibility is certified on the candidate itself, each residual relative to
+``max(1, |b_i|, |A_i| |u|)``. The relaxed QP's slacks are eliminated, so it is the
+same 3-variable computation with penalty terms (:func:`_evaluate_set`). Before
+an answer is labelled ``optimal`` or ``relaxed``, :func:`project_one` rechecks
+its hard rows at the returned (clipped) ``u`` (:func:`rows_hold`); an answer
+that fails is not labelled. tests/test_qp_numerics.py checks the answers
+against the exact optimum in rational arithmetic, CLARABEL and daqp.
+
 Fallback ladder, decided in :func:`project_one`:
 
-1. ``optimal``: the hard QP with all enabled rows.
+1. ``optimal``: the hard QP with all enabled rows (rechecked: all rows hold).
 2. ``relaxed``: the hard QP is infeasible (the port is far out of view; NOTES.md
    point 8). The visual-lock rows get slacks ``s`` with cost ``slack_penalty * s^2``
-   (in normalised row units); the cardioid row and the box stay hard.
+   (in normalised row units); the cardioid row and the box stay hard (rechecked).
 3. ``fallback``: even the cardioid row is infeasible in the box (possible only
-   outside the safe set). The action is ``u_max * sign(grad h1)`` with ``w_z = 0``,
-   the action in U that increases h1 fastest.
+   outside the safe set), or an answer failed its recheck. The action is
+   ``u_max * sign(grad h1)`` with ``w_z = 0``, the action in U that increases h1
+   fastest.
 
 Inside the capture radius the visual-lock rows are dropped (their gradients
 grow like 1/r and are undefined at r = 0); the cardioid row, normalised, stays.
