@@ -113,7 +113,8 @@ def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = (),
 SETS_3, SIZES_3, _ = _active_set_table(3)
 # The relaxed QP has 5 variables (3 velocities + 2 slacks). It is solved only when
 # the hard QP is infeasible, and then its optimum has a visual-lock row active
-# (otherwise it would satisfy the hard QP), so only sets holding row 1 or 2 are tried.
+# (otherwise it would satisfy the hard QP), so only sets holding row 1 or 2 are tried,
+# with at most 3 of the other rows (they constrain only the 3 velocities).
 SETS_5, SIZES_5, _ = _active_set_table(5, need_any_of=(1, 2))
 
 
@@ -125,6 +126,15 @@ def norm3(x, y, z):
         return m
     x, y, z = x / m, y / m, z / m
     return m * math.sqrt(x * x + y * y + z * z)
+
+
+@njit(cache=True, inline="always")
+def _safe_norm3(x, y, z):
+    """:func:`norm3`, with one square root and no division when the squares neither under- nor overflow."""
+    s = x * x + y * y + z * z
+    if 1e-280 < s < 1e280:
+        return math.sqrt(s)
+    return norm3(x, y, z)
 
 
 @njit(cache=True)
@@ -140,8 +150,9 @@ def all_finite(x):
 # Error-free transformations (Dekker, Knuth) and Shewchuk's expansions: a sum of
 # products of doubles is accumulated exactly as a non-overlapping expansion and
 # rounded once. Valid for factors below 2**996 in magnitude (no overflow in the
-# split); the solver only passes scaled data (|entries| <= 8). Underflow costs at
-# most a few multiples of 2**-1074 absolute, in the scaled units.
+# split); the solver only passes scaled data (normalised rows, |w| <= 1, cross
+# products of rows: |entries| <= 2). Underflow costs at most a few multiples of
+# 2**-1074 absolute in the scaled units, i.e. below 1e-15 in u at any scale.
 _SPLITTER = 134217729.0  # 2**27 + 1
 
 
@@ -241,15 +252,7 @@ def _minor_exact(x, y, u, v, ex):
 # sides bs, the row norms, rho (> 0 marks a soft row), w, Q (3 x 3), R (3 x 3), the
 # candidate us, scratch (24) and the exact-arithmetic expansion (32).
 # Int layout: members (5), hard rows (3), their positions (3), soft rows (5), their positions (5)
-# (and, in solve_enumerated only, a saved set (5)).
-@njit(cache=True, inline="always")
-def _safe_norm3(x, y, z):
-    s = x * x + y * y + z * z
-    if 1e-280 < s < 1e280:
-        return math.sqrt(s)
-    return norm3(x, y, z)
-
-
+# (and, in solve_enumerated only, a saved set (5) and the slack column of each row).
 @njit(cache=True)
 def _evaluate_set(F, I, m, s1, exact, k, full):
     """The equality-constrained minimiser on the active set ``I[:k]`` and its KKT residuals, in scaled form.
@@ -266,7 +269,8 @@ def _evaluate_set(F, I, m, s1, exact, k, full):
     ``(a, w)`` (|H| = 1) or the exact ``det[a1; a2; w]`` (|H| = 2), rounded once,
     so it has a small relative error however large u_p is. The multipliers of H
     are ``lam = R^-1 Q^T d - gamma``, ``d`` the moderate part of ``u - u_p``
-    and ``gamma`` the coefficients of ``w`` on the rows (Cramer's rule on exact
+    and ``gamma`` the coefficients of ``w`` on the rows (from the QR, or, where a
+    sign is within reach of its rounding error, from Cramer's rule on exact
     determinants), so a multiplier's sign is decided from a difference of two
     accurate terms, and the tolerance is relative to those terms.
 
@@ -452,7 +456,21 @@ def _evaluate_set(F, I, m, s1, exact, k, full):
             inv = 1.0 / F[RM + 4 * j]
             F[WK + 3 + j] = acc * inv
             F[WK + 6 + j] = acc2 * inv
+        need = False
         if exact:
+            # The QR values decide every sign unless a multiplier is within reach of their rounding
+            # error (below eps |w| / min R_jj^2 times a small constant; 1e-13 leaves a margin of 50):
+            # only then are the gammas recomputed from exact determinants.
+            rmin = F[RM]
+            for j in range(1, h):
+                rmin = min(rmin, F[RM + 4 * j])
+            err = 1e-13 * (abs(w0) + abs(w1) + abs(w2)) / (rmin * rmin)
+            for j in range(h):
+                t, gm = F[WK + 3 + j], F[WK + 6 + j]
+                den = s1 + abs(t) + abs(gm)
+                if not (abs(t - gm) >= 1e-6 * den and err <= 1e-7 * den):
+                    need = True
+        if need:
             # Cramer's rule on exact determinants: w = sum gamma_j a_j (+ gamma_3 n when |H| = 2)
             ex = F[EX:EX + 32]
             r = I[HARD]
@@ -678,10 +696,9 @@ def rows_hold(A, b, u, lock_rows, tol):
     ``lock_rows``, rows 1 and 2 of the normalised system ``A[:, :3] u >= b``.
 
     A row holds if ``A_i . u - b_i >= -tol max(1, |b_i|, |A_i| |u|)`` (the shield
-    uses ``tol = PRIMAL_TOL``). The
-    residual is decided in floating point when its rounding error bound is clear of
-    the threshold and otherwise computed exactly, so the recheck is not itself
-    subject to cancellation. NaN anywhere fails it.
+    uses ``tol = PRIMAL_TOL``). The residual is decided in floating point when its
+    rounding error bound is clear of the threshold and otherwise computed exactly,
+    so the recheck is not itself subject to cancellation. NaN anywhere fails it.
     """
     nu = _safe_norm3(u[0], u[1], u[2])
     if not math.isfinite(nu):
