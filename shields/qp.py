@@ -71,7 +71,7 @@ OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
 ALPHA_CODES = {"linear": 0, "cubic": 1}
 
-PRIMAL_TOL = 1e-9  # feasibility tolerance of a normalised row, relative to max(1, |b_i|, |A_i| |u|) (the recheck)
+PRIMAL_TOL = 1e-9  # feasibility tolerance of a normalised row [m/s, rad/s]; in rows_hold x max(1, |b_i|, |A_i| |u|)
 CERT_TOL = 1e-10  # the certificate's primal tolerance: tighter, so that clipping to the box cannot fail the recheck
 DUAL_TOL = 1e-11  # tolerance on the sign of a multiplier, relative to the two terms it is the difference of
 PIVOT_TOL = 1e-6  # a row within this sine of the span of the other rows of an active set makes the set singular
