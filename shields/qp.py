@@ -22,15 +22,33 @@ greedy active-set pass and then, if needed, from the table of all sets in order
 of size (:func:`solve_enumerated`), so the answer is certified, never guessed.
 A set holding both bounds of one coordinate is singular and never listed.
 
+Numerics (any finite ``u_p``, up to 1.7e308). Written as above, the candidate
+``u_p + A_S^T lam`` is a difference of two numbers of the size of ``u_p`` that is
+O(1): from ``|u_p| ~ 1e10`` it cancels to garbage, and so do the residuals
+``A u_p - b`` a certificate would be taken on. Instead the problem is scaled by
+``sigma = 2^e >= max(1, |u_p|)`` (exact), each candidate is formed as
+``z0 + P_N u_p`` (``z0`` the min-norm point of ``A_S u = b_S``, ``P_N`` the projector
+on the null space of ``A_S``), with the parts ``u_p`` multiplies (2x2 minors, 3x3
+determinants, dot products) evaluated in exact arithmetic and rounded once when
+``|u_p| > 16``, and the multipliers' signs decided from such exact quantities too.
+Feasibility is certified on the candidate itself, each residual relative to
+``max(1, |b_i|, |A_i| |u|)``. The relaxed QP's slacks are eliminated, so it is the
+same 3-variable computation with penalty terms (:func:`_evaluate_set`). Before
+an answer is labelled ``optimal`` or ``relaxed``, :func:`project_one` rechecks
+its hard rows at the returned (clipped) ``u`` (:func:`rows_hold`); an answer
+that fails is not labelled. tests/test_qp_numerics.py checks the answers
+against the exact optimum in rational arithmetic, CLARABEL and daqp.
+
 Fallback ladder, decided in :func:`project_one`:
 
-1. ``optimal``: the hard QP with all enabled rows.
+1. ``optimal``: the hard QP with all enabled rows (rechecked: all rows hold).
 2. ``relaxed``: the hard QP is infeasible (the port is far out of view; NOTES.md
    point 8). The visual-lock rows get slacks ``s`` with cost ``slack_penalty * s^2``
-   (in normalised row units); the cardioid row and the box stay hard.
+   (in normalised row units); the cardioid row and the box stay hard (rechecked).
 3. ``fallback``: even the cardioid row is infeasible in the box (possible only
-   outside the safe set). The action is ``u_max * sign(grad h1)`` with ``w_z = 0``,
-   the action in U that increases h1 fastest.
+   outside the safe set), or an answer failed its recheck. The action is
+   ``u_max * sign(grad h1)`` with ``w_z = 0``, the action in U that increases h1
+   fastest.
 
 Inside the capture radius the visual-lock rows are dropped (their gradients
 grow like 1/r and are undefined at r = 0); the cardioid row, normalised, stays.
@@ -53,16 +71,21 @@ OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
 ALPHA_CODES = margins.ALPHA_CODES
 
-PRIMAL_TOL = 1e-9  # feasibility tolerance on a normalised row [m/s or rad/s]
-DUAL_TOL = 1e-10  # tolerance on the sign of a multiplier
-PIVOT_TOL = 1e-12  # below this pivot an active set is treated as singular
+PRIMAL_TOL = 1e-9  # feasibility tolerance of a normalised row [m/s, rad/s]; in rows_hold x max(1, |b_i|, |A_i| |u|)
+CERT_TOL = 1e-10  # the certificate's primal tolerance: tighter, so that clipping to the box cannot fail the recheck
+DUAL_TOL = 1e-11  # tolerance on the sign of a multiplier, relative to the two terms it is the difference of
+PIVOT_TOL = 1e-6  # a row within this sine of the span of the other rows of an active set makes the set singular
+EXACT_EXPONENT = 4  # |u_p| > 2**EXACT_EXPONENT: the quantities u_p multiplies are evaluated in exact arithmetic
 N_CONSTRAINTS = 9
 
 
-def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = (),
+                      max_hard: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All non-singular-by-construction active sets of size <= max_size, by size.
 
-    With ``need_any_of``, only sets holding at least one of those constraints.
+    With ``need_any_of``, only sets holding at least one of those constraints, and
+    at most ``max_hard`` of the others (the relaxed QP: rows 1, 2 carry their own
+    slack, the other rows constrain only the 3 velocities).
 
     Returns ``(sets, sizes, first_of_size)``: ``sets`` is (K, max_size) int64 padded
     with -1, ``first_of_size[k]`` the index of the first set of size k (and
@@ -77,6 +100,8 @@ def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = ()) -> tuple
                 continue
             if need_any_of and not set(need_any_of) & set(combo):
                 continue
+            if need_any_of and len(set(combo) - set(need_any_of)) > max_hard:
+                continue
             rows.append(list(combo) + [-1] * (max_size - size))
     starts.append(len(rows))
     sets = np.array(rows, dtype=np.int64).reshape(len(rows), max_size)
@@ -88,7 +113,8 @@ def _active_set_table(max_size: int, need_any_of: tuple[int, ...] = ()) -> tuple
 SETS_3, SIZES_3, _ = _active_set_table(3)
 # The relaxed QP has 5 variables (3 velocities + 2 slacks). It is solved only when
 # the hard QP is infeasible, and then its optimum has a visual-lock row active
-# (otherwise it would satisfy the hard QP), so only sets holding row 1 or 2 are tried.
+# (otherwise it would satisfy the hard QP), so only sets holding row 1 or 2 are tried,
+# with at most 3 of the other rows (they constrain only the 3 velocities).
 SETS_5, SIZES_5, _ = _active_set_table(5, need_any_of=(1, 2))
 
 
@@ -102,6 +128,15 @@ def norm3(x, y, z):
     return m * math.sqrt(x * x + y * y + z * z)
 
 
+@njit(cache=True, inline="always")
+def _safe_norm3(x, y, z):
+    """:func:`norm3`, with one square root and no division when the squares neither under- nor overflow."""
+    s = x * x + y * y + z * z
+    if 1e-280 < s < 1e280:
+        return math.sqrt(s)
+    return norm3(x, y, z)
+
+
 @njit(cache=True)
 def all_finite(x):
     """Whether every entry of the 1-D array ``x`` is finite (cheaper than numpy for small arrays)."""
@@ -111,65 +146,387 @@ def all_finite(x):
     return True
 
 
-@njit(cache=True)
-def _solve_on_set(gram, res, members, k, M, lam):
-    """Multipliers of the equality QP on ``members[:k]``: ``(A_S A_S^T) lam = -(A_S zp - b_S)``.
+# ----------------------------------------------------------------- exact arithmetic
+# Error-free transformations (Dekker, Knuth) and Shewchuk's expansions: a sum of
+# products of doubles is accumulated exactly as a non-overlapping expansion and
+# rounded once. Valid for factors below 2**996 in magnitude (no overflow in the
+# split); the solver only passes scaled data (normalised rows, |w| <= 1, cross
+# products of rows: |entries| <= 2). Underflow costs at most a few multiples of
+# 2**-1074 absolute in the scaled units, i.e. below 1e-15 in u at any scale.
+_SPLITTER = 134217729.0  # 2**27 + 1
 
-    Gaussian elimination with partial pivoting; returns False if the set is singular.
+
+@njit(cache=True, inline="always")
+def _two_sum(a, b):
+    """``s + e == a + b`` exactly, ``s = fl(a + b)``."""
+    s = a + b
+    bv = s - a
+    return s, (a - (s - bv)) + (b - bv)
+
+
+@njit(cache=True, inline="always")
+def _two_prod(a, b):
+    """``p + e == a * b`` exactly (barring underflow), ``p = fl(a * b)``."""
+    p = a * b
+    t = _SPLITTER * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLITTER * b
+    bh = t - (t - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@njit(cache=True)
+def _grow(ex, m, x):
+    """Add ``x`` to the non-overlapping expansion ``ex[:m]`` exactly (Grow-Expansion, zeros dropped); new length."""
+    if x == 0.0:
+        return m
+    q = x
+    k = 0
+    for i in range(m):
+        q, hh = _two_sum(q, ex[i])
+        if hh != 0.0:
+            ex[k] = hh
+            k += 1
+    if q != 0.0:
+        ex[k] = q
+        k += 1
+    return k
+
+
+@njit(cache=True)
+def _add_prod(ex, m, x, y):
+    p, q = _two_prod(x, y)
+    return _grow(ex, _grow(ex, m, q), p)
+
+
+@njit(cache=True)
+def _add_triple(ex, m, x, y, z):
+    p, q = _two_prod(y, z)
+    return _add_prod(ex, _add_prod(ex, m, x, q), x, p)
+
+
+@njit(cache=True)
+def _estimate(ex, m):
+    """The expansion ``ex[:m]`` rounded: its components summed from the smallest."""
+    s = 0.0
+    for i in range(m):
+        s += ex[i]
+    return s
+
+
+@njit(cache=True)
+def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
+    """``x . y + c`` computed exactly and rounded once (``ex``: room for 7 components)."""
+    m = _grow(ex, 0, c)
+    m = _add_prod(ex, m, x0, y0)
+    m = _add_prod(ex, m, x1, y1)
+    m = _add_prod(ex, m, x2, y2)
+    return _estimate(ex, m)
+
+
+@njit(cache=True)
+def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
+    """``det[r; s; t]`` computed exactly and rounded once (``ex``: room for 24 components)."""
+    m = _add_triple(ex, 0, r0, s1, t2)
+    m = _add_triple(ex, m, -r0, s2, t1)
+    m = _add_triple(ex, m, r1, s2, t0)
+    m = _add_triple(ex, m, -r1, s0, t2)
+    m = _add_triple(ex, m, r2, s0, t1)
+    m = _add_triple(ex, m, -r2, s1, t0)
+    return _estimate(ex, m)
+
+
+@njit(cache=True)
+def _minor_exact(x, y, u, v, ex):
+    """``x y - u v`` computed exactly and rounded once."""
+    return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
+
+
+# ----------------------------------------------------------------- one active set
+# _evaluate_set takes its data and work space packed into one float and one int
+# array: numba increments and decrements the reference count of every array argument
+# of a call (atomics, about 10 ns each), which dominated the cost of a candidate.
+# Float layout, for m rows (offsets below): the rows a (m x 3), the scaled right
+# sides bs, the row norms, rho (> 0 marks a soft row), w, Q (3 x 3), R (3 x 3), the
+# candidate us, scratch (24) and the exact-arithmetic expansion (32).
+# Int layout: members (5), hard rows (3), their positions (3), soft rows (5), their positions (5)
+# (and, in solve_enumerated only, a saved set (5) and the slack column of each row).
+@njit(cache=True)
+def _evaluate_set(F, I, m, s1, exact, k, full):
+    """The equality-constrained minimiser on the active set ``I[:k]`` and its KKT residuals, in scaled form.
+
+    Everything is in units of ``sigma = 1 / s1`` (a power of two): ``w = u_p / sigma``,
+    ``bs = b / sigma``, and the candidate ``us = u / sigma`` is written to ``F``.
+    Hard members H constrain u; soft members (``rho > 0``, the relaxed QP's
+    lock rows with their slack eliminated) add ``rho (bs_i - a_i . u)^2``.
+
+    The candidate is ``u = z0 + v``: ``z0`` the min-norm point of ``A_H u = b_H`` (QR
+    of ``A_H^T``), and ``v`` in the null space of ``A_H``, driven by ``g = P_N w``. In
+    exact arithmetic ``u = u_p + A^T lam``; that form cancels catastrophically for
+    large u_p, this one does not: ``g`` is formed from the exact minors of
+    ``(a, w)`` (|H| = 1) or the exact ``det[a1; a2; w]`` (|H| = 2), rounded once,
+    so it has a small relative error however large u_p is. The multipliers of H
+    are ``lam = R^-1 Q^T d - gamma``, ``d`` the moderate part of ``u - u_p``
+    and ``gamma`` the coefficients of ``w`` on the rows (from the QR, or, where a
+    sign is within reach of its rounding error, from Cramer's rule on exact
+    determinants), so a multiplier's sign is decided from a difference of two
+    accurate terms, and the tolerance is relative to those terms.
+
+    ``full``: find the most violated row (the greedy pass) rather than stop at the
+    first (the table).
+
+    Returns ``(ok, worst_primal, row, worst_dual, position)``: ``ok`` is False
+    for a singular (or numerically failed) set; ``worst_dual`` the smallest
+    relative multiplier (``position`` its place in the set); if that is
+    ``>= -DUAL_TOL``, ``worst_primal`` is the smallest relative residual
+    ``(a_j . u - b_j) / max(1, |b_j|, |a_j| |u|)`` over the rows not in the set
+    (``row`` its index, -1 if none), else ``-inf``.
     """
+    BS, NRM, RHO, W, Q, RM, US, WK, EX = 3 * m, 4 * m, 5 * m, 6 * m, 6 * m + 3, 6 * m + 12, 6 * m + 21, \
+        6 * m + 24, 6 * m + 48
+    HARD, HPOS, SOFT, SPOS = 5, 8, 11, 16
+    mask = 0
+    h = 0
+    ns = 0
     for i in range(k):
-        ri = members[i]
-        lam[i] = -res[ri]
-        for l in range(k):
-            M[i, l] = gram[ri, members[l]]
-    for c in range(k):
-        p = c
-        best = abs(M[c, c])
-        for r in range(c + 1, k):
-            if abs(M[r, c]) > best:
-                best = abs(M[r, c])
-                p = r
-        if best < PIVOT_TOL:
-            return False
-        if p != c:
-            for l in range(k):
-                tmp = M[c, l]
-                M[c, l] = M[p, l]
-                M[p, l] = tmp
-            tmp = lam[c]
-            lam[c] = lam[p]
-            lam[p] = tmp
-        for r in range(c + 1, k):
-            f = M[r, c] / M[c, c]
-            for l in range(c, k):
-                M[r, l] -= f * M[c, l]
-            lam[r] -= f * lam[c]
-    for c in range(k - 1, -1, -1):
-        acc = lam[c]
-        for l in range(c + 1, k):
-            acc -= M[c, l] * lam[l]
-        lam[c] = acc / M[c, c]
-    return True
+        r = I[i]
+        mask |= 1 << r
+        if F[RHO + r] > 0.0:
+            I[SOFT + ns] = r
+            I[SPOS + ns] = i
+            ns += 1
+        else:
+            if h == 3 or not F[NRM + r] > 0.0:
+                return False, 0.0, -1, 0.0, -1
+            I[HARD + h] = r
+            I[HPOS + h] = i
+            h += 1
+    # QR of A_H^T by modified Gram-Schmidt, a second pass where the first cancelled ("twice is enough").
+    for j in range(h):
+        r = I[HARD + j]
+        v0, v1, v2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+        for l in range(j):
+            F[RM + 3 * l + j] = 0.0
+        nv = F[NRM + r]
+        for _ in range(2):
+            if j == 0:
+                break
+            for l in range(j):
+                q0, q1, q2 = F[Q + l], F[Q + 3 + l], F[Q + 6 + l]
+                c = q0 * v0 + q1 * v1 + q2 * v2
+                F[RM + 3 * l + j] += c
+                v0 -= c * q0
+                v1 -= c * q1
+                v2 -= c * q2
+            nv0 = nv
+            nv = _safe_norm3(v0, v1, v2)
+            if nv > 0.5 * nv0:
+                break
+        if not nv > PIVOT_TOL * F[NRM + r]:
+            return False, 0.0, -1, 0.0, -1
+        F[RM + 4 * j] = nv
+        inv = 1.0 / nv
+        F[Q + j] = v0 * inv
+        F[Q + 3 + j] = v1 * inv
+        F[Q + 6 + j] = v2 * inv
+    w0, w1, w2 = F[W], F[W + 1], F[W + 2]
+    # g = P_N w, without cancellation.
+    n0 = n1 = n2 = 0.0
+    if h == 0:
+        g0, g1, g2 = w0, w1, w2
+    elif h == 1:
+        r = I[HARD]
+        a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+        if exact:
+            ex = F[EX:EX + 32]
+            c0 = _minor_exact(a1, w2, a2, w1, ex)  # c = a x w
+            c1 = _minor_exact(a2, w0, a0, w2, ex)
+            c2 = _minor_exact(a0, w1, a1, w0, ex)
+        else:
+            c0 = a1 * w2 - a2 * w1
+            c1 = a2 * w0 - a0 * w2
+            c2 = a0 * w1 - a1 * w0
+        inv = 1.0 / (a0 * a0 + a1 * a1 + a2 * a2)
+        g0 = (c1 * a2 - c2 * a1) * inv  # (a x w) x a = |a|^2 P_N w
+        g1 = (c2 * a0 - c0 * a2) * inv
+        g2 = (c0 * a1 - c1 * a0) * inv
+    elif h == 2:
+        r, q = I[HARD], I[HARD + 1]
+        a0, a1, a2, b0, b1, b2 = F[3 * r], F[3 * r + 1], F[3 * r + 2], F[3 * q], F[3 * q + 1], F[3 * q + 2]
+        n0 = a1 * b2 - a2 * b1  # n = a1 x a2 spans the null space
+        n1 = a2 * b0 - a0 * b2
+        n2 = a0 * b1 - a1 * b0
+        if exact:
+            f = _det3_exact(a0, a1, a2, b0, b1, b2, w0, w1, w2, F[EX:EX + 32])
+        else:
+            f = n0 * w0 + n1 * w1 + n2 * w2
+        f /= n0 * n0 + n1 * n1 + n2 * n2
+        g0, g1, g2 = f * n0, f * n1, f * n2
+    else:
+        g0 = g1 = g2 = 0.0
+    # z0: R^T y = bs_H (forward substitution, y in scratch 0:3), z0 = Q y
+    z0 = z1 = z2 = 0.0
+    for j in range(h):
+        acc = F[BS + I[HARD + j]]
+        for l in range(j):
+            acc -= F[RM + 3 * l + j] * F[WK + l]
+        y = acc / F[RM + 4 * j]
+        F[WK + j] = y
+        z0 += y * F[Q + j]
+        z1 += y * F[Q + 3 + j]
+        z2 += y * F[Q + 6 + j]
+    if ns > 0 and h < 3:
+        # minimise |v - g|^2 + sum rho_i (r_i - pa_i . v)^2 over the null space, pa = P_N a_i:
+        # (I + sum rho pa pa^T) v = g + sum rho r pa. K (lower triangle) in scratch 9:18, the right side in 18:21.
+        K00 = K11 = K22 = 1.0
+        K10 = K20 = K21 = 0.0
+        r0, r1, r2 = g0, g1, g2
+        for i in range(ns):
+            r = I[SOFT + i]
+            p0, p1, p2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+            for l in range(h):
+                q0, q1, q2 = F[Q + l], F[Q + 3 + l], F[Q + 6 + l]
+                c = q0 * p0 + q1 * p1 + q2 * p2
+                p0 -= c * q0
+                p1 -= c * q1
+                p2 -= c * q2
+            rh = F[RHO + r]
+            rr = rh * (F[BS + r] - (F[3 * r] * z0 + F[3 * r + 1] * z1 + F[3 * r + 2] * z2))
+            r0 += rr * p0
+            r1 += rr * p1
+            r2 += rr * p2
+            K00 += rh * p0 * p0
+            K11 += rh * p1 * p1
+            K22 += rh * p2 * p2
+            K10 += rh * p1 * p0
+            K20 += rh * p2 * p0
+            K21 += rh * p2 * p1
+        # Cholesky (K >= I) and the two triangular solves
+        L00 = math.sqrt(K00)
+        L10 = K10 / L00
+        L20 = K20 / L00
+        L11 = math.sqrt(K11 - L10 * L10)
+        L21 = (K21 - L20 * L10) / L11
+        L22 = math.sqrt(K22 - L20 * L20 - L21 * L21)
+        y0 = r0 / L00
+        y1 = (r1 - L10 * y0) / L11
+        y2 = (r2 - L20 * y0 - L21 * y1) / L22
+        g2 = y2 / L22
+        g1 = (y1 - L21 * g2) / L11
+        g0 = (y0 - L10 * g1 - L20 * g2) / L00
+    u0 = z0 + g0
+    u1 = z1 + g1
+    u2 = z2 + g2
+    F[US], F[US + 1], F[US + 2] = u0, u1, u2
+    if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)):
+        return False, 0.0, -1, 0.0, -1
 
+    # Dual feasibility first (cheap, and all a negative multiplier needs).
+    worst_d = math.inf
+    worst_pos = -1
+    d0, d1, d2 = u0, u1, u2  # d = u - sum_soft lam_i a_i, the moderate part of u - u_p
+    for i in range(ns):
+        r = I[SOFT + i]
+        a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+        bsr = F[BS + r]
+        lhs = a0 * u0 + a1 * u1 + a2 * u2
+        lam = F[RHO + r] * (bsr - lhs)  # the soft row's multiplier; >= 0 iff the row is violated
+        rel = (bsr - lhs) / (s1 + abs(bsr) + abs(lhs))
+        if not rel >= worst_d:
+            worst_d = rel if rel == rel else -math.inf
+            worst_pos = I[SPOS + i]
+        d0 -= lam * a0
+        d1 -= lam * a1
+        d2 -= lam * a2
+    if h > 0:
+        # lam_H = R^-1 Q^T d - gamma, gamma = (A_H^T)^+ w; t in scratch 3:6, gamma in 6:9
+        for j in range(h):
+            q0, q1, q2 = F[Q + j], F[Q + 3 + j], F[Q + 6 + j]
+            F[WK + 3 + j] = q0 * d0 + q1 * d1 + q2 * d2
+            F[WK + 6 + j] = q0 * w0 + q1 * w1 + q2 * w2
+        for j in range(h - 1, -1, -1):
+            acc = F[WK + 3 + j]
+            acc2 = F[WK + 6 + j]
+            for l in range(j + 1, h):
+                rjl = F[RM + 3 * j + l]
+                acc -= rjl * F[WK + 3 + l]
+                acc2 -= rjl * F[WK + 6 + l]
+            inv = 1.0 / F[RM + 4 * j]
+            F[WK + 3 + j] = acc * inv
+            F[WK + 6 + j] = acc2 * inv
+        need = False
+        if exact:
+            # The QR values decide every sign unless a multiplier is within reach of their rounding
+            # error (below eps |w| / min R_jj^2 times a small constant; 1e-13 leaves a margin of 50):
+            # only then are the gammas recomputed from exact determinants.
+            rmin = F[RM]
+            for j in range(1, h):
+                rmin = min(rmin, F[RM + 4 * j])
+            err = 1e-13 * (abs(w0) + abs(w1) + abs(w2)) / (rmin * rmin)
+            for j in range(h):
+                t, gm = F[WK + 3 + j], F[WK + 6 + j]
+                den = s1 + abs(t) + abs(gm)
+                if not (abs(t - gm) >= 1e-6 * den and err <= 1e-7 * den):
+                    need = True
+        if need:
+            # Cramer's rule on exact determinants: w = sum gamma_j a_j (+ gamma_3 n when |H| = 2)
+            ex = F[EX:EX + 32]
+            r = I[HARD]
+            a0, a1, a2 = F[3 * r], F[3 * r + 1], F[3 * r + 2]
+            if h == 1:
+                F[WK + 6] = _dot3_exact(a0, a1, a2, w0, w1, w2, 0.0, ex) / (a0 * a0 + a1 * a1 + a2 * a2)
+            elif h == 2:
+                q = I[HARD + 1]
+                b0, b1, b2 = F[3 * q], F[3 * q + 1], F[3 * q + 2]
+                den = _det3_exact(a0, a1, a2, b0, b1, b2, n0, n1, n2, ex)
+                F[WK + 6] = _det3_exact(w0, w1, w2, b0, b1, b2, n0, n1, n2, ex) / den
+                F[WK + 7] = _det3_exact(a0, a1, a2, w0, w1, w2, n0, n1, n2, ex) / den
+            else:
+                q, p_ = I[HARD + 1], I[HARD + 2]
+                b0, b1, b2 = F[3 * q], F[3 * q + 1], F[3 * q + 2]
+                c0, c1, c2 = F[3 * p_], F[3 * p_ + 1], F[3 * p_ + 2]
+                den = _det3_exact(a0, a1, a2, b0, b1, b2, c0, c1, c2, ex)
+                F[WK + 6] = _det3_exact(w0, w1, w2, b0, b1, b2, c0, c1, c2, ex) / den
+                F[WK + 7] = _det3_exact(a0, a1, a2, w0, w1, w2, c0, c1, c2, ex) / den
+                F[WK + 8] = _det3_exact(a0, a1, a2, b0, b1, b2, w0, w1, w2, ex) / den
+        for j in range(h):
+            t, gm = F[WK + 3 + j], F[WK + 6 + j]
+            rel = (t - gm) / (s1 + abs(t) + abs(gm))
+            if not rel >= worst_d:
+                worst_d = rel if rel == rel else -math.inf
+                worst_pos = I[HPOS + j]
+    if worst_d < -DUAL_TOL:
+        return True, -math.inf, -1, worst_d, worst_pos
 
-@njit(cache=True)
-def _most_violated(gram, res, members, k, lam):
-    """Index of the most violated constraint at ``z = zp + A_S^T lam`` (-1 if none)."""
-    worst = -PRIMAL_TOL
-    idx = -1
-    for r in range(res.shape[0]):
-        acc = res[r]
-        for i in range(k):
-            acc += gram[r, members[i]] * lam[i]
-        if acc < worst:
-            worst = acc
-            idx = r
-    return idx
+    # Primal feasibility on u itself, residuals relative to max(1, |b_j|, |a_j| |u|) (in scaled units, 1 -> s1).
+    nu = _safe_norm3(u0, u1, u2)
+    worst_p = math.inf
+    worst_row = -1
+    for r in range(m):
+        inset = (mask >> r) & 1
+        if inset and F[RHO + r] > 0.0:
+            continue
+        bsr = F[BS + r]
+        res = F[3 * r] * u0 + F[3 * r + 1] * u1 + F[3 * r + 2] * u2 - bsr
+        scale = max(s1, abs(bsr), F[NRM + r] * nu)
+        if inset:
+            if not abs(res) <= CERT_TOL * scale:  # the equality solve failed
+                return False, 0.0, -1, 0.0, -1
+        elif not res >= -CERT_TOL * scale:  # violated (or NaN)
+            if not full:
+                return True, -math.inf, r, worst_d, worst_pos
+            rel = res / scale
+            if not rel >= worst_p:
+                worst_p = rel if rel == rel else -math.inf
+                worst_row = r
+    return True, worst_p, worst_row, worst_d, worst_pos
 
 
 @njit(cache=True)
 def solve_enumerated(A, b, zp, n_sets, sets, sizes):
-    """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions.
+    """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions, for any finite input.
 
     A point ``z = zp + A_S^T lam`` with ``lam >= 0`` that satisfies every constraint
     is the unique optimum (strictly convex QP). Candidate sets S come first from a
@@ -177,14 +534,26 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     negative multiplier), then, if that has not certified a point, from the full
     table of sets in order of size, so the answer never depends on the heuristic.
 
+    Numerics. The problem is solved in scaled form: ``sigma = 2^e >= max(1, |zp|)``
+    (a power of two, so the scaling is exact), ``w = zp / sigma``. Each candidate
+    is formed without the cancelling sum ``zp + A_S^T lam``, the quantities
+    ``zp`` multiplies are evaluated exactly once ``sigma > 2**EXACT_EXPONENT``,
+    primal feasibility is checked on the candidate itself with residuals
+    relative to ``max(1, |b_i|, |A_i| |z|)`` (``CERT_TOL``), and each multiplier's
+    sign relative to the terms it is the difference of (``DUAL_TOL``); see
+    :func:`_evaluate_set`. No intermediate overflows: ``|w| <= 1``.
+
     Parameters
     ----------
-    A : (9, n) float64
+    A : (9, n) float64, n = 3 or 5
         Constraint rows (rows of zeros with ``b = -1`` are disabled constraints).
+        With n = 5 (the relaxed QP) columns 3 and 4 are slacks: a row with a
+        nonzero entry ``c`` there (at most one per row and per column) is a soft
+        row ``a . u + c t >= b``, every other row must be zero in those columns.
     b : (9,) float64
         Right-hand sides.
     zp : (n,) float64
-        The point to project.
+        The point to project (any finite values).
     n_sets : int
         How many sets of the table to try (the table is ordered by size).
     sets, sizes : the table from :func:`_active_set_table`.
@@ -200,76 +569,155 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     """
     n = zp.shape[0]
     m = A.shape[0]
-    # Gram matrix and residuals once; each candidate set then costs O(k^3 + m k).
-    gram = np.empty((m, m))
-    res = np.empty(m)  # A zp - b
+    big = 0.0
+    for j in range(n):
+        big = max(big, abs(zp[j]))
+    e = 0
+    if big > 1.0:
+        e = math.frexp(big)[1]  # big / 2^e in [0.5, 1)
+    s1 = math.ldexp(1.0, -e)
+    exact = e > EXACT_EXPONENT
+    BS, NRM, RHO, W, US = 3 * m, 4 * m, 5 * m, 6 * m, 6 * m + 21
+    SAVED, COL, COEF = 21, 26, 6 * m + 80  # solve_enumerated's own parts of the work arrays
+    F = np.empty(7 * m + 80)
+    I = np.empty(26 + m, dtype=np.int64)
+    for j in range(3):
+        F[W + j] = math.ldexp(zp[j], -e) if e else zp[j]
     for r in range(m):
-        acc = -b[r]
-        for j in range(n):
-            acc += A[r, j] * zp[j]
-        res[r] = acc
-        for q in range(r + 1):
-            acc = 0.0
-            for j in range(n):
-                acc += A[r, j] * A[q, j]
-            gram[r, q] = acc
-            gram[q, r] = acc
-    M = np.empty((5, 5))
-    lam = np.empty(5)
-    members = np.empty(5, dtype=np.int64)
+        a0, a1, a2 = A[r, 0], A[r, 1], A[r, 2]
+        F[3 * r], F[3 * r + 1], F[3 * r + 2] = a0, a1, a2
+        F[NRM + r] = _safe_norm3(a0, a1, a2)
+        F[RHO + r] = 0.0
+        I[COL + r] = -1
+        br = b[r]
+        for c in range(3, n):
+            if A[r, c] != 0.0:
+                I[COL + r] = c
+                F[COEF + r] = A[r, c]
+                F[RHO + r] = 1.0 / (A[r, c] * A[r, c])
+                br = b[r] - A[r, c] * zp[c]  # the row in t - zp_t
+        F[BS + r] = math.ldexp(br, -e) if e else br
     z = zp.copy()
     active = np.zeros(m, dtype=np.bool_)
 
+    # One loop, one call site: the greedy pass, then the table. Greedy: drop the most negative
+    # multiplier, else add the most violated row; if that makes the set singular (a 4th hard row, or
+    # one in the span of the others), exchange it for one of the others (the first exchange whose
+    # multipliers are all >= 0 is kept).
     found = False
+    greedy = True
+    swapping = False
+    just_added = False
+    steps = 0
+    nxt = 0
     k = 0
-    for _ in range(4 * m):
-        if not _solve_on_set(gram, res, members, k, M, lam):
-            break
-        neg = -1
-        for i in range(k):
-            if lam[i] < -DUAL_TOL and (neg < 0 or lam[i] < lam[neg]):
-                neg = i
-        if neg >= 0:
-            for i in range(neg, k - 1):
-                members[i] = members[i + 1]
-            k -= 1
-            continue
-        add = _most_violated(gram, res, members, k, lam)
-        if add < 0:
-            found = True
-            break
-        if k == n:
-            break
-        members[k] = add
-        k += 1
-
-    if not found:
-        for s in range(n_sets):
-            k = sizes[s]
-            if k > n:
-                continue
+    kb = 0
+    sj = 0
+    while True:
+        if not greedy:
+            while nxt < n_sets and sizes[nxt] > n:
+                nxt += 1
+            if nxt == n_sets:
+                break
+            k = sizes[nxt]
             for i in range(k):
-                members[i] = sets[s, i]
-            if not _solve_on_set(gram, res, members, k, M, lam):
-                continue
-            ok = True
-            for i in range(k):
-                if lam[i] < -DUAL_TOL:
-                    ok = False
-                    break
-            if ok and _most_violated(gram, res, members, k, lam) < 0:
+                I[i] = sets[nxt, i]
+            nxt += 1
+        ok, wp, wr, wd, wpos = _evaluate_set(F, I, m, s1, exact, k, greedy)
+        if not greedy:
+            if ok and wd >= -DUAL_TOL and wp >= -CERT_TOL:
                 found = True
                 break
+            continue
+        steps += 1
+        if steps > 4 * m:
+            greedy = False
+            continue
+        if swapping:
+            if not (ok and wd >= -DUAL_TOL):
+                sj += 1
+                if sj > kb - 2:
+                    greedy = False
+                    continue
+                k = 0
+                for i in range(kb):
+                    if i != sj:
+                        I[k] = I[SAVED + i]
+                        k += 1
+                continue
+            swapping = False
+        if ok:
+            if wd < -DUAL_TOL:  # drop the most negative multiplier
+                for i in range(wpos, k - 1):
+                    I[i] = I[i + 1]
+                k -= 1
+                just_added = False
+                continue
+            if wp >= -CERT_TOL:
+                found = True
+                break
+            if k < 5 and wr >= 0:  # add the most violated row
+                I[k] = wr
+                k += 1
+                just_added = True
+                continue
+        elif just_added and k >= 2:  # exchange the row just added for one of the others
+            kb = k
+            for i in range(kb):
+                I[SAVED + i] = I[i]
+            sj = 0
+            k = 0
+            for i in range(1, kb):
+                I[k] = I[SAVED + i]
+                k += 1
+            swapping = True
+            just_added = False
+            continue
+        greedy = False
     if not found:
         return False, z, active
-    for j in range(n):
-        acc = zp[j]
-        for i in range(k):
-            acc += A[members[i], j] * lam[i]
-        z[j] = acc
+    us0, us1, us2 = F[US], F[US + 1], F[US + 2]
+    z[0] = math.ldexp(us0, e) if e else us0
+    z[1] = math.ldexp(us1, e) if e else us1
+    z[2] = math.ldexp(us2, e) if e else us2
     for i in range(k):
-        active[members[i]] = True
+        r = I[i]
+        active[r] = True
+        c = I[COL + r]
+        if c >= 0:  # t = zp_t + (b - a . u) / coef
+            t = (F[BS + r] - (A[r, 0] * us0 + A[r, 1] * us1 + A[r, 2] * us2)) / F[COEF + r]
+            z[c] = zp[c] + (math.ldexp(t, e) if e else t)
     return True, z, active
+
+
+@njit(cache=True)
+def rows_hold(A, b, u, lock_rows, tol):
+    """Recheck of an answer: whether ``u`` satisfies row 0, the box rows 3-8 and, with
+    ``lock_rows``, rows 1 and 2 of the normalised system ``A[:, :3] u >= b``.
+
+    A row holds if ``A_i . u - b_i >= -tol max(1, |b_i|, |A_i| |u|)`` (the shield
+    uses ``tol = PRIMAL_TOL``). The residual is decided in floating point when its
+    rounding error bound is clear of the threshold and otherwise computed exactly,
+    so the recheck is not itself subject to cancellation. NaN anywhere fails it.
+    """
+    nu = _safe_norm3(u[0], u[1], u[2])
+    if not math.isfinite(nu):
+        return False
+    for i in range(A.shape[0]):
+        if (i == 1 or i == 2) and not lock_rows:
+            continue
+        a0, a1, a2 = A[i, 0], A[i, 1], A[i, 2]
+        p0, p1, p2 = a0 * u[0], a1 * u[1], a2 * u[2]
+        r = p0 + p1 + p2 - b[i]
+        thr = tol * max(1.0, abs(b[i]), _safe_norm3(a0, a1, a2) * nu)
+        err = 5e-16 * (abs(p0) + abs(p1) + abs(p2) + abs(b[i]))  # >= the rounding error of r
+        if r - err >= -thr:
+            continue
+        if not r + err >= -thr:
+            return False
+        if not _dot3_exact(a0, a1, a2, u[0], u[1], u[2], -b[i], np.empty(8)) >= -thr:
+            return False
+    return True
 
 
 KEEPOUT, CAPTURE = 0, 1
@@ -430,8 +878,10 @@ def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
         found, z, act = solve_enumerated(Ar, b, zp, SETS_5.shape[0], SETS_5, SIZES_5)
     if found:
         for j in range(3):
-            out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within PRIMAL_TOL already
+            out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within CERT_TOL already
             out_active[j] = act[j]
+        # recheck the returned u before it is labelled: every hard row (the relaxed QP: row 0 and the box)
+        found = rows_hold(A, b, out_u, not relaxed, PRIMAL_TOL)
     return found
 
 

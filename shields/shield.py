@@ -280,22 +280,38 @@ class _CvxpyQP:
         u = cp.Variable(3, name="u")
         sigma = cp.Variable(2, name="sigma")
         self.u, self.sigma = u, sigma
-        self.up = cp.Parameter(3, name="u_policy")
+        # The objective is ||u - u_p||^2 / s up to a constant, s = max(1, max |u_p|): with w = u_p / s,
+        # inv_s |u|^2 - 2 w . u. Unscaled, u_p = 1e16 (written sum_squares(u - u_p)) puts 1e16 into the
+        # problem data and CLARABEL's answers violate the rows; scaled, every entry is O(1) or smaller.
+        # The quadratic term is on a copy v = u: CLARABEL (0.11, equilibration on) stalls on a few
+        # states with the quadratic directly on u, as the unscaled problem, lifted by cvxpy, never did.
+        self.w = cp.Parameter(3, name="w")
+        self.inv_s = cp.Parameter(nonneg=True, name="inv_s")
         self.A = cp.Parameter((3, 3), name="A")
         self.b = cp.Parameter(3, name="b")
         self.box = cp.Parameter(3, nonneg=True, name="box")
-        box = [u >= -self.box, u <= self.box]
-        self.hard = cp.Problem(cp.Minimize(cp.sum_squares(u - self.up)), [self.A @ u >= self.b, *box])
+        v = cp.Variable(3, name="v")
+        box = [u >= -self.box, u <= self.box, v == u]
+        self.hard = cp.Problem(cp.Minimize(self.inv_s * cp.sum_squares(v) - 2 * self.w @ u),
+                               [self.A @ u >= self.b, *box])
         inv = 1.0 / math.sqrt(config.slack_penalty)
         relaxed_rows = [self.A[0, :] @ u >= self.b[0], self.A[1:, :] @ u + inv * sigma >= self.b[1:]]
-        self.relaxed = cp.Problem(cp.Minimize(cp.sum_squares(u - self.up) + cp.sum_squares(sigma)),
-                                  [*relaxed_rows, *box])
+        self.relaxed = cp.Problem(
+            cp.Minimize(self.inv_s * (cp.sum_squares(v) + cp.sum_squares(sigma)) - 2 * self.w @ u),
+            [*relaxed_rows, *box])
         assert self.hard.is_dpp() and self.relaxed.is_dpp()
+        # The recheck's tolerance: the shield's, or CLARABEL's own feasibility tolerance (default 1e-8)
+        # if that is looser; an interior-point answer is feasible only to that.
+        self.recheck_tol = max(qp.PRIMAL_TOL, 10 * float(solver_options.get("tol_feas", 1e-8)))
 
     def _solve(self, problem, A: np.ndarray, b: np.ndarray, box: np.ndarray, up: np.ndarray):
-        """Solve one QP; the clipped answer, or None. OPTIMAL_INACCURATE counts only if row 0 and the box hold."""
+        """Solve one QP; the clipped answer and its active rows, or None. OPTIMAL or OPTIMAL_INACCURATE
+        count only if the rows recheck at the clipped answer: every row for the hard QP, the cardioid
+        row and the box for the relaxed one."""
         cp = self.cp
-        self.A.value, self.b.value, self.up.value, self.box.value = A[:3, :3].copy(), b[:3].copy(), up, box.copy()
+        s = max(1.0, float(np.max(np.abs(up))))
+        self.A.value, self.b.value, self.box.value = A[:3, :3].copy(), b[:3].copy(), box.copy()
+        self.w.value, self.inv_s.value = up / s, 1.0 / s
         try:
             problem.solve(solver=cp.CLARABEL, **self.options)
         except cp.error.SolverError:
@@ -303,7 +319,7 @@ class _CvxpyQP:
         if self.u.value is None or problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return None
         u = np.clip(self.u.value, -box, box)
-        if problem.status == cp.OPTIMAL_INACCURATE and not A[0, :3] @ u >= b[0] - 10 * qp.PRIMAL_TOL:
+        if not (np.all(np.isfinite(u)) and qp.rows_hold(A, b, u, problem is self.hard, self.recheck_tol)):
             return None
         lhs = A[:3, :3] @ u
         if problem is self.relaxed:
