@@ -20,8 +20,9 @@ The sweep:
 2. **uncertainty**: a declared uncertainty, the plant at either bound, the
    disturbance and the estimate error adversarial;
 3. **action scales** up to 1e300;
-4. **controls**, which must violate: the paper's plain QP (``margin=0``), and a
-   plant faster than the shield believes (c = 40 against 20, undeclared).
+4. **controls**, which must violate, so that the adversary is shown strong: the
+   paper's plain QP (``margin=0``); a plant slower than the shield believes (c = 2
+   against 20) and a disturbance it was not told about (0.3 N towards the keep-out).
 
 Violations count for in-envelope starts (the envelope is
 ``shields.envelope``); every start here is in it unless the table says otherwise.
@@ -110,13 +111,13 @@ def build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                 seed=4000 + 10 * j + (cfg is unc))))
     cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
                                                   "keepout", "boundary", n(100), 300, seed=5000)))
-    slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.25, 0.25)))
-    cases.append(("controls (must violate)", Case("plant c=5, shield believes c=20 (undeclared)", slow_plant,
-                                                  "greedy", "keepout", "boundary", n(100), 300, plant="lo",
+    slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))
+    cases.append(("controls (must violate)", Case("plant c=2, shield believes c=20 (undeclared)", slow_plant,
+                                                  "greedy", "keepout", "mixed", n(100), 300, plant="lo",
                                                   shield_config=base, seed=5001)))
-    noisy = base.replace(uncertainty=DECLARED["the estimate"])
-    cases.append(("controls (must violate)", Case("estimate error 1 mm / 1 mrad, undeclared", noisy, "greedy",
-                                                  "keepout", "boundary", n(100), 300, adversarial=("noise",),
+    pushed = base.replace(uncertainty=Uncertainty(force=0.3))
+    cases.append(("controls (must violate)", Case("0.3 N disturbance towards the keep-out, undeclared", pushed,
+                                                  "greedy", "keepout", "mixed", n(100), 300, adversarial=("force",),
                                                   shield_config=base, seed=5002)))
     return cases, rejected
 

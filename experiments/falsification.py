@@ -322,8 +322,9 @@ def run_batch(x0s, plants, sp, task, grid, scale, kind, objective, adv, bounds, 
 def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, moving: bool,
                     in_view: bool = True) -> np.ndarray:
     """``n`` starts just outside the cardioid, spread over every region (behind the station,
-    the sides, close to the cusp but outside the capture radius), at rest or moving within
-    the envelope (the velocity drawn until the start is in the envelope)."""
+    the sides, close to the cusp but outside the capture radius), at rest (as close as the
+    envelope allows: with a declared estimate error, the envelope keeps its bound clear)
+    or moving within the envelope (the velocity drawn until the start is in it)."""
     a, cap = config.a, config.capture
     phi_min = math.acos(max(-1.0, 1.0 - (cap * 1.2) / (2 * a)))  # the cardioid point at 1.2 x the capture radius
     out = []
@@ -335,10 +336,19 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
         if tries > 200 * n:
             raise RuntimeError("could not draw enough in-envelope moving starts")
         phi = rng.uniform(phi_min, math.pi) * rng.choice((-1.0, 1.0))
-        r = 2 * a * (1 - math.cos(phi)) * (1.0 + rng.uniform(1e-6, 3e-3))
-        x = np.array([r * math.cos(phi), r * math.sin(phi), 0.0, 0.0, 0.0, 0.0])
-        psi = math.atan2(-x[1], -x[0])
-        x[2] = psi + (rng.uniform(-0.5, 0.5) * config.theta_v if in_view else rng.uniform(-math.pi, math.pi))
+        r0 = 2 * a * (1 - math.cos(phi))
+        gap = rng.uniform(1e-6, 3e-3)
+        x = np.zeros(6)
+        while True:  # as close to the boundary as the envelope allows (with an estimate error, a little farther)
+            r = r0 * (1.0 + gap)
+            x[0], x[1] = r * math.cos(phi), r * math.sin(phi)
+            psi = math.atan2(-x[1], -x[0])
+            x[2] = psi + (rng.uniform(-0.5, 0.5) * config.theta_v if in_view else rng.uniform(-math.pi, math.pi))
+            if moving or envelope(x, config).keepout or gap > 0.5:
+                break
+            gap *= 1.5
+        if not moving and not envelope(x, config).keepout:
+            continue
         if moving:
             speed = rng.uniform(0.0, 1.0) * min(config.u_max[0], config.u_max[1])
             ang = rng.uniform(-math.pi, math.pi)
@@ -423,18 +433,21 @@ def run_case(case: Case) -> dict[str, Any]:
     shield_cfg = case.shield_config or cfg
     Shield(shield_cfg)  # validates (and certifies) the shield's config
     n = case.episodes
+    # the starts are the hard starts of the derived design (for the paper's plain QP, whose envelope is
+    # empty, those of the same config with the derived margin: the same starts, to compare)
+    start_cfg = cfg if cfg.margin > 0 else cfg.replace(margin=1.0)
     if case.starts == "boundary":
-        x0 = boundary_starts(cfg, n, rng, moving=False)
+        x0 = boundary_starts(start_cfg, n, rng, moving=False)
     elif case.starts == "moving":
-        x0 = boundary_starts(cfg, n, rng, moving=True)
+        x0 = boundary_starts(start_cfg, n, rng, moving=True)
     elif case.starts == "capture":
-        x0 = capture_starts(cfg, n, rng)
+        x0 = capture_starts(start_cfg, n, rng)
     elif case.starts == "mixed":
         if n < 3:
             raise ValueError(f"mixed starts need at least 3 episodes, got {n}")
         k = n // 3
-        x0 = np.concatenate([boundary_starts(cfg, k, rng, False), boundary_starts(cfg, k, rng, True),
-                             capture_starts(cfg, n - 2 * k, rng)])
+        x0 = np.concatenate([boundary_starts(start_cfg, k, rng, False), boundary_starts(start_cfg, k, rng, True),
+                             capture_starts(start_cfg, n - 2 * k, rng)])
     else:
         raise ValueError(f"unknown starts {case.starts!r}")
     covered = np.array([envelope(x, shield_cfg) for x in x0], dtype=object)

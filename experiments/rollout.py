@@ -54,13 +54,15 @@ def find_wrapper(env: gym.Env, cls: type):
 
 
 class PeriodRecorder(gym.Wrapper):
-    """Record every control period of the environment below it.
+    """Record every control period of the environment below it (it passes actions through unchanged).
 
     It sits directly above the plant (or the shield), below ``RepeatAction``, so it
     sees each 10 ms period even when the policy holds its action. It reads the
     info keys strictly (:func:`require`): the plant's always, the shield's when a
     :class:`shields.ShieldWrapper` is below it.
     """
+
+    passes_actions_unchanged = True  # so a ShieldWrapper may sit above it
 
     def __init__(self, env: gym.Env):
         super().__init__(env)

@@ -5,16 +5,18 @@ certifies nothing on the sampled plant):
 
 - h1 >= 0 and its second-order form B1 = h1 + grad h1 . qdot / c_hat >= 0 (the
   stopping point, roughly, is outside the keep-out too), or, inside the capture
-  disk, the disk's h_d >= 0 and B_d >= 0;
+  disk, the disk's h_d >= 0 and B_d >= 0; with a declared estimate error, each by at
+  least twice the error's bound on it (so the shield certifies the set from its
+  first estimate);
 - the velocity within the box the shield confines its command to there: each
   inertial component within ``u_max`` and within ``port_speed_gain * |r|`` near the
   port (``port_speed_gain * capture_radius`` inside the capture disk), and the yaw
   rate within ``u_max``.
 
-For the visual lock, additionally h2, h3, B2, B3 >= 0 at ``theta_v``.
+For the visual lock, additionally h2, h3, B2, B3 >= 0 at ``theta_v`` (with the same
+allowance for the estimate error).
 
-The conditions are on the true state: the declared estimate error is the
-shield's concern, not the envelope's.
+The conditions are on the true state.
 """
 
 from __future__ import annotations
@@ -38,13 +40,16 @@ class Envelope:
     reason: str
 
 
-def _second_order(kind: int, state: np.ndarray, config: SliderConfig, sp: np.ndarray) -> tuple[float, float]:
-    loc = np.empty(7)
-    if not margins.barrier_local(kind, state[0], state[1], state[2], config.a, config.theta_v, config.capture, loc):
-        return math.nan, math.nan
-    c, s = math.cos(state[2]), math.sin(state[2])
-    rdx, rdy = c * state[3] - s * state[4], s * state[3] + c * state[4]
-    return loc[0], loc[0] + (loc[1] * rdx + loc[2] * rdy + loc[3] * state[5]) / sp[margins.P_CHAT]
+def _certified(kind: int, state: np.ndarray, config: SliderConfig, sp: np.ndarray) -> tuple[float, float, bool]:
+    """``(h, B, holds)``: the barrier and its second-order form at the true state, and whether both are
+    at least twice their estimate-error bounds above zero (so that the shield, from any estimate within
+    the declared error, certifies the set at once: ``h_hat - dh >= h - 2 dh``)."""
+    box = np.array(config.u_max, dtype=np.float64)
+    g, diag = np.empty(3), np.empty(8)
+    _, h, b, dh, db, ok = margins.derived_row(kind, state, config.theta_v, box, sp, g, diag)
+    if not ok:
+        return h, math.nan, False
+    return h, b, bool(h - 2.0 * dh >= 0.0 and b - 2.0 * db >= 0.0)
 
 
 def envelope(state, config: SliderConfig) -> Envelope:
@@ -57,16 +62,16 @@ def envelope(state, config: SliderConfig) -> Envelope:
     sp = margins.shield_params(config)
     dist = math.hypot(x[0], x[1])
     inside = dist <= config.capture
-    h1, b1 = _second_order(margins.CARDIOID, x, config, sp)
-    hd, bd = _second_order(margins.DISK, x, config, sp)
-    keep_region = h1 >= 0.0 and b1 >= 0.0
-    capture_region = inside and hd >= 0.0 and bd >= 0.0
+    h1, b1, keep_region = _certified(margins.CARDIOID, x, config, sp)
+    hd, bd, capture_region = _certified(margins.DISK, x, config, sp)
+    capture_region = capture_region and inside
     c, s = math.cos(x[2]), math.sin(x[2])
     rd = (c * x[3] - s * x[4], s * x[3] + c * x[4])
     reasons = []
     if not (keep_region or capture_region):
         reasons.append(f"h1 = {h1:.3g}, B1 = {b1:.3g}" + (f", h_d = {hd:.3g}, B_d = {bd:.3g}" if inside else "")
-                       + ": outside the keep-out's safe set or moving into it faster than the lag allows")
+                       + ": outside the keep-out's safe set (with the estimate's error), or moving into it faster "
+                         "than the lag allows")
     lim = config.port_speed_gain * (config.capture if capture_region else dist)
     for j, name in ((0, "vbar_x"), (1, "vbar_y")):
         bound = min(config.u_max[j], lim)
@@ -75,10 +80,7 @@ def envelope(state, config: SliderConfig) -> Envelope:
     if abs(x[5]) > config.u_max[2]:
         reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds u_max ({config.u_max[2]:.3g})")
     keepout = not reasons
-    lock = False
-    if keepout:
-        vals = [_second_order(k, x, config, sp) for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT)]
-        lock = all(v >= 0.0 for pair in vals for v in pair)
+    lock = keepout and all(_certified(k, x, config, sp)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
     return Envelope(keepout, lock, "; ".join(reasons))
 
 

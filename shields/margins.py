@@ -112,10 +112,10 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
         out[4], out[5], out[6] = -2.0, 0.0, -2.0
         return True
     r2 = rx * rx + ry * ry
-    if not r2 > 0.0:
+    r4 = r2 * r2
+    if not r4 > 0.0 or not math.isfinite(r4):  # at the port, or so near it (or far) that r^4 under/overflows
         return False
     _, h2, h3, _, _, px, py, _ = barrier_kernel(rx, ry, th, a, tv)
-    r4 = r2 * r2
     sgn = 1.0 if kind == LOCK_LEFT else -1.0
     out[0] = h2 if kind == LOCK_LEFT else h3
     out[1], out[2], out[3] = sgn * px, sgn * py, -sgn

@@ -66,6 +66,7 @@ import numpy as np
 from numba import njit
 
 from shields import margins
+from slider_gym.barriers import barrier_kernel
 
 OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
@@ -777,8 +778,13 @@ def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
         if not ok[i]:
             G[i, 0] = G[i, 1] = G[i, 2] = 0.0
             rb[i] = -np.inf
-            if mode == CAPTURE or i > 0:
+            if mode == CAPTURE and i > 0:
                 hv[i] = bv[i] = np.nan
+                dh[i] = db[i] = np.inf
+            elif i > 0:  # a lock row undefined at the port: its value is (psi = 0 there), its B is not
+                h1_, h2_, h3_, _, _, _, _, _ = barrier_kernel(state[0], state[1], state[2], sp[margins.P_A], tv)
+                hv[i] = h2_ if i == 1 else h3_
+                bv[i] = np.nan
                 dh[i] = db[i] = np.inf
     if mode == KEEPOUT and margin == 0.0:
         cap = sp[margins.P_CAPTURE]
@@ -794,9 +800,10 @@ def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
 def normalized_rows(G, rb, ubox, A, b):
     """Fill the 9-constraint system ``A[:, :3] u >= b`` from the barrier rows and the box.
 
-    Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row with a zero gradient or
-    that is off (``rb_i = -inf``) becomes ``0 . u >= -1``, always satisfied and
-    never active. Rows 3-8 are the box ``-ubox <= u <= ubox``. Returns which barrier
+    Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row that is off (``rb_i =
+    -inf``) or has a zero gradient and ``rb_i <= 0`` becomes ``0 . u >= -1``, always
+    satisfied and never active; a zero gradient with ``rb_i > 0`` becomes ``0 . u >= 1``,
+    which no command satisfies. Rows 3-8 are the box ``-ubox <= u <= ubox``. Returns which barrier
     rows are enabled.
     """
     enabled = np.zeros(3, dtype=np.bool_)
@@ -809,6 +816,11 @@ def normalized_rows(G, rb, ubox, A, b):
             for j in range(3):
                 A[i, j] = G[i, j] / nrm
             b[i] = rb[i] / nrm
+        elif nrm == 0.0 and rb[i] > 0.0:
+            # a zero gradient that must be raised (e.g. the cusp, or the capture disk's centre, moving):
+            # no command can, so the row is infeasible: 0 . u >= 1, never reachable
+            enabled[i] = True
+            b[i] = 1.0
         else:
             b[i] = -1.0
     for j in range(3):
@@ -859,30 +871,67 @@ def row_violation(G, rb, u, out_slack):
 
 @njit(cache=True)
 def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
-    """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved."""
+    """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved.
+
+    The relaxed QP is lexicographic, so that its answer does not depend on how far
+    ``u_p`` lies outside the box: first the least violation of the lock rows (the
+    5-variable QP with the lock rows' slacks weighted by ``rho`` against ``|u|^2``,
+    from ``u_p = 0``), then the hard QP from ``u_p`` with the lock rows moved by
+    exactly those violations. A finite penalty against ``|u - u_p|^2`` instead would
+    let a large enough ``u_p`` buy the lock rows away.
+    """
     if not row_reachable(A, b, 0, ubox):
         return False
     if not relaxed:
         if not (row_reachable(A, b, 1, ubox) and row_reachable(A, b, 2, ubox)):
             return False
         found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
-    else:
-        Ar = A.copy()
-        inv = 1.0 / math.sqrt(rho)
-        for i in range(1, 3):
-            if enabled[i]:
-                Ar[i, 2 + i] = inv
-        zp = np.zeros(5)
+        if found:
+            for j in range(3):
+                out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within CERT_TOL already
+                out_active[j] = act[j]
+            # recheck the returned u before it is labelled: every hard row
+            found = rows_hold(A, b, out_u, True, PRIMAL_TOL)
+        return found
+    Ar = A.copy()
+    inv = 1.0 / math.sqrt(rho)
+    for i in range(1, 3):
+        if enabled[i]:
+            Ar[i, 2 + i] = inv
+    found, z, act = solve_enumerated(Ar, b, np.zeros(5), SETS_5.shape[0], SETS_5, SIZES_5)
+    if not found:
+        return False
+    for j in range(3):
+        out_u[j] = min(max(z[j], -ubox[j]), ubox[j])
+        out_active[j] = act[j]
+    if not rows_hold(A, b, out_u, False, PRIMAL_TOL):
+        return False
+    # second stage: the closest u to u_p that violates the lock rows no more than the least violation
+    b2 = b.copy()
+    for i in range(1, 3):
+        if enabled[i]:
+            v = b[i] - (A[i, 0] * out_u[0] + A[i, 1] * out_u[1] + A[i, 2] * out_u[2])
+            if v > 0.0:  # moved by the violation and a few ulps (stage 2 must contain u1)
+                b2[i] = b[i] - v - 4e-16 * (1.0 + abs(b[i]) + v)
+    found2, z2, act2 = solve_enumerated(A[:, :3], b2, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
+    if found2:
+        u2 = np.empty(3)
         for j in range(3):
-            zp[j] = u_p[j]
-        found, z, act = solve_enumerated(Ar, b, zp, SETS_5.shape[0], SETS_5, SIZES_5)
-    if found:
-        for j in range(3):
-            out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within CERT_TOL already
-            out_active[j] = act[j]
-        # recheck the returned u before it is labelled: every hard row (the relaxed QP: row 0 and the box)
-        found = rows_hold(A, b, out_u, not relaxed, PRIMAL_TOL)
-    return found
+            u2[j] = min(max(z2[j], -ubox[j]), ubox[j])
+        if rows_hold(A, b2, u2, True, PRIMAL_TOL):
+            for j in range(3):
+                out_u[j] = u2[j]
+                out_active[j] = act2[j]
+    return True
+
+
+@njit(cache=True)
+def _scaled_cost(u, u_p):
+    """``|u - u_p|^2 / s^2`` with ``s = max(1, max |u_p|)``: the QP's objective, comparable between modes,
+    without overflow at any finite ``u_p``."""
+    s = max(1.0, abs(u_p[0]), abs(u_p[1]), abs(u_p[2]))
+    d0, d1, d2 = (u[0] - u_p[0]) / s, (u[1] - u_p[1]) / s, (u[2] - u_p[2]) / s
+    return d0 * d0 + d1 * d1 + d2 * d2
 
 
 @njit(cache=True)
@@ -989,7 +1038,7 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
     if (not inside) or (keep_ok and lock_ok):
         enabled = normalized_rows(Gk, rbk, boxk, A, b)
         if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, False, u_try, act_try):
-            best = (u_try[0] - u_p[0]) ** 2 + (u_try[1] - u_p[1]) ** 2 + (u_try[2] - u_p[2]) ** 2
+            best = _scaled_cost(u_try, u_p)
             status, mode = OPTIMAL, KEEPOUT
             for j in range(3):
                 out_u[j], out_active[j] = u_try[j], act_try[j]
@@ -1004,7 +1053,7 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
         if cap_ok:
             enabled = normalized_rows(Gc, rbc, boxc, A, b)
             if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxc, False, u_try, act_try):
-                cost = (u_try[0] - u_p[0]) ** 2 + (u_try[1] - u_p[1]) ** 2 + (u_try[2] - u_p[2]) ** 2
+                cost = _scaled_cost(u_try, u_p)
                 if cost < best:
                     best = cost
                     status, mode = OPTIMAL, CAPTURE
@@ -1029,6 +1078,8 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
         row_violation(Gk, rbk, out_u, out_slack)
     else:
         row_violation(Gc, rbc, out_u, out_slack)
+    if margin == 0.0 and state[0] * state[0] + state[1] * state[1] <= rc * rc:
+        mode = CAPTURE  # the paper's rows with the lock rows off: the capture rule is in force
     new_memory = 0
     if margin > 0.0:
         if mode == KEEPOUT and status != FALLBACK and keep_ok:

@@ -370,15 +370,25 @@ class _CvxpyQP:
                 continue
             res = self._solve(self.hard, A, b, box[m], up)
             if res is not None:
-                cost = float(np.sum((res[0] - up) ** 2))
+                scale = max(1.0, float(np.max(np.abs(up))))
+                cost = float(np.sum(((res[0] - up) / scale) ** 2))  # scaled: no overflow at |u_p| = 1e308
                 if best is None or cost < best[0]:
                     best, status, mode = (cost, *res), qp.OPTIMAL, m
         if best is None and (not inside or keep_ok):
-            A, b, _ = systems[qp.KEEPOUT]
+            # lexicographic, as qp._solve_mode: the least lock violation (from u_p = 0), then the closest u to u_p
+            A, b, enabled = systems[qp.KEEPOUT]
             if qp.row_reachable(A, b, 0, box[qp.KEEPOUT]):
-                res = self._solve(self.relaxed, A, b, box[qp.KEEPOUT], up)
+                res = self._solve(self.relaxed, A, b, box[qp.KEEPOUT], np.zeros(3))
                 if res is not None:
                     best, status, mode = (0.0, *res), qp.RELAXED, qp.KEEPOUT
+                    b2 = b.copy()
+                    viol = b[1:3] - A[1:3, :3] @ res[0]
+                    for i in (1, 2):
+                        if enabled[i] and viol[i - 1] > 0:
+                            b2[i] = b[i] - viol[i - 1] - 4e-16 * (1.0 + abs(b[i]) + viol[i - 1])
+                    res2 = self._solve(self.hard, A[:, :3].copy(), b2, box[qp.KEEPOUT], up)
+                    if res2 is not None:
+                        best = (0.0, *res2)
         if best is None:
             mode = qp.CAPTURE if inside and rb[qp.CAPTURE][0] > -np.inf else qp.KEEPOUT
             qp.fallback_action(G[mode], box[mode], out_u)
@@ -387,6 +397,8 @@ class _CvxpyQP:
             out_u[:] = best[1]
             out_active[:] = systems[mode][2] & best[2]
         qp.row_violation(G[mode], rb[mode], out_u, out_slack)
+        if margin == 0 and x[0] ** 2 + x[1] ** 2 <= p[margins.P_CAPTURE] ** 2:
+            mode = qp.CAPTURE  # the paper's rows with the lock rows off, as qp.project_one reports it
         new_memory = 0
         if margin > 0:
             if mode == qp.KEEPOUT and status != qp.FALLBACK and keep_ok:

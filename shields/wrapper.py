@@ -33,7 +33,8 @@ def _check_action_path(env: gym.Env) -> None:
                 f"ShieldWrapper must sit directly on the plant's action path, but {name} is between it and "
                 f"{type(plant).__name__}: the shield would certify a command that is not the one applied. "
                 f"Put {name} outside the shield, e.g. {name}(ShieldWrapper(env), ...)")
-        if name not in _TRANSPARENT and not isinstance(e, gym.ObservationWrapper):
+        if (name not in _TRANSPARENT and not isinstance(e, gym.ObservationWrapper)
+                and not getattr(e, "passes_actions_unchanged", False)):
             raise TypeError(
                 f"ShieldWrapper does not know whether {name} (between it and {type(plant).__name__}) passes actions "
                 f"through unchanged; put it outside the shield, or below it only if it is one of {_TRANSPARENT} "
@@ -61,7 +62,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``RepeatAction``) between it and the plant would change the command after the
     shield certified it, so the constructor refuses one and says where it belongs
     (outside). ``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``, SB3's
-    ``Monitor`` and observation wrappers may sit below it.
+    ``Monitor``, observation wrappers, and any wrapper that declares
+    ``passes_actions_unchanged = True`` may sit below it.
 
     ``reset`` adds ``shield_in_envelope`` and ``shield_lock_in_envelope`` (whether the
     guarantees cover the start, :func:`shields.envelope`) and ``shield_envelope``

@@ -77,13 +77,16 @@ def _real_array(value, name: str, what: str) -> np.ndarray:
     return raw.astype(np.float64)
 
 
-def validate_state(state, a: float) -> np.ndarray:
+def validate_state(state, config: SliderConfig | float) -> np.ndarray:
     """Return ``state`` as a float64 (6,) copy, or raise ``ValueError`` naming what is wrong.
 
     A state must be 6 real numbers (not bools, complex numbers, strings or objects),
     finite, with finite barriers and gradients (positions beyond about 1e77 m
-    overflow h1), and outside the keep-out (h1 >= 0).
+    overflow h1), and outside the keep-out (h1 >= 0). Given the whole ``config``
+    (not only the cardioid size ``a`` [m]), one control period from the state must
+    also stay finite (a velocity of 1e300 m/s does not).
     """
+    a = config.a if isinstance(config, SliderConfig) else float(config)
     s = _real_array(state, "state", "6 numbers (r_x, r_y, theta, v_x, v_y, w_z)")
     if s.shape != (6,):
         raise ValueError(f"state must have shape (6,) = (r_x, r_y, theta, v_x, v_y, w_z), got shape {s.shape}")
@@ -96,7 +99,19 @@ def validate_state(state, a: float) -> np.ndarray:
         raise ValueError(
             f"state {s.tolist()} is inside the cardioid keep-out zone (h1 = {h1:.6g} < 0, a = {a})"
         )
+    if isinstance(config, SliderConfig):
+        trial, out = np.empty(6), np.empty(kernels.N_OUT)
+        if kernels.task_period(s, np.zeros(3), s[2], config.plant_params, kernels.task_params(config), trial,
+                               out) != kernels.OK or not np.all(np.abs(kernels_obs(trial)) < 3e38):
+            raise ValueError(f"state {s.tolist()} is out of range: one control period from it is not finite")
     return s
+
+
+def kernels_obs(state: np.ndarray) -> np.ndarray:
+    """The float64 observation of ``state`` (before its float32 cast)."""
+    out = np.empty(8)
+    kernels.observe(state, out)
+    return out
 
 
 class SliderDockEnv(gym.Env):
@@ -267,7 +282,7 @@ class SliderDockEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are 'state' and 'plant'")
         if "state" in options:
-            state = validate_state(options["state"], self.config.a)
+            state = validate_state(options["state"], self.config)
         else:
             state = self._sample_start()
         if "plant" in options:

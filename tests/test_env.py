@@ -650,3 +650,76 @@ def test_time_is_periods_times_dt_not_a_running_sum():
         running += 0.01
     assert info["time"] == 2897 * 0.01
     assert running != 2897 * 0.01  # the sum drifts: the reason for counting periods
+
+
+# ---------------------------------------------------------------- declared uncertainty
+UNC = {"gain_ratio": (0.8, 1.25), "mass_ratio": (0.9, 1.1), "inertia_ratio": (0.9, 1.1), "force": 0.2,
+       "torque": 0.01, "position_error": 1e-3, "heading_error": 1e-3, "velocity_error": 2e-3,
+       "yaw_rate_error": 3e-3}
+
+
+def test_exact_model_draws_nothing_and_estimates_exactly():
+    """The default (exact) model draws no plant and no noise, so seeded runs are those of the exact plant."""
+    env = gym.make("SliderDock-v0")
+    _, info = env.reset(seed=3)
+    rng_state = env.unwrapped.np_random.bit_generator.state
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.array([0.2, -0.1, 0.1]))
+        np.testing.assert_array_equal(info["estimate"], info["state"])
+    assert env.unwrapped.np_random.bit_generator.state == rng_state
+    assert env.unwrapped.plant.to_dict() == {"gain_ratio": 1.0, "mass_ratio": 1.0, "inertia_ratio": 1.0,
+                                             "force": [0.0, 0.0], "torque": 0.0}
+
+
+def test_plant_is_drawn_within_the_bounds_per_episode_and_reproducibly():
+    env = gym.make("SliderDock-v0", uncertainty=UNC)
+    draws = []
+    for seed in range(30):
+        env.reset(seed=seed)
+        p = env.unwrapped.plant
+        assert UNC["gain_ratio"][0] <= p.gain_ratio <= UNC["gain_ratio"][1]
+        assert UNC["mass_ratio"][0] <= p.mass_ratio <= UNC["mass_ratio"][1]
+        assert UNC["inertia_ratio"][0] <= p.inertia_ratio <= UNC["inertia_ratio"][1]
+        assert np.hypot(*p.force) <= UNC["force"] and abs(p.torque) <= UNC["torque"]
+        draws.append(p.to_dict())
+    assert len({str(d) for d in draws}) == 30  # a new plant each episode
+    env.reset(seed=7)
+    again = env.unwrapped.plant.to_dict()
+    assert again == draws[7]  # the same seed, the same plant
+
+
+def test_noisy_estimate_within_bounds_and_the_observation_uses_it():
+    env = gym.make("SliderDock-v0", uncertainty=UNC)
+    obs, info = env.reset(seed=1)
+    errs = []
+    for _ in range(200):
+        est, st = info["estimate"], info["state"]
+        e = est - st
+        assert np.hypot(e[0], e[1]) <= UNC["position_error"] + 1e-15
+        assert abs(e[2]) <= UNC["heading_error"] and abs(e[5]) <= UNC["yaw_rate_error"]
+        assert np.hypot(e[3], e[4]) <= UNC["velocity_error"] + 1e-15
+        np.testing.assert_allclose(obs[:2], est[:2].astype(np.float32))
+        errs.append(np.hypot(e[0], e[1]))
+        obs, _, term, trunc, info = env.step(np.array([0.1, 0.0, 0.0]))
+        if term or trunc:
+            break
+    assert max(errs) > 0.5 * UNC["position_error"]  # the error is really there
+
+
+def test_the_drawn_plant_is_the_plant_that_runs():
+    """A faster drawn inner loop tracks a step faster: the plant draw reaches the dynamics."""
+    speeds = {}
+    for g in (0.8, 1.25):
+        env = gym.make("SliderDock-v0", uncertainty={"gain_ratio": (0.8, 1.25)})
+        env.reset(seed=0, options={"state": [2.0, 0.0, math.pi, 0, 0, 0], "plant": {"gain_ratio": g}})
+        _, _, _, _, info = env.step(np.array([-0.3, 0.0, 0.0]))
+        speeds[g] = abs(info["state"][3])
+    assert speeds[1.25] > speeds[0.8] * 1.1
+
+
+@pytest.mark.parametrize("plant, match", [({"gain_ratio": 2.0}, "gain_ratio"), ({"force": (1.0, 0.0)}, "force"),
+                                          ({"no_such": 1}, "plant"), ("fast", "plant")])
+def test_reset_plant_option_is_validated(plant, match):
+    env = gym.make("SliderDock-v0", uncertainty=UNC)
+    with pytest.raises(ValueError, match=match):
+        env.reset(seed=0, options={"plant": plant})

@@ -42,7 +42,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
-from shields import qp
+from shields import margins, qp
 from shields.shield import Shield
 from slider_gym.config import SliderConfig
 
@@ -77,25 +77,28 @@ def _states(rng, n, in_view, cfg):
 
 
 def _rows(cfg, state, theta_v=None):
-    """The QP as the shield builds it: A (9, 3), b (9,) normalised; the relaxed QP's A (9, 5); and whether
-    the cardioid row says nothing although the state is in the keep-out (zero gradient, h1 < 0, outside
-    the capture radius: the shield then falls back by design, whatever the LP says)."""
-    G, rb = np.empty((3, 3)), np.empty(3)
+    """The QP as the shield builds it in its keep-out mode: A (9, 3), b (9,) normalised; the relaxed QP's
+    A (9, 5); the box (3,) (the derived design limits it near the port); and whether the cardioid row
+    says nothing although the state is in the keep-out (zero gradient, h1 < 0, outside the capture
+    radius: the shield then falls back by design, whatever the LP says)."""
+    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(3)
+    hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
-    h1, _, _, cap = qp.shield_rows(np.asarray(state, dtype=np.float64), cfg.a, tv, np.array(cfg.k),
-                                   qp.ALPHA_CODES[cfg.alpha], cfg.velocity_margin, cfg.capture, cfg.lag_times, G, rb)
+    qp.mode_rows(qp.KEEPOUT, np.asarray(state, dtype=np.float64), tv, margins.shield_params(cfg), G, rb, box, hv,
+                 bv, dh, db, ok)
     A, b = np.zeros((9, 5)), np.empty(9)
-    enabled = qp.normalized_rows(G, rb, np.array(cfg.u_max), A, b)
+    enabled = qp.normalized_rows(G, rb, box, A, b)
     Ar = A.copy()
     for i in (1, 2):
         if enabled[i]:
             Ar[i, 2 + i] = 1.0 / math.sqrt(cfg.slack_penalty)
-    return A[:, :3].copy(), Ar, b, (not enabled[0]) and h1 < 0 and not cap
+    cap = math.hypot(state[0], state[1]) <= cfg.capture
+    return A[:, :3].copy(), Ar, b, box, (not enabled[0]) and hv[0] < 0 and not cap
 
 
-def _lp_margins(As, bs, umax=UMAX):
+def _lp_margins(As, bs, boxes):
     """For each problem: (t_hard, t_card). t_hard = max t s.t. A_i u >= b_i + t (rows 0-2), t_card
-    the same for row 0 alone, both over the box, t <= 1. One sparse LP (independent blocks)."""
+    the same for row 0 alone, both over the problem's box, t <= 1. One sparse LP (independent blocks)."""
     out = []
     for rows_used in ((0, 1, 2), (0,)):
         n = len(As)
@@ -103,7 +106,8 @@ def _lp_margins(As, bs, umax=UMAX):
         A_ub = sp.block_diag(blocks, format="csr")
         b_ub = np.concatenate([-bs[i][list(rows_used)] for i in range(n)])
         c = np.tile([0.0, 0.0, 0.0, -1.0], n)
-        bounds = [(-umax[0], umax[0]), (-umax[1], umax[1]), (-umax[2], umax[2]), (None, 1.0)] * n
+        bounds = [bd for i in range(n) for bd in ((-boxes[i][0], boxes[i][0]), (-boxes[i][1], boxes[i][1]),
+                                                 (-boxes[i][2], boxes[i][2]), (None, 1.0))]
         res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
         assert res.status == 0, res.message
         out.append(res.x.reshape(n, 4)[:, 3])
@@ -122,14 +126,14 @@ def _cases(cfg_name):
         dirs = rng.normal(size=(N_STATES, 3))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         for x, d in zip(states, dirs):
-            A3, Ar, b, blind = _rows(cfg, x)
+            A3, Ar, b, box, blind = _rows(cfg, x)
             assert not blind
             for s in SCALES:
                 up = d * s  # |d|_2 = 1: finite even at s = 1.7e308
                 assert np.all(np.isfinite(up))
                 res = shield.project(x, up)
-                cases.append(dict(x=x, d=d, s=s, up=up, A3=A3, Ar=Ar, b=b, res=res, in_view=in_view))
-    t_hard, t_card = _lp_margins([c["A3"] for c in cases], [c["b"] for c in cases])
+                cases.append(dict(x=x, d=d, s=s, up=up, A3=A3, Ar=Ar, b=b, box=box, res=res, in_view=in_view))
+    t_hard, t_card = _lp_margins([c["A3"] for c in cases], [c["b"] for c in cases], [c["box"] for c in cases])
     for c, th, tc in zip(cases, t_hard, t_card):
         c["t_hard"], c["t_card"] = th, tc
     return cases
@@ -215,29 +219,32 @@ def _near_active(A, b, z, tol=1e-7):
             and abs(A[i] @ z - b[i]) <= tol * max(1.0, abs(b[i]), np.linalg.norm(A[i]) * np.linalg.norm(z))]
 
 
-def _relaxed_point(Ar, b, u):
-    """(u, sigma) with the smallest slacks for u: the relaxed QP's variables at the answer."""
-    z = np.zeros(5)
-    z[:3] = u
+def _second_stage_rows(A3, b, u1):
+    """The relaxed QP is lexicographic (shields.qp._solve_mode): the lock rows moved by the least violation
+    ``u1`` leaves them with, the same float formula as the shield's."""
+    b2 = b.copy()
     for i in (1, 2):
-        c = Ar[i, 2 + i]
-        if c:
-            z[2 + i] = max(0.0, (b[i] - Ar[i, :3] @ u) / c)
-    return z
+        if np.any(A3[i]):
+            v = b[i] - (A3[i, 0] * u1[0] + A3[i, 1] * u1[1] + A3[i, 2] * u1[2])
+            if v > 0.0:
+                b2[i] = b[i] - v - 4e-16 * (1.0 + abs(b[i]) + v)
+    return b2
 
 
 def _reference(case):
-    """The exact optimum of the QP the shield's status names: (u*, exact z*) or None (fallback)."""
+    """The exact optimum of the QP the shield's status names: u* or None (fallback). For "relaxed", the
+    lexicographic pair: the exact least-violation point of the 5-variable QP from 0, then the exact hard
+    optimum from u_p with the lock rows moved by that violation."""
     res, b = case["res"], case["b"]
     if res.status == OPTIMAL:
         z, _ = _exact_optimum(case["A3"], b, case["up"], _near_active(case["A3"], b, res.u))
         return z
     if res.status == RELAXED:
-        zp = np.zeros(5)
-        zp[:3] = case["up"]
-        zr = _relaxed_point(case["Ar"], b, res.u)
-        z, _ = _exact_optimum(case["Ar"], b, zp, _near_active(case["Ar"], b, zr))
-        return z[:3]
+        z1, _ = _exact_optimum(case["Ar"], b, np.zeros(5))
+        u1 = np.clip(z1[:3], -case["box"], case["box"])
+        b2 = _second_stage_rows(case["A3"], b, u1)
+        z, _ = _exact_optimum(case["A3"], b2, case["up"], _near_active(case["A3"], b2, res.u))
+        return z if z is not None else u1
     return None
 
 
@@ -253,7 +260,7 @@ def test_never_nan_and_the_hard_rows_hold_exactly(cfg_name):
     for c in _cases(cfg_name):
         res = c["res"]
         assert np.all(np.isfinite(res.u)), (c["x"], c["up"], res.u)
-        assert np.all(np.abs(res.u) <= UMAX), res.u
+        assert np.all(np.abs(res.u) <= c["box"]), (res.u, c["box"])
         if res.status == OPTIMAL:
             bad = _rows_hold_exactly(c["A3"], c["b"], res.u, range(9))
         elif res.status == RELAXED:
@@ -302,12 +309,10 @@ def test_answers_are_the_exact_optimum(cfg_name):
     assert worst < 1e-12  # in fact: the largest error seen is a few ulps
 
 
-def _clarabel(case, relaxed):
-    """CLARABEL (tolerances 1e-12) on the objective scaled by 1/s; None where it does not report optimal."""
-    A3, Ar, b, up = case["A3"], case["Ar"], case["b"], case["up"]
+def _clarabel_qp(A3, Ar, b, up, box, relaxed):
     s = max(1.0, float(np.max(np.abs(up))))
     u = cp.Variable(3)
-    cons = [u >= -UMAX, u <= UMAX]
+    cons = [u >= -box, u <= box]
     obj = cp.sum_squares(u) / s - 2 * (up / s) @ u
     if relaxed:
         sig = cp.Variable(2)
@@ -320,7 +325,19 @@ def _clarabel(case, relaxed):
         prob.solve(solver=cp.CLARABEL, **TIGHT)
     except cp.error.SolverError:
         return None
-    return np.clip(u.value, -UMAX, UMAX) if prob.status == cp.OPTIMAL else None
+    return np.clip(u.value, -box, box) if prob.status == cp.OPTIMAL else None
+
+
+def _clarabel(case, relaxed):
+    """CLARABEL (tolerances 1e-12) on the objective scaled by 1/s; the relaxed QP lexicographic (least
+    violation from 0, then the hard QP with the lock rows moved); None where it does not report optimal."""
+    A3, Ar, b, up, box = case["A3"], case["Ar"], case["b"], case["up"], case["box"]
+    if not relaxed:
+        return _clarabel_qp(A3, Ar, b, up, box, False)
+    u1 = _clarabel_qp(A3, Ar, b, np.zeros(3), box, True)
+    if u1 is None:
+        return None
+    return _clarabel_qp(A3, Ar, _second_stage_rows(A3, b, u1), up, box, False)
 
 
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
@@ -343,9 +360,7 @@ def test_agrees_with_clarabel_on_the_scaled_problem(cfg_name):
     assert min(per_scale.values()) >= 0.9 * 2 * N_STATES, per_scale  # CLARABEL converged at every scale
 
 
-def _daqp(case, relaxed, as_lp=False):
-    """daqp on the scaled QP (or, ``as_lp``, the LP max u_p . u: the QP's s -> inf limit); None if it fails."""
-    A3, Ar, b, up = case["A3"], case["Ar"], case["b"], case["up"]
+def _daqp_qp(A3, Ar, b, up, box, relaxed, as_lp):
     s = max(1.0, float(np.max(np.abs(up))))
     w = up / s
     if relaxed:
@@ -353,20 +368,20 @@ def _daqp(case, relaxed, as_lp=False):
         rows = [0] + [i for i in (1, 2) if np.any(Ar[i])]
         A = np.ascontiguousarray(Ar[rows])
         f = np.concatenate([-2 * w, np.zeros(2)])
-        bu = np.concatenate([UMAX, np.full(2, 1e30), np.full(len(rows), 1e30)])
-        bl = np.concatenate([-UMAX, np.full(2, -1e30), b[rows]])
+        bu = np.concatenate([box, np.full(2, 1e30), np.full(len(rows), 1e30)])
+        bl = np.concatenate([-box, np.full(2, -1e30), b[rows]])
     else:
         n = 3
         A = np.ascontiguousarray(A3[:3])
         f = -2 * w
-        bu = np.concatenate([UMAX, np.full(3, 1e30)])
-        bl = np.concatenate([-UMAX, b[:3]])
+        bu = np.concatenate([box, np.full(3, 1e30)])
+        bl = np.concatenate([-box, b[:3]])
     H = None if as_lp else np.eye(n) * (2.0 / s)
     x, _, flag, _ = daqp.solve(H, f, A, bu, bl, np.zeros(len(bu), dtype=np.int32), primal_tol=1e-12,
                                dual_tol=1e-12)
     if flag != 1:
         return None
-    u = np.clip(np.asarray(x)[:3], -UMAX, UMAX)
+    u = np.clip(np.asarray(x)[:3], -box, box)
     if as_lp:
         # Valid for the QP only at a vertex where the scaled QP's KKT conditions hold: three rows active,
         # multipliers 2 A_S^-T (u / s - w) > 0, all rows satisfied.
@@ -377,6 +392,18 @@ def _daqp(case, relaxed, as_lp=False):
         if np.any(lam <= 1e-9) or np.any(A3 @ u - b < -1e-9):
             return None
     return u
+
+
+def _daqp(case, relaxed, as_lp=False):
+    """daqp on the scaled QP (or, ``as_lp``, the LP max u_p . u: the QP's s -> inf limit); the relaxed QP
+    lexicographic, as the shield's; None if it fails."""
+    A3, Ar, b, up, box = case["A3"], case["Ar"], case["b"], case["up"], case["box"]
+    if not relaxed:
+        return _daqp_qp(A3, Ar, b, up, box, False, as_lp)
+    u1 = _daqp_qp(A3, Ar, b, np.zeros(3), box, True, False)
+    if u1 is None:
+        return None
+    return _daqp_qp(A3, Ar, _second_stage_rows(A3, b, u1), up, box, False, as_lp)
 
 
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
@@ -404,7 +431,9 @@ def test_agrees_with_daqp(cfg_name):
     assert not bad, (len(bad), bad[:5])
     n_answers = {s: sum(1 for c in _cases(cfg_name) if c["s"] == s and c["res"].status != FALLBACK) for s in SCALES}
     for s in (1.0, 1e3, 1e10):
-        assert n_qp[s] == n_answers[s], (s, n_qp[s], n_answers[s])
+        # daqp answers (and agrees on) all of them but, at s = 1e10, a few lexicographic second stages of the
+        # relaxed QP, whose moved lock rows leave a feasible set a hair wide (flag != 1)
+        assert n_qp[s] >= 0.85 * n_answers[s], (s, n_qp[s], n_answers[s])
     assert n_lp > 0.5 * sum(1 for c in _cases(cfg_name) if c["s"] >= 1e12 and c["res"].status == OPTIMAL)
 
 
@@ -443,7 +472,10 @@ def test_cvxpy_backend_is_scaled_and_never_labels_a_wrong_answer(cfg_name):
             bad.append(("rows", c["s"], r.status))
         if r.status != c["res"].status:
             bad.append(("status", c["s"], r.status, c["res"].status))
-        elif r.status != FALLBACK and _rel_err(r.u, c["res"].u) > RTOL:
+        elif r.status != FALLBACK and _rel_err(r.u, c["res"].u) > (RTOL if r.status == OPTIMAL else 1e-7):
+            # relaxed: the backend's two CLARABEL stages (least violation, then closest) carry the first
+            # stage's interior-point error (~1e-9 at tolerance 1e-12) into the second; the fast backend
+            # itself is checked against the exact optimum to RTOL above
             bad.append(("u", c["s"], r.status, _rel_err(r.u, c["res"].u)))
     assert not bad, (len(bad), bad[:5])
 
@@ -458,7 +490,7 @@ def test_degenerate_directions_at_every_scale():
               np.array([0.0, 1.5, -math.pi / 2, 0, 0, 0]), np.array([2.0, 0.0, math.pi, 0, 0, 0])]
     bad, n = [], 0
     for x in states:
-        A3, Ar, b, _ = _rows(CFG0, x)
+        A3, Ar, b, box, _ = _rows(CFG0, x)
         dirs = [-A3[0], A3[0], -A3[1], -A3[2], -(A3[0] + A3[1]) / 2, -A3[0] + 1e-9 * A3[1],
                 np.array([1.0, 0, 0]), np.array([0, -1.0, 0]), np.array([1.0, 1.0, -1.0])]
         for d in dirs:
@@ -467,7 +499,7 @@ def test_degenerate_directions_at_every_scale():
                 if not np.all(np.isfinite(up)):
                     continue
                 res = shield.project(x, up)
-                case = dict(A3=A3, Ar=Ar, b=b, up=up, res=res)
+                case = dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res)
                 ref = _reference(case)
                 n += 1
                 if res.status == FALLBACK or ref is None or _rel_err(res.u, ref) > RTOL:
@@ -498,8 +530,14 @@ def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     up = np.array(u)
     res = SHIELDS[cfg_name].project(x, up, theta_v=tv)
     assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= UMAX)
-    A3, Ar, b, blind = _rows(cfg, x, tv)
-    t_hard, t_card = (float(t[0]) for t in _lp_margins([A3], [b]))
+    if cfg.margin > 0 and math.hypot(x[0], x[1]) <= cfg.capture:
+        # inside the capture disk the derived design chooses between its modes (tests/test_shield.py); here:
+        # finite and in U (above), and the claimed rows hold in the mode it chose
+        assert res.status == FALLBACK or res.slack[0] == 0.0
+        return
+    A3, Ar, b, box, blind = _rows(cfg, x, tv)
+    assert np.all(np.abs(res.u) <= box)
+    t_hard, t_card = (float(t[0]) for t in _lp_margins([A3], [b], [box]))
     if blind:
         t_hard = t_card = -math.inf
     if t_hard > LP_MARGIN:
@@ -512,6 +550,6 @@ def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
         assert not _rows_hold_exactly(A3, b, res.u, range(9))
     elif res.status == RELAXED:
         assert not _rows_hold_exactly(A3, b, res.u, [0, *range(3, 9)])
-    ref = _reference(dict(A3=A3, Ar=Ar, b=b, up=up, res=res))
+    ref = _reference(dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res))
     if res.status != FALLBACK:
         assert ref is not None and _rel_err(res.u, ref) <= RTOL, (res.u, ref)

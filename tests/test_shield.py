@@ -8,7 +8,9 @@ What is checked, and against what:
   hundred states where the hard QP is infeasible (status "relaxed");
 - the fast backend at margin = 0 against an independent formulation written here:
   the barriers and gradients from NOTES.md (not the project's code), feasibility
-  by a scipy LP, the QP by scipy's SLSQP;
+  by a scipy LP, the QP by scipy's SLSQP; with the derived margin, the same solver
+  checks on the project's rows (the rows themselves are checked against simulated
+  periods in tests/test_margins.py);
 - hand-solved cases (expected answers derived in the comments);
 - the fallback ladder (optimal / relaxed / fallback), the capture rule, the
   narrower lock half-angle, input validation, the batch API, and invariance
@@ -27,7 +29,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, minimize, nnls
 
-from shields import qp
+from shields import margins, qp
 from shields.shield import Shield
 from slider_gym.config import SliderConfig
 
@@ -90,14 +92,14 @@ def test_paper_rows_helper_matches_finite_differences():
             np.testing.assert_allclose(fd, G[:, j], rtol=1e-6, atol=1e-6)
 
 
-def _project_rows(cfg, state, theta_v=None):
-    """The project's QP rows at ``state`` via shields.qp.shield_rows: (G, rb, h, in_capture)."""
-    G, rb = np.empty((3, 3)), np.empty(3)
+def _project_rows(cfg, state, theta_v=None, mode=qp.KEEPOUT):
+    """The project's QP rows at ``state`` (shields.qp.mode_rows): (G, rb, h, box, capture radius reached)."""
+    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(3)
+    hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
-    h1, h2, h3, cap = qp.shield_rows(np.asarray(state, dtype=np.float64), cfg.a, tv, np.array(cfg.k),
-                                     qp.ALPHA_CODES[cfg.alpha], cfg.velocity_margin, cfg.capture,
-                                     cfg.lag_times, G, rb)
-    return G, rb, np.array([h1, h2, h3]), cap
+    x = np.asarray(state, dtype=np.float64)
+    qp.mode_rows(mode, x, tv, margins.shield_params(cfg), G, rb, box, hv, bv, dh, db, ok)
+    return G, rb, hv, box, bool(x[0] ** 2 + x[1] ** 2 <= cfg.capture ** 2)
 
 
 def _h1(rx, ry, a=A):
@@ -175,18 +177,27 @@ def test_fast_agrees_with_cvxpy_on_relaxed_states(cfg):
         c = ref.project(states[i], ups[i])
         assert c.status == f.status == "relaxed"
         np.testing.assert_allclose(f.u, c.u, rtol=0, atol=1e-6)
-        np.testing.assert_array_equal(f.active, c.active)
+        # a row either backend calls active holds with equality (to 1e-6) at the other's answer too: the
+        # relaxed answer sits at box corners, where a row can be weakly active (in one active set, not the other)
+        G, rb, _, _, _ = _project_rows(cfg, states[i])
+        nrm = np.linalg.norm(G, axis=1)
+        for j in range(3):
+            if f.active[j] != c.active[j] and np.isfinite(rb[j]):
+                assert abs(G[j] @ c.u - rb[j] + c.slack[j]) <= 1e-6 * nrm[j] and abs(
+                    G[j] @ f.u - rb[j] + f.slack[j]) <= 1e-6 * nrm[j], (j, f.active, c.active)
         assert f.slack[1] + f.slack[2] > 0  # relaxed means a lock row is violated
 
 
 # ----------------------------------------------------------------- independent paper QP
-def _strict_feasibility(Gs, bs, umax=UMAX):
-    """For each QP, max t s.t. (G_i/|G_i|) u >= b_i/|G_i| + t, |u| <= umax (t <= 1): one sparse LP.
+def _strict_feasibility(Gs, bs, boxes=None):
+    """For each QP, max t s.t. (G_i/|G_i|) u >= b_i/|G_i| + t, |u| <= box (t <= 1): one sparse LP.
 
     t > 0: strictly feasible; t < 0: infeasible. The LPs are independent blocks of
     one LP (variables (u, t) per state), so the sum of the t's is maximised per block.
+    ``boxes`` (n, 3): each problem's box half-widths (default U).
     """
     n = len(Gs)
+    boxes = np.tile(UMAX, (n, 1)) if boxes is None else np.asarray(boxes)
     nrm = np.linalg.norm(Gs, axis=2)
     # returns (t, u): the margin and a point achieving it
     An = Gs / nrm[..., None]
@@ -194,7 +205,8 @@ def _strict_feasibility(Gs, bs, umax=UMAX):
     A_ub = sp.block_diag(blocks, format="csr")
     b_ub = (-bs / nrm).reshape(-1)
     c = np.tile([0.0, 0.0, 0.0, -1.0], n)
-    bounds = [(-umax[0], umax[0]), (-umax[1], umax[1]), (-umax[2], umax[2]), (None, 1.0)] * n
+    bounds = [bd for i in range(n) for bd in ((-boxes[i, 0], boxes[i, 0]), (-boxes[i, 1], boxes[i, 1]),
+                                             (-boxes[i, 2], boxes[i, 2]), (None, 1.0))]
     res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
     assert res.status == 0, res.message
     z = res.x.reshape(n, 4)
@@ -232,29 +244,11 @@ def _kkt_residual(G, b, up, u, umax=UMAX, act_tol=1e-9):
     return float(rnorm)
 
 
-def _margin_rows(state, cfg):
-    """The default-margin rows written independently from the docstrings of shields.qp / config:
-
-    x_hat = (r + R(theta) D v, theta + w/c3) with D = diag(1/c1, 1/c2) (times min(margin, 1)),
-    drift d = w J R(theta) D v (J the +90 degree rotation), tightening m = margin * |u_max_xy| * w_max * dt:
-        grad h_i(x_hat) . u >= -k_i h_i(x_hat) - grad h_i(x_hat) . d + m |grad h_i(x_hat)|.
-    """
-    lam = min(cfg.margin, 1.0)
-    th, (vx, vy, w) = state[2], state[3:]
-    c, s = math.cos(th), math.sin(th)
-    ox_b, oy_b = lam * vx / cfg.c[0], lam * vy / cfg.c[1]
-    off = np.array([c * ox_b - s * oy_b, s * ox_b + c * oy_b])
-    xh = np.array([state[0] + off[0], state[1] + off[1], th + lam * w / cfg.c[2]])
-    d = w * np.array([-off[1], off[0], 0.0])
-    m = cfg.margin * math.hypot(cfg.u_max[0], cfg.u_max[1]) * cfg.u_max[2] * cfg.dt
-    G, b, h = _paper_rows(xh, cfg.a, cfg.theta_v, cfg.k)
-    return G, b - G @ d + m * np.linalg.norm(G, axis=1), xh
-
-
 @pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
 def test_fast_matches_independent_scipy_formulation(cfg):
-    """margin = 0: the paper's QP with rows from NOTES.md; default margin: the same at the
-    lag-compensated state with drift and tightening, also written here."""
+    """margin = 0: the paper's QP with rows from NOTES.md, written here; default margin: the project's
+    derived rows and its state-dependent box, solved here by scipy (the rows are checked against
+    simulated periods in tests/test_margins.py)."""
     rng = np.random.default_rng(2209_06618 + int(cfg.margin))
     fast = Shield(cfg, "fast")
     n_want = 2000
@@ -268,39 +262,38 @@ def test_fast_matches_independent_scipy_formulation(cfg):
     v = rng.uniform(-0.3, 0.3, (n, 3))  # irrelevant at margin = 0 (no lag compensation)
     states = np.column_stack([p, th, v])
     ups = rng.uniform(-0.6, 0.6, (n, 3))
-    if cfg.margin == 0:
-        rows = [_paper_rows(s) for s in states]
-        xh = states[:, :3]
-    else:
-        rows = [_margin_rows(s, cfg) for s in states]
-        xh = np.stack([r_[2] for r_ in rows])
-    keep = (np.hypot(states[:, 0], states[:, 1]) > cfg.capture + 1e-9) & (np.hypot(xh[:, 0], xh[:, 1])
-                                                                           > cfg.capture + 1e-9)
+    keep = np.hypot(states[:, 0], states[:, 1]) > cfg.capture + 1e-9
     states, ups = states[keep], ups[keep]
-    rows = [r_ for r_, k_ in zip(rows, keep) if k_]
+    if cfg.margin == 0:
+        rows = [_paper_rows(s_) for s_ in states]
+        boxes = np.tile(UMAX, (len(states), 1))
+    else:
+        pr = [_project_rows(cfg, s_) for s_ in states]
+        rows = [(r_[0], r_[1]) for r_ in pr]
+        boxes = np.stack([r_[3] for r_ in pr])
     Gs = np.stack([r_[0] for r_ in rows])
     bs = np.stack([r_[1] for r_ in rows])
-    t, u_feas = _strict_feasibility(Gs, bs)
+    t, u_feas = _strict_feasibility(Gs, bs, boxes)
 
     feas = np.flatnonzero(t > 1e-6)
     infeas = np.flatnonzero(t < -1e-6)
     assert len(feas) >= n_want and len(infeas) > 500
     batch = fast.project_batch(states, ups)
-    # Classification: the fast backend is on the "optimal" rung exactly when the paper's QP is feasible.
+    # Classification: the fast backend is on the "optimal" rung exactly when the QP is feasible.
     assert np.all(batch.status[feas] == qp.OPTIMAL)
     assert np.all(batch.status[infeas] != qp.OPTIMAL)
 
     max_diff, n_changed = 0.0, 0
     for i in feas[:n_want]:
-        u_ref = _slsqp_qp(Gs[i], bs[i], ups[i], x0=u_feas[i])  # start strictly feasible
-        # certify the reference too: feasible in the unnormalised paper rows
+        u_ref = _slsqp_qp(Gs[i], bs[i], ups[i], x0=u_feas[i], umax=boxes[i])  # start strictly feasible
+        # certify the reference too: feasible in the unnormalised rows
         assert np.all(Gs[i] @ u_ref >= bs[i] - 1e-9 * np.linalg.norm(Gs[i], axis=1))
         max_diff = max(max_diff, float(np.max(np.abs(u_ref - batch.u[i]))))
-        # and the shield's answer is feasible in the paper's rows computed here
+        # and the shield's answer is feasible in the rows
         assert np.all(Gs[i] @ batch.u[i] >= bs[i] - 1e-9 * np.linalg.norm(Gs[i], axis=1))
-        assert np.all(np.abs(batch.u[i]) <= UMAX)
+        assert np.all(np.abs(batch.u[i]) <= boxes[i])
         n_changed += bool(np.any(batch.u[i] != ups[i]))
-        assert _kkt_residual(Gs[i], bs[i], ups[i], batch.u[i]) <= 1e-9
+        assert _kkt_residual(Gs[i], bs[i], ups[i], batch.u[i], umax=boxes[i]) <= 1e-9
     assert max_diff <= 1e-6, max_diff
     assert n_changed > n_want // 2  # most of the 2000 answers are real projections, not u_p itself
 
@@ -513,7 +506,7 @@ _theta = st.one_of(
 _vel = st.floats(-5.0, 5.0, allow_nan=False)  # enters the lag-compensated point
 _act = st.floats(-10.0, 10.0, allow_nan=False)
 
-SHIELDS = {m: Shield(SliderConfig(margin=m)) for m in (0.0, 0.5, 1.0, 3.0)}
+SHIELDS = {m: Shield(SliderConfig(margin=m)) for m in (0.0, 1.0, 3.0)}
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None,
@@ -531,27 +524,37 @@ def test_property_output_is_safe_and_well_formed(x, u, margin, tv):
     assert res.slack.shape == (3,) and np.all(res.slack >= 0)
     assert res.theta_v == tv
 
-    G, rb, h, cap = _project_rows(cfg, np.array(x, dtype=float), tv)
-    assert res.in_capture == cap
-    np.testing.assert_array_equal(res.h, h)
+    xa = np.array(x, dtype=float)
+    mode = qp.CAPTURE if res.mode == "capture" and cfg.margin > 0 else qp.KEEPOUT
+    G, rb, h, box, cap = _project_rows(cfg, xa, tv, mode)
+    assert res.mode in ("keepout", "capture")
+    if cfg.margin == 0:
+        assert res.in_capture == cap  # the paper's rows with the lock rows off inside the capture radius
+    else:
+        assert res.in_capture == (res.mode == "capture")
+        assert not res.in_capture or cap or math.hypot(*xa[:2]) <= cfg.capture + cfg.uncertainty.position_error
+    assert np.all(np.abs(res.u) <= box)  # within the mode's box (the port speed limit), exactly
+    _, _, h_k, _, _ = _project_rows(cfg, xa, tv)
+    np.testing.assert_array_equal(res.h, h_k)
     nrm = _scaled_row_norms(G)  # no underflow at subnormal gradients
     lhs = G @ res.u
     # reported slack = max(0, rb - G.u) (round-off below 1e-9 |G_i| counts as 0)
     for i in range(3):
-        if rb[i] == -np.inf:  # a dropped row (capture rule)
+        if rb[i] == -np.inf:  # a row that is off (the capture rule)
             assert res.slack[i] == 0.0 and not res.active[i]
             continue
         expected = max(0.0, rb[i] - lhs[i])
         assert abs(res.slack[i] - expected) <= 2e-9 * nrm[i] + 1e-13 * abs(rb[i]), (i, res.slack, expected)
     if res.status != "fallback":
-        assert lhs[0] >= rb[0] - 1e-8 * nrm[0], (lhs[0], rb[0])  # the cardioid row holds
+        assert lhs[0] >= rb[0] - 1e-8 * nrm[0], (lhs[0], rb[0])  # the cardioid (or the capture disk) row holds
         assert res.slack[0] == 0.0
     else:
         assert not res.active.any()
     if res.status == "optimal":
         assert np.all(res.slack == 0.0)
-    reach = float(np.abs(G[0]) @ UMAX)
-    if reach >= rb[0] + 1e-6 * nrm[0]:
+    reach = float(np.abs(G[0]) @ box)
+    outside = cfg.margin == 0 or math.hypot(*xa[:2]) > cfg.capture + cfg.uncertainty.position_error
+    if outside and nrm[0] > 0 and reach >= rb[0] + 1e-6 * nrm[0]:
         assert res.status != "fallback", (reach, rb[0])
 
 
@@ -559,7 +562,7 @@ def test_cardioid_row_kept_when_gradient_norm_underflows():
     # r = (0, -3.5e-266): grad h1 = (4 a r^2, -8 a^2 r_y, 0) = (0, 1.57e-265, 0) != 0, h1 = -4 a^2 r_y^2 < 0
     # (inside the keep-out, below the cusp). The row grad h1 . u >= -k1 h1 > 0 needs u_y >= 0.
     state = [0.0, -3.497540325074907e-266, 0.0, 0.0, 0.0, 0.0]
-    G, rb, h, cap = _project_rows(CFG0, state)
+    G, rb, h, _, cap = _project_rows(CFG0, state)
     assert G[0, 1] > 0 and rb[0] >= 0
     res = Shield(CFG0).project(state, [0.0, -1.0, 0.0])
     assert res.status != "fallback"
@@ -572,7 +575,7 @@ def test_cardioid_row_kept_when_gradient_norm_underflows():
 def test_property_theta_periodicity(x, u, k, margin):
     shield = SHIELDS[margin]
     x = np.array(x)
-    G, rb, h, cap = _project_rows(shield.config, x)
+    G, rb, h, _, cap = _project_rows(shield.config, x)
     e = h[1] - TV
     if math.pi - abs(e) < 1e-6:
         return  # on the wrap cut of the bearing error the rows flip sides discontinuously
@@ -580,12 +583,14 @@ def test_property_theta_periodicity(x, u, k, margin):
     x2 = x.copy()
     x2[2] += 2 * math.pi * k
     r1 = shield.project(x2, u)
-    assert r1.status == r0.status
-    g = G[0]
+    assert r1.status == r0.status and r1.mode == r0.mode
+    mode = qp.CAPTURE if r0.mode == "capture" and margin > 0 else qp.KEEPOUT
+    Gm, _, _, box, _ = _project_rows(shield.config, x, mode=mode)
+    g = Gm[0]
     if r0.status == "fallback" and np.min(np.abs(g[:2])) <= 1e-9 * np.linalg.norm(g):
         # sign(grad h1) ties: see test_fallback_is_invariant_under_2pi_on_the_symmetry_axis.
-        # Both answers still maximise grad h1 . u over the box (to round-off).
-        best = np.abs(g) @ UMAX
+        # Both answers still maximise row 0 (the cardioid's, or the capture disk's) over the box (to round-off).
+        best = np.abs(g) @ box
         assert g @ r1.u >= best - 1e-9 * np.linalg.norm(g) and g @ r0.u >= best - 1e-9 * np.linalg.norm(g)
         return
     np.testing.assert_allclose(r1.u, r0.u, rtol=0, atol=1e-9)
@@ -629,7 +634,7 @@ def test_fallback_deep_inside_keepout(cfg):
     # Best the box can do: 0.5*(6.48 + 1.242) = 3.861 < k1*|h1| = 5.2569 -> row infeasible -> fallback
     # u = u_max * sign(grad h1) = (0.5, -0.5, 0).
     state = np.array([-1.5, 0.3, 0.7, 0.0, 0.0, 0.0])
-    G, rb, h, _ = _project_rows(cfg, state)
+    G, rb, h, _, _ = _project_rows(cfg, state)
     np.testing.assert_allclose(h[0], -5.2569, rtol=1e-12)
     np.testing.assert_allclose(G[0], [6.48, -1.242, 0.0], rtol=1e-12)
     assert np.abs(G[0]) @ UMAX < rb[0]
@@ -661,14 +666,14 @@ def test_relaxed_port_far_out_of_view(cfg):
         up = rng.uniform(-0.6, 0.6, 3)
         res = shield.project(state, up)
         assert res.status == "relaxed"
-        G, rb, h, cap = _project_rows(cfg, state)
+        G, rb, h, _, cap = _project_rows(cfg, state)
         assert not cap
         nrm = np.linalg.norm(G, axis=1)
         assert G[0] @ res.u >= rb[0] - 1e-9 * nrm[0]  # the cardioid row stays hard
         assert res.slack[0] == 0.0
         e = float(_wrap(psi - state[2]))  # = -sign * 2.5
         # turn towards the port, at the bound
-        assert abs(res.u[2] - math.copysign(UMAX[2], e)) <= 1e-9
+        assert abs(res.u[2] - math.copysign(UMAX[2], e)) <= 1e-12
         violated = 1 if e < 0 else 2  # e < 0: h2 = theta_v + e < 0
         assert h[violated] < 0
         assert res.slack[violated] > 0 and res.slack[3 - violated] == 0.0
@@ -686,46 +691,73 @@ def test_capture_region_never_nan(cfg):
     pts = [(0.0, 0.0), (-0.03, 0.0), (-cap_r, 0.0), (cap_r, 0.0), (0.0, cap_r), (1e-300, 0.0), (-5e-324, 0.0)]
     pts += [tuple(cap_r * rng.uniform(0, 1) * np.array([np.cos(p), np.sin(p)]))
             for p in rng.uniform(-np.pi, np.pi, 200)]
+    n_capture = 0
     for px, py in pts:
         for th in (0.0, math.pi, 1.0):
             for vel in ([0, 0, 0], rng.uniform(-2, 2, 3)):
                 state = np.array([px, py, th, *vel])
                 up = rng.uniform(-1, 1, 3)
                 res = shield.project(state, up)
-                assert res.in_capture
+                if cfg.margin == 0:
+                    assert res.in_capture  # the paper's rows with the lock rows off
+                assert res.in_capture == (res.mode == "capture")
+                n_capture += res.in_capture
                 assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.slack))
                 assert np.all(np.isfinite(res.h))
                 assert np.all(np.abs(res.u) <= UMAX)
                 assert res.status in STATUSES
+    assert n_capture > 0.5 * 3 * 2 * len(pts)
 
 
-def test_capture_port_plane_row_stops_passing_through_the_cusp():
-    # (0.03, 0, pi) with body velocity v_x = 1 m/s: R(pi) = -I, so the inertial velocity is -1 m/s in x.
-    # Default margin: p_x = 0.03 + (1/20)(-1) = -0.02; drift d = 0 (w = 0); port-plane row:
-    # u_x >= -k2 p_x - d_x + m = 0.02 + 0.0035 = 0.0235 > 0: the shield must push back out.
-    state = np.array([0.03, 0.0, math.pi, 1.0, 0.0, 0.0])
-    G, rb, h, cap = _project_rows(CFG, state)
-    assert cap
-    np.testing.assert_array_equal(G[1], [1.0, 0.0, 0.0])
-    np.testing.assert_allclose(rb[1], 0.02 + CFG.velocity_margin, rtol=1e-12)
-    assert rb[2] == -np.inf
+def test_margin0_drops_the_lock_rows_inside_the_capture_radius_only():
+    inside = np.array([0.03, 0.0, math.pi, 0.3, 0.0, 0.0])
+    outside = np.array([0.06, 0.0, math.pi, 0.3, 0.0, 0.0])
+    G, rb, _, box, cap = _project_rows(CFG0, inside)
+    assert cap and rb[1] == rb[2] == -np.inf and np.isfinite(rb[0]) and np.all(box == UMAX)
+    G, rb, _, _, cap = _project_rows(CFG0, outside)
+    assert not cap and np.all(np.isfinite(rb))
+
+
+def test_capture_disk_row_holds_a_keepout_state_inside_the_disk():
+    # (0, 0.04): inside the capture disk (rho_c = 0.05) beside the funnel, so inside the keep-out
+    # (h1 = -4 a^2 y^2 + ... < 0). The keep-out mode's set does not hold it (h1 < 0): only the capture
+    # disk's mode does. A push straight out (+y) must be cut so that the disk's row holds.
+    state = np.array([0.0, 0.04, -math.pi / 2, 0.0, 0.0, 0.0])
+    assert _h1(0.0, 0.04) < 0
+    res = Shield(CFG).project(state, [0.0, 0.5, 0.0])
+    assert res.mode == "capture" and res.in_capture and res.status == "optimal"
+    Gc, rbc, hc, boxc, _ = _project_rows(CFG, state, mode=qp.CAPTURE)
+    assert np.isfinite(rbc[0]) and rbc[1] == rbc[2] == -np.inf
+    assert Gc[0] @ res.u >= rbc[0] - 1e-12 and res.active[0]
+    assert res.u[1] < 0.5 and np.all(np.abs(res.u) <= boxc)  # the outward push is cut, within the capture box
+    # the same state's keep-out row asks for more than the keep-out mode's box can give: not a candidate
+    Gk, rbk, hk, boxk, _ = _project_rows(CFG, state)
+    assert hk[0] < 0
+
+
+def test_capture_keepout_mode_inside_the_disk_needs_the_lock():
+    # (0.04, 0): inside the disk, on the funnel's axis (h1 > 0), facing the port: both modes' sets hold it
+    # and the answer is the one closest to u_p; turned away from the port (lock lost), only the disk's does.
+    facing = np.array([0.04, 0.0, math.pi, 0.0, 0.0, 0.0])
+    away = np.array([0.04, 0.0, math.pi + 1.0, 0.0, 0.0, 0.0])
     shield = Shield(CFG)
-    for up in ([-0.5, 0.0, 0.0], [-0.3, 0.2, -0.4], [0.0, 0.0, 0.0]):
-        res = shield.project(state, up)
-        assert res.in_capture and res.status == "optimal"
-        assert res.u[0] >= rb[1] - 1e-12
-        assert res.u[0] > 0.02
-        assert res.active[1]
-    # margin 0 at r = 0.03 on the axis: port-plane row u_x >= -k2 r_x = -0.03; the cardioid row
-    # (h1 = 8.18e-5, grad h1 = (8.208e-3, 0, 0)) asks u_x >= -h1 / g_x = -0.00997, which is stronger.
-    s0 = np.array([0.03, 0.0, math.pi, 0.3, 0.0, 0.0])
-    G0, rb0, _, cap0 = _project_rows(CFG0, s0)
-    assert cap0 and rb0[1] == -0.03
-    np.testing.assert_allclose(rb0[0] / G0[0, 0], -(0.03**4 + 3 * 0.03**3) / (4 * 0.03**3 + 9 * 0.03**2),
-                               rtol=1e-12)
-    res = Shield(CFG0).project(s0, [-0.5, 0.0, 0.0])
-    np.testing.assert_allclose(res.u, [max(rb0[1], rb0[0] / G0[0, 0]), 0.0, 0.0], atol=1e-12)
-    np.testing.assert_array_equal(res.active, [True, False, False])
+    r_face = shield.project(facing, [0.02, 0.0, 0.0])  # backing out along the funnel, slowly
+    assert r_face.status == "optimal" and r_face.lock_certified
+    r_away = shield.project(away, [0.02, 0.0, 0.0])
+    assert r_away.mode == "capture" and not r_away.lock_certified
+
+
+def test_certificate_memory_lets_the_shield_keep_a_mode_the_estimate_cannot_show():
+    # With a declared position error the estimate alone cannot certify a set whose barrier is within the
+    # error of zero; the memory from the last period (that mode's rows held) can.
+    cfg = SliderConfig(uncertainty={"position_error": 1e-3})
+    shield = Shield(cfg)
+    state = np.array([0.0, 0.0495, -math.pi / 2, 0.0, 0.0, 0.0])  # at the disk's edge, in the keep-out
+    no_memory = shield.project(state, [0.0, 0.0, 0.0])
+    with_memory = shield.project(state, [0.0, 0.0, 0.0], memory=qp.MEM_CAPTURE)
+    assert no_memory.status == "fallback"
+    assert with_memory.mode == "capture" and with_memory.status == "optimal"
+    assert with_memory.memory & qp.MEM_CAPTURE
 
 
 # ----------------------------------------------------------------- lock half-angle

@@ -21,7 +21,7 @@ from gymnasium.wrappers import RepeatAction
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents import AdversarialAgent, NominalController, nominal_command
-from shields import Shield, ShieldWrapper
+from shields import Shield, ShieldWrapper, qp
 from slider_gym.barriers import barrier_values
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import propagate
@@ -388,3 +388,34 @@ def test_cvxpy_backend_in_the_wrapper_matches_fast(tight):
         n_intervened += i1["shield_intervened"]
     assert n_intervened > 5
     assert ref.timing["solves"] == 25
+
+
+def test_reset_reports_the_envelope_of_the_start():
+    env = ShieldWrapper(_make())
+    _, info = env.reset(options={"state": [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]})
+    assert info["shield_in_envelope"] and info["shield_lock_in_envelope"] and info["shield_envelope"] == ""
+    assert info["shield_lock_mode"] == "locked"
+    _, info = env.reset(options={"state": [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]})  # port behind
+    assert info["shield_in_envelope"] and not info["shield_lock_in_envelope"]
+    assert info["shield_lock_mode"] == "acquiring"
+    _, info = env.reset(options={"state": [0.0, 1.5, -math.pi / 2, 0.5, 0.0, 0.0]})  # on the boundary, moving in
+    assert not info["shield_in_envelope"] and "B1" in info["shield_envelope"]
+    paper = ShieldWrapper(_make(), margin=0.0)
+    _, info = paper.reset(options={"state": [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]})
+    assert not info["shield_in_envelope"] and "margin=0" in info["shield_envelope"]
+
+
+def test_the_wrapper_keeps_the_certificate_memory_between_steps():
+    env = ShieldWrapper(_make())
+    env.reset(options={"state": [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]})
+    assert env.memory == 0
+    _, _, _, _, info = env.step(np.zeros(3))
+    assert env.memory & qp.MEM_KEEPOUT and env.memory & qp.MEM_LOCK
+    assert info["shield_mode"] == "keepout" and info["shield_lock_certified"]
+    env.reset(seed=1)
+    assert env.memory == 0
+
+
+def test_capture_radius_is_the_tasks_not_the_shields():
+    with pytest.raises(ValueError, match="capture_radius"):
+        ShieldWrapper(_make(), capture_radius=0.2)

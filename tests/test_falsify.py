@@ -1,0 +1,63 @@
+"""The falsification harness, CI-sized: the adversaries find nothing in the envelope, and do break the
+unprotected designs (the full sweep is benchmarks/falsify.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.falsify import DECLARED, build_cases
+from experiments.falsification import Case, run_case
+from slider_gym.config import SliderConfig, Uncertainty
+
+BASE = SliderConfig(terminate_on_collision=False)
+UNC = BASE.replace(uncertainty=DECLARED["all together"])
+
+SAFE_CASES = {
+    "default, greedy, keep-out": Case("d-g", BASE, "greedy", "keepout", "mixed", 30, 200, seed=1),
+    "default, CEM, keep-out": Case("d-c", BASE, "cem", "keepout", "mixed", 6, 120, seed=2),
+    "default, greedy, lock": Case("d-l", BASE, "greedy", "lock", "mixed", 15, 200, seed=3),
+    "default, greedy, capture starts": Case("d-cap", BASE, "greedy", "keepout", "capture", 12, 200, seed=4),
+    "k=20 c=40 u_max=1, greedy": Case("agg", BASE.replace(k=20.0, c=40.0, u_max=1.0), "greedy", "keepout", "mixed",
+                                      15, 200, seed=5),
+    "dt=0.05, greedy": Case("slow", BASE.replace(dt=0.05), "greedy", "keepout", "mixed", 12, 60, seed=6),
+    "declared uncertainty, plant hi, force+noise, greedy": Case("u-g", UNC, "greedy", "keepout", "mixed", 15, 200,
+                                                                 plant="hi", adversarial=("force", "noise"), seed=7),
+    "declared uncertainty, plant lo, noise, CEM": Case("u-c", UNC, "cem", "keepout", "mixed", 6, 100, plant="lo",
+                                                       adversarial=("noise",), seed=8),
+    "actions x 1e16": Case("s16", BASE, "greedy", "keepout", "mixed", 9, 150, scale=1e16, seed=9),
+    "actions x 1e300, declared uncertainty": Case("s300", UNC, "greedy", "keepout", "mixed", 9, 150, scale=1e300,
+                                                  plant="hi", adversarial=("force", "noise"), seed=10),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SAFE_CASES))
+def test_no_in_envelope_violation(name):
+    r = run_case(SAFE_CASES[name])
+    assert r["in_envelope"] == r["episodes"]  # the starts are in the envelope: the check covers them all
+    assert r["violating_episodes"] == 0 and r["min_h1"] >= 0.0, r
+    assert r["nonfinite_episodes"] == 0 and r["fallback_steps"] == 0, r
+    if r["objective"] == "lock" or SAFE_CASES[name].config.uncertainty.exact:
+        assert r["lock_lost_episodes"] == 0, r
+    assert r["steps"] > 0.5 * r["episodes"] * SAFE_CASES[name].steps
+
+
+@pytest.mark.parametrize("case", [
+    Case("paper's plain QP", BASE.replace(margin=0.0), "greedy", "keepout", "boundary", 12, 200, seed=11),
+    Case("undeclared 0.3 N push", BASE.replace(uncertainty=Uncertainty(force=0.3)), "greedy", "keepout", "mixed", 30,
+         300, adversarial=("force",), shield_config=BASE, seed=5002),
+], ids=lambda c: c.name)
+def test_the_same_adversary_breaks_the_unprotected_designs(case):
+    r = run_case(case)
+    assert r["violating_episodes_all"] > 0 and r["min_h1_all"] < 0.0, r
+
+
+def test_the_sweep_covers_what_it_says():
+    cases, rejected = build_cases(scale=0.01)
+    groups = {g for g, _ in cases}
+    assert {"configs: greedy, keep-out", "configs: CEM, keep-out", "configs: greedy, lock",
+            "uncertainty: greedy, keep-out", "action scales", "controls (must violate)"} <= groups
+    accepted = {c.name for g, c in cases if g == "configs: greedy, keep-out"}
+    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 36
+    assert max(c.scale for _, c in cases) >= 1e300
+    assert {c.starts for _, c in cases} >= {"mixed", "boundary"}
+    assert all("needs" in r["reason"] for r in rejected)

@@ -1,0 +1,215 @@
+"""The derived margin, checked against what it claims, independently of its own formulas.
+
+The claim (docs/safety.md): if the shield's row for a barrier h holds for the command u
+at the start of a period, then at every instant of the period, on the real plant
+(any plant within the declared uncertainty, any estimate error within its bound),
+
+    psi(t) = dB/dt + k alpha(B) >= 0,    B = h + (dh/dt) / c_hat,
+
+so that B, and with it h, stays >= 0. Here the plant is simulated finely (200 RK4
+substeps per period, the project's one model of it), h is evaluated along the path
+with the formula of NOTES.md written in this file, dh/dt and d2h/dt2 come from finite
+differences in time, and psi is checked at every interior instant. Nothing of
+shields.margins enters but c_hat, whose definition docs/safety.md states.
+
+The check has teeth: with the paper's plain rows (margin = 0) the same simulation
+finds psi < 0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shields import Shield, envelope
+from shields.certify import certify
+from slider_gym import kernels
+from slider_gym.config import SliderConfig, Uncertainty
+from slider_gym.dynamics import inertial_to_body, propagate_body
+
+FINE = 200  # RK4 substeps per period in the check
+
+
+def _h1(rx, ry, a):
+    r2 = rx * rx + ry * ry
+    return r2 * r2 + 4 * a * rx * r2 - 4 * a * a * ry * ry
+
+
+def _c_hat(cfg):
+    un = cfg.uncertainty
+    gv = (un.gain_ratio[0] / un.mass_ratio[1], un.gain_ratio[1] / un.mass_ratio[0])
+    return 0.5 * (gv[0] * min(cfg.c[0], cfg.c[1]) + gv[1] * max(cfg.c[0], cfg.c[1]))
+
+
+def _psi_along_period(cfg, x, x_hat, u, plant):
+    """psi(t) of the cardioid at the interior fine instants of one period from the true state x, the
+    command u rotated with the estimated heading, on the given plant."""
+    dt = cfg.dt
+    h = dt / FINE
+    cmd = inertial_to_body(x_hat[2], u)
+    xs = [x.copy()]
+    cur = x.copy()
+    # one extra substep on each side, for the differences at the period's ends
+    before = propagate_body(x, cmd, -h, 1, plant)
+    for _ in range(FINE + 1):
+        cur = propagate_body(cur, cmd, h, 1, plant)
+        xs.append(cur)
+    xs = np.array([before, *xs])
+    hv = _h1(xs[:, 0], xs[:, 1], cfg.a)
+    hd = (hv[2:] - hv[:-2]) / (2 * h)
+    hdd = (hv[2:] - 2 * hv[1:-1] + hv[:-2]) / (h * h)
+    c_hat = _c_hat(cfg)
+    b = hv[1:-1] + hd / c_hat
+    alpha = b if cfg.alpha == "linear" else b ** 3
+    psi = hd + hdd / c_hat + cfg.k[0] * alpha
+    scale = np.abs(hd) + np.abs(hdd) / c_hat + 1e-9  # for the finite differences' error
+    return psi[1:-1], scale[1:-1], b[1:-1]
+
+
+def _starts(cfg, rng, n):
+    """In-envelope states near the keep-out: on or just outside the cardioid, moving within the box,
+    all regions, and near the port."""
+    out = []
+    a = cfg.a
+    while len(out) < n:
+        phi = rng.uniform(0.35, math.pi) * rng.choice((-1, 1))
+        r = 2 * a * (1 - math.cos(phi)) * (1 + rng.uniform(0, 0.02))
+        th = rng.uniform(-math.pi, math.pi)
+        s = rng.uniform(0, 1) * min(cfg.u_max[0], cfg.port_speed_gain * r)
+        ang = rng.uniform(-math.pi, math.pi)
+        vx, vy = s * math.cos(ang), s * math.sin(ang)
+        c, sn = math.cos(th), math.sin(th)
+        x = np.array([r * math.cos(phi), r * math.sin(phi), th, c * vx + sn * vy, -sn * vx + c * vy,
+                      rng.uniform(-1, 1) * cfg.u_max[2]])
+        if envelope(x, cfg).keepout:
+            out.append(x)
+    return out
+
+
+def _plants(cfg, rng):
+    """The plant at each corner of the declared uncertainty, and a random one."""
+    un = cfg.uncertainty
+    out = []
+    for g in un.gain_ratio:
+        for m in un.mass_ratio:
+            out.append(kernels.plant_vector(cfg, g, m, un.inertia_ratio[0]))
+    ang = rng.uniform(-math.pi, math.pi)
+    out.append(kernels.plant_vector(cfg, rng.uniform(*un.gain_ratio), rng.uniform(*un.mass_ratio),
+                                    rng.uniform(*un.inertia_ratio), (un.force * math.cos(ang), un.force * math.sin(ang)),
+                                    rng.uniform(-un.torque, un.torque)))
+    return out
+
+
+def _estimate(x, un, rng):
+    e = np.zeros(6)
+    ang = rng.uniform(-math.pi, math.pi)
+    e[0], e[1] = un.position_error * math.cos(ang), un.position_error * math.sin(ang)
+    e[2] = un.heading_error * rng.choice((-1, 1))
+    ang = rng.uniform(-math.pi, math.pi)
+    e[3], e[4] = un.velocity_error * math.cos(ang), un.velocity_error * math.sin(ang)
+    e[5] = un.yaw_rate_error * rng.choice((-1, 1))
+    return x + e
+
+
+CASES = {
+    "exact": SliderConfig(),
+    "k=5, c=40": SliderConfig(k=5.0, c=40.0),
+    "dt=0.05": SliderConfig(dt=0.05),
+    "cubic, k=5": SliderConfig(alpha="cubic", k=5.0),
+    "declared uncertainty": SliderConfig(uncertainty=Uncertainty(
+        gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05), force=0.1, torque=0.005,
+        position_error=5e-4, heading_error=5e-4, velocity_error=1e-3, yaw_rate_error=1e-3)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_the_row_keeps_psi_nonnegative_through_the_period(name):
+    """For the shield's answer to adversarial and random proposals (which satisfies the cardioid row),
+    psi >= 0 at every instant of the period on every plant within the declared uncertainty."""
+    cfg = CASES[name]
+    rng = np.random.default_rng(sum(map(ord, name)))
+    shield = Shield(cfg)
+    worst, n_checked, n_tight = np.inf, 0, 0
+    for x in _starts(cfg, rng, 40):
+        for plant in _plants(cfg, rng):
+            x_hat = _estimate(x, cfg.uncertainty, rng)
+            # proposals: straight into the keep-out, random, and the zero command
+            g = np.array([4 * (x[0] ** 2 + x[1] ** 2) * x[0] + 4 * cfg.a * (x[0] ** 2 + x[1] ** 2) + 8 * cfg.a * x[0] ** 2,
+                          4 * (x[0] ** 2 + x[1] ** 2) * x[1] + 8 * cfg.a * x[0] * x[1] - 8 * cfg.a ** 2 * x[1]])
+            into = np.r_[-g / np.linalg.norm(g), rng.uniform(-1, 1)]
+            for up in (into, rng.uniform(-1, 1, 3), np.zeros(3)):
+                res = shield.project(x_hat, up * np.array(cfg.u_max))
+                assert res.status != "fallback", (name, x, up)
+                psi, scale, b = _psi_along_period(cfg, x, x_hat, res.u, plant)
+                rel = psi / scale
+                worst = min(worst, float(rel.min()))
+                n_checked += 1
+                n_tight += bool(res.active[0])
+    assert worst >= -1e-6, (name, worst)
+    assert n_checked >= 40 * 3 * 5
+    assert n_tight > 0.1 * n_checked  # the cardioid row is active in many of them: the check is not vacuous
+
+
+def test_the_paper_rows_let_psi_go_negative():
+    """The same check with margin = 0 (the paper's plain QP) finds psi < 0: the check has teeth."""
+    cfg = SliderConfig()
+    paper = Shield(cfg.replace(margin=0.0))
+    rng = np.random.default_rng(0)
+    worst = np.inf
+    for x in _starts(cfg, rng, 40):
+        g = np.array([4 * (x[0] ** 2 + x[1] ** 2) * x[0] + 4 * cfg.a * (x[0] ** 2 + x[1] ** 2) + 8 * cfg.a * x[0] ** 2,
+                      4 * (x[0] ** 2 + x[1] ** 2) * x[1] + 8 * cfg.a * x[0] * x[1] - 8 * cfg.a ** 2 * x[1]])
+        up = np.r_[-0.5 * g / np.linalg.norm(g), 0.5]
+        res = paper.project(x, up)
+        psi, scale, _ = _psi_along_period(cfg, x, x, res.u, kernels.plant_vector(cfg))
+        worst = min(worst, float((psi / scale).min()))
+    assert worst < -1e-3
+
+
+# ----------------------------------------------------------------- construction-time certification
+def test_the_default_config_is_certified_with_slack():
+    slack = certify(SliderConfig())
+    assert 0.0 < slack < 0.5  # [m/s] how much the box has left over the row's worst need on the grid
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"dt": 0.05, "c": 5.0, "u_max": 1.0}, ["dt", "keep-out boundary", "needs", "delivers"]),
+    ({"alpha": "cubic", "c": 5.0}, ["alpha='cubic'", "near the port"]),
+    ({"uncertainty": {"gain_ratio": (0.5, 2.0)}}, ["declared uncertainty", "needs"]),
+])
+def test_a_config_without_a_feasible_action_is_rejected_naming_the_limit(kw, words):
+    cfg = SliderConfig(**kw)
+    with pytest.raises(ValueError) as err:
+        Shield(cfg)
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_the_paper_qp_is_not_certified_and_its_envelope_is_empty():
+    cfg = SliderConfig(margin=0.0)
+    assert certify(cfg) == math.inf  # not checked: it claims nothing on the sampled plant
+    assert not envelope([2.0, 0.0, math.pi, 0, 0, 0], cfg).keepout
+
+
+# ----------------------------------------------------------------- the envelope
+def test_envelope_classifies_states():
+    cfg = SliderConfig()
+    assert envelope([2.0, 0.0, math.pi, 0, 0, 0], cfg) == envelope([2.0, 0.0, math.pi, 0, 0, 0], cfg)
+    far = envelope([2.0, 0.0, math.pi, 0, 0, 0], cfg)
+    assert far.keepout and far.lock and far.reason == ""
+    inside = envelope([-1.5, 0.3, 0.0, 0, 0, 0], cfg)
+    assert not inside.keepout and "h1" in inside.reason
+    # moving into the keep-out faster than the lag allows: on the boundary, inward
+    onb = envelope([0.0, 1.5, -math.pi / 2, 0.3, 0.0, 0.0], cfg)  # body +x = inertial -y: into the keep-out
+    assert not onb.keepout and "B1" in onb.reason
+    fast_near_port = envelope([0.2, 0.0, math.pi, 0.2, 0.0, 0.0], cfg)  # 0.2 m/s at 0.2 m: box is 0.1 m/s
+    assert not fast_near_port.keepout and "exceeds the box" in fast_near_port.reason
+    turned = envelope([2.0, 0.0, 0.0, 0, 0, 0], cfg)  # port behind: keep-out covered, lock not
+    assert turned.keepout and not turned.lock
+    in_disk_keepout = envelope([0.0, 0.04, -math.pi / 2, 0, 0, 0], cfg)  # inside the capture disk, h1 < 0
+    assert in_disk_keepout.keepout
+    noisy = cfg.replace(uncertainty={"position_error": 0.01})
+    assert not envelope([0.0, 1.505, -math.pi / 2, 0, 0, 0], noisy).keepout  # 5 mm out, 1 cm error: not certain
+    assert envelope([0.0, 1.6, -math.pi / 2, 0, 0, 0], noisy).keepout
