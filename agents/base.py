@@ -15,8 +15,9 @@ class Agent(Protocol):
     (``experiments.rollout.make_env`` builds it from them):
 
     - ``observation_kind``: ``"obs"``, SliderDock-v0's own observation (a trained
-      network), or ``"state"``, the exact float64 6-state, as produced by
-      :class:`slider_gym.wrappers.ExactState`;
+      network), ``"state"``, the exact float64 6-state, as produced by
+      :class:`slider_gym.wrappers.ExactState`, or ``"state_port"``, the same relative
+      to the port with the port's velocity (``ExactState(port=True)``);
     - ``action_kind``: ``"physical"``, a velocity command in U [m/s, m/s, rad/s],
       or ``"unit"``, an action in ``[-1, 1]^3`` that ``RescaleAction`` maps onto U;
     - ``hold``: control periods each action is held for (``RepeatAction``); 1 for

@@ -11,15 +11,21 @@ from agents.base import as_batch
 from slider_gym.barriers import wrap_angle
 
 
-def nominal_command(state, p=(0.15, 0.15, 0.15)) -> np.ndarray:
+def nominal_command(state, p=(0.15, 0.15, 0.15), port_velocity=None) -> np.ndarray:
     """``u_nom = [-p1 r_x, -p2 r_y, -p3 wrap(theta - pi)]``, an inertial velocity command.
+
+    With ``port_velocity`` (a moving station), the tracking feed-forward
+    ``u_nom + (pdot_x, pdot_y, 0)``: the Slider moves with the port and closes the gap
+    on top of it, ``r`` being the position relative to the port.
 
     Parameters
     ----------
     state : array_like, shape (..., >=3)
-        ``(r_x [m], r_y [m], theta [rad], ...)``.
+        ``(r_x [m], r_y [m], theta [rad], ...)``, relative to the port.
     p : 3 floats
         Gains [1/s]; the paper uses 0.15.
+    port_velocity : array_like, shape (..., 2), optional
+        The port's inertial velocity ``pdot`` [m/s].
 
     Returns
     -------
@@ -31,17 +37,24 @@ def nominal_command(state, p=(0.15, 0.15, 0.15)) -> np.ndarray:
     """
     s = np.asarray(state, dtype=np.float64)
     p = np.asarray(p, dtype=np.float64)
-    return np.stack([-p[0] * s[..., 0], -p[1] * s[..., 1], -p[2] * wrap_angle(s[..., 2] - math.pi)], axis=-1)
+    u = np.stack([-p[0] * s[..., 0], -p[1] * s[..., 1], -p[2] * wrap_angle(s[..., 2] - math.pi)], axis=-1)
+    if port_velocity is not None:
+        pv = np.asarray(port_velocity, dtype=np.float64)
+        moving = np.any(pv != 0.0, axis=-1)
+        u[..., :2] = np.where(moving[..., None], u[..., :2] + pv, u[..., :2])
+    return u
 
 
 class NominalController:
     """:func:`nominal_command` behind Stable-Baselines3's ``predict``.
 
-    It needs the exact state: give it observations from
-    :class:`slider_gym.wrappers.ExactState` (``observation_kind = "state"``).
+    It needs the exact state relative to the port and the port's velocity (for the
+    tracking feed-forward of a moving station): give it observations from
+    :class:`slider_gym.wrappers.ExactState` with ``port=True`` (``observation_kind =
+    "state_port"``, 8 entries). Given the 6-state alone it acts without feed-forward.
     """
 
-    observation_kind = "state"
+    observation_kind = "state_port"
     action_kind = "physical"
     hold = 1
     name = "nominal"
@@ -53,6 +66,8 @@ class NominalController:
         self.p = p
 
     def predict(self, observation, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        obs, single = as_batch(observation, 6, "NominalController")
-        u = nominal_command(obs, self.p)
+        raw = np.asarray(observation)
+        width = 8 if raw.shape[-1:] == (8,) else 6
+        obs, single = as_batch(observation, width, "NominalController")
+        u = nominal_command(obs, self.p, obs[:, 6:8] if width == 8 else None)
         return (u[0] if single else u), state

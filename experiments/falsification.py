@@ -17,6 +17,12 @@ uncertainty (a fixed draw per episode), the disturbance force pushing towards th
 keep-out at its bound every period, and the estimate error at its bound in the
 direction that makes the Slider look safer than it is.
 
+The station can move: along its declared trajectory (constant velocity, circle,
+seeded random path), or adversarially: each period the port accelerates at its
+bound straight at the Slider, within its speed bound (``port="adversarial"``).
+The shield sees the port's position and velocity at each sample; everything is
+measured relative to the port.
+
 Every period is checked at each RK4 substep (10 per period by default), so a
 violation between samples is caught. The start states, the sweep and the table
 are in ``benchmarks/falsify.py``; the CI-sized run is ``tests/test_falsify.py``.
@@ -33,7 +39,7 @@ from numba import njit, prange
 
 from shields import margins, qp
 from shields.envelope import envelope
-from slider_gym import kernels
+from slider_gym import kernels, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body, propagate_body
@@ -70,8 +76,41 @@ def _signed_distance(rx, ry, a, capture):
     return h1 / n if n > 0.0 else h1
 
 
+PORT_ADVERSARIAL = -1.0
+"""The trajectory kind (``traj[station.S_KIND]``) of the adversarial port."""
+
+
 @njit(cache=True)
-def _estimate(x, sp, adv, rng_noise, out):
+def _port_at(traj, port0, t0, tau, out):
+    """The port ``tau`` [s] into the period that starts at ``t0`` [s] with the port ``port0`` (6,):
+    on its trajectory, or, adversarial, at the constant acceleration ``port0[4:6]``."""
+    if traj[station.S_KIND] == PORT_ADVERSARIAL:
+        out[0] = port0[0] + port0[2] * tau + 0.5 * port0[4] * tau * tau
+        out[1] = port0[1] + port0[3] * tau + 0.5 * port0[5] * tau * tau
+        out[2] = port0[2] + port0[4] * tau
+        out[3] = port0[3] + port0[5] * tau
+        out[4], out[5] = port0[4], port0[5]
+    else:
+        station.port_state(traj, t0 + tau, out)
+
+
+@njit(cache=True)
+def _adversarial_port(x, port, vmax, amax, dt):
+    """Set the adversarial port's acceleration for the next period (``port[4:6]``): at its bound
+    straight at the Slider, cut so that its speed stays within ``vmax`` (the projection of the
+    new velocity onto the ball moves it by at most ``amax dt``)."""
+    dx, dy = x[0] - port[0], x[1] - port[1]
+    n = math.hypot(dx, dy)
+    ux, uy = (dx / n, dy / n) if n > 0.0 else (1.0, 0.0)
+    vx, vy = port[2] + amax * dt * ux, port[3] + amax * dt * uy
+    sp = math.hypot(vx, vy)
+    if sp > vmax:
+        vx, vy = vx * vmax / sp, vy * vmax / sp
+    port[4], port[5] = (vx - port[2]) / dt, (vy - port[3]) / dt
+
+
+@njit(cache=True)
+def _estimate(x, port, sp, adv, rng_noise, out):
     """The state estimate the shield sees: ``x`` plus an error within the declared bounds.
 
     With ``adv & ADV_NOISE`` the error is at its bound, in the direction that makes
@@ -84,7 +123,7 @@ def _estimate(x, sp, adv, rng_noise, out):
     if er == 0.0 and eth == 0.0 and ev == 0.0 and ew == 0.0:
         return
     if adv & ADV_NOISE:
-        _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0], x[1], x[2], sp[margins.P_A], 0.1)
+        _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], sp[margins.P_A], 0.1)
         n = math.hypot(gx, gy)
         if n > 0.0:
             gx, gy = gx / n, gy / n
@@ -107,13 +146,13 @@ def _estimate(x, sp, adv, rng_noise, out):
 
 
 @njit(cache=True)
-def _worst_force(x, plant, a, force_max, torque_max, out_plant):
+def _worst_force(x, port, plant, a, force_max, torque_max, out_plant):
     """The plant with the disturbance at its bound, pushing towards the keep-out (along -grad h1)."""
     for j in range(10):
         out_plant[j] = plant[j]
     if force_max == 0.0 and torque_max == 0.0:
         return
-    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0], x[1], x[2], a, 0.1)
+    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], a, 0.1)
     n = math.hypot(gx, gy)
     if n > 0.0:
         out_plant[7] = -force_max * gx / n
@@ -122,13 +161,16 @@ def _worst_force(x, plant, a, force_max, torque_max, out_plant):
 
 
 @njit(cache=True)
-def _period(x, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, stats):
-    """One shielded period from the true state ``x``: the shield at the estimate ``x_hat``,
-    the plant over ``substeps`` RK4 substeps, each checked. ``stats``: (min h1 outside the
-    capture radius, min signed distance, min lock barrier, status, nonfinite, lock certified, memory)."""
+def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, port1,
+            stats):
+    """One shielded period from the true state ``x`` and the port ``port0`` (6,) at time ``t0`` [s]:
+    the shield at the estimate ``x_hat`` and the port ``shield_port`` (4,) (what it is told), the plant
+    over ``substeps`` RK4 substeps, each checked relative to the port then. ``port1`` gets the port at
+    the period's end. ``stats``: (min h1 outside the capture radius, min signed distance, min lock
+    barrier, status, nonfinite, lock certified, memory)."""
     out_s, out_h, out_b = np.empty(3), np.empty(3), np.empty(qp.N_OUTB)
     act = np.zeros(3, dtype=np.bool_)
-    status, _ = qp.project_one(x_hat, u_p, qp.AUTO_LOCK, sp, memory, u_out, act, out_s, out_h, out_b)
+    status, _ = qp.project_one(x_hat, shield_port, u_p, qp.AUTO_LOCK, sp, memory, u_out, act, out_s, out_h, out_b)
     cmd = inertial_to_body(x_hat[2], u_out)
     dt = task[kernels.T_DT]
     a, capture, tv = task[kernels.T_A], task[kernels.T_CAPTURE], task[kernels.T_THETA_V]
@@ -136,15 +178,17 @@ def _period(x, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, stat
     cur = x.copy()
     min_h1, min_d, min_lock = np.inf, np.inf, np.inf
     nonfinite = 0.0
-    for _ in range(substeps):
+    for i in range(substeps):
         cur = propagate_body(cur, cmd, h, 1, plant)
         if not (math.isfinite(cur[0]) and math.isfinite(cur[1]) and math.isfinite(cur[2])):
             nonfinite = 1.0
             break
-        h1, h2, h3, _, _, _, _, _ = barrier_kernel(cur[0], cur[1], cur[2], a, tv)
-        if cur[0] * cur[0] + cur[1] * cur[1] > capture * capture:
+        _port_at(traj, port0, t0, dt if i == substeps - 1 else (i + 1) * h, port1)
+        rx, ry = cur[0] - port1[0], cur[1] - port1[1]
+        h1, h2, h3, _, _, _, _, _ = barrier_kernel(rx, ry, cur[2], a, tv)
+        if rx * rx + ry * ry > capture * capture:
             min_h1 = min(min_h1, h1)
-            min_d = min(min_d, _signed_distance(cur[0], cur[1], a, capture))
+            min_d = min(min_d, _signed_distance(rx, ry, a, capture))
         min_lock = min(min_lock, min(h2, h3))
     for j in range(6):
         x_new[j] = cur[j]
@@ -157,35 +201,68 @@ def _period(x, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, stat
 
 
 @njit(cache=True)
-def _score(stats, objective, x_new, capture):
+def _score(stats, objective, x_new, port, capture):
     """What the adversary minimises: the signed distance to the keep-out (or the lock barrier); inside
     the capture disk, where neither counts, a value in [1, 2] that falls towards the disk's edge, so
     that it drives the Slider out."""
-    r = math.hypot(x_new[0], x_new[1])
+    r = math.hypot(x_new[0] - port[0], x_new[1] - port[1])
     if r <= capture:
         return 2.0 - r / capture
     return stats[1] if objective == OBJ_KEEPOUT else stats[2]
 
 
 @njit(cache=True)
-def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seed, horizon,
-                population, iters, replan, result, trace):
+def _initial_port(x, traj, port_bounds, out):
+    """The port at time 0: on its trajectory, or, adversarial, at the origin moving straight at the
+    Slider at its speed bound."""
+    for j in range(6):
+        out[j] = 0.0
+    if traj[station.S_KIND] == PORT_ADVERSARIAL:
+        n = math.hypot(x[0], x[1])
+        if n > 0.0:
+            out[2], out[3] = port_bounds[0] * x[0] / n, port_bounds[0] * x[1] / n
+    else:
+        station.port_state(traj, 0.0, out)
+
+
+@njit(cache=True)
+def _told(port, port_bounds, out):
+    """What the shield is told about the port: its position and velocity, or, with ``port_bounds[2] == 0``
+    (a control: a shield that takes the port as fixed), its position only."""
+    out[0], out[1] = port[0], port[1]
+    if port_bounds[2] != 0.0:
+        out[2], out[3] = port[2], port[3]
+    else:
+        out[2], out[3] = 0.0, 0.0
+
+
+@njit(cache=True)
+def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
+                seed, horizon, population, iters, replan, result, trace):
     """One adversarial episode from the true state ``x0``; fills ``result`` (N_RESULT,).
 
-    ``kind`` GREEDY or CEM; ``objective`` OBJ_KEEPOUT or OBJ_LOCK; ``adv`` the
-    adversarial-uncertainty flags and ``bounds`` (2,) the disturbance force [N] and
-    torque [N m] it may use; ``scale`` multiplies every action the adversary plays.
-    ``trace`` (T, 16), if it has rows, records each period: the true state, the
-    estimate, the status, and the smallest h1 over the period's substeps.
+    ``traj`` is the station's trajectory (:func:`slider_gym.station.trajectory`, or kind
+    :data:`PORT_ADVERSARIAL`), ``port_bounds`` (3,) the adversarial port's speed [m/s] and
+    acceleration [m/s^2] bounds and whether the shield is told the port's velocity (1.0) or
+    not (0.0, a control). ``kind`` GREEDY or CEM; ``objective`` OBJ_KEEPOUT or OBJ_LOCK;
+    ``adv`` the adversarial-uncertainty flags and ``bounds`` (2,) the disturbance force [N]
+    and torque [N m] it may use; ``scale`` multiplies every action the adversary plays.
+    ``trace`` (T, 18), if it has rows, records each period: the true state, the estimate,
+    the status, the smallest h1 over the period's substeps, the action played (x, y) and
+    the port's position.
     """
     np.random.seed(seed)
     x = x0.copy()
     plant = plant0.copy()
     x_hat, u, x_new, stats = np.empty(6), np.empty(3), np.empty(6), np.empty(7)
     cand_u, cand_x, cand_stats = np.empty(3), np.empty(6), np.empty(7)
+    port, port1, cand_port, told = np.empty(6), np.empty(6), np.empty(6), np.empty(4)
+    sim_port, sim_told = np.empty(6), np.empty(4)
     memory = 0
     noise = np.empty(6)
     a = task[kernels.T_A]
+    dt = task[kernels.T_DT]
+    adversarial_port = traj[station.S_KIND] == PORT_ADVERSARIAL
     umax = np.array([task[kernels.T_UMAX_X], task[kernels.T_UMAX_Y], task[kernels.T_UMAX_W]])
     fmax, tmax = bounds[0], bounds[1]
     g = grid.shape[0]
@@ -202,18 +279,24 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
     result[R_MIN_LOCK] = np.inf
     held = False
     sim_x, sim_hat, sim_plant = np.empty(6), np.empty(6), np.empty(10)
+    _initial_port(x, traj, port_bounds, port)
     for t in range(steps):
+        t0 = t * dt
         for j in range(6):
             noise[j] = np.random.random()
+        if adversarial_port:
+            _adversarial_port(x, port, port_bounds[0], port_bounds[1], dt)
         if adv & ADV_FORCE:
-            _worst_force(x, plant0, a, fmax, tmax, plant)
-        _estimate(x, sp, adv, noise, x_hat)
+            _worst_force(x, port, plant0, a, fmax, tmax, plant)
+        _estimate(x, port, sp, adv, noise, x_hat)
+        _told(port, port_bounds, told)
         if kind == GREEDY:
             best, best_k = np.inf, 0
             for k in range(g):
                 up = grid[k] * umax * scale
-                _period(x, up, sp, memory, plant, task, substeps, x_hat, cand_u, cand_x, cand_stats)
-                sc = _score(cand_stats, objective, cand_x, task[kernels.T_CAPTURE])
+                _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, cand_u, cand_x,
+                        cand_port, cand_stats)
+                sc = _score(cand_stats, objective, cand_x, cand_port, task[kernels.T_CAPTURE])
                 if sc < best:
                     best, best_k = sc, k
             up = grid[best_k] * umax * scale
@@ -231,23 +314,29 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
                                 samples[p, j, q] = min(max(v, -1.0), 1.0)
                         for j in range(6):
                             sim_x[j] = x[j]
+                            sim_port[j] = port[j]
                         sim_mem = memory
                         worst = np.inf
                         for j in range(horizon):
+                            if adversarial_port and j > 0:
+                                _adversarial_port(sim_x, sim_port, port_bounds[0], port_bounds[1], dt)
                             if adv & ADV_FORCE:
-                                _worst_force(sim_x, plant0, a, fmax, tmax, sim_plant)
+                                _worst_force(sim_x, sim_port, plant0, a, fmax, tmax, sim_plant)
                             else:
                                 for q in range(10):
                                     sim_plant[q] = plant[q]
-                            _estimate(sim_x, sp, adv, noise, sim_hat)
-                            _period(sim_x, samples[p, j] * umax * scale, sp, sim_mem, sim_plant, task, substeps,
-                                    sim_hat, cand_u, cand_x, cand_stats)
+                            _estimate(sim_x, sim_port, sp, adv, noise, sim_hat)
+                            _told(sim_port, port_bounds, sim_told)
+                            _period(sim_x, sim_port, traj, t0 + j * dt, sim_told, samples[p, j] * umax * scale, sp,
+                                    sim_mem, sim_plant, task, substeps, sim_hat, cand_u, cand_x, cand_port, cand_stats)
                             sim_mem = int(cand_stats[6])
-                            worst = min(worst, _score(cand_stats, objective, cand_x, task[kernels.T_CAPTURE]))
+                            worst = min(worst, _score(cand_stats, objective, cand_x, cand_port,
+                                                      task[kernels.T_CAPTURE]))
                             if cand_stats[4] > 0.0:
                                 break
                             for q in range(6):
                                 sim_x[q] = cand_x[q]
+                                sim_port[q] = cand_port[q]
                         scores[p] = worst
                     order = np.argsort(scores)
                     n_elite = max(2, population // 8)
@@ -269,7 +358,7 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
                 plan_age = 0
             up = plan[min(plan_age, horizon - 1)] * umax * scale
             plan_age += 1
-        status = _period(x, up, sp, memory, plant, task, substeps, x_hat, u, x_new, stats)
+        status = _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, u, x_new, port1, stats)
         memory = int(stats[6])
         if t < trace.shape[0]:
             for j in range(6):
@@ -279,6 +368,8 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
             trace[t, 13] = stats[0]
             trace[t, 14] = up[0]
             trace[t, 15] = up[1]
+            trace[t, 16] = port[0]
+            trace[t, 17] = port[1]
         result[R_STEPS] += 1.0
         if stats[4] > 0.0:
             result[R_NONFINITE] = 1.0
@@ -293,10 +384,11 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
             result[R_FALLBACK] += 1.0
         elif status == qp.RELAXED:
             result[R_RELAXED] += 1.0
-        h1, h2, h3, _, _, _, _, _ = barrier_kernel(x_new[0], x_new[1], x_new[2], a, task[kernels.T_THETA_V])
+        rx, ry = x_new[0] - port1[0], x_new[1] - port1[1]
+        h1, h2, h3, _, _, _, _, _ = barrier_kernel(rx, ry, x_new[2], a, task[kernels.T_THETA_V])
         lock_now = min(h2, h3)
         if held:
-            out_cap = x_new[0] * x_new[0] + x_new[1] * x_new[1] > task[kernels.T_CAPTURE] ** 2
+            out_cap = rx * rx + ry * ry > task[kernels.T_CAPTURE] ** 2
             if out_cap and stats[2] < result[R_MIN_LOCK]:
                 result[R_MIN_LOCK] = stats[2]
             if out_cap and stats[2] < 0.0:
@@ -305,26 +397,39 @@ def run_episode(x0, plant0, sp, task, grid, scale, kind, objective, adv, bounds,
             held = True
         for j in range(6):
             x[j] = x_new[j]
+            port[j] = port1[j]
     result[R_LOCK_HELD] = 1.0 if held else 0.0
     return result
 
 
 @njit(cache=True, parallel=True)
-def run_batch(x0s, plants, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seeds, horizon,
-              population, iters, replan, results):
-    """:func:`run_episode` for each row of ``x0s`` and ``plants``, in parallel."""
+def run_batch(x0s, plants, trajs, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
+              seeds, horizon, population, iters, replan, results):
+    """:func:`run_episode` for each row of ``x0s``, ``plants`` and ``trajs``, in parallel."""
     for i in prange(x0s.shape[0]):
-        run_episode(x0s[i], plants[i], sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps, seeds[i],
-                    horizon, population, iters, replan, results[i], np.zeros((0, 16)))
+        run_episode(x0s[i], plants[i], trajs[i], port_bounds, sp, task, grid, scale, kind, objective, adv, bounds,
+                    steps, substeps, seeds[i], horizon, population, iters, replan, results[i], np.zeros((0, 18)))
 
 
 # ----------------------------------------------------------------------------- starts
+def _rest_port(i: int, x: np.ndarray) -> np.ndarray:
+    return np.zeros(4)
+
+
+def _body(theta: float, vx: float, vy: float) -> tuple[float, float]:
+    """The inertial velocity ``(vx, vy)`` in the body frame of heading ``theta``."""
+    c, s = math.cos(theta), math.sin(theta)
+    return c * vx + s * vy, -s * vx + c * vy
+
+
 def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, moving: bool,
-                    in_view: bool = True) -> np.ndarray:
+                    in_view: bool = True, port_of=_rest_port) -> np.ndarray:
     """``n`` starts just outside the cardioid, spread over every region (behind the station,
-    the sides, close to the cusp but outside the capture radius), at rest (as close as the
-    envelope allows: with a declared estimate error, the envelope keeps its bound clear)
-    or moving within the envelope (the velocity drawn until the start is in it)."""
+    the sides, close to the cusp but outside the capture radius), at rest relative to the
+    port (as close as the envelope allows: with a declared estimate error, the envelope
+    keeps its bound clear) or moving within the envelope (the velocity relative to the port
+    drawn until the start is in it). ``port_of(i, x)`` is the port ``(p_x, p_y, v_x, v_y)``
+    at time 0 of the ``i``-th start ``x`` (default: fixed at the origin)."""
     a, cap = config.a, config.capture
     phi_min = math.acos(max(-1.0, 1.0 - (cap * 1.2) / (2 * a)))  # the cardioid point at 1.2 x the capture radius
     out = []
@@ -335,6 +440,7 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
         tries += 1
         if tries > 200 * n:
             raise RuntimeError("could not draw enough in-envelope moving starts")
+        i = len(out)
         phi = rng.uniform(phi_min, math.pi) * rng.choice((-1.0, 1.0))
         r0 = 2 * a * (1 - math.cos(phi))
         gap = rng.uniform(1e-6, 3e-3)
@@ -344,26 +450,27 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
             x[0], x[1] = r * math.cos(phi), r * math.sin(phi)
             psi = math.atan2(-x[1], -x[0])
             x[2] = psi + (rng.uniform(-0.5, 0.5) * config.theta_v if in_view else rng.uniform(-math.pi, math.pi))
-            if moving or envelope(x, config).keepout or gap > 0.5:
+            port = port_of(i, x)
+            x[3], x[4] = _body(x[2], port[2], port[3])
+            if moving or envelope(x, config, port).keepout or gap > 0.5:
                 break
             gap *= 1.5
-        if not moving and not envelope(x, config).keepout:
+        if not moving and not envelope(x, config, port).keepout:
             continue
         if moving:
             speed = rng.uniform(0.0, 1.0) * min(config.u_max[0], config.u_max[1])
             ang = rng.uniform(-math.pi, math.pi)
-            c, s = math.cos(x[2]), math.sin(x[2])
-            vx, vy = speed * math.cos(ang), speed * math.sin(ang)
-            x[3], x[4] = c * vx + s * vy, -s * vx + c * vy
+            x[3], x[4] = _body(x[2], speed * math.cos(ang) + port[2], speed * math.sin(ang) + port[3])
             x[5] = rng.uniform(-1.0, 1.0) * config.u_max[2]
-            if not envelope(x, config).keepout:
+            if not envelope(x, config, port).keepout:
                 continue
         out.append(x)
     return np.array(out)
 
 
-def capture_starts(config: SliderConfig, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` starts inside the capture radius, at rest, the port in view: in the funnel and beside it."""
+def capture_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_of=_rest_port) -> np.ndarray:
+    """``n`` starts inside the capture radius, at rest relative to the port, the port in view: in the
+    funnel and beside it (``port_of`` as in :func:`boundary_starts`)."""
     cap = config.capture
     out = []
     if n == 0:
@@ -373,7 +480,9 @@ def capture_starts(config: SliderConfig, n: int, rng: np.random.Generator) -> np
         phi = rng.uniform(-math.pi, math.pi) if rng.uniform() < 0.5 else rng.uniform(-0.3, 0.3)
         x = np.array([r * math.cos(phi), r * math.sin(phi), 0.0, 0.0, 0.0, 0.0])
         x[2] = math.atan2(-x[1], -x[0]) + rng.uniform(-0.5, 0.5) * config.theta_v
-        if envelope(x, config).keepout:
+        port = port_of(len(out), x)
+        x[3], x[4] = _body(x[2], port[2], port[3])
+        if envelope(x, config, port).keepout:
             out.append(x)
     return np.array(out)
 
@@ -388,6 +497,12 @@ class Case:
     body), or ``"random"``; ``adversarial`` uncertainty: ``"force"``, ``"noise"``.
     ``shield_config`` (optional) is what the shield believes, when it differs from
     the plant's (an unprotected mismatch, to show the adversary finds it).
+
+    The station moves as ``config.station_motion`` declares; ``port="adversarial"``
+    instead has it accelerate at its bound straight at the Slider (within the
+    declared speed and acceleration bounds; needs a moving ``station_motion``).
+    ``port_told=False`` is a control: the shield is told where the port is but not how
+    it moves (a shield for a fixed port).
     """
 
     name: str
@@ -402,6 +517,8 @@ class Case:
     adversarial: tuple[str, ...] = ()
     shield_config: SliderConfig | None = None
     seed: int = 0
+    port: str = "trajectory"
+    port_told: bool = True
     cem: dict[str, int] = field(default_factory=lambda: {"horizon": 12, "population": 24, "iters": 2, "replan": 6})
 
 
@@ -431,26 +548,50 @@ def run_case(case: Case) -> dict[str, Any]:
     rng = np.random.default_rng(case.seed)
     cfg = case.config
     shield_cfg = case.shield_config or cfg
+    if not case.port_told:
+        shield_cfg = shield_cfg.replace(station_motion="fixed")
     Shield(shield_cfg)  # validates (and certifies) the shield's config
     n = case.episodes
+    if case.port not in ("trajectory", "adversarial"):
+        raise ValueError(f"unknown port {case.port!r}; choose 'trajectory' or 'adversarial'")
+    if case.port == "adversarial" and cfg.station_motion == "fixed":
+        raise ValueError("an adversarial port needs a moving station (station_motion other than 'fixed'): its "
+                         "bounds are the declared ones")
+    vmax, amax = station.bounds(cfg)
+    if case.port == "adversarial":
+        trajs = np.zeros((n, station.N_TRAJ))
+        trajs[:, station.S_KIND] = PORT_ADVERSARIAL
+    else:
+        trajs = np.array([station.trajectory(cfg, rng) for _ in range(n)]).reshape(n, station.N_TRAJ)
+    port_bounds = np.array([vmax, amax, 1.0 if case.port_told else 0.0])
+
+    def port_of(i: int, x: np.ndarray) -> np.ndarray:
+        p = np.empty(6)
+        _initial_port(x, trajs[i], port_bounds, p)
+        return p[:4].copy()
+
     # the starts are the hard starts of the derived design (for the paper's plain QP, whose envelope is
     # empty, those of the same config with the derived margin: the same starts, to compare)
     start_cfg = cfg if cfg.margin > 0 else cfg.replace(margin=1.0)
     if case.starts == "boundary":
-        x0 = boundary_starts(start_cfg, n, rng, moving=False)
+        x0 = boundary_starts(start_cfg, n, rng, moving=False, port_of=port_of)
     elif case.starts == "moving":
-        x0 = boundary_starts(start_cfg, n, rng, moving=True)
+        x0 = boundary_starts(start_cfg, n, rng, moving=True, port_of=port_of)
     elif case.starts == "capture":
-        x0 = capture_starts(start_cfg, n, rng)
+        x0 = capture_starts(start_cfg, n, rng, port_of=port_of)
     elif case.starts == "mixed":
         if n < 3:
             raise ValueError(f"mixed starts need at least 3 episodes, got {n}")
         k = n // 3
-        x0 = np.concatenate([boundary_starts(start_cfg, k, rng, False), boundary_starts(start_cfg, k, rng, True),
-                             capture_starts(start_cfg, n - 2 * k, rng)])
+        shifted = [lambda i, x, o=o: port_of(i + o, x) for o in (0, k, 2 * k)]
+        x0 = np.concatenate([boundary_starts(start_cfg, k, rng, False, port_of=shifted[0]),
+                             boundary_starts(start_cfg, k, rng, True, port_of=shifted[1]),
+                             capture_starts(start_cfg, n - 2 * k, rng, port_of=shifted[2])])
     else:
         raise ValueError(f"unknown starts {case.starts!r}")
-    covered = np.array([envelope(x, shield_cfg) for x in x0], dtype=object)
+    # the envelope is the true design's (the shield told the port's motion), also for the control
+    env_cfg = case.shield_config or cfg
+    covered = np.array([envelope(x, env_cfg, port_of(i, x)) for i, x in enumerate(x0)], dtype=object)
     in_env = np.array([c.keepout for c in covered])
     lock_env = np.array([c.lock for c in covered])
     plants = _plant_vectors(case, n, rng)
@@ -462,8 +603,8 @@ def run_case(case: Case) -> dict[str, Any]:
     results = np.zeros((n, N_RESULT))
     seeds = rng.integers(0, 2**31 - 1, n)
     bounds = np.array([cfg.uncertainty.force, cfg.uncertainty.torque])
-    run_batch(x0, plants, sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds, case.steps,
-              int(cfg.substeps), seeds, case.cem["horizon"], case.cem["population"], case.cem["iters"],
+    run_batch(x0, plants, trajs, port_bounds, sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds,
+              case.steps, int(cfg.substeps), seeds, case.cem["horizon"], case.cem["population"], case.cem["iters"],
               case.cem["replan"], results)
     viol = results[:, R_VIOL_STEPS] > 0
     lost_any = results[:, R_LOCK_LOST] > 0
@@ -481,4 +622,5 @@ def run_case(case: Case) -> dict[str, Any]:
         "fallback_steps": int(results[:, R_FALLBACK].sum()), "relaxed_steps": int(results[:, R_RELAXED].sum()),
         "nonfinite_episodes": int(results[:, R_NONFINITE].sum()), "steps": int(results[:, R_STEPS].sum()),
         "scale": case.scale, "plant": case.plant, "adversarial": list(case.adversarial),
+        "station": cfg.station_motion, "port": case.port, "port_told": case.port_told,
     }

@@ -27,7 +27,7 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from shields import ShieldWrapper
 from slider_gym.wrappers import ExactState
 
-OBSERVATION_KINDS = ("obs", "state")
+OBSERVATION_KINDS = ("obs", "state", "state_port")
 ACTION_KINDS = ("physical", "unit")
 
 
@@ -125,9 +125,10 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         Wrap in :class:`shields.ShieldWrapper`.
     backend : str
         The shield's QP backend.
-    observation_kind : ``"obs"`` or ``"state"``
+    observation_kind : ``"obs"``, ``"state"`` or ``"state_port"``
         ``"state"`` adds :class:`slider_gym.wrappers.ExactState` for agents that
-        need the exact 6-state.
+        need the exact 6-state; ``"state_port"`` the same relative to the port, with
+        the port's velocity.
     action_kind : ``"physical"`` or ``"unit"``
         ``"unit"`` adds ``RescaleAction(-1, 1)`` outermost, as in training.
     hold : int
@@ -152,8 +153,8 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         raise ValueError(f"shield_overrides {shield_overrides} given without a shield")
     if record:
         env = PeriodRecorder(env)
-    if observation_kind == "state":
-        env = ExactState(env)
+    if observation_kind in ("state", "state_port"):
+        env = ExactState(env, port=observation_kind == "state_port")
     if hold > 1:
         env = gym.wrappers.RepeatAction(env, int(hold))
     if action_kind == "unit":

@@ -9,7 +9,8 @@ on both sides, on the boundary and moving along it, or just inside the safe set
 and moving towards the boundary as fast as ``B1 = 0`` allows; a polar grid of the
 safe set between the capture radius and 0.75 m with velocities of every
 direction; every speed fraction of the box, both turning directions, several
-headings) and the capture disk's row at its edge, and raises ``ValueError``
+headings; with a moving station, the port at its speed bound along each row's
+normal, against it and across it) and the capture disk's row at its edge, and raises ``ValueError``
 naming the worst point if any row there asks for more than the box can deliver.
 
 It is a necessary condition checked on a grid, not a proof over the continuum;
@@ -31,58 +32,106 @@ TERMS = ("command's coefficient", "lag mismatch", "curvature", "rotation", "clas
 
 
 @njit(cache=True)
+def _box(sp, dist, pvx, pvy, box, umag):
+    """The keep-out mode's box at distance ``dist`` [m] from a port moving at ``(pvx, pvy)`` [m/s]
+    (as :func:`shields.qp.mode_rows`): ``box`` (6,) lower then upper bounds, ``umag`` (3,) ``max |u_j|``."""
+    lim = sp[margins.P_KAPPA] * dist
+    umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W])
+    pv = (pvx, pvy)
+    for j in range(2):
+        box[j] = max(-umax[j], pv[j] - lim)
+        box[3 + j] = min(umax[j], pv[j] + lim)
+    box[2], box[5] = -umax[2], umax[2]
+    for j in range(3):
+        umag[j] = max(-box[j], box[3 + j])
+
+
+@njit(cache=True)
+def _excess(kind, state, port, tv, box, umag, sp, g, diag, out):
+    """``need - reach`` [normalised] of one row: what it asks along its normal beyond what the box
+    delivers; ``-inf`` where the row is undefined or has no gradient. ``out`` gets (need, reach, h, B)."""
+    b, h, bval, dh, db, ok = margins.derived_row(kind, state, port, tv, umag, sp, g, diag)
+    if not ok:
+        return -np.inf
+    n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+    if n == 0.0:
+        return -np.inf
+    reach = 0.0
+    for j in range(3):
+        reach += max(g[j] * box[j], g[j] * box[3 + j])
+    out[0], out[1], out[2], out[3] = b / n, reach / n, h, bval
+    return (b - reach) / n
+
+
+@njit(cache=True)
+def _port_velocities(sp, nx, ny):
+    """The port velocities the grid tries at a point with outward normal ``(nx, ny)``: none for a
+    fixed port; for a moving one, at the speed bound along the normal, against it and across it."""
+    vp = sp[margins.P_PORT_V]
+    if vp == 0.0:
+        return np.zeros((1, 2))
+    out = np.zeros((5, 2))
+    out[1, 0], out[1, 1] = vp * nx, vp * ny
+    out[2, 0], out[2, 1] = -vp * nx, -vp * ny
+    out[3, 0], out[3, 1] = -vp * ny, vp * nx
+    out[4, 0], out[4, 1] = vp * ny, -vp * nx
+    return out
+
+
+@njit(cache=True)
 def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     """The largest ``(need - reach)`` [m/s, normalised] of the cardioid row over the grid; fills
-    ``out`` with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind) of the worst point."""
+    ``out`` with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind, port v_x, port v_y) of the
+    worst point. Positions and velocities are relative to the port (at the origin)."""
     a, cap, tv = sp[margins.P_A], sp[margins.P_CAPTURE], sp[margins.P_THETA_V]
     phi_min = math.acos(max(-1.0, 1.0 - cap / (2.0 * a)))
     loc = np.empty(7)
     g = np.empty(3)
     diag = np.empty(8)
-    box = np.empty(3)
+    box = np.empty(6)
+    umag = np.empty(3)
+    port = np.zeros(4)
     state = np.zeros(6)
+    res = np.empty(4)
     worst = -np.inf
     for ip in range(n_phi):
         phi = phi_min + (math.pi - phi_min) * (ip + 0.5) / n_phi
         for side in (-1.0, 1.0):
             ph = side * phi
             r = 2.0 * a * (1.0 - math.cos(ph))
-            for th in headings:
-                for ks in range(speeds.shape[0]):
-                    for mode in range(3):  # 0: on the boundary moving along it (both ways); 2: approaching, B1 = 0
-                        for yaw in yaws:
-                            rx, ry = r * math.cos(ph), r * math.sin(ph)
-                            margins.barrier_local(margins.CARDIOID, rx, ry, th, a, tv, cap, loc)
-                            gn = math.hypot(loc[1], loc[2])
-                            nx, ny = loc[1] / gn, loc[2] / gn
-                            lim = sp[margins.P_KAPPA] * math.hypot(rx, ry)
-                            box[0] = min(sp[margins.P_UMAX_X], lim)
-                            box[1] = min(sp[margins.P_UMAX_Y], lim)
-                            box[2] = sp[margins.P_UMAX_W]
-                            s = speeds[ks] * min(box[0], box[1])
-                            if mode < 2:
-                                vx, vy = -ny * s * (1.0 if mode == 0 else -1.0), nx * s * (1.0 if mode == 0 else -1.0)
-                            else:
-                                # s / c_hat inside (h1 ~ s |g| / c_hat), approaching at s: B1 ~ 0
-                                d = s / sp[margins.P_CHAT]
-                                rx, ry = rx + nx * d, ry + ny * d
-                                vx, vy = -nx * s, -ny * s
-                            c, sn = math.cos(th), math.sin(th)
-                            state[0], state[1], state[2] = rx, ry, th
-                            state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
-                            state[5] = yaw * box[2]
-                            b, h, bval, dh, db, ok = margins.derived_row(margins.CARDIOID, state, tv, box, sp, g, diag)
-                            if not ok:
-                                continue
-                            n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-                            if n == 0.0:
-                                continue
-                            need = b / n
-                            reach = (abs(g[0]) * box[0] + abs(g[1]) * box[1] + abs(g[2]) * box[2]) / n
-                            if need - reach > worst:
-                                worst = need - reach
-                                out[0], out[1], out[2], out[3] = need - reach, rx, ry, s
-                                out[4], out[5], out[6], out[7], out[8] = state[5], th, need, reach, 0.0
+            r0x, r0y = r * math.cos(ph), r * math.sin(ph)
+            margins.barrier_local(margins.CARDIOID, r0x, r0y, 0.0, a, tv, cap, loc)
+            gn = math.hypot(loc[1], loc[2])
+            nx, ny = loc[1] / gn, loc[2] / gn
+            pvs = _port_velocities(sp, nx, ny)
+            for ipv in range(pvs.shape[0]):
+                port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
+                for th in headings:
+                    for ks in range(speeds.shape[0]):
+                        for mode in range(3):  # 0, 1: on the boundary moving along it (both ways); 2: approaching, B1 = 0
+                            for yaw in yaws:
+                                rx, ry = r0x, r0y
+                                _box(sp, math.hypot(rx, ry), port[2], port[3], box, umag)
+                                s = speeds[ks] * min(box[3] - port[2], port[2] - box[0], box[4] - port[3],
+                                                     port[3] - box[1])
+                                if mode < 2:
+                                    vx, vy = -ny * s * (1.0 if mode == 0 else -1.0), nx * s * (1.0 if mode == 0 else -1.0)
+                                else:
+                                    # s / c_hat inside (h1 ~ s |g| / c_hat), approaching at s: B1 ~ 0
+                                    d = s / sp[margins.P_CHAT]
+                                    rx, ry = rx + nx * d, ry + ny * d
+                                    vx, vy = -nx * s, -ny * s
+                                vx, vy = vx + port[2], vy + port[3]  # inertial
+                                c, sn = math.cos(th), math.sin(th)
+                                state[0], state[1], state[2] = rx, ry, th
+                                state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
+                                state[5] = yaw * box[5]
+                                e = _excess(margins.CARDIOID, state, port, tv, box, umag, sp, g, diag, res)
+                                if e > worst:
+                                    worst = e
+                                    out[0], out[1], out[2], out[3] = e, rx, ry, s
+                                    out[4], out[5], out[6], out[7], out[8] = state[5], th, res[0], res[1], 0.0
+                                    out[9], out[10] = port[2], port[3]
     # the safe set near the port, where B1 is small everywhere (h1 ~ 4 a x^3 in the funnel) and the row has the
     # least class-K slack: a polar grid from the capture radius outwards, each position with velocities of
     # every direction and speed in the box that keep it in the envelope (B1 >= 0)
@@ -93,55 +142,52 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
         for ia in range(n_r):
             ph = phi_edge * (2.0 * (ia + 0.5) / n_r - 1.0)
             rx, ry = rr * math.cos(ph), rr * math.sin(ph)
-            lim = sp[margins.P_KAPPA] * rr
-            box[0] = min(sp[margins.P_UMAX_X], lim)
-            box[1] = min(sp[margins.P_UMAX_Y], lim)
-            box[2] = sp[margins.P_UMAX_W]
-            for th in headings:
-                for ks in range(speeds.shape[0]):
-                    s = speeds[ks] * min(box[0], box[1])
-                    for idir in range(8):
-                        ang = 2.0 * math.pi * idir / 8
-                        vx, vy = s * math.cos(ang), s * math.sin(ang)
-                        for yaw in yaws:
-                            c, sn = math.cos(th), math.sin(th)
-                            state[0], state[1], state[2] = rx, ry, th
-                            state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
-                            state[5] = yaw * box[2]
-                            b, h, bval, dh, db, ok = margins.derived_row(margins.CARDIOID, state, tv, box, sp, g,
-                                                                         diag)
-                            if not ok or not (h >= 0.0 and bval >= 0.0):
-                                continue
-                            n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-                            if n == 0.0:
-                                continue
-                            need = b / n
-                            reach = (abs(g[0]) * box[0] + abs(g[1]) * box[1] + abs(g[2]) * box[2]) / n
-                            if need - reach > worst:
-                                worst = need - reach
-                                out[0], out[1], out[2], out[3] = need - reach, rx, ry, s
-                                out[4], out[5], out[6], out[7], out[8] = state[5], th, need, reach, 2.0
+            margins.barrier_local(margins.CARDIOID, rx, ry, 0.0, a, tv, cap, loc)
+            gn = math.hypot(loc[1], loc[2])
+            nx, ny = (loc[1] / gn, loc[2] / gn) if gn > 0.0 else (1.0, 0.0)
+            pvs = _port_velocities(sp, nx, ny)
+            for ipv in range(pvs.shape[0]):
+                port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
+                _box(sp, rr, port[2], port[3], box, umag)
+                smax = min(box[3] - port[2], port[2] - box[0], box[4] - port[3], port[3] - box[1])
+                for th in headings:
+                    for ks in range(speeds.shape[0]):
+                        s = speeds[ks] * smax
+                        for idir in range(8):
+                            ang = 2.0 * math.pi * idir / 8
+                            vx, vy = s * math.cos(ang) + port[2], s * math.sin(ang) + port[3]
+                            for yaw in yaws:
+                                c, sn = math.cos(th), math.sin(th)
+                                state[0], state[1], state[2] = rx, ry, th
+                                state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
+                                state[5] = yaw * box[5]
+                                e = _excess(margins.CARDIOID, state, port, tv, box, umag, sp, g, diag, res)
+                                if not (res[2] >= 0.0 and res[3] >= 0.0):
+                                    continue
+                                if e > worst:
+                                    worst = e
+                                    out[0], out[1], out[2], out[3] = e, rx, ry, s
+                                    out[4], out[5], out[6], out[7], out[8] = state[5], th, res[0], res[1], 2.0
+                                    out[9], out[10] = port[2], port[3]
     # the capture disk at its edge, moving along it at the capture box's speed
-    box[0] = min(sp[margins.P_UMAX_X], sp[margins.P_KAPPA] * cap)
-    box[1] = min(sp[margins.P_UMAX_Y], sp[margins.P_KAPPA] * cap)
-    box[2] = sp[margins.P_UMAX_W]
     for ip in range(4 * n_phi):
         ph = 2.0 * math.pi * ip / (4 * n_phi)
         rx, ry = cap * math.cos(ph), cap * math.sin(ph)
-        for ks in range(speeds.shape[0]):
-            s = speeds[ks] * min(box[0], box[1])
-            state[0], state[1], state[2] = rx, ry, 0.0
-            state[3], state[4], state[5] = -math.sin(ph) * s, math.cos(ph) * s, 0.0
-            b, h, bval, dh, db, ok = margins.derived_row(margins.DISK, state, tv, box, sp, g, diag)
-            n = math.hypot(g[0], g[1])
-            if not ok or n == 0.0:
-                continue
-            need = b / n
-            reach = (abs(g[0]) * box[0] + abs(g[1]) * box[1]) / n
-            if need - reach > worst:
-                worst = need - reach
-                out[0], out[1], out[2], out[3] = need - reach, rx, ry, s
-                out[4], out[5], out[6], out[7], out[8] = 0.0, 0.0, need, reach, 1.0
+        pvs = _port_velocities(sp, math.cos(ph), math.sin(ph))
+        for ipv in range(pvs.shape[0]):
+            port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
+            _box(sp, cap, port[2], port[3], box, umag)
+            smax = min(box[3] - port[2], port[2] - box[0], box[4] - port[3], port[3] - box[1])
+            for ks in range(speeds.shape[0]):
+                s = speeds[ks] * smax
+                state[0], state[1], state[2] = rx, ry, 0.0
+                state[3], state[4], state[5] = -math.sin(ph) * s + port[2], math.cos(ph) * s + port[3], 0.0
+                e = _excess(margins.DISK, state, port, tv, box, umag, sp, g, diag, res)
+                if e > worst:
+                    worst = e
+                    out[0], out[1], out[2], out[3] = e, rx, ry, s
+                    out[4], out[5], out[6], out[7], out[8] = 0.0, 0.0, res[0], res[1], 1.0
+                    out[9], out[10] = port[2], port[3]
     return worst
 
 
@@ -159,16 +205,19 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
     speeds = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
     yaws = np.array([-1.0, 0.0, 1.0])
     headings = np.array([0.0]) if config.c[0] == config.c[1] else np.linspace(0.0, math.pi, 5)
-    out = np.zeros(9)
+    out = np.zeros(11)
     worst = _grid_worst(sp, n_phi, speeds, yaws, headings, out)
     if worst > qp.PRIMAL_TOL:
         where = ("the keep-out boundary", "the capture disk's edge", "the safe set near the port")[int(out[8])]
         raise ValueError(
             f"config rejected: the derived sampled-data margin leaves no feasible action at {where}: at "
-            f"r = ({out[1]:.4g}, {out[2]:.4g}) m moving at {out[3]:.3g} m/s (yaw rate {out[4]:.3g} rad/s) the row needs "
+            f"r = ({out[1]:.4g}, {out[2]:.4g}) m moving at {out[3]:.3g} m/s (yaw rate {out[4]:.3g} rad/s)"
+            + (f" with the port moving at ({out[9]:.3g}, {out[10]:.3g}) m/s" if config.station_motion != "fixed" else "")
+            + f" the row needs "
             f"{out[6]:.4g} m/s along its normal but the box delivers {out[7]:.4g} m/s. The margin grows with dt "
             f"(now {config.dt}), with k*dt (k = {config.k}), with the box u_max (now {config.u_max}), the "
-            f"port_speed_gain (now {config.port_speed_gain}) and the declared uncertainty; reduce them "
+            f"port_speed_gain (now {config.port_speed_gain}), the station's speed and acceleration and the declared "
+            f"uncertainty; reduce them "
             f"(limit: need <= reach)"
             + (". With alpha='cubic' the class-K term vanishes near the port (h1 ~ 4 a x^3 in the funnel, alpha ~ "
                "x^9) and absorbs nothing there; alpha='linear' keeps k h1 of slack" if config.alpha == "cubic" else ""))

@@ -9,9 +9,12 @@ certifies nothing on the sampled plant):
   least twice the error's bound on it (so the shield certifies the set from its
   first estimate);
 - the velocity within the box the shield confines its command to there: each
-  inertial component within ``u_max`` and within ``port_speed_gain * |r|`` near the
-  port (``port_speed_gain * capture_radius`` inside the capture disk), and the yaw
-  rate within ``u_max``.
+  inertial component within ``u_max``, and within ``port_speed_gain * |r|`` of the
+  port's velocity near the port (``port_speed_gain * capture_radius`` inside the
+  capture disk), and the yaw rate within ``u_max``.
+
+With a moving station everything is relative to the port (position and velocity,
+``port``), whose speed must lie within the config's station bound.
 
 For the visual lock, additionally h2, h3, B2, B3 >= 0 at ``theta_v`` (with the same
 allowance for the estimate error).
@@ -40,33 +43,42 @@ class Envelope:
     reason: str
 
 
-def _certified(kind: int, state: np.ndarray, config: SliderConfig, sp: np.ndarray) -> tuple[float, float, bool]:
+def _certified(kind: int, state: np.ndarray, port: np.ndarray, config: SliderConfig,
+               sp: np.ndarray) -> tuple[float, float, bool]:
     """``(h, B, holds)``: the barrier and its second-order form at the true state, and whether both are
     at least twice their estimate-error bounds above zero (so that the shield, from any estimate within
     the declared error, certifies the set at once: ``h_hat - dh >= h - 2 dh``)."""
     box = np.array(config.u_max, dtype=np.float64)
     g, diag = np.empty(3), np.empty(8)
-    _, h, b, dh, db, ok = margins.derived_row(kind, state, config.theta_v, box, sp, g, diag)
+    _, h, b, dh, db, ok = margins.derived_row(kind, state, port, config.theta_v, box, sp, g, diag)
     if not ok:
         return h, math.nan, False
     return h, b, bool(h - 2.0 * dh >= 0.0 and b - 2.0 * db >= 0.0)
 
 
-def envelope(state, config: SliderConfig) -> Envelope:
-    """Classify the true 6-state ``state`` against the guarantee's envelope (module docstring)."""
+def envelope(state, config: SliderConfig, port=None) -> Envelope:
+    """Classify the true 6-state ``state`` against the guarantee's envelope (module docstring);
+    ``port`` (4,) is the port's ``(p_x, p_y, v_x, v_y)`` [m, m/s] (default fixed at the origin)."""
     x = np.asarray(state, dtype=np.float64)
     if x.shape != (6,) or not np.all(np.isfinite(x)):
         raise ValueError(f"state must be 6 finite numbers, got {state!r}")
+    pt = margins.NO_PORT if port is None else np.asarray(port, dtype=np.float64)
+    if pt.shape != (4,) or not np.all(np.isfinite(pt)):
+        raise ValueError(f"port must be 4 finite numbers (p_x, p_y, v_x, v_y), got {port!r}")
     if config.margin == 0.0:
         return Envelope(False, False, "margin=0 is the paper's plain QP, which certifies nothing on the sampled plant")
     sp = margins.shield_params(config)
-    dist = math.hypot(x[0], x[1])
+    if math.hypot(pt[2], pt[3]) > sp[margins.P_PORT_V] * (1.0 + 1e-9):
+        return Envelope(False, False, f"the port moves at {math.hypot(pt[2], pt[3]):.3g} m/s, faster than the config "
+                                      f"declares ({sp[margins.P_PORT_V]:.3g} m/s)")
+    dist = math.hypot(x[0] - pt[0], x[1] - pt[1])
     inside = dist <= config.capture
-    h1, b1, keep_region = _certified(margins.CARDIOID, x, config, sp)
-    hd, bd, capture_region = _certified(margins.DISK, x, config, sp)
+    h1, b1, keep_region = _certified(margins.CARDIOID, x, pt, config, sp)
+    hd, bd, capture_region = _certified(margins.DISK, x, pt, config, sp)
     capture_region = capture_region and inside
     c, s = math.cos(x[2]), math.sin(x[2])
-    rd = (c * x[3] - s * x[4], s * x[3] + c * x[4])
+    rd = (c * x[3] - s * x[4] - pt[2], s * x[3] + c * x[4] - pt[3])  # relative to the port
+    ad = (c * x[3] - s * x[4], s * x[3] + c * x[4])
     reasons = []
     if not (keep_region or capture_region):
         reasons.append(f"h1 = {h1:.3g}, B1 = {b1:.3g}" + (f", h_d = {hd:.3g}, B_d = {bd:.3g}" if inside else "")
@@ -74,16 +86,18 @@ def envelope(state, config: SliderConfig) -> Envelope:
                          "than the lag allows")
     lim = config.port_speed_gain * (config.capture if capture_region else dist)
     for j, name in ((0, "vbar_x"), (1, "vbar_y")):
-        bound = min(config.u_max[j], lim)
-        if abs(rd[j]) > bound:
-            reasons.append(f"|{name}| = {abs(rd[j]):.3g} m/s exceeds the box there ({bound:.3g} m/s)")
+        if abs(ad[j]) > config.u_max[j]:
+            reasons.append(f"|{name}| = {abs(ad[j]):.3g} m/s exceeds u_max ({config.u_max[j]:.3g} m/s)")
+        if abs(rd[j]) > lim:
+            reasons.append(f"|{name}| relative to the port = {abs(rd[j]):.3g} m/s exceeds the port speed limit "
+                           f"there ({lim:.3g} m/s)")
     if abs(x[5]) > config.u_max[2]:
         reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds u_max ({config.u_max[2]:.3g})")
     keepout = not reasons
-    lock = keepout and all(_certified(k, x, config, sp)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
+    lock = keepout and all(_certified(k, x, pt, config, sp)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
     return Envelope(keepout, lock, "; ".join(reasons))
 
 
-def in_envelope(state, config: SliderConfig) -> bool:
+def in_envelope(state, config: SliderConfig, port=None) -> bool:
     """Whether the keep-out guarantee covers the true 6-state ``state`` (:func:`envelope`)."""
-    return envelope(state, config).keepout
+    return envelope(state, config, port).keepout

@@ -37,6 +37,7 @@ import math
 import numpy as np
 from numba import njit
 
+from slider_gym import station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
 
@@ -47,8 +48,8 @@ ALPHA_CODES = {"linear": 0, "cubic": 1}
 (P_A, P_THETA_V, P_THETA_V_BAR, P_K1, P_K2, P_K3, P_ALPHA, P_MARGIN, P_CAPTURE, P_CHAT,
  P_UMAX_X, P_UMAX_Y, P_UMAX_W, P_RHO, P_KAPPA, P_C1, P_C2, P_C3, P_DT,
  P_GV_LO, P_GV_HI, P_GW_LO, P_GW_HI, P_CORIOLIS, P_ACC_V, P_ACC_W,
- P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W) = range(30)
-N_PARAMS = 30
+ P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W, P_PORT_V, P_PORT_A) = range(32)
+N_PARAMS = 32
 SQRT768 = math.sqrt(768.0)
 
 
@@ -63,7 +64,9 @@ def shield_params(config: SliderConfig) -> np.ndarray:
       of the second-order barrier, the centre of the possible translational lag
       rates (``c`` itself for the exact, isotropic default);
     - the residual Coriolis factor ``max |1 - 1/mass_ratio|`` [-] and the disturbance
-      accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2].
+      accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2];
+    - the bounds on the port's speed [m/s] and acceleration [m/s^2]
+      (:func:`slider_gym.station.bounds`; both 0 for the paper's fixed port).
     """
     c, un = config, config.uncertainty
     gv = (un.gain_ratio[0] / un.mass_ratio[1], un.gain_ratio[1] / un.mass_ratio[0])
@@ -88,6 +91,7 @@ def shield_params(config: SliderConfig) -> np.ndarray:
     p[P_ACC_W] = un.torque / (c.inertia * un.inertia_ratio[0])
     p[P_EPS_R], p[P_EPS_TH] = un.position_error, un.heading_error
     p[P_EPS_V], p[P_EPS_W] = un.velocity_error, un.yaw_rate_error
+    p[P_PORT_V], p[P_PORT_A] = station.bounds(c)
     return p
 
 
@@ -214,30 +218,41 @@ def alpha_value(code, h):
     return h if code == 0 else h * h * h
 
 
+NO_PORT = np.zeros(4)
+"""The paper's port: fixed at the origin, ``(p_x, p_y, v_x, v_y)`` all zero."""
+
+
 @njit(cache=True)
-def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
+def derived_row(kind, state, port, tv, ubox, sp, out_g, out_diag):
     """The shield's row ``out_g . u >= b`` for barrier ``kind`` at the state estimate ``state``.
 
-    ``tv`` is the visual-lock half-angle in force [rad]; ``ubox`` (3,) the box the
-    command is confined to in this mode (the derived margin depends on it).
+    ``port`` (4,) is the port's position [m] and inertial velocity [m/s] at the sample,
+    ``(p_x, p_y, v_x, v_y)`` (:data:`NO_PORT` for the paper's fixed port); the barrier is
+    evaluated at the position relative to it. ``tv`` is the visual-lock half-angle in
+    force [rad]; ``ubox`` (3,) bounds ``|u_j|`` of the inertial command in this mode (the
+    derived margin depends on it).
 
-    With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``. Otherwise
-    it is the derived row of the module docstring: with ``a = K g / c_hat`` (``K =
-    R C R^T``, the translational lag rates in the inertial frame),
+    With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``, with the
+    port's motion ``grad h . (u - pdot) >= -k alpha(h)``. Otherwise it is the derived row
+    of the module docstring: with ``a = K g / c_hat`` (``K = R C R^T``, the
+    translational lag rates in the inertial frame),
 
         gamma_v a . (u - rdot) + gamma_w a_theta (u_w - w) + P0 - nu >= 0   for every gamma
 
-    where ``P0 = g . qdot + qdot^T H qdot / c_hat + (w / c_hat) g . J rdot + k alpha(B_lo)``,
-    ``nu`` bounds how far ``dB/dt`` can fall below its value at the estimate during the
-    period, and ``B_lo`` how far ``B`` itself can fall (``docs/safety.md``); both times
-    ``margin``.
+    where ``P0 = g . (rdot - pdot) + g_theta w + (rdot - pdot)^T H (rdot - pdot) / c_hat
+    + (w / c_hat) g . J rdot + k alpha(B_lo)``, ``nu`` bounds how far ``dB/dt`` can fall
+    below its value at the estimate during the period (with a moving port, also its
+    unknown acceleration, ``-g . pddot / c_hat``), and ``B_lo`` how far ``B`` itself can
+    fall (``docs/safety.md``); both times ``margin``.
 
     Returns ``(b, h, B, dh_noise, dB_noise, ok)``: the right-hand side, the barrier
     and its second-order form at the estimate, how far the true ``h`` and ``B`` can
     be below them (estimate error), and False if the row is undefined here.
     ``out_diag`` (8,) receives the margin's terms, for reports.
     """
-    rx, ry, th, vx, vy, w = state[0], state[1], state[2], state[3], state[4], state[5]
+    th, vx, vy, w = state[2], state[3], state[4], state[5]
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    pvx, pvy = port[2], port[3]
     loc = np.empty(7)
     ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
     for i in range(8):
@@ -253,25 +268,35 @@ def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
     margin = sp[P_MARGIN]
     if margin == 0.0:
         out_g[0], out_g[1], out_g[2] = gx, gy, gth
-        return -k * alpha_value(code, h), h, h, 0.0, 0.0, True
+        return -k * alpha_value(code, h) + (gx * pvx + gy * pvy), h, h, 0.0, 0.0, True
 
     c_hat = sp[P_CHAT]
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
     cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
     cs, sn = math.cos(th), math.sin(th)
-    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy
+    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
     rd = math.hypot(rdx, rdy)
+    qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
+    qd = math.hypot(qx, qy)
     uxy = math.hypot(ubox[0], ubox[1])
     uw = ubox[2]
+    dt = sp[P_DT]
 
     pb = np.empty(9)
     period_bounds(state, ubox, sp, pb)
     s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
+    # the port within the period: |pdot(t)| <= |pdot_0| + A dt, it moves at most |pdot_0| dt + A dt^2 / 2 (all 0
+    # for the fixed port, so these are then the absolute bounds exactly)
+    pa = sp[P_PORT_A]
+    pv = math.hypot(pvx, pvy) + pa * dt
+    rho_q = rho_r + math.hypot(pvx, pvy) * dt + 0.5 * pa * dt * dt  # the relative position's excursion
+    sq = s + pv  # the relative speed's bound
+    rho_qd = rho_rd + pa * dt  # the relative velocity's excursion
 
     g_norm = math.hypot(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
-    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_r)
+    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_q)
     gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
     if not (math.isfinite(gb) and math.isfinite(hb) and math.isfinite(tb)):
         out_g[0] = out_g[1] = out_g[2] = 0.0
@@ -281,24 +306,24 @@ def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
     mw = max(abs(1.0 - gwlo * c3 / c_hat), abs(1.0 - gwhi * c3 / c_hat))
 
     # values at the estimate
-    qdg = gx * rdx + gy * rdy + gth * w
+    qdg = gx * qx + gy * qy + gth * w
     bval = h + qdg / c_hat
-    curv = (rdx * (hxx * rdx + hxy * rdy) + rdy * (hxy * rdx + hyy * rdy)) / c_hat
+    curv = (qx * (hxx * qx + hxy * qy) + qy * (hxy * qx + hyy * qy)) / c_hat
     cor = (w / c_hat) * (-gx * rdy + gy * rdx)
 
     # how much dB/dt can change within the period and the estimate's error
-    e_bar = (gb * e_v + agth * e_w) / c_hat
-    d_au = gvhi * ((cmax * hb * rho_r + cdiff * rho_th * gb) / c_hat * uxy + (cmax * gb / c_hat) * uxy * rho_th)
-    d_res = hb * rho_r * mv * s + gb * (gvhi * cdiff * rho_th / c_hat) * s + gb * mv * rho_rd + agth * mw * rho_w
-    d_curv = (tb * rho_r * s * s + h_norm * rho_rd * (s + rd)) / c_hat
-    d_cor = (rho_w * gb * s + wb * hb * rho_r * s + wb * gb * rho_rd) / c_hat
+    e_bar = (gb * (e_v + pa) + agth * e_w) / c_hat
+    d_au = gvhi * ((cmax * hb * rho_q + cdiff * rho_th * gb) / c_hat * uxy + (cmax * gb / c_hat) * uxy * rho_th)
+    d_res = hb * rho_q * mv * s + gb * (gvhi * cdiff * rho_th / c_hat) * s + gb * mv * rho_rd + agth * mw * rho_w
+    d_res += hb * rho_q * pv + gb * pa * dt  # - g . pdot, the port's motion
+    d_curv = (tb * rho_q * sq * sq + h_norm * rho_qd * (sq + qd)) / c_hat
+    d_cor = (rho_w * gb * s + wb * hb * rho_q * s + wb * gb * rho_rd) / c_hat
     nu = margin * (d_au + d_res + d_curv + d_cor + e_bar)  # how far dB/dt can fall below its value at the estimate
     dh_noise = margin * (gbn * sp[P_EPS_R] + agth * sp[P_EPS_TH])
-    db_noise = dh_noise + margin * (hbn * sp[P_EPS_R] * s + gbn * e_rd + agth * sp[P_EPS_W]) / c_hat
+    db_noise = dh_noise + margin * (hbn * sp[P_EPS_R] * sq + gbn * e_rd + agth * sp[P_EPS_W]) / c_hat
     # B over the period stays above b_lo (B_lo + dt k alpha(B_lo) = B_hat - db_noise): the row asks for
     # dB/dt >= -k alpha(b_lo), which then holds psi >= 0 at every instant (docs/safety.md, "The class-K term")
     b_n = bval - db_noise
-    dt = sp[P_DT]
     if b_n <= 0.0:
         b_lo = b_n
     elif code == 0:

@@ -1,17 +1,17 @@
-"""The shield's quadratic program (equation ``opt-1``), exact and compiled.
+"""The shield's quadratic program (equation ``opt-1``), exact and compiled, with its modes and ladder.
 
-For a 6-state ``x`` and a proposed inertial velocity ``u_p`` the shield solves
+For a state estimate ``x`` and a proposed inertial velocity ``u_p`` the shield solves
 
     minimize    ||u - u_p||^2                           over u = (vbar_x, vbar_y, w_z)
-    subject to  grad h_i(x^) . u >= -k_i alpha(h_i(x^)) - grad h_i(x^) . d + m |grad h_i(x^)|,  i = 1, 2, 3
-                -u_max <= u <= u_max
+    subject to  G_i . u >= rb_i,   i = 1, 2, 3           (the barrier rows of a mode, :func:`mode_rows`)
+                -box <= u <= box
 
-where ``x^`` is the lag-compensated state and ``d`` its drift
-(:func:`virtual_state`), and ``m`` a velocity tightening [m/s]. With the config's
-``margin = 0``, ``x^ = x``, ``d = 0`` and ``m = 0``: exactly the paper's QP. Each row
-is divided by ``|grad h_i|`` (same feasible set, better conditioning), so in
-normalised form ``m`` is a plain velocity: the row then holds for every velocity
-within ``m`` of the command (see the README, "Safety on the plant").
+With the config's ``margin = 0`` the rows are the paper's, ``grad h_i . u >= -k_i alpha(h_i)``,
+and the box is U: exactly the paper's QP. With the derived margin (``margin >= 1``) they
+are the rows of :mod:`shields.margins` (second-order barriers matched to the lag, a
+bound on one period's change, the declared uncertainty) and the box is U limited
+near the port (``docs/safety.md`` derives it all). Each row is divided by ``|G_i|``
+(same feasible set, better conditioning).
 
 The Hessian is the identity and there are 3 variables, so the QP is solved
 exactly over active sets. For a candidate set S the equality-constrained
@@ -39,19 +39,20 @@ its hard rows at the returned (clipped) ``u`` (:func:`rows_hold`); an answer
 that fails is not labelled. tests/test_qp_numerics.py checks the answers
 against the exact optimum in rational arithmetic, CLARABEL and daqp.
 
-Fallback ladder, decided in :func:`project_one`:
+Modes and ladder, decided in :func:`project_one` (``docs/safety.md``, "The capture rule"):
 
-1. ``optimal``: the hard QP with all enabled rows (rechecked: all rows hold).
-2. ``relaxed``: the hard QP is infeasible (the port is far out of view; NOTES.md
-   point 8). The visual-lock rows get slacks ``s`` with cost ``slack_penalty * s^2``
-   (in normalised row units); the cardioid row and the box stay hard (rechecked).
-3. ``fallback``: even the cardioid row is infeasible in the box (possible only
-   outside the safe set), or an answer failed its recheck. The action is
-   ``u_max * sign(grad h1)`` with ``w_z = 0``, the action in U that increases h1
-   fastest.
-
-Inside the capture radius the visual-lock rows are dropped (their gradients
-grow like 1/r and are undefined at r = 0); the cardioid row, normalised, stays.
+- modes: ``KEEPOUT`` (rows h1, h2, h3) and, with the derived margin where the Slider
+  may be inside the capture disk, ``CAPTURE`` (the disk's row, the lock rows off);
+  each mode whose set certainly holds the true state is a candidate, and the
+  answer closest to ``u_p`` wins;
+- ``optimal``: a candidate's hard QP (rechecked: all rows hold);
+- ``relaxed``: no hard QP is feasible (the port is far out of view; NOTES.md point
+  8): the keep-out mode's lock rows are relaxed lexicographically, first their
+  least violation, then the closest ``u`` to ``u_p`` (:func:`_solve_mode`); the
+  cardioid row and the box stay hard (rechecked);
+- ``fallback``: even the cardioid (or the capture disk's) row is infeasible in the
+  box, or an answer failed its recheck. The action is ``box * sign(G_0)``, the
+  action that does most for that row.
 
 Constraint index layout used for active sets: 0, 1, 2 are the barrier rows
 h1, h2, h3; 3 + j is ``u_j >= -u_max_j``; 6 + j is ``u_j <= u_max_j``.
@@ -735,14 +736,16 @@ AUTO_LOCK = -1.0
 
 
 @njit(cache=True)
-def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
-    """The barrier rows and the box of one mode, at the state estimate ``state``.
+def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok):
+    """The barrier rows and the box of one mode, at the state estimate ``state`` and the port ``port``
+    (4,) ``(p_x, p_y, v_x, v_y)`` [m, m/s] (:data:`shields.margins.NO_PORT` for the paper's fixed port).
 
     ``KEEPOUT``: rows h1, h2, h3 (:func:`shields.margins.derived_row`), and with the
-    derived margin the box U limited near the port to ``port_speed_gain * |r|`` on
-    each translational axis. ``CAPTURE`` (derived margin only): row 0 is the capture
-    disk, rows 1, 2 are off, the box is U limited to ``port_speed_gain * rho_c`` (the
-    keep-out box's limit at the disk's edge).
+    derived margin the box U limited near the port: each translational component
+    within ``port_speed_gain * |r|`` of the port's velocity (``r`` relative to the port).
+    ``CAPTURE`` (derived margin only): row 0 is the capture disk, rows 1, 2 are off,
+    the box is limited to ``port_speed_gain * rho_c`` (the keep-out box's limit at the
+    disk's edge).
 
     With ``margin = 0`` (the paper's QP) ``KEEPOUT`` has the paper's rows and the box
     U, and inside the capture radius the two lock rows are off (the paper: the lock
@@ -750,26 +753,35 @@ def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
     there).
 
     Fills ``G`` (3, 3) and ``rb`` (3,) (a row that is off has ``G_i = 0``, ``rb_i =
-    -inf``), ``ubox`` (3,), and per row the barrier value ``hv``, its second-order form
-    ``bv``, and the estimate-error bounds ``dh``, ``db``, and whether it is defined, ``ok``.
+    -inf``), ``box`` (6,) (the lower bounds of ``u``, then the upper ones), and per row
+    the barrier value ``hv``, its second-order form ``bv``, and the estimate-error
+    bounds ``dh``, ``db``, and whether it is defined, ``ok``.
     """
     margin = sp[margins.P_MARGIN]
     diag = np.empty(8)
     g = np.empty(3)
-    ubox[0], ubox[1], ubox[2] = sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W]
+    umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W])
+    for j in range(3):
+        box[j], box[3 + j] = -umax[j], umax[j]
+    rx, ry = state[0] - port[0], state[1] - port[1]
     if margin > 0.0:
-        # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge)
-        dist = math.hypot(state[0], state[1]) if mode == KEEPOUT else sp[margins.P_CAPTURE]
+        # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge),
+        # around the port's own velocity
+        dist = math.hypot(rx, ry) if mode == KEEPOUT else sp[margins.P_CAPTURE]
         lim = sp[margins.P_KAPPA] * dist
-        ubox[0] = min(ubox[0], lim)
-        ubox[1] = min(ubox[1], lim)
+        for j in range(2):
+            box[j] = max(-umax[j], port[2 + j] - lim)
+            box[3 + j] = min(umax[j], port[2 + j] + lim)
+    umag = np.empty(3)
+    for j in range(3):
+        umag[j] = max(-box[j], box[3 + j])
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
     for i in range(3):
         if mode == CAPTURE and i > 0:
             ok[i] = False
         else:
             kind = kinds[i] if mode == KEEPOUT else margins.DISK
-            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, tv, ubox, sp, g, diag)
+            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, port, tv, umag, sp, g, diag)
             ok[i] = oki
             hv[i], bv[i], dh[i], db[i] = h, bval, dhi, dbi
             if oki:
@@ -782,13 +794,13 @@ def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
                 hv[i] = bv[i] = np.nan
                 dh[i] = db[i] = np.inf
             elif i > 0:  # a lock row undefined at the port: its value is (psi = 0 there), its B is not
-                h1_, h2_, h3_, _, _, _, _, _ = barrier_kernel(state[0], state[1], state[2], sp[margins.P_A], tv)
+                h1_, h2_, h3_, _, _, _, _, _ = barrier_kernel(rx, ry, state[2], sp[margins.P_A], tv)
                 hv[i] = h2_ if i == 1 else h3_
                 bv[i] = np.nan
                 dh[i] = db[i] = np.inf
     if mode == KEEPOUT and margin == 0.0:
         cap = sp[margins.P_CAPTURE]
-        if state[0] * state[0] + state[1] * state[1] <= cap * cap:
+        if rx * rx + ry * ry <= cap * cap:
             for i in range(1, 3):
                 G[i, 0] = G[i, 1] = G[i, 2] = 0.0
                 rb[i] = -np.inf
@@ -797,13 +809,13 @@ def mode_rows(mode, state, tv, sp, G, rb, ubox, hv, bv, dh, db, ok):
 
 
 @njit(cache=True)
-def normalized_rows(G, rb, ubox, A, b):
+def normalized_rows(G, rb, box, A, b):
     """Fill the 9-constraint system ``A[:, :3] u >= b`` from the barrier rows and the box.
 
     Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row that is off (``rb_i =
     -inf``) or has a zero gradient and ``rb_i <= 0`` becomes ``0 . u >= -1``, always
     satisfied and never active; a zero gradient with ``rb_i > 0`` becomes ``0 . u >= 1``,
-    which no command satisfies. Rows 3-8 are the box ``-ubox <= u <= ubox``. Returns which barrier
+    which no command satisfies. Rows 3-8 are the box ``box[:3] <= u <= box[3:]``. Returns which barrier
     rows are enabled.
     """
     enabled = np.zeros(3, dtype=np.bool_)
@@ -825,34 +837,35 @@ def normalized_rows(G, rb, ubox, A, b):
             b[i] = -1.0
     for j in range(3):
         A[3 + j, j] = 1.0
-        b[3 + j] = -ubox[j]
+        b[3 + j] = box[j]
         A[6 + j, j] = -1.0
-        b[6 + j] = -ubox[j]
+        b[6 + j] = -box[3 + j]
     return enabled
 
 
 @njit(cache=True)
-def row_reachable(A, b, i, ubox):
-    """Whether some u in the box satisfies normalised row ``i`` alone."""
+def row_reachable(A, b, i, box):
+    """Whether some u in the box (``box[:3] <= u <= box[3:]``) satisfies normalised row ``i`` alone."""
     reach = 0.0
     for j in range(3):
-        reach += abs(A[i, j]) * ubox[j]
+        reach += max(A[i, j] * box[j], A[i, j] * box[3 + j])
     return reach >= b[i] - PRIMAL_TOL
 
 
 @njit(cache=True)
-def fallback_action(G, ubox, out_u):
-    """``ubox * sign(G_0)``: the box action that does most for row 0 (the cardioid, or the
+def fallback_action(G, box, out_u):
+    """The box's corner along ``sign(G_0)``: the box action that does most for row 0 (the cardioid, or the
     capture disk). A component below ``1e-9 |G_0|`` counts as zero (round-off, e.g. on
-    the symmetry axis, must not pick a side); the yaw rate is 0 when row 0 ignores it.
+    the symmetry axis, must not pick a side) and takes the box's middle (the yaw rate is 0
+    when row 0 ignores it).
     """
     nrm = norm3(G[0, 0], G[0, 1], G[0, 2])
     for j in range(3):
         g = G[0, j]
         if abs(g) <= 1e-9 * nrm:
-            out_u[j] = 0.0
+            out_u[j] = 0.5 * (box[j] + box[3 + j])  # the box's middle: 0, or the port's velocity near a moving port
         else:
-            out_u[j] = ubox[j] if g > 0.0 else -ubox[j]
+            out_u[j] = box[3 + j] if g > 0.0 else box[j]
 
 
 @njit(cache=True)
@@ -870,7 +883,7 @@ def row_violation(G, rb, u, out_slack):
 
 
 @njit(cache=True)
-def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
+def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
     """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved.
 
     The relaxed QP is lexicographic, so that its answer does not depend on how far
@@ -880,15 +893,15 @@ def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
     exactly those violations. A finite penalty against ``|u - u_p|^2`` instead would
     let a large enough ``u_p`` buy the lock rows away.
     """
-    if not row_reachable(A, b, 0, ubox):
+    if not row_reachable(A, b, 0, box):
         return False
     if not relaxed:
-        if not (row_reachable(A, b, 1, ubox) and row_reachable(A, b, 2, ubox)):
+        if not (row_reachable(A, b, 1, box) and row_reachable(A, b, 2, box)):
             return False
         found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
         if found:
             for j in range(3):
-                out_u[j] = min(max(z[j], -ubox[j]), ubox[j])  # within CERT_TOL already
+                out_u[j] = min(max(z[j], box[j]), box[3 + j])  # within CERT_TOL already
                 out_active[j] = act[j]
             # recheck the returned u before it is labelled: every hard row
             found = rows_hold(A, b, out_u, True, PRIMAL_TOL)
@@ -902,7 +915,7 @@ def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
     if not found:
         return False
     for j in range(3):
-        out_u[j] = min(max(z[j], -ubox[j]), ubox[j])
+        out_u[j] = min(max(z[j], box[j]), box[3 + j])
         out_active[j] = act[j]
     if not rows_hold(A, b, out_u, False, PRIMAL_TOL):
         return False
@@ -917,7 +930,7 @@ def _solve_mode(A, b, enabled, u_p, rho, ubox, relaxed, out_u, out_active):
     if found2:
         u2 = np.empty(3)
         for j in range(3):
-            u2[j] = min(max(z2[j], -ubox[j]), ubox[j])
+            u2[j] = min(max(z2[j], box[j]), box[3 + j])
         if rows_hold(A, b2, u2, True, PRIMAL_TOL):
             for j in range(3):
                 out_u[j] = u2[j]
@@ -945,7 +958,7 @@ def lock_certified(hv, bv, dh, db, ok, shift):
 
 
 @njit(cache=True)
-def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b):
+def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b):
     """Project ``u_p`` through the shield QP at the state estimate ``state``; the compiled core.
 
     Parameters
@@ -953,6 +966,10 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
     state : (6,) float64
         The state estimate ``(r_x, r_y, theta, v_x, v_y, w_z)`` (the exact state
         when there is no declared estimate error).
+    port : (4,) float64
+        The port's position [m] and inertial velocity [m/s] at the sample, ``(p_x, p_y,
+        v_x, v_y)``: :data:`shields.margins.NO_PORT` for the paper's fixed port. Its
+        motion within the period is bounded by the config's station bounds.
     u_p : (3,) float64
         Proposed inertial velocity ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``.
     tv : float
@@ -998,20 +1015,20 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
     """
     Gk = np.zeros((3, 3))
     rbk = np.empty(3)
-    boxk = np.empty(3)
+    boxk = np.empty(6)
     hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     okk = np.zeros(3, dtype=np.bool_)
     theta_v = sp[margins.P_THETA_V]
     mem_lock = (memory & MEM_LOCK) != 0
     if tv < 0.0:
-        mode_rows(KEEPOUT, state, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        mode_rows(KEEPOUT, state, port, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
         if not (mem_lock or lock_certified(hv, bv, dh, db, okk, 0.0)):
             tv = sp[margins.P_THETA_V_BAR]
-            mode_rows(KEEPOUT, state, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+            mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
         else:
             tv = theta_v
     else:
-        mode_rows(KEEPOUT, state, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
     for i in range(3):
         out_h[i] = hv[i]
         out_b[i] = bv[i]
@@ -1024,7 +1041,8 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
 
     margin = sp[margins.P_MARGIN]
     rc = sp[margins.P_CAPTURE]
-    inside = margin > 0.0 and math.hypot(state[0], state[1]) - sp[margins.P_EPS_R] <= rc  # may be inside
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    inside = margin > 0.0 and math.hypot(rx, ry) - sp[margins.P_EPS_R] <= rc  # may be inside
     cap_ok = False
 
     A = np.zeros((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
@@ -1044,11 +1062,11 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
                 out_u[j], out_active[j] = u_try[j], act_try[j]
     Gc = np.zeros((3, 3))
     rbc = np.empty(3)
-    boxc = np.empty(3)
+    boxc = np.empty(6)
     if inside:
         hc, bc, dhc, dbc = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
         okc = np.zeros(3, dtype=np.bool_)
-        mode_rows(CAPTURE, state, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc)
+        mode_rows(CAPTURE, state, port, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc)
         cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
         if cap_ok:
             enabled = normalized_rows(Gc, rbc, boxc, A, b)
@@ -1078,7 +1096,7 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
         row_violation(Gk, rbk, out_u, out_slack)
     else:
         row_violation(Gc, rbc, out_u, out_slack)
-    if margin == 0.0 and state[0] * state[0] + state[1] * state[1] <= rc * rc:
+    if margin == 0.0 and rx * rx + ry * ry <= rc * rc:
         mode = CAPTURE  # the paper's rows with the lock rows off: the capture rule is in force
     new_memory = 0
     if margin > 0.0:
@@ -1093,11 +1111,12 @@ def project_one(state, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h,
 
 
 @njit(cache=True)
-def project_batch(states, u_ps, thetas, sp, memories, out_u, out_active, out_slack, out_h, out_b, out_status,
+def project_batch(states, ports, u_ps, thetas, sp, memories, out_u, out_active, out_slack, out_h, out_b, out_status,
                   out_mode):
-    """:func:`project_one` over N states: states (N, 6), u_ps (N, 3), thetas (N,) half-angles, memories (N,)."""
+    """:func:`project_one` over N states: states (N, 6), ports (N, 4), u_ps (N, 3), thetas (N,) half-angles,
+    memories (N,)."""
     for n in range(states.shape[0]):
-        st, md = project_one(states[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n], out_slack[n],
-                             out_h[n], out_b[n])
+        st, md = project_one(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n],
+                             out_slack[n], out_h[n], out_b[n])
         out_status[n] = st
         out_mode[n] = md

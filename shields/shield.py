@@ -179,13 +179,15 @@ class Shield:
         self.solve_count = 0
         self.solve_time = 0.0  # total wall-clock seconds spent in project() and project_batch()
 
-    def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0) -> ShieldResult:
+    def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0, port=None) -> ShieldResult:
         """The safe action for one state.
 
         Parameters
         ----------
         state : (6,) array_like
-            The exact 6-state ``(r_x, r_y, theta, v_x, v_y, w_z)``.
+            The 6-state ``(r_x, r_y, theta, v_x, v_y, w_z)`` (inertial position and
+            heading, body-frame velocities): the exact state, or its estimate within
+            the config's declared error.
         u_policy : (3,) array_like
             Proposed inertial velocity ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``.
         theta_v : float or ``"auto"``, optional
@@ -195,27 +197,52 @@ class Shield:
         memory : int, optional
             The previous period's :attr:`ShieldResult.memory` (which sets the true state
             is known to be in); 0, the default, for a stateless call.
+        port : (4,) array_like, optional
+            The docking port now, ``(p_x [m], p_y [m], v_x [m/s], v_y [m/s])``
+            (``env.unwrapped.port[:4]``); default the paper's port, fixed at the origin.
+            Its speed must be within the config's station bound (0 for
+            ``station_motion="fixed"``): the rows bound the port's motion within the
+            period by it.
 
         Raises
         ------
         ValueError
-            If the state or the action has the wrong shape, is not real or not finite.
+            If the state, the action or the port has the wrong shape, is not real or
+            not finite, or the port moves faster than the config declares.
         """
         x = _check("state", state, (6,))
         up = _check("u_policy", u_policy, (3,))
+        pt = self._port(port)
         tv = self._half_angle(theta_v)
         t0 = time.perf_counter()
         u, active, slack, h = np.empty(3), np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3)
         bv = np.empty(qp.N_OUTB)
         if self._cvx is None:
-            status, mode = qp.project_one(x, up, tv, self.params, int(memory), u, active, slack, h, bv)
+            status, mode = qp.project_one(x, pt, up, tv, self.params, int(memory), u, active, slack, h, bv)
         else:
-            status, mode = self._cvx.project(x, up, tv, int(memory), u, active, slack, h, bv)
+            status, mode = self._cvx.project(x, pt, up, tv, int(memory), u, active, slack, h, bv)
         self.solve_time += time.perf_counter() - t0
         self.solve_count += 1
         return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, mode == qp.CAPTURE,
                             float(bv[qp.OB_TV]), qp.MODE_NAMES[mode], bv[:3].copy(), bool(bv[qp.OB_LOCK_CERT] > 0.5),
                             int(bv[qp.OB_MEMORY]))
+
+    def _port(self, port) -> np.ndarray:
+        """The port as a checked (4,) float64 array; its speed within the config's bound."""
+        if port is None:
+            return margins.NO_PORT
+        pt = _check("port", port, (4,))
+        self._check_port_speed(np.hypot(pt[2], pt[3]))
+        return pt
+
+    def _check_port_speed(self, speed) -> None:
+        bound = self.params[margins.P_PORT_V]
+        worst = float(np.max(speed)) if np.size(speed) else 0.0
+        if worst > bound * (1.0 + 1e-9):
+            raise ValueError(
+                f"the port moves at {worst!r} m/s, faster than the config declares (station_motion="
+                f"{self.config.station_motion!r}, bound {bound!r} m/s): the shield's rows bound the port's motion by it"
+                + ("; declare the station's motion in the config" if self.config.station_motion == "fixed" else ""))
 
     def _half_angle(self, theta_v) -> float:
         if theta_v is None:
@@ -229,17 +256,23 @@ class Shield:
             raise ValueError(f"theta_v must be finite and in (0, pi/2), got {theta_v!r}")
         return tv
 
-    def project_batch(self, states, u_policies, theta_v=None, memory=None) -> BatchResult:
+    def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
 
         ``theta_v`` is a half-angle [rad], an (N,) array of them, or ``"auto"``;
-        ``memory`` an (N,) array of certificate memories (default none). The answers
-        are those of :meth:`project`, state by state.
+        ``memory`` an (N,) array of certificate memories (default none); ``ports`` (N, 4)
+        the ports (default fixed at the origin). The answers are those of
+        :meth:`project`, state by state.
         """
         raw = np.asarray(states)
         n = raw.shape[0] if raw.ndim == 2 else -1
         x = _check("states", raw, (n, 6))
         up = _check("u_policies", u_policies, (n, 3))
+        if ports is None:
+            pts = np.zeros((n, 4))
+        else:
+            pts = _check("ports", ports, (n, 4))
+            self._check_port_speed(np.hypot(pts[:, 2], pts[:, 3]))
         if isinstance(theta_v, str):
             tv = np.full(n, self._half_angle(theta_v))
         else:
@@ -253,11 +286,11 @@ class Shield:
         mem = np.zeros(n, dtype=np.int64) if memory is None else np.asarray(memory, dtype=np.int64).reshape(n)
         t0 = time.perf_counter()
         if self._cvx is None:
-            qp.project_batch(x, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
+            qp.project_batch(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
         else:
             for i in range(n):
-                out_st[i], out_md[i] = self._cvx.project(x[i], up[i], tv[i], int(mem[i]), out_u[i], out_act[i],
-                                                         out_s[i], out_h[i], out_b[i])
+                out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), out_u[i],
+                                                         out_act[i], out_s[i], out_h[i], out_b[i])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += n
         return BatchResult(out_u, up, out_st, out_h, out_act, out_s, out_md == qp.CAPTURE, out_b[:, qp.OB_TV].copy(),
@@ -289,9 +322,10 @@ class _CvxpyQP:
         self.inv_s = cp.Parameter(nonneg=True, name="inv_s")
         self.A = cp.Parameter((3, 3), name="A")
         self.b = cp.Parameter(3, name="b")
-        self.box = cp.Parameter(3, nonneg=True, name="box")
+        self.lo = cp.Parameter(3, name="lo")
+        self.hi = cp.Parameter(3, name="hi")
         v = cp.Variable(3, name="v")
-        box = [u >= -self.box, u <= self.box, v == u]
+        box = [u >= self.lo, u <= self.hi, v == u]
         self.hard = cp.Problem(cp.Minimize(self.inv_s * cp.sum_squares(v) - 2 * self.w @ u),
                                [self.A @ u >= self.b, *box])
         inv = 1.0 / math.sqrt(config.slack_penalty)
@@ -310,7 +344,8 @@ class _CvxpyQP:
         row and the box for the relaxed one."""
         cp = self.cp
         s = max(1.0, float(np.max(np.abs(up))))
-        self.A.value, self.b.value, self.box.value = A[:3, :3].copy(), b[:3].copy(), box.copy()
+        self.A.value, self.b.value = A[:3, :3].copy(), b[:3].copy()
+        self.lo.value, self.hi.value = box[:3].copy(), box[3:].copy()
         self.w.value, self.inv_s.value = up / s, 1.0 / s
         try:
             problem.solve(solver=cp.CLARABEL, **self.options)
@@ -318,7 +353,7 @@ class _CvxpyQP:
             return None
         if self.u.value is None or problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return None
-        u = np.clip(self.u.value, -box, box)
+        u = np.clip(self.u.value, box[:3], box[3:])
         if not (np.all(np.isfinite(u)) and qp.rows_hold(A, b, u, problem is self.hard, self.recheck_tol)):
             return None
         lhs = A[:3, :3] @ u
@@ -326,20 +361,20 @@ class _CvxpyQP:
             lhs[1:] += self.sigma.value / math.sqrt(self.config.slack_penalty)
         return u, lhs - b[:3] < self.ACTIVE_TOL
 
-    def project(self, x, up, tv, memory, out_u, out_active, out_slack, out_h, out_b):
+    def project(self, x, port, up, tv, memory, out_u, out_active, out_slack, out_h, out_b):
         p = self.params
         G = {m: np.zeros((3, 3)) for m in (qp.KEEPOUT, qp.CAPTURE)}
         rb = {m: np.empty(3) for m in G}
-        box = {m: np.empty(3) for m in G}
+        box = {m: np.empty(6) for m in G}
         hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
         ok = np.zeros(3, dtype=np.bool_)
         theta_v = p[margins.P_THETA_V]
         mem_lock = bool(memory & qp.MEM_LOCK)
         if tv < 0:
-            qp.mode_rows(qp.KEEPOUT, x, theta_v, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
+            qp.mode_rows(qp.KEEPOUT, x, port, theta_v, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
             cert = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
             tv = theta_v if cert else p[margins.P_THETA_V_BAR]
-        qp.mode_rows(qp.KEEPOUT, x, tv, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
+        qp.mode_rows(qp.KEEPOUT, x, port, tv, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
         out_h[:] = hv
         out_b[:3] = bv
         out_b[qp.OB_LOCK_CERT] = 1.0 if mem_lock or qp.lock_certified(hv, bv, dh, db, ok, theta_v - tv) else 0.0
@@ -347,14 +382,15 @@ class _CvxpyQP:
         lock_ok = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
         keep_ok = bool(ok[0] and hv[0] - dh[0] >= 0 and bv[0] - db[0] >= 0) or bool(memory & qp.MEM_KEEPOUT)
         margin = p[margins.P_MARGIN]
-        inside = margin > 0 and math.hypot(x[0], x[1]) - p[margins.P_EPS_R] <= p[margins.P_CAPTURE]
+        rx, ry = x[0] - port[0], x[1] - port[1]
+        inside = margin > 0 and math.hypot(rx, ry) - p[margins.P_EPS_R] <= p[margins.P_CAPTURE]
         candidates = []
         cap_ok = False
         if not inside or (keep_ok and lock_ok):
             candidates.append(qp.KEEPOUT)
         if inside:
             hc, bc, dhc, dbc, okc = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
-            qp.mode_rows(qp.CAPTURE, x, tv, p, G[qp.CAPTURE], rb[qp.CAPTURE], box[qp.CAPTURE], hc, bc, dhc, dbc, okc)
+            qp.mode_rows(qp.CAPTURE, x, port, tv, p, G[qp.CAPTURE], rb[qp.CAPTURE], box[qp.CAPTURE], hc, bc, dhc, dbc, okc)
             cap_ok = bool(hc[0] - dhc[0] >= 0 and bc[0] - dbc[0] >= 0) or bool(memory & qp.MEM_CAPTURE)
             if cap_ok:
                 candidates.append(qp.CAPTURE)
@@ -397,7 +433,7 @@ class _CvxpyQP:
             out_u[:] = best[1]
             out_active[:] = systems[mode][2] & best[2]
         qp.row_violation(G[mode], rb[mode], out_u, out_slack)
-        if margin == 0 and x[0] ** 2 + x[1] ** 2 <= p[margins.P_CAPTURE] ** 2:
+        if margin == 0 and rx * rx + ry * ry <= p[margins.P_CAPTURE] ** 2:
             mode = qp.CAPTURE  # the paper's rows with the lock rows off, as qp.project_one reports it
         new_memory = 0
         if margin > 0:

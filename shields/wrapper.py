@@ -48,7 +48,9 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replace each action by the shield's projection before the environment sees it.
 
     The wrapper reads the state estimate from ``env.unwrapped.estimate`` (the exact
-    state when no estimate error is declared; never the observation) and projects
+    state when no estimate error is declared; never the observation) and the port's
+    position and velocity from ``env.unwrapped.port`` (a moving station broadcasts
+    them; fixed at the origin by default), and projects
     the policy's inertial velocity command through the shield's QP
     (:class:`shields.Shield`) with the barrier parameters, gains, bounds, margin and
     declared uncertainty of ``env.unwrapped.config``.
@@ -108,9 +110,10 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         recorded = {"backend": backend, **({"solver_options": solver_options} if solver_options else {}), **overrides}
         gym.utils.RecordConstructorArgs.__init__(self, **recorded)
         base = env.unwrapped
-        if not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "estimate"):
+        if (not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "estimate")
+                or not hasattr(base, "port")):
             raise TypeError(
-                f"ShieldWrapper needs an environment whose unwrapped env has `estimate` and a SliderConfig "
+                f"ShieldWrapper needs an environment whose unwrapped env has `estimate`, `port` and a SliderConfig "
                 f"`config` (SliderDock-v0); got {type(base).__name__}"
             )
         if not isinstance(env.action_space, gym.spaces.Box) or env.action_space.shape != (3,):
@@ -138,7 +141,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        cover = envelope(info["state"], self.shield.config)
+        cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4])
         self.lock_mode = LOCKED if cover.lock else ACQUIRING
         self.memory = 0
         info["shield_lock_mode"] = self.lock_mode
@@ -151,7 +154,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         base = self.env.unwrapped
         if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
-        res = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory)
+        res = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory, port=base.port[:4])
         mode = LOCKED if res.theta_v == self.shield.config.theta_v else ACQUIRING
         self.lock_mode = mode
         self.memory = res.memory

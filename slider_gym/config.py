@@ -21,6 +21,7 @@ import numpy as np
 
 START_VIEWS = ("in_view", "out_of_view", "any")
 ALPHA_KINDS = ("linear", "cubic")
+STATION_MOTIONS = ("fixed", "constant", "circle", "random")
 
 
 def _tuple3(name: str, value: Any) -> tuple[float, float, float]:
@@ -173,6 +174,11 @@ class SliderConfig:
     - ``start_margin`` [m]: radial clearance of the start outside the cardioid.
     - ``start_view``: ``"in_view"``, ``"out_of_view"`` or ``"any"``: whether the
       port starts inside the field of view.
+    - ``station_motion``: ``"fixed"`` (the paper: the port at the origin),
+      ``"constant"``, ``"circle"`` or ``"random"`` (:mod:`slider_gym.station`): the
+      station translates, its docking axis keeping its direction;
+      ``station_speed`` [m/s] its speed (bound), ``station_turn_rate`` [rad/s] its path's
+      turn rate (bound), ``station_course`` [rad] its initial direction of motion.
     - ``reward_progress`` [1/m], ``reward_heading`` [1/rad], ``reward_time`` [-],
       ``reward_lock`` [-], ``reward_dock`` [-], ``reward_collision`` [-]: reward
       weights; see the environment's docstring.
@@ -205,6 +211,10 @@ class SliderConfig:
     start_r_max: float = 4.0
     start_margin: float = 0.25
     start_view: str = "in_view"
+    station_motion: str = "fixed"
+    station_speed: float = 0.05
+    station_turn_rate: float = 0.1
+    station_course: float = math.pi / 2
     reward_progress: float = 10.0
     reward_heading: float = 1.0
     reward_time: float = 0.001
@@ -224,7 +234,7 @@ class SliderConfig:
             raise ValueError(f"uncertainty must be an Uncertainty or a mapping of its fields, got {self.uncertainty!r}")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in ("c", "u_max", "k", "alpha", "start_view", "uncertainty"):
+            if f.name in ("c", "u_max", "k", "alpha", "start_view", "uncertainty", "station_motion"):
                 continue
             if f.name == "terminate_on_collision":
                 if not isinstance(v, (bool, np.bool_)):
@@ -278,6 +288,13 @@ class SliderConfig:
             raise ValueError(f"alpha must be one of {ALPHA_KINDS}, got {self.alpha!r}")
         if self.start_view not in START_VIEWS:
             raise ValueError(f"start_view must be one of {START_VIEWS}, got {self.start_view!r}")
+        if self.station_motion not in STATION_MOTIONS:
+            raise ValueError(f"station_motion must be one of {STATION_MOTIONS}, got {self.station_motion!r}")
+        if self.station_speed < 0 or self.station_speed >= 0.5 * min(self.u_max[0], self.u_max[1]):
+            raise ValueError(f"station_speed must be in [0, u_max/2) (the Slider must be able to catch up), "
+                             f"got {self.station_speed!r}")
+        if self.station_turn_rate <= 0:
+            raise ValueError(f"station_turn_rate must be > 0, got {self.station_turn_rate!r}")
         for name in ("reward_progress", "reward_heading", "reward_time", "reward_lock",
                      "reward_dock", "reward_collision"):
             if getattr(self, name) < 0:

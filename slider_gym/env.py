@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from slider_gym import kernels
+from slider_gym import kernels, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig, Uncertainty
 from slider_gym.dynamics import propagate_body
@@ -138,6 +138,15 @@ class SliderDockEnv(gym.Env):
     The action is a velocity command held for one control period `dt` (a 100 Hz
     zero-order hold); the velocity lags it with time constant `1/c`.
 
+    With a declared `uncertainty` (`slider_gym.config.Uncertainty`, the exact model
+    by default) the plant of each episode is drawn within its bounds at `reset`
+    (true gains, mass and inertia, a constant disturbance force and torque;
+    `env.unwrapped.plant`), and the controller sees a state estimate whose error is
+    drawn within its bounds every period (`env.unwrapped.estimate`): the
+    observation is computed from the estimate, and the command is rotated into the
+    body frame with the estimated heading. With the exact model nothing is drawn,
+    so seeded runs are unchanged.
+
     This environment does not filter actions: wrap it in `shields.ShieldWrapper`
     for the CBF safety shield.
 
@@ -154,14 +163,18 @@ class SliderDockEnv(gym.Env):
     | 2   | `w_z`, yaw rate                | -0.5 | 0.5 | rad/s |
 
     An action outside the box is clipped and `info["action_clipped"]` is True. A
-    NaN or infinite action, or one of the wrong shape, raises `ValueError` and
-    leaves the state unchanged.
+    NaN or infinite action, one of the wrong shape, or one that is not made of real
+    numbers (strings, bools, complex numbers, objects) raises `ValueError` and
+    leaves the state unchanged; so does a command that would make the state
+    non-finite.
 
     ## Observation Space
 
-    `Box((8,), float32)`, chosen for learning. The exact float64 6-state
+    `Box((8,), float32)`, chosen for learning, computed from the state estimate
+    (the exact state when no estimate error is declared). The exact float64 6-state
     `(r_x, r_y, theta, v_x, v_y, w_z)` (body-frame velocities, heading not
-    wrapped) is `env.unwrapped.state` and `info["state"]`.
+    wrapped) is `env.unwrapped.state` and `info["state"]`; the estimate is
+    `info["estimate"]`.
 
     | Num | Observation                           | Min  | Max | Unit  |
     |-----|---------------------------------------|------|-----|-------|
@@ -181,7 +194,7 @@ class SliderDockEnv(gym.Env):
     gives a shaping term `Phi(s') - Phi(s)` each step (potential-based, so it does
     not change the optimal policy). On top of it, each step costs `reward_time`,
     and `reward_lock` more while the port is out of view; docking earns
-    `reward_dock` and a collision (h1 < 0) costs `reward_collision`. Defaults:
+    `reward_dock` and a collision (below) costs `reward_collision`. Defaults:
     10 per metre, 1 per radian, 0.001, 0.002, +100 and -100.
 
     ## Starting State
@@ -197,14 +210,20 @@ class SliderDockEnv(gym.Env):
     - `"any"`: `theta` uniform on the circle.
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
-    inside the keep-out, not finite or not of shape (6,) raises `ValueError`.
+    inside the keep-out, not finite, not of shape (6,), not made of real numbers,
+    or out of range (barriers that overflow, a period from it that is not finite)
+    raises `ValueError`. `reset(options={"plant": {...}})` sets the episode's plant
+    (`gain_ratio`, `mass_ratio`, `inertia_ratio`, `force` (2,) [N], `torque` [N m]),
+    which must lie within the declared uncertainty.
 
     ## Episode End
 
     - Termination, docked: `d <= dock_radius` (0.05 m), `|wrap(theta - pi)| <=
       dock_heading_tol` (0.05 rad) and linear speed `<= dock_speed_tol` (0.05 m/s).
-    - Termination, collision: `h1 < 0`, when `terminate_on_collision` (default True).
-      Set it to False to keep counting violations.
+    - Termination, collision: `h1 < 0` outside the capture radius (inside it the port
+      is being reached; `slider_gym.barriers.keepout_violated` is the one definition,
+      which the metrics use too), when `terminate_on_collision` (default True). Set it
+      to False to keep counting violations.
     - Truncation: 6000 steps (60 s of simulated time at the default `dt`), set at
       registration.
 
@@ -212,7 +231,8 @@ class SliderDockEnv(gym.Env):
 
     ## Info
 
-    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `time`
+    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `estimate`
+    (float64 (6,), the state the controller sees), `time`
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
@@ -265,6 +285,8 @@ class SliderDockEnv(gym.Env):
         self.estimate: np.ndarray | None = None
         self._out = np.empty(kernels.N_OUT)
         self._obs = np.empty(8)
+        self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
+        self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
@@ -293,6 +315,10 @@ class SliderDockEnv(gym.Env):
             self.plant = PlantDraw(self.config, **plant)
         elif not self.config.uncertainty.exact:
             self.plant = self._draw_plant()
+        if self.config.station_motion == "random":
+            self.trajectory = station.trajectory(self.config, self.np_random)
+        self.port = np.zeros(6)
+        station.port_state(self.trajectory, 0.0, self.port)
         self.state = state
         self.estimate = self._estimate(state)
         self.steps = 0
@@ -308,11 +334,19 @@ class SliderDockEnv(gym.Env):
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
         u = self._check_action(action)
         out, new = self._out, np.empty(6)
-        code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        if self.config.station_motion == "fixed":
+            port1 = self.port
+            code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        else:
+            port1 = np.empty(6)
+            station.port_state(self.trajectory, (self.steps + 1) * self.config.dt, port1)
+            code = kernels.task_period_port(self.state, u, self.estimate[2], self.plant.vector, self._task, self.port,
+                                            port1, new, out)
         if code != kernels.OK:
             raise ValueError(f"SliderDock-v0: the command {u.tolist()} from state {self.state.tolist()} would give a "
                              f"non-finite state; the state is unchanged")
         self.state = new
+        self.port = port1
         self.estimate = self._estimate(new)
         self.steps += 1
         if self.render_mode is not None:
@@ -356,13 +390,15 @@ class SliderDockEnv(gym.Env):
         return u
 
     def _barriers(self, s: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
-        """``(h, locked, bearing error wrap(psi - theta), heading error |wrap(theta - pi)|)``."""
-        h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0], s[1], s[2], self.config.a, self.config.theta_v)
+        """``(h, locked, bearing error wrap(psi - theta), heading error |wrap(theta - pi)|)``, relative to the port."""
+        h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0] - self.port[0], s[1] - self.port[1], s[2],
+                                                         self.config.a, self.config.theta_v)
         return np.array((h1, h2, h3)), bool(h2 >= 0.0 and h3 >= 0.0), bearing, abs(_wrap(s[2] - math.pi))
 
     def _observation(self) -> np.ndarray:
-        """The observation of the state estimate (the exact state when no estimate error is declared)."""
-        kernels.observe(self.estimate, self._obs)
+        """The observation of the state estimate (the exact state when no estimate error is declared),
+        relative to the port."""
+        kernels.observe_port(self.estimate, self.port, self._obs)
         return self._obs.astype(np.float32)
 
     def _estimate(self, state: np.ndarray) -> np.ndarray:
@@ -393,6 +429,7 @@ class SliderDockEnv(gym.Env):
         return {
             "state": self.state.copy(),
             "estimate": self.estimate.copy(),
+            "port": self.port.copy(),
             "time": self.time,
             "is_success": bool(docked),
             "h": h,

@@ -1,8 +1,10 @@
 """One control period of the docking task, compiled: the plant, the barriers, the reward, the outcome.
 
 The single environment (:class:`slider_gym.env.SliderDockEnv`), the vector
-environment and the falsification harness all step through :func:`task_period`,
-so there is one definition of the reward, of docking and of a collision.
+environment and the falsification harness all step through :func:`task_period`
+(:func:`task_period_port` for a moving station), so there is one definition of the
+reward, of docking and of a collision. Everything the task measures is relative to
+the port: the barriers, the distance, the docking speed.
 
 The task's parameters travel as one float64 vector (:func:`task_params`, indices
 ``T_*``), the plant's as :func:`plant_vector` (the layout of
@@ -61,14 +63,25 @@ def wrap(x):
     return x - 2.0 * math.pi * math.floor((x + math.pi) / (2.0 * math.pi))
 
 
+NO_PORT = np.zeros(6)
+"""A port fixed at the origin: ``(p_x, p_y, v_x, v_y, a_x, a_y)`` all zero."""
+
+
 @njit(cache=True)
 def task_period(state, action, theta_cmd, plant, task, out_state, out):
+    """:func:`task_period_port` with the port fixed at the origin (the paper's task)."""
+    return task_period_port(state, action, theta_cmd, plant, task, NO_PORT, NO_PORT, out_state, out)
+
+
+@njit(cache=True)
+def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_state, out):
     """Advance the task by one control period.
 
     Parameters
     ----------
     state : (6,) float64
-        The exact state at the start of the period.
+        The exact state at the start of the period (inertial position and heading,
+        body-frame velocities).
     action : (3,) float64
         The finite inertial command ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``; it is
         clipped to U.
@@ -77,10 +90,13 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
         with: the state's own heading, or its estimate.
     plant, task : float64 vectors
         :func:`plant_vector`, :func:`task_params`.
+    port0, port1 : (6,) float64
+        The port at the start and at the end of the period,
+        ``(p_x, p_y, v_x, v_y, a_x, a_y)`` (:func:`slider_gym.station.port_state`).
     out_state : (6,) float64
         The state at the end of the period (written only when the result is ``OK``).
     out : (N_OUT,) float64
-        The outputs of the module docstring.
+        The outputs of the module docstring, relative to the port.
 
     Returns
     -------
@@ -100,18 +116,23 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
     for j in range(6):
         if not math.isfinite(new[j]):
             return NONFINITE
-    h1, h2, h3, g1x, g1y, _, _, bearing = barrier_kernel(new[0], new[1], new[2], task[T_A], task[T_THETA_V])
+    rx, ry = new[0] - port1[0], new[1] - port1[1]
+    h1, h2, h3, g1x, g1y, _, _, bearing = barrier_kernel(rx, ry, new[2], task[T_A], task[T_THETA_V])
     if not (math.isfinite(h1) and math.isfinite(g1x) and math.isfinite(g1y)):
         return NONFINITE
     for j in range(6):
         out_state[j] = new[j]
-    dist = math.hypot(new[0], new[1])
-    speed = math.hypot(new[3], new[4])
+    dist = math.hypot(rx, ry)
+    if port1[2] == 0.0 and port1[3] == 0.0:
+        speed = math.hypot(new[3], new[4])
+    else:
+        c, s = math.cos(new[2]), math.sin(new[2])
+        speed = math.hypot(c * new[3] - s * new[4] - port1[2], s * new[3] + c * new[4] - port1[3])
     heading_err = abs(wrap(new[2] - math.pi))
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
-    collided = (not docked) and keepout_violated(h1, new[0], new[1], task[T_CAPTURE])
-    prev_dist = math.hypot(state[0], state[1])
+    collided = (not docked) and keepout_violated(h1, rx, ry, task[T_CAPTURE])
+    prev_dist = math.hypot(state[0] - port0[0], state[1] - port0[1])
     prev_heading = abs(wrap(state[2] - math.pi))
     reward = (task[T_W_PROGRESS] * (prev_dist - dist) + task[T_W_HEADING] * (prev_heading - heading_err)
               - task[T_W_TIME] - (0.0 if locked else task[T_W_LOCK]))
@@ -131,13 +152,21 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
 
 @njit(cache=True)
 def observe(state, out):
-    """The observation (8,) of a 6-state: ``r_x, r_y, cos theta, sin theta, vbar_x, vbar_y, w_z,
-    wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad]."""
+    """:func:`observe_port` with the port fixed at the origin."""
+    observe_port(state, NO_PORT, out)
+
+
+@njit(cache=True)
+def observe_port(state, port, out):
+    """The observation (8,) of a 6-state relative to the port: ``r_x, r_y, cos theta, sin theta,
+    vbar_x, vbar_y, w_z, wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad], with ``r`` the position
+    and ``vbar`` the inertial velocity relative to the port (``port`` as in :func:`task_period_port`)."""
     c, s = math.cos(state[2]), math.sin(state[2])
-    r2 = state[0] * state[0] + state[1] * state[1]
-    psi = math.atan2(-state[1], -state[0]) if r2 > 0.0 else 0.0
-    out[0], out[1], out[2], out[3] = state[0], state[1], c, s
-    out[4] = c * state[3] - s * state[4]
-    out[5] = s * state[3] + c * state[4]
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    r2 = rx * rx + ry * ry
+    psi = math.atan2(-ry, -rx) if r2 > 0.0 else 0.0
+    out[0], out[1], out[2], out[3] = rx, ry, c, s
+    out[4] = c * state[3] - s * state[4] - port[2]
+    out[5] = s * state[3] + c * state[4] - port[3]
     out[6] = state[5]
     out[7] = wrap(psi - state[2])

@@ -12,17 +12,33 @@ import numpy as np
 
 
 class ExactState(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
-    """Observe the exact float64 6-state ``(r_x, r_y, theta, v_x, v_y, w_z)``.
+    """Observe the exact float64 state, for controllers that need the true state.
 
-    This is the documented route for controllers that need the true state (the
-    paper's nominal controller): the default observation is float32 and not
-    invertible exactly. The state is a copy of ``env.unwrapped.state``.
+    The default observation is float32 and not invertible exactly; this is the
+    documented route for model-based controllers (the paper's nominal controller).
+
+    - ``port=False``: the 6-state ``(r_x, r_y, theta, v_x, v_y, w_z)``, a copy of
+      ``env.unwrapped.state`` (inertial position and heading, body-frame velocities).
+    - ``port=True``: 8 entries, the 6-state relative to the port (position
+      ``r - p``, heading, body-frame velocity relative to the port's,
+      ``R(theta)^T (rdot - pdot)``, yaw rate) and the port's inertial velocity
+      ``pdot`` (2,) [m/s]; for a fixed port the 6-state itself and two zeros.
     """
 
-    def __init__(self, env: gym.Env):
-        gym.utils.RecordConstructorArgs.__init__(self)
+    def __init__(self, env: gym.Env, port: bool = False):
+        gym.utils.RecordConstructorArgs.__init__(self, port=port)
         gym.ObservationWrapper.__init__(self, env)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (6,), dtype=np.float64)
+        self.port = bool(port)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (8 if self.port else 6,), dtype=np.float64)
 
     def observation(self, observation):
-        return np.array(self.env.unwrapped.state, dtype=np.float64)
+        base = self.env.unwrapped
+        s = np.array(base.state, dtype=np.float64)
+        if not self.port:
+            return s
+        p = base.port
+        if p[2] == 0.0 and p[3] == 0.0 and p[0] == 0.0 and p[1] == 0.0:
+            return np.concatenate([s, np.zeros(2)])
+        c, sn = np.cos(s[2]), np.sin(s[2])
+        vx, vy = c * p[2] + sn * p[3], -sn * p[2] + c * p[3]  # the port's velocity in the body frame
+        return np.array([s[0] - p[0], s[1] - p[1], s[2], s[3] - vx, s[4] - vy, s[5], p[2], p[3]])

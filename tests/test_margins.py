@@ -205,7 +205,7 @@ def test_envelope_classifies_states():
     onb = envelope([0.0, 1.5, -math.pi / 2, 0.3, 0.0, 0.0], cfg)  # body +x = inertial -y: into the keep-out
     assert not onb.keepout and "B1" in onb.reason
     fast_near_port = envelope([0.2, 0.0, math.pi, 0.2, 0.0, 0.0], cfg)  # 0.2 m/s at 0.2 m: box is 0.1 m/s
-    assert not fast_near_port.keepout and "exceeds the box" in fast_near_port.reason
+    assert not fast_near_port.keepout and "exceeds the port speed limit" in fast_near_port.reason
     turned = envelope([2.0, 0.0, 0.0, 0, 0, 0], cfg)  # port behind: keep-out covered, lock not
     assert turned.keepout and not turned.lock
     in_disk_keepout = envelope([0.0, 0.04, -math.pi / 2, 0, 0, 0], cfg)  # inside the capture disk, h1 < 0

@@ -78,13 +78,13 @@ def _states(rng, n, in_view, cfg):
 
 def _rows(cfg, state, theta_v=None):
     """The QP as the shield builds it in its keep-out mode: A (9, 3), b (9,) normalised; the relaxed QP's
-    A (9, 5); the box (3,) (the derived design limits it near the port); and whether the cardioid row
+    A (9, 5); the box's half-widths (3,) (the derived design limits it near the port); and whether the cardioid row
     says nothing although the state is in the keep-out (zero gradient, h1 < 0, outside the capture
     radius: the shield then falls back by design, whatever the LP says)."""
-    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(3)
+    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(6)
     hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
-    qp.mode_rows(qp.KEEPOUT, np.asarray(state, dtype=np.float64), tv, margins.shield_params(cfg), G, rb, box, hv,
+    qp.mode_rows(qp.KEEPOUT, np.asarray(state, dtype=np.float64), margins.NO_PORT, tv, margins.shield_params(cfg), G, rb, box, hv,
                  bv, dh, db, ok)
     A, b = np.zeros((9, 5)), np.empty(9)
     enabled = qp.normalized_rows(G, rb, box, A, b)
@@ -93,7 +93,8 @@ def _rows(cfg, state, theta_v=None):
         if enabled[i]:
             Ar[i, 2 + i] = 1.0 / math.sqrt(cfg.slack_penalty)
     cap = math.hypot(state[0], state[1]) <= cfg.capture
-    return A[:, :3].copy(), Ar, b, box, (not enabled[0]) and hv[0] < 0 and not cap
+    assert np.array_equal(box[:3], -box[3:])  # a fixed port: the box is symmetric
+    return A[:, :3].copy(), Ar, b, box[3:].copy(), (not enabled[0]) and hv[0] < 0 and not cap
 
 
 def _lp_margins(As, bs, boxes):

@@ -94,12 +94,13 @@ def test_paper_rows_helper_matches_finite_differences():
 
 def _project_rows(cfg, state, theta_v=None, mode=qp.KEEPOUT):
     """The project's QP rows at ``state`` (shields.qp.mode_rows): (G, rb, h, box, capture radius reached)."""
-    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(3)
+    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(6)
     hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
     x = np.asarray(state, dtype=np.float64)
-    qp.mode_rows(mode, x, tv, margins.shield_params(cfg), G, rb, box, hv, bv, dh, db, ok)
-    return G, rb, hv, box, bool(x[0] ** 2 + x[1] ** 2 <= cfg.capture ** 2)
+    qp.mode_rows(mode, x, margins.NO_PORT, tv, margins.shield_params(cfg), G, rb, box, hv, bv, dh, db, ok)
+    assert np.array_equal(box[:3], -box[3:])  # a fixed port: the box is symmetric
+    return G, rb, hv, box[3:].copy(), bool(x[0] ** 2 + x[1] ** 2 <= cfg.capture ** 2)
 
 
 def _h1(rx, ry, a=A):

@@ -1,0 +1,113 @@
+"""The docking station's motion: where the port is, how fast it moves, at any time.
+
+The paper docks onto a fixed port and names a moving station as future work. Here
+the station **translates** along a trajectory given to the environment (its
+docking axis keeps its direction, +x, so the keep-out and the field-of-view
+geometry are those of the paper in a frame that moves with the port), with a
+bounded speed and a bounded turn rate of its path:
+
+- ``"fixed"``: the port stays at the origin (the paper);
+- ``"constant"``: constant velocity ``station_speed`` along the course ``station_course``;
+- ``"circle"``: a circle at ``station_speed`` turning at ``station_turn_rate``, starting
+  along ``station_course``;
+- ``"random"``: a seeded random smooth path, a sum of three sinusoids per axis whose
+  speed is at most ``station_speed`` and whose acceleration is at most
+  ``station_speed * station_turn_rate`` (drawn per episode by the environment).
+
+Every trajectory starts at the origin and is closed-form, so the port's position,
+velocity and acceleration are exact at any time. A trajectory is a float64
+vector (:func:`trajectory`, indices ``S_*``); :func:`port_state` evaluates it. The
+shield is given the port's position and velocity at each sample and the bounds
+``station_speed`` [m/s] and ``station_speed * station_turn_rate`` [m/s^2] on its
+velocity and acceleration (``docs/safety.md``, "A moving station").
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from slider_gym.config import SliderConfig
+
+FIXED, CONSTANT, CIRCLE, RANDOM = 0, 1, 2, 3
+MOTIONS = {"fixed": FIXED, "constant": CONSTANT, "circle": CIRCLE, "random": RANDOM}
+N_SINES = 3
+# layout: kind, speed, turn rate, course, then N_SINES x (amplitude, frequency, phase, direction)
+S_KIND, S_SPEED, S_TURN, S_COURSE, S_SINES = 0, 1, 2, 3, 4
+N_TRAJ = S_SINES + 4 * N_SINES
+
+
+def trajectory(config: SliderConfig, rng: np.random.Generator | None = None) -> np.ndarray:
+    """The station's trajectory for one episode as a float64 vector.
+
+    ``"random"`` draws its sinusoids from ``rng`` (the environment's ``np_random``);
+    the other motions draw nothing. Frequencies lie in ``[0.3, 1] * station_turn_rate``
+    and the amplitudes are ``w_i * speed / f_i`` with weights summing to 1, so the
+    speed is at most ``station_speed`` and the acceleration at most
+    ``station_speed * station_turn_rate``.
+    """
+    out = np.zeros(N_TRAJ)
+    kind = MOTIONS[config.station_motion]
+    out[S_KIND] = kind
+    out[S_SPEED] = config.station_speed
+    out[S_TURN] = config.station_turn_rate
+    out[S_COURSE] = config.station_course
+    if kind == RANDOM:
+        if rng is None:
+            raise ValueError("a random station trajectory needs a random generator")
+        w = rng.dirichlet(np.ones(N_SINES))
+        for i in range(N_SINES):
+            f = config.station_turn_rate * rng.uniform(0.3, 1.0)
+            base = S_SINES + 4 * i
+            out[base] = w[i] * config.station_speed / f
+            out[base + 1] = f
+            out[base + 2] = rng.uniform(-math.pi, math.pi)
+            out[base + 3] = rng.uniform(-math.pi, math.pi)
+    return out
+
+
+@njit(cache=True)
+def port_state(traj, t, out):
+    """The port at time ``t`` [s]: fills ``out`` with ``(p_x, p_y, v_x, v_y, a_x, a_y)``
+    [m, m, m/s, m/s, m/s^2, m/s^2]."""
+    kind = int(traj[S_KIND])
+    v, om, course = traj[S_SPEED], traj[S_TURN], traj[S_COURSE]
+    for j in range(6):
+        out[j] = 0.0
+    if kind == CONSTANT:
+        c, s = math.cos(course), math.sin(course)
+        out[0], out[1] = v * t * c, v * t * s
+        out[2], out[3] = v * c, v * s
+    elif kind == CIRCLE:
+        rad = v / om
+        a0 = course - 0.5 * math.pi  # the centre lies to the left of the initial course
+        ang = a0 + om * t
+        out[0] = rad * (math.cos(ang) - math.cos(a0))
+        out[1] = rad * (math.sin(ang) - math.sin(a0))
+        out[2], out[3] = -rad * om * math.sin(ang), rad * om * math.cos(ang)
+        out[4], out[5] = -rad * om * om * math.cos(ang), -rad * om * om * math.sin(ang)
+    elif kind == RANDOM:
+        for i in range(N_SINES):
+            base = S_SINES + 4 * i
+            amp, f, ph, d = traj[base], traj[base + 1], traj[base + 2], traj[base + 3]
+            cd, sd = math.cos(d), math.sin(d)
+            pos = amp * (math.sin(f * t + ph) - math.sin(ph))
+            vel = amp * f * math.cos(f * t + ph)
+            acc = -amp * f * f * math.sin(f * t + ph)
+            out[0] += pos * cd
+            out[1] += pos * sd
+            out[2] += vel * cd
+            out[3] += vel * sd
+            out[4] += acc * cd
+            out[5] += acc * sd
+
+
+def bounds(config: SliderConfig) -> tuple[float, float]:
+    """``(speed, acceleration)`` bounds of the station's motion [m/s, m/s^2] (0, 0 for a fixed port)."""
+    if config.station_motion == "fixed":
+        return 0.0, 0.0
+    if config.station_motion == "constant":
+        return config.station_speed, 0.0
+    return config.station_speed, config.station_speed * config.station_turn_rate
