@@ -772,16 +772,13 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok):
         for j in range(2):
             box[j] = max(-umax[j], port[2 + j] - lim)
             box[3 + j] = min(umax[j], port[2 + j] + lim)
-    umag = np.empty(3)
-    for j in range(3):
-        umag[j] = max(-box[j], box[3 + j])
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
     for i in range(3):
         if mode == CAPTURE and i > 0:
             ok[i] = False
         else:
             kind = kinds[i] if mode == KEEPOUT else margins.DISK
-            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, port, tv, umag, sp, g, diag)
+            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, port, tv, box, sp, g, diag)
             ok[i] = oki
             hv[i], bv[i], dh[i], db[i] = h, bval, dhi, dbi
             if oki:
@@ -931,7 +928,31 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
         u2 = np.empty(3)
         for j in range(3):
             u2[j] = min(max(z2[j], box[j]), box[3 + j])
-        if rows_hold(A, b2, u2, True, PRIMAL_TOL):
+        ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+        # the moved lock rows hold exactly (to the few ulps b2 was loosened by), not to the solver's tolerance:
+        # stage 1's point sits on them, often at a corner of the box, where a row with a tiny coefficient
+        # leaves a sliver that the tolerance would let the answer leave by far (e.g. the port straight
+        # behind, where the bearing's gradient along r is ~1e-8)
+        ex = np.empty(8)
+        for i in range(1, 3):
+            if ok2 and enabled[i] and b2[i] != b[i]:
+                res2 = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u2[0], u2[1], u2[2], -b2[i], ex)
+                if res2 < -4e-16 * (1.0 + abs(b2[i])) and act2[i]:
+                    # one Newton step onto the active row along its components off the box, with the
+                    # residual computed exactly: the float solve's error in a coefficient ~1e-8 is ~1e-8
+                    # in u, the step's is ~1e-16 of its own size
+                    nf = 0.0
+                    for j in range(3):
+                        if box[j] < u2[j] < box[3 + j]:
+                            nf += A[i, j] * A[i, j]
+                    if nf > 0.0:
+                        for j in range(3):
+                            if box[j] < u2[j] < box[3 + j]:
+                                u2[j] = min(max(u2[j] - res2 * A[i, j] / nf, box[j]), box[3 + j])
+                        ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+                        res2 = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u2[0], u2[1], u2[2], -b2[i], ex)
+                ok2 = ok2 and res2 >= -4e-16 * (1.0 + abs(b2[i]))
+        if ok2:
             for j in range(3):
                 out_u[j] = u2[j]
                 out_active[j] = act2[j]

@@ -38,7 +38,7 @@ import daqp
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -521,6 +521,11 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
 @given(p=st.tuples(_pos, _pos), th=st.floats(-math.pi, math.pi), v=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
        u=st.tuples(_comp, _comp, _comp), cfg_name=st.sampled_from(sorted(CONFIGS)),
        narrow=st.booleans())
+# Two shrunk failures of the stage-2 lock rows moved onto the keep-out row (fixed in qp._solve_mode):
+@example(p=(1.0, 5.960464477539063e-08), th=0.0, v=(0.0, 0.0, 0.0), u=(0.0, 0.0, 0.0), cfg_name="default",
+         narrow=False)
+@example(p=(1.0, 3.125060162726729e-08), th=0.0, v=(0.0, 0.0, 0.0), u=(0.0, 0.0, 0.0), cfg_name="default",
+         narrow=False)
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
