@@ -3,6 +3,7 @@
     python evaluate.py                 # the main job: every available agent, shield on and off
     python evaluate.py --help          # options
     python evaluate.py reproduce       # the paper's two simulation studies as figures
+    python evaluate.py --station moving   # the same comparison docking onto a moving station
 
 The comparison runs N seeded episodes per row from the environment's start
 distribution (the same seeds for every row), with collision termination off so
@@ -30,7 +31,9 @@ from tqdm import tqdm
 from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, ppo_model_path,
                                     run_job)
 from experiments.metrics import format_table, summarise
+from slider_gym import station
 from slider_gym.config import SliderConfig
+
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,9 @@ class EvaluateConfig:
     """Start distribution: the port in the camera's view, out of it, or any heading."""
     backend: Literal["fast", "cvxpy"] = "fast"
     """The shield's QP backend."""
+    station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
+    """The docking station: fixed at the origin (the paper), or moving (``moving`` is the seeded random smooth
+    path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     """Worker processes for the episodes."""
     trajectories: int = 10
@@ -110,7 +116,8 @@ def main(cfg: EvaluateConfig) -> dict:
     """Run the comparison; return the summary table and per-episode rows (also written to ``cfg.out``)."""
     out = prepare_output(cfg.out)
     agents = list(cfg.agents) or available_agents(cfg.models_dir)
-    env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False))
+    env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False),
+                  ("station_motion", station.CHOICES[cfg.station]))
     jobs = [Job(agent, shield, cfg.seed + i, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
                 keep_trajectory=i < cfg.trajectories)
@@ -127,7 +134,8 @@ def main(cfg: EvaluateConfig) -> dict:
 
     print(format_table(table, EVALUATE_COLUMNS))
     print(f"\n{len(jobs)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
-          f"start_view={cfg.start_view}, backend={cfg.backend}; safety counted outside the capture radius")
+          f"start_view={cfg.start_view}, station={cfg.station}, backend={cfg.backend}; safety counted outside the "
+          f"capture radius, relative to the port")
 
     with open(out / "summary.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(table[0]))

@@ -2,6 +2,7 @@
 
     python train.py                       # shielded, the shipped configuration
     python train.py --no-shield           # the unshielded baseline, same budget
+    python train.py --station moving      # dock onto a moving station (seeded random smooth paths)
     python train.py --help                # every option, with its help text
 
 The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
@@ -65,6 +66,8 @@ class TrainConfig:
     """Initial log standard deviation of the Gaussian policy."""
     start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
     """Start distribution of the training episodes."""
+    station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
+    """The docking station: fixed (the paper) or moving (``moving`` is the seeded random smooth path)."""
     eval_freq: int = 50_000
     """Evaluate (deterministic, at the control rate) every this many policy steps."""
     eval_episodes: int = 20
@@ -104,6 +107,7 @@ def main(cfg: TrainConfig) -> dict:
 
     from experiments.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
                                  make_train_env)
+    from slider_gym import station
     from slider_gym.config import SliderConfig
 
     torch.set_num_threads(1)
@@ -111,7 +115,7 @@ def main(cfg: TrainConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     # The paper's defaults but for the start distribution; terminate_on_collision stays on for training.
     # This one config builds the training and evaluation environments and is recorded in the metadata.
-    env_overrides = {"start_view": cfg.start_view}
+    env_overrides = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station]}
     env_config = SliderConfig(**env_overrides)
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
     venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,

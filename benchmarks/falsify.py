@@ -20,9 +20,14 @@ The sweep:
 2. **uncertainty**: a declared uncertainty, the plant at either bound, the
    disturbance and the estimate error adversarial;
 3. **action scales** up to 1e300;
-4. **controls**, which must violate, so that the adversary is shown strong: the
+4. **a moving station**: constant velocity, circle and random smooth paths at the
+   default bounds (0.05 m/s, 0.1 rad/s turn rate), at 0.2 m/s, and an adversarial port
+   that accelerates at its bound straight at the Slider; with the declared uncertainty too;
+5. **controls**, which must violate, so that the adversary is shown strong: the
    paper's plain QP (``margin=0``); a plant slower than the shield believes (c = 2
-   against 20) and a disturbance it was not told about (0.3 N towards the keep-out).
+   against 20), a disturbance it was not told about (0.3 N towards the keep-out), and
+   a shield for a fixed port (told where the port is, not how it moves) on the
+   adversarial moving port.
 
 Violations count for in-envelope starts (the envelope is
 ``shields.envelope``); every start here is in it unless the table says otherwise.
@@ -109,6 +114,25 @@ def build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                 n(100), 300, scale=s, plant="hi" if cfg is unc else "nominal",
                                                 adversarial=("force", "noise") if cfg is unc else (),
                                                 seed=4000 + 10 * j + (cfg is unc))))
+    for j, (motion, speed, port) in enumerate((("constant", 0.05, "trajectory"), ("circle", 0.05, "trajectory"),
+                                                ("random", 0.05, "trajectory"), ("random", 0.2, "trajectory"),
+                                                ("circle", 0.05, "adversarial"), ("circle", 0.2, "adversarial"))):
+        for cfg, tag in ((base, ""), (unc, ", declared uncertainty, plant hi, force+noise")):
+            moving = cfg.replace(station_motion=motion, station_speed=speed)
+            label = f"station {motion if port == 'trajectory' else 'adversarial'} at {speed:g} m/s{tag}"
+            try:
+                certify(moving)
+            except ValueError as exc:
+                rejected.append({"config": label, "reason": str(exc)})
+                continue
+            extra = dict(plant="hi", adversarial=("force", "noise")) if cfg is unc else {}
+            cases.append(("moving station: greedy, keep-out", Case(label, moving, "greedy", "keepout", "mixed", n(100),
+                                                                   300, port=port, seed=6000 + 10 * j + (cfg is unc),
+                                                                   **extra)))
+            cases.append(("moving station: CEM, keep-out", Case(label, moving, "cem", "keepout", "mixed", n(20), 300,
+                                                                port=port, seed=6100 + 10 * j + (cfg is unc), **extra)))
+            cases.append(("moving station: greedy, lock", Case(label, moving, "greedy", "lock", "mixed", n(20), 300,
+                                                               port=port, seed=6200 + 10 * j + (cfg is unc), **extra)))
     cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
                                                   "keepout", "boundary", n(100), 300, seed=5000)))
     slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))
@@ -119,6 +143,10 @@ def build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     cases.append(("controls (must violate)", Case("0.3 N disturbance towards the keep-out, undeclared", pushed,
                                                   "greedy", "keepout", "mixed", n(100), 300, adversarial=("force",),
                                                   shield_config=base, seed=5002)))
+    chased = base.replace(station_motion="circle")
+    cases.append(("controls (must violate)", Case("a fixed-port shield on a port moving at 0.05 m/s (adversarial)",
+                                                  chased, "greedy", "keepout", "mixed", n(100), 300,
+                                                  port="adversarial", port_told=False, seed=5003)))
     return cases, rejected
 
 

@@ -81,5 +81,5 @@ def run_job(job: Job) -> dict[str, Any]:
         env.close()
     row = {"agent": job.agent, "shield": job.shield, "seed": job.seed, **episode_metrics(ep, env.unwrapped.config)}
     if job.keep_trajectory:
-        row["xy"] = ep.states[:, :2]
+        row["xy"] = ep.relative  # in the port's frame
     return row

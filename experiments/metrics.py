@@ -32,7 +32,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
     -------
     dict
         - ``min_h1`` [m^4]: the smallest h1 over states outside the capture radius
-          (``inf`` if there are none);
+          (``inf`` if there are none); positions relative to the port;
         - ``violating_steps``: such states with h1 < 0; ``steps``: control periods;
         - ``lock_lost``, ``lock_lost_steps``: the lock was lost (h2 or h3 < 0) on a
           period without the capture rule, after having been held;
@@ -41,7 +41,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
           without a shield);
         - ``relaxed``, ``fallback``: QP solves with those statuses.
     """
-    after = ep.states[1:]
+    after = ep.relative[1:]
     outside = np.hypot(after[:, 0], after[:, 1]) > config.capture
     h1 = ep.h[1:, 0][outside]
     lock = np.minimum(ep.h[:, 1], ep.h[:, 2])

@@ -72,6 +72,7 @@ class PeriodRecorder(gym.Wrapper):
 
     def _clear(self) -> None:
         self.states: list[np.ndarray] = []
+        self.ports: list[np.ndarray] = []
         self.h: list[np.ndarray] = []
         self.u_policy: list[np.ndarray] = []
         self.u_applied: list[np.ndarray] = []
@@ -87,14 +88,16 @@ class PeriodRecorder(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._clear()
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.time = require(info, "time")
         return obs, info
 
     def step(self, action):
-        before = self.states[-1]
+        before = self.states[-1] - np.concatenate([self.ports[-1][:2], np.zeros(4)])  # relative to the port
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.u_applied.append(require(info, "action"))
         if self.shielded:
@@ -176,7 +179,9 @@ class Episode:
 
     Attributes
     ----------
-    states : (T + 1, 6) exact states.
+    states : (T + 1, 6) exact states (inertial position and heading, body-frame velocities).
+    ports : (T + 1, 6) the port ``(p_x, p_y, v_x, v_y, a_x, a_y)`` at the same times
+        (zeros for the paper's fixed port); :attr:`relative` is the position relative to it.
     h : (T + 1, 3) ``(h1, h2, h3)`` with the environment's ``theta_v``.
     u_policy : (T, 3) the agent's commands in U; ``u_applied`` (T, 3) what the plant got.
     status : (T,) shield status per period ("none" without a shield).
@@ -189,6 +194,7 @@ class Episode:
     """
 
     states: np.ndarray
+    ports: np.ndarray
     h: np.ndarray
     u_policy: np.ndarray
     u_applied: np.ndarray
@@ -204,6 +210,11 @@ class Episode:
     @property
     def steps(self) -> int:
         return len(self.reward)
+
+    @property
+    def relative(self) -> np.ndarray:
+        """(T + 1, 2) the position relative to the port [m]."""
+        return self.states[:, :2] - self.ports[:, :2]
 
 
 def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | None = None,
@@ -227,7 +238,7 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
         if max_steps is not None and len(rec.reward) >= max_steps:
             break
     n = len(rec.reward)
-    return Episode(np.array(rec.states), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
+    return Episode(np.array(rec.states), np.array(rec.ports), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
                    bool(rec.collided_any), bool(truncated), float(rec.time))

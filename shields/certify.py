@@ -47,10 +47,10 @@ def _box(sp, dist, pvx, pvy, box, umag):
 
 
 @njit(cache=True)
-def _excess(kind, state, port, tv, box, umag, sp, g, diag, out):
+def _excess(kind, state, port, tv, box, sp, g, diag, out):
     """``need - reach`` [normalised] of one row: what it asks along its normal beyond what the box
     delivers; ``-inf`` where the row is undefined or has no gradient. ``out`` gets (need, reach, h, B)."""
-    b, h, bval, dh, db, ok = margins.derived_row(kind, state, port, tv, umag, sp, g, diag)
+    b, h, bval, dh, db, ok = margins.derived_row(kind, state, port, tv, box, sp, g, diag)
     if not ok:
         return -np.inf
     n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
@@ -126,7 +126,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                 state[0], state[1], state[2] = rx, ry, th
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
-                                e = _excess(margins.CARDIOID, state, port, tv, box, umag, sp, g, diag, res)
+                                e = _excess(margins.CARDIOID, state, port, tv, box, sp, g, diag, res)
                                 if e > worst:
                                     worst = e
                                     out[0], out[1], out[2], out[3] = e, rx, ry, s
@@ -161,7 +161,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                 state[0], state[1], state[2] = rx, ry, th
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
-                                e = _excess(margins.CARDIOID, state, port, tv, box, umag, sp, g, diag, res)
+                                e = _excess(margins.CARDIOID, state, port, tv, box, sp, g, diag, res)
                                 if not (res[2] >= 0.0 and res[3] >= 0.0):
                                     continue
                                 if e > worst:
@@ -182,7 +182,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                 s = speeds[ks] * smax
                 state[0], state[1], state[2] = rx, ry, 0.0
                 state[3], state[4], state[5] = -math.sin(ph) * s + port[2], math.cos(ph) * s + port[3], 0.0
-                e = _excess(margins.DISK, state, port, tv, box, umag, sp, g, diag, res)
+                e = _excess(margins.DISK, state, port, tv, box, sp, g, diag, res)
                 if e > worst:
                     worst = e
                     out[0], out[1], out[2], out[3] = e, rx, ry, s

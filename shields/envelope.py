@@ -48,7 +48,7 @@ def _certified(kind: int, state: np.ndarray, port: np.ndarray, config: SliderCon
     """``(h, B, holds)``: the barrier and its second-order form at the true state, and whether both are
     at least twice their estimate-error bounds above zero (so that the shield, from any estimate within
     the declared error, certifies the set at once: ``h_hat - dh >= h - 2 dh``)."""
-    box = np.array(config.u_max, dtype=np.float64)
+    box = np.concatenate([-np.asarray(config.u_max, dtype=np.float64), np.asarray(config.u_max, dtype=np.float64)])
     g, diag = np.empty(3), np.empty(8)
     _, h, b, dh, db, ok = margins.derived_row(kind, state, port, config.theta_v, box, sp, g, diag)
     if not ok:

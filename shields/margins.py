@@ -223,14 +223,66 @@ NO_PORT = np.zeros(4)
 
 
 @njit(cache=True)
-def derived_row(kind, state, port, tv, ubox, sp, out_g, out_diag):
+def relative_bounds(state, port, box, sp, pb, out):
+    """One period's reachable set relative to a moving port (``docs/safety.md``, "A moving station").
+
+    ``pb`` is :func:`period_bounds`'s output for this state and box; ``box`` (6,) the
+    command's lower and upper bounds. Fills ``out`` with ``(U_q, S_q, rho_q, rho_qd)``: the
+    largest ``|u' - pdot(t)|`` [m/s] (the applied command, rotated by the heading error
+    and motion, relative to the port's velocity), the largest relative speed
+    ``|rdot(t) - pdot(t)|`` [m/s], and how far the true relative position [m] and relative
+    velocity [m/s] can be from the estimate's at any time in the period.
+
+    With ``V = |pdot_0|`` and ``A`` the port's acceleration bound, each is the smaller of
+    two bounds: the absolute one plus the port's own motion (``U + V + A dt``, ...), and
+    one in the frame moving at ``pdot_0``, where the lag pulls the relative velocity
+    towards the relative command (bounded by the box around the port's velocity) exactly
+    as it pulls the absolute one towards the command, plus the rotation of the command
+    and of the velocity with the heading (they rotate about the origin, not about
+    ``pdot_0``) and ``A dt``. For a fixed port the relative bounds are the absolute ones.
+    """
+    s, rho_r, rho_th, rho_rd, e_v, e_rd = pb[0], pb[2], pb[3], pb[4], pb[6], pb[8]
+    pvx, pvy = port[2], port[3]
+    pa = sp[P_PORT_A]
+    dt = sp[P_DT]
+    uxy = math.hypot(max(-box[0], box[3]), max(-box[1], box[4]))
+    if pvx == 0.0 and pvy == 0.0 and pa == 0.0:
+        out[0], out[1], out[2], out[3] = uxy, s, rho_r, rho_rd
+        return
+    vx, vy = state[3], state[4]
+    ev, eth = sp[P_EPS_V], sp[P_EPS_TH]
+    c1, c2 = sp[P_C1], sp[P_C2]
+    vp = math.hypot(pvx, pvy)
+    vn = math.hypot(vx, vy) + ev
+    cs, sn = math.cos(state[2]), math.sin(state[2])
+    qx, qy = cs * vx - sn * vy - pvx, sn * vx + cs * vy - pvy  # the estimate's velocity relative to the port
+    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    uq_c = uqn + eth * uxy  # the command relative to pdot_0, rotated by the heading error
+    vq0 = min(math.hypot(qx, qy) + e_rd, vn + vp)  # the true relative velocity at the sample
+    if c1 == c2:
+        s0q = max(vq0, uq_c)
+    else:  # per body axis, as period_bounds
+        qbx, qby = cs * qx + sn * qy, -sn * qx + cs * qy
+        s0q = math.hypot(max(abs(qbx) + e_rd, uq_c), max(abs(qby) + e_rd, uq_c))
+    rot = rho_th - eth  # the heading's motion within the period
+    slow_v, fast_v = sp[P_GV_LO] * min(c1, c2), sp[P_GV_HI] * max(c1, c2)
+    out[0] = min(uqn + rho_th * uxy, uxy + vp) + pa * dt
+    out[1] = min(s0q + dt * e_v + rot * s, s + vp) + pa * dt
+    out[2] = min(sp[P_EPS_R] + vq0 * _lag_integral(slow_v, dt) + uq_c * (dt - _lag_integral(fast_v, dt))
+                 + 0.5 * dt * dt * e_v + rot * s * dt,
+                 rho_r + vp * dt) + 0.5 * pa * dt * dt
+    out[3] = min(rho_rd, e_rd + (1.0 - math.exp(-fast_v * dt)) * (uq_c + vq0) + dt * e_v + rot * vn) + pa * dt
+
+
+@njit(cache=True)
+def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     """The shield's row ``out_g . u >= b`` for barrier ``kind`` at the state estimate ``state``.
 
     ``port`` (4,) is the port's position [m] and inertial velocity [m/s] at the sample,
     ``(p_x, p_y, v_x, v_y)`` (:data:`NO_PORT` for the paper's fixed port); the barrier is
     evaluated at the position relative to it. ``tv`` is the visual-lock half-angle in
-    force [rad]; ``ubox`` (3,) bounds ``|u_j|`` of the inertial command in this mode (the
-    derived margin depends on it).
+    force [rad]; ``box`` (6,) the lower and upper bounds of the inertial command in this
+    mode (the derived margin depends on them).
 
     With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``, with the
     port's motion ``grad h . (u - pdot) >= -k alpha(h)``. Otherwise it is the derived row
@@ -279,20 +331,21 @@ def derived_row(kind, state, port, tv, ubox, sp, out_g, out_diag):
     rd = math.hypot(rdx, rdy)
     qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
     qd = math.hypot(qx, qy)
-    uxy = math.hypot(ubox[0], ubox[1])
-    uw = ubox[2]
+    umag = np.empty(3)
+    for j in range(3):
+        umag[j] = max(-box[j], box[3 + j])
+    uxy = math.hypot(umag[0], umag[1])
+    uw = umag[2]
+    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
     dt = sp[P_DT]
+    pa = sp[P_PORT_A]
 
     pb = np.empty(9)
-    period_bounds(state, ubox, sp, pb)
+    period_bounds(state, umag, sp, pb)
     s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
-    # the port within the period: |pdot(t)| <= |pdot_0| + A dt, it moves at most |pdot_0| dt + A dt^2 / 2 (all 0
-    # for the fixed port, so these are then the absolute bounds exactly)
-    pa = sp[P_PORT_A]
-    pv = math.hypot(pvx, pvy) + pa * dt
-    rho_q = rho_r + math.hypot(pvx, pvy) * dt + 0.5 * pa * dt * dt  # the relative position's excursion
-    sq = s + pv  # the relative speed's bound
-    rho_qd = rho_rd + pa * dt  # the relative velocity's excursion
+    rel = np.empty(4)
+    relative_bounds(state, port, box, sp, pb, rel)
+    uq, sq, rho_q, rho_qd = rel[0], rel[1], rel[2], rel[3]
 
     g_norm = math.hypot(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
@@ -311,11 +364,14 @@ def derived_row(kind, state, port, tv, ubox, sp, out_g, out_diag):
     curv = (qx * (hxx * qx + hxy * qy) + qy * (hxy * qx + hyy * qy)) / c_hat
     cor = (w / c_hat) * (-gx * rdy + gy * rdx)
 
-    # how much dB/dt can change within the period and the estimate's error
+    # how much dB/dt can change within the period and the estimate's error. The translational part of dB/dt
+    # is g (I - gamma K / c_hat) (rdot - pdot) + gamma a . (u' - pdot): its coefficient a changes with the
+    # position and the heading (times |u' - pdot| <= U_q), the command rotates (times |u|), the port's velocity
+    # changes (A dt); the first term changes with the position, the heading and the relative velocity
     e_bar = (gb * (e_v + pa) + agth * e_w) / c_hat
-    d_au = gvhi * ((cmax * hb * rho_q + cdiff * rho_th * gb) / c_hat * uxy + (cmax * gb / c_hat) * uxy * rho_th)
-    d_res = hb * rho_q * mv * s + gb * (gvhi * cdiff * rho_th / c_hat) * s + gb * mv * rho_rd + agth * mw * rho_w
-    d_res += hb * rho_q * pv + gb * pa * dt  # - g . pdot, the port's motion
+    d_au = gvhi * ((cmax * hb * rho_q + cdiff * rho_th * gb) / c_hat * uq
+                   + (cmax * gb / c_hat) * (uxy * rho_th + pa * dt))
+    d_res = hb * rho_q * mv * sq + gb * (gvhi * cdiff * rho_th / c_hat) * sq + gb * mv * rho_qd + agth * mw * rho_w
     d_curv = (tb * rho_q * sq * sq + h_norm * rho_qd * (sq + qd)) / c_hat
     d_cor = (rho_w * gb * s + wb * hb * rho_q * s + wb * gb * rho_rd) / c_hat
     nu = margin * (d_au + d_res + d_curv + d_cor + e_bar)  # how far dB/dt can fall below its value at the estimate
@@ -347,9 +403,10 @@ def derived_row(kind, state, port, tv, ubox, sp, out_g, out_diag):
         out_g[0], out_g[1], out_g[2] = ax, ay, 0.0
         return a_rd + need / gam, h, bval, dh_noise, db_noise, True
     # two uncertain factors (translation, yaw): the mid values, and their spread bounded over the box
+    # (|u - rdot| <= |u| + |rdot|, or, relative to the port, |u - pdot| + |rdot - pdot|)
     athe = c3 * gth / c_hat
     gvm, gvs = 0.5 * (gvlo + gvhi), 0.5 * (gvhi - gvlo)
     gwm, gws = 0.5 * (gwlo + gwhi), 0.5 * (gwhi - gwlo)
     out_g[0], out_g[1], out_g[2] = gvm * ax, gvm * ay, gwm * athe
-    spread = gvs * math.hypot(ax, ay) * (uxy + rd) + gws * abs(athe) * (uw + abs(w))
+    spread = gvs * math.hypot(ax, ay) * min(uxy + rd, uqn + qd) + gws * abs(athe) * (uw + abs(w))
     return gvm * a_rd + gwm * athe * w + spread + nu - p0, h, bval, dh_noise, db_noise, True

@@ -121,7 +121,7 @@ class SliderDockEnv(gym.Env):
     The Slider is a planar floating platform, a rigid body on an air-bearing table
     with body-frame thrusters (Saradagi et al., "Safe Autonomous Docking Maneuvers
     for a Floating Platform based on Input Sharing Control Barrier Functions",
-    arXiv 2209.06618). It must dock onto a port fixed at the origin, arriving with
+    arXiv 2209.06618). It must dock onto a port (at the origin; or moving, below), arriving with
     heading `theta = pi` (facing `-x`), without entering the keep-out around the
     docking station, and keeping the port in its camera's field of view.
 
@@ -146,6 +146,16 @@ class SliderDockEnv(gym.Env):
     observation is computed from the estimate, and the command is rotated into the
     body frame with the estimated heading. With the exact model nothing is drawn,
     so seeded runs are unchanged.
+
+    **A moving station** is an option of this environment (not a separate id):
+    `station_motion="constant"`, `"circle"` or `"random"` (a seeded smooth path drawn
+    at each `reset`), at most `station_speed` [m/s] and with a path turn rate of at
+    most `station_turn_rate` [rad/s] (`slider_gym.station`). The station translates,
+    its docking axis keeping the direction +x. The port starts at the origin; its
+    position, velocity and acceleration now are `env.unwrapped.port` and
+    `info["port"]`. The task is posed relative to it: the observation's position
+    and velocity, the barriers, the distance, the docking speed and the reward. The
+    default, `"fixed"`, is the paper's port.
 
     This environment does not filter actions: wrap it in `shields.ShieldWrapper`
     for the CBF safety shield.
@@ -236,8 +246,9 @@ class SliderDockEnv(gym.Env):
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
-    the end of an episode), `collided`, `action_clipped`, and `action` (the float64
-    command actually applied, after clipping).
+    the end of an episode), `collided`, `action_clipped`, `action` (the float64
+    command actually applied, after clipping), and `port` (float64 (6,), the port's
+    position, velocity and acceleration; zeros for the fixed port).
 
     ## Arguments
 
@@ -322,7 +333,7 @@ class SliderDockEnv(gym.Env):
         self.state = state
         self.estimate = self._estimate(state)
         self.steps = 0
-        self._trail = [(self.state[0], self.state[1])]
+        self._trail = [(self.state[0] - self.port[0], self.state[1] - self.port[1])]
         h, locked, _, _ = self._barriers(self.state)
         info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3))
         if self.render_mode == "human":
@@ -350,7 +361,7 @@ class SliderDockEnv(gym.Env):
         self.estimate = self._estimate(new)
         self.steps += 1
         if self.render_mode is not None:
-            self._trail.append((new[0], new[1]))
+            self._trail.append((new[0] - port1[0], new[1] - port1[1]))
         docked, collided = bool(out[kernels.O_DOCKED] > 0.5), bool(out[kernels.O_COLLIDED] > 0.5)
         terminated = docked or (collided and self.config.terminate_on_collision)
         info = self._info(out[kernels.O_H1:kernels.O_H3 + 1].copy(), bool(out[kernels.O_LOCKED] > 0.5), docked,
@@ -369,10 +380,13 @@ class SliderDockEnv(gym.Env):
             from slider_gym.render import FrameRenderer
 
             self._renderer = FrameRenderer(self.config)
+        # drawn in the port's frame (the paper's picture; a moving port stays at the origin)
         trail = np.asarray(self._trail)
+        rel = self.state.copy()
+        rel[:2] -= self.port[:2]
         if self.render_mode == "rgb_array":
-            return self._renderer.rgb_array(self.state, trail)
-        self._renderer.show(self.state, trail)
+            return self._renderer.rgb_array(rel, trail)
+        self._renderer.show(rel, trail)
         return None
 
     def close(self):

@@ -33,6 +33,8 @@ from slider_gym.config import SliderConfig
 
 FIXED, CONSTANT, CIRCLE, RANDOM = 0, 1, 2, 3
 MOTIONS = {"fixed": FIXED, "constant": CONSTANT, "circle": CIRCLE, "random": RANDOM}
+CHOICES = {"fixed": "fixed", "moving": "random", "constant": "constant", "circle": "circle", "random": "random"}
+"""The scripts' ``--station`` choices and the ``station_motion`` each means (``moving``: the random smooth path)."""
 N_SINES = 3
 # layout: kind, speed, turn rate, course, then N_SINES x (amplitude, frequency, phase, direction)
 S_KIND, S_SPEED, S_TURN, S_COURSE, S_SINES = 0, 1, 2, 3, 4

@@ -27,6 +27,14 @@ SAFE_CASES = {
     "actions x 1e16": Case("s16", BASE, "greedy", "keepout", "mixed", 9, 150, scale=1e16, seed=9),
     "actions x 1e300, declared uncertainty": Case("s300", UNC, "greedy", "keepout", "mixed", 9, 150, scale=1e300,
                                                   plant="hi", adversarial=("force", "noise"), seed=10),
+    "moving station, random path at 0.2 m/s, greedy": Case("m-r", BASE.replace(station_motion="random",
+                                                                                station_speed=0.2),
+                                                           "greedy", "keepout", "mixed", 12, 200, seed=12),
+    "adversarial port, declared uncertainty, greedy": Case("m-a", UNC.replace(station_motion="circle"), "greedy",
+                                                           "keepout", "mixed", 12, 200, port="adversarial",
+                                                           plant="hi", adversarial=("force", "noise"), seed=13),
+    "adversarial port, CEM": Case("m-c", BASE.replace(station_motion="circle"), "cem", "keepout", "mixed", 6, 100,
+                                  port="adversarial", seed=14),
 }
 
 
@@ -45,6 +53,8 @@ def test_no_in_envelope_violation(name):
     Case("paper's plain QP", BASE.replace(margin=0.0), "greedy", "keepout", "boundary", 12, 200, seed=11),
     Case("undeclared 0.3 N push", BASE.replace(uncertainty=Uncertainty(force=0.3)), "greedy", "keepout", "mixed", 30,
          300, adversarial=("force",), shield_config=BASE, seed=5002),
+    Case("fixed-port shield, adversarial moving port", BASE.replace(station_motion="circle"), "greedy", "keepout",
+         "mixed", 12, 200, port="adversarial", port_told=False, seed=5003),
 ], ids=lambda c: c.name)
 def test_the_same_adversary_breaks_the_unprotected_designs(case):
     r = run_case(case)
@@ -55,7 +65,10 @@ def test_the_sweep_covers_what_it_says():
     cases, rejected = build_cases(scale=0.01)
     groups = {g for g, _ in cases}
     assert {"configs: greedy, keep-out", "configs: CEM, keep-out", "configs: greedy, lock",
-            "uncertainty: greedy, keep-out", "action scales", "controls (must violate)"} <= groups
+            "uncertainty: greedy, keep-out", "action scales", "moving station: greedy, keep-out",
+            "moving station: CEM, keep-out", "controls (must violate)"} <= groups
+    assert any(c.port == "adversarial" for g, c in cases if g.startswith("moving station"))
+    assert any(not c.port_told for g, c in cases if g == "controls (must violate)")
     accepted = {c.name for g, c in cases if g == "configs: greedy, keep-out"}
     assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 36
     assert max(c.scale for _, c in cases) >= 1e300

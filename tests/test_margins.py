@@ -213,3 +213,103 @@ def test_envelope_classifies_states():
     noisy = cfg.replace(uncertainty={"position_error": 0.01})
     assert not envelope([0.0, 1.505, -math.pi / 2, 0, 0, 0], noisy).keepout  # 5 mm out, 1 cm error: not certain
     assert envelope([0.0, 1.6, -math.pi / 2, 0, 0, 0], noisy).keepout
+
+
+# ----------------------------------------------------------------- a moving port
+def _psi_along_period_port(cfg, x, x_hat, u, plant, port0, acc):
+    """psi(t) of the cardioid relative to a port that starts at ``port0`` (p, v) and accelerates at ``acc``
+    through the period, at the interior fine instants."""
+    dt = cfg.dt
+    h = dt / FINE
+    cmd = inertial_to_body(x_hat[2], u)
+    cur = x.copy()
+    xs = [propagate_body(x, cmd, -h, 1, plant), x.copy()]
+    for _ in range(FINE + 1):
+        cur = propagate_body(cur, cmd, h, 1, plant)
+        xs.append(cur)
+    xs = np.array(xs)
+    tau = h * np.arange(-1, FINE + 2)
+    px = port0[0] + port0[2] * tau + 0.5 * acc[0] * tau ** 2
+    py = port0[1] + port0[3] * tau + 0.5 * acc[1] * tau ** 2
+    hv = _h1(xs[:, 0] - px, xs[:, 1] - py, cfg.a)
+    hd = (hv[2:] - hv[:-2]) / (2 * h)
+    hdd = (hv[2:] - 2 * hv[1:-1] + hv[:-2]) / (h * h)
+    c_hat = _c_hat(cfg)
+    b = hv[1:-1] + hd / c_hat
+    psi = hd + hdd / c_hat + cfg.k[0] * (b if cfg.alpha == "linear" else b ** 3)
+    scale = np.abs(hd) + np.abs(hdd) / c_hat + 1e-9
+    return psi[1:-1], scale[1:-1]
+
+
+MOVING = {
+    "circle at 0.05 m/s": SliderConfig(station_motion="circle"),
+    "random at 0.2 m/s": SliderConfig(station_motion="random", station_speed=0.2),
+    "circle at 0.05 m/s, declared uncertainty": CASES["declared uncertainty"].replace(station_motion="circle"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MOVING))
+def test_the_row_keeps_psi_nonnegative_relative_to_a_moving_port(name):
+    """The same check relative to a port moving at up to its speed bound and accelerating at its bound
+    (towards the Slider, or in a random direction) through the period: psi >= 0 at every instant."""
+    from slider_gym import station
+
+    cfg = MOVING[name]
+    vmax, amax = station.bounds(cfg)
+    rng = np.random.default_rng(sum(map(ord, name)))
+    shield = Shield(cfg)
+    worst, n_checked, n_tight = np.inf, 0, 0
+    while n_checked < 300:
+        # the port somewhere, moving at its bound in a random direction; the Slider near the keep-out,
+        # moving within the box around the port's velocity
+        ang = rng.uniform(-math.pi, math.pi)
+        port0 = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), vmax * math.cos(ang), vmax * math.sin(ang)])
+        rel = _starts(cfg, rng, 1)[0]
+        c, sn = math.cos(rel[2]), math.sin(rel[2])
+        x = rel.copy()
+        x[:2] += port0[:2]
+        x[3] += c * port0[2] + sn * port0[3]
+        x[4] += -sn * port0[2] + c * port0[3]
+        if not envelope(x, cfg, port0).keepout:
+            continue
+        towards = (x[:2] - port0[:2]) / np.linalg.norm(x[:2] - port0[:2])
+        a_dir = rng.uniform(-math.pi, math.pi)
+        for acc in (amax * towards, amax * np.array([math.cos(a_dir), math.sin(a_dir)])):
+            plant = _plants(cfg, rng)[rng.integers(0, 5)]
+            x_hat = _estimate(x, cfg.uncertainty, rng)
+            r = x[:2] - port0[:2]
+            g = np.array([4 * (r @ r) * r[0] + 4 * cfg.a * (r @ r) + 8 * cfg.a * r[0] ** 2,
+                          4 * (r @ r) * r[1] + 8 * cfg.a * r[0] * r[1] - 8 * cfg.a ** 2 * r[1]])
+            into = np.r_[-g / np.linalg.norm(g), rng.uniform(-1, 1)]
+            for up in (into, rng.uniform(-1, 1, 3)):
+                res = shield.project(x_hat, up * np.array(cfg.u_max), port=port0)
+                assert res.status != "fallback", (name, x, port0, up)
+                psi, scale = _psi_along_period_port(cfg, x, x_hat, res.u, plant, port0, acc)
+                worst = min(worst, float((psi / scale).min()))
+                n_checked += 1
+                n_tight += bool(res.active[0])
+    assert worst >= -1e-6, (name, worst)
+    assert n_tight > 0.1 * n_checked
+
+
+def test_a_shield_for_a_fixed_port_lets_psi_go_negative_on_a_moving_one():
+    """Teeth: told where the port is but not how it moves (a fixed-port shield, the port's velocity
+    taken as 0), the rows let psi < 0 relative to a port moving at 0.05 m/s."""
+    cfg = SliderConfig(station_motion="circle")
+    blind = Shield(cfg.replace(station_motion="fixed"))
+    rng = np.random.default_rng(1)
+    worst = np.inf
+    for rel in _starts(cfg, rng, 40):
+        r = rel[:2]
+        towards = r / np.linalg.norm(r)
+        port0 = np.array([0.0, 0.0, *(0.05 * towards)])  # the port moving at the Slider
+        x = rel.copy()
+        c, sn = math.cos(x[2]), math.sin(x[2])
+        x[3] += c * port0[2] + sn * port0[3]
+        x[4] += -sn * port0[2] + c * port0[3]
+        g = np.array([4 * (r @ r) * r[0] + 4 * cfg.a * (r @ r) + 8 * cfg.a * r[0] ** 2,
+                      4 * (r @ r) * r[1] + 8 * cfg.a * r[0] * r[1] - 8 * cfg.a ** 2 * r[1]])
+        res = blind.project(x, np.r_[-0.5 * g / np.linalg.norm(g), 0.0], port=[0.0, 0.0, 0.0, 0.0])
+        psi, scale = _psi_along_period_port(cfg, x, x, res.u, kernels.plant_vector(cfg), port0, np.zeros(2))
+        worst = min(worst, float((psi / scale).min()))
+    assert worst < -1e-3
