@@ -32,9 +32,10 @@ The sweep:
 Violations count for in-envelope starts (the envelope is
 ``shields.envelope``); every start here is in it unless the table says otherwise.
 
-    python benchmarks/falsify.py                    # the full sweep (about 25 min on 2 cores)
+    python benchmarks/falsify.py                    # the full sweep (17,220 episodes; hours on 2 cores)
     python benchmarks/falsify.py --scale 0.1        # a tenth of the episodes
     python benchmarks/falsify.py --out outputs/falsify
+    python benchmarks/falsify.py --engine ray [--address auto]   # one Ray task per case
 
 It prints the table and writes ``falsify.json`` (every case) to ``--out``.
 """
@@ -44,11 +45,11 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
+from experiments.engine import ENGINES, Engine, run_tasks
 from experiments.falsification import Case, run_case
 from slider_gym.config import SliderConfig, Uncertainty
 
@@ -188,17 +189,27 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scale", type=float, default=1.0, help="multiply every case's episodes by this")
     parser.add_argument("--out", type=Path, default=Path("outputs/falsify"))
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help="local: the cases one after another in this process, each case's episodes on every "
+                             "core; ray: one Ray task per case (one core each)")
+    parser.add_argument("--address", default=None, help="a running Ray cluster (with --engine ray); default: a "
+                                                        "local ray.init()")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="CPUs of a local Ray instance (the local engine uses every core within a case)")
     args = parser.parse_args(argv)
     if not args.scale > 0:
         parser.error(f"--scale must be > 0, got {args.scale}")
+    try:
+        engine = Engine(args.engine, 1 if args.engine == "local" else args.workers, args.address)
+    except ValueError as exc:
+        parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     cases, rejected = build_cases(args.scale)
-    results = []
-    for group, case in tqdm(cases, desc="falsification cases", unit="case"):
-        r = run_case(case)
+    results = run_tasks(run_case, [case for _, case in cases], engine, "falsification cases",
+                        weight=lambda case: case.episodes, unit="ep")
+    for (group, _), r in zip(cases, results):
         r["group"] = group
-        results.append(r)
     table = summarise(results)
     wall = time.perf_counter() - t0
     print(format_table(table))
