@@ -956,7 +956,69 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
             for j in range(3):
                 out_u[j] = u2[j]
                 out_active[j] = act2[j]
+            return True
+    # the enumeration found no certified stage-2 point (a row with a tiny coefficient: the float solve is
+    # off by ~ulp / coefficient): try stage 1's active set from u_p, its residual computed exactly
+    u2 = np.empty(3)
+    if _polish_stage2(A, b, b2, enabled, u_p, box, out_u, u2):
+        for j in range(3):
+            out_u[j] = u2[j]
+        return True
     return True
+
+
+@njit(cache=True)
+def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
+    """The stage-2 optimum on stage 1's active set: the one moved lock row and the box bounds ``u1`` sits on.
+
+    The free components are ``u_p + lam A_row`` with ``lam`` from the row's residual computed
+    exactly (one Newton step more for the rounding); the point is returned (True) only if it is
+    a KKT point of the stage-2 QP: ``lam >= 0``, the bound multipliers of the fixed components
+    of the right sign, every hard row holding (the moved row exactly). Otherwise False.
+    """
+    row = -1
+    for i in range(1, 3):
+        if enabled[i] and b2[i] != b[i]:
+            if row >= 0:
+                return False
+            row = i
+    if row < 0:
+        return False
+    ex = np.empty(8)
+    side = np.zeros(3, np.int64)  # -1 at the lower bound, +1 at the upper, 0 free
+    nf = 0.0
+    for j in range(3):
+        if u1[j] <= box[j]:
+            side[j] = -1
+            out[j] = box[j]
+        elif u1[j] >= box[3 + j]:
+            side[j] = 1
+            out[j] = box[3 + j]
+        else:
+            out[j] = u_p[j]
+            nf += A[row, j] * A[row, j]
+    if not nf > 0.0:
+        return False
+    r = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], out[0], out[1], out[2], -b2[row], ex)
+    lam = -r / nf
+    if not lam >= 0.0 or not math.isfinite(lam):
+        return False
+    for _ in range(2):  # the step, then one correction of its rounding
+        for j in range(3):
+            if side[j] == 0:
+                out[j] = out[j] - r * A[row, j] / nf
+        r = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], out[0], out[1], out[2], -b2[row], ex)
+    for j in range(3):
+        if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
+            return False
+        if side[j] != 0:  # u - u_p - lam A_row = +mu e_j at the lower bound, -mu e_j at the upper, mu >= 0
+            g = (out[j] - u_p[j]) - lam * A[row, j]
+            tol = 1e-12 * max(1.0, abs(u_p[j]), abs(lam * A[row, j]))
+            if side[j] * g > tol:
+                return False
+    if not r >= -4e-16 * (1.0 + abs(b2[row])):
+        return False
+    return rows_hold(A, b2, out, True, PRIMAL_TOL)
 
 
 @njit(cache=True)
