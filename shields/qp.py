@@ -63,7 +63,7 @@ import itertools
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from shields import margins
 from slider_gym.barriers import barrier_kernel
@@ -1101,3 +1101,55 @@ def project_batch(states, u_ps, thetas, sp, memories, out_u, out_active, out_sla
                              out_h[n], out_b[n])
         out_status[n] = st
         out_mode[n] = md
+
+
+@njit(cache=True, parallel=True)
+def project_batch_parallel(states, u_ps, thetas, sp, memories, out_u, out_active, out_slack, out_h, out_b,
+                           out_status, out_mode):
+    """:func:`project_batch` with the states spread over numba's threads (``prange``): the same answers,
+    state by state (each projection is independent and deterministic)."""
+    for n in prange(states.shape[0]):
+        st, md = project_one(states[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n], out_slack[n],
+                             out_h[n], out_b[n])
+        out_status[n] = st
+        out_mode[n] = md
+
+
+# ----------------------------------------------------------------- one compiled call per projection
+# Shield.project and ShieldWrapper.step make one call of project_packed: the input checks, the projection,
+# and the figures the result reports, with every output in one float buffer (numba's dispatch costs per
+# argument, so few arguments): u (3), u_policy (3), slack (3), h (3), out_b (N_OUTB), |u - u_policy|.
+R_U, R_UP, R_SLACK, R_H, R_B = 0, 3, 6, 9, 12
+R_CORRECTION = R_B + N_OUTB
+N_RES = R_CORRECTION + 1
+BAD_STATE, BAD_ACTION = -1, -2
+"""``project_packed``'s status for a non-finite state or action (nothing is solved)."""
+
+
+@njit(cache=True)
+def project_packed(state, u_p, tv, sp, memory, res, active):
+    """:func:`project_one` with finite-input checks, in one call, into ``res`` (``N_RES``) and ``active`` (3,).
+
+    ``state`` (6,) float64; ``u_p`` (3,) float32 or float64 (converted to float64 exactly).
+    ``res`` receives the safe action, a float64 copy of ``u_p``, the slacks, the barrier
+    values, ``out_b`` and the correction ``|u - u_p|`` (``sqrt`` of the sum of squares in
+    index order, as ``numpy.linalg.norm``).
+
+    Returns ``(status, mode, intervened)``: ``status`` as :func:`project_one`'s, or
+    ``BAD_STATE`` / ``BAD_ACTION`` for a non-finite input; ``intervened`` whether ``u``
+    differs from ``u_p`` in any component.
+    """
+    for j in range(6):
+        if not math.isfinite(state[j]):
+            return BAD_STATE, KEEPOUT, False
+    up = res[R_UP:R_UP + 3]
+    for j in range(3):
+        up[j] = u_p[j]
+        if not math.isfinite(up[j]):
+            return BAD_ACTION, KEEPOUT, False
+    u = res[R_U:R_U + 3]
+    status, mode = project_one(state, up, tv, sp, memory, u, active, res[R_SLACK:R_SLACK + 3], res[R_H:R_H + 3],
+                               res[R_B:R_B + N_OUTB])
+    d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
+    res[R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return status, mode, (u[0] != up[0]) or (u[1] != up[1]) or (u[2] != up[2])

@@ -115,6 +115,15 @@ class BatchResult:
                             int(self.b[i, qp.OB_MEMORY]))
 
 
+_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+
+
+def _is_vector(value, n: int) -> bool:
+    """Whether ``value`` is a float64 or float32 ndarray of shape (n,): the compiled call takes it as it is
+    (and checks that it is finite)."""
+    return type(value) is np.ndarray and value.shape == (n,) and value.dtype in _FLOATS
+
+
 def _check(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     try:
         raw = np.asarray(value)
@@ -201,21 +210,28 @@ class Shield:
         ValueError
             If the state or the action has the wrong shape, is not real or not finite.
         """
-        x = _check("state", state, (6,))
-        up = _check("u_policy", u_policy, (3,))
+        x = state if _is_vector(state, 6) and state.dtype == np.float64 else _check("state", state, (6,))
+        up = u_policy if _is_vector(u_policy, 3) else _check("u_policy", u_policy, (3,))
         tv = self._half_angle(theta_v)
         t0 = time.perf_counter()
-        u, active, slack, h = np.empty(3), np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3)
-        bv = np.empty(qp.N_OUTB)
+        res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
         if self._cvx is None:
-            status, mode = qp.project_one(x, up, tv, self.params, int(memory), u, active, slack, h, bv)
+            status, mode, _ = qp.project_packed(x, up, tv, self.params, int(memory), res, active)
+            if status < 0:  # a non-finite input: the checks name it
+                _check("state", state, (6,))
+                _check("u_policy", u_policy, (3,))
         else:
-            status, mode = self._cvx.project(x, up, tv, int(memory), u, active, slack, h, bv)
+            res[qp.R_UP:qp.R_UP + 3] = up
+            status, mode = self._cvx.project(x, res[qp.R_UP:qp.R_UP + 3], tv, int(memory), res[qp.R_U:qp.R_U + 3],
+                                             active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
+                                             res[qp.R_B:qp.R_B + qp.N_OUTB])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += 1
-        return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, mode == qp.CAPTURE,
-                            float(bv[qp.OB_TV]), qp.MODE_NAMES[mode], bv[:3].copy(), bool(bv[qp.OB_LOCK_CERT] > 0.5),
-                            int(bv[qp.OB_MEMORY]))
+        b = res[qp.R_B:qp.R_B + qp.N_OUTB]
+        return ShieldResult(res[qp.R_U:qp.R_U + 3], res[qp.R_UP:qp.R_UP + 3], qp.STATUS_NAMES[status],
+                            res[qp.R_H:qp.R_H + 3], active, res[qp.R_SLACK:qp.R_SLACK + 3], mode == qp.CAPTURE,
+                            float(b[qp.OB_TV]), qp.MODE_NAMES[mode], b[:3], bool(b[qp.OB_LOCK_CERT] > 0.5),
+                            int(b[qp.OB_MEMORY]))
 
     def _half_angle(self, theta_v) -> float:
         if theta_v is None:

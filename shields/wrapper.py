@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from shields import qp
 from shields.envelope import envelope
-from shields.shield import BACKENDS, Shield
+from shields.shield import BACKENDS, Shield, _check, _is_vector
 from slider_gym.config import SliderConfig
 
 LOCKED, ACQUIRING = "locked", "acquiring"
@@ -126,6 +128,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                              f"shield-only fields are {list(SHIELD_FIELDS)}")
         self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend,
                              solver_options=solver_options)
+        self._fast = backend == "fast"
+        self._theta_v = self.shield.config.theta_v
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
         self.status_counts = {"optimal": 0, "relaxed": 0, "fallback": 0}
@@ -151,27 +155,54 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         base = self.env.unwrapped
         if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
-        res = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory)
-        mode = LOCKED if res.theta_v == self.shield.config.theta_v else ACQUIRING
-        self.lock_mode = mode
-        self.memory = res.memory
+        if self._fast:
+            # one compiled call (checks, projection, correction), its outputs in one buffer
+            res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
+            a = action if _is_vector(action, 3) else _check("u_policy", action, (3,))
+            t0 = time.perf_counter()
+            code, mode_code, intervened = qp.project_packed(base.estimate, a, qp.AUTO_LOCK, self.shield.params,
+                                                            self.memory, res, active)
+            self.shield.solve_time += time.perf_counter() - t0
+            self.shield.solve_count += 1
+            if code < 0:  # a non-finite input: the checks name it
+                _check("state", base.estimate, (6,))
+                _check("u_policy", action, (3,))
+            u = res[qp.R_U:qp.R_U + 3]
+            theta_v = float(res[qp.R_B + qp.OB_TV])
+            status, mode = qp.STATUS_NAMES[code], qp.MODE_NAMES[mode_code]
+            memory = int(res[qp.R_B + qp.OB_MEMORY])
+            lock_mode = LOCKED if theta_v == self._theta_v else ACQUIRING
+            shield_info = {
+                "shield_u_policy": res[qp.R_UP:qp.R_UP + 3],
+                "shield_u": u,
+                "shield_intervened": intervened,
+                "shield_correction": float(res[qp.R_CORRECTION]),
+                "shield_h": res[qp.R_H:qp.R_H + 3],
+                "shield_b": res[qp.R_B:qp.R_B + 3],
+                "shield_active": active,
+                "shield_slack": res[qp.R_SLACK:qp.R_SLACK + 3],
+                "shield_status": status,
+                "shield_mode": mode,
+                "shield_lock_mode": lock_mode,
+                "shield_theta_v": theta_v,
+                "shield_lock_certified": bool(res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
+                "shield_in_capture": mode_code == qp.CAPTURE,
+            }
+        else:
+            r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory)
+            u, status, memory = r.u, r.status, r.memory
+            lock_mode = LOCKED if r.theta_v == self._theta_v else ACQUIRING
+            shield_info = {
+                "shield_u_policy": r.u_policy, "shield_u": r.u, "shield_intervened": r.intervened,
+                "shield_correction": r.correction, "shield_h": r.h, "shield_b": r.b, "shield_active": r.active,
+                "shield_slack": r.slack, "shield_status": r.status, "shield_mode": r.mode,
+                "shield_lock_mode": lock_mode, "shield_theta_v": r.theta_v, "shield_lock_certified": r.lock_certified,
+                "shield_in_capture": r.in_capture,
+            }
+        self.lock_mode = lock_mode
+        self.memory = memory
         # float64 on purpose: a float32 cast would move a boundary-exact action.
-        obs, reward, terminated, truncated, info = self.env.step(res.u)
-        self.status_counts[res.status] += 1
-        info.update(
-            shield_u_policy=res.u_policy,
-            shield_u=res.u,
-            shield_intervened=res.intervened,
-            shield_correction=res.correction,
-            shield_h=res.h,
-            shield_b=res.b,
-            shield_active=res.active,
-            shield_slack=res.slack,
-            shield_status=res.status,
-            shield_mode=res.mode,
-            shield_lock_mode=mode,
-            shield_theta_v=res.theta_v,
-            shield_lock_certified=res.lock_certified,
-            shield_in_capture=res.in_capture,
-        )
+        obs, reward, terminated, truncated, info = self.env.step(u)
+        self.status_counts[status] += 1
+        info.update(shield_info)
         return obs, reward, terminated, truncated, info

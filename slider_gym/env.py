@@ -60,6 +60,12 @@ class PlantDraw:
     def __repr__(self) -> str:
         return f"PlantDraw({self.to_dict()})"
 
+_FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
+_NO_DRAWS = np.zeros(kernels.N_DRAWS)
+_R_STATE = kernels.N_OUT  # kernels.env_period's res: its outputs, then copies of the state and the estimate
+_R_EST = _R_STATE + 6
+_N_RES = _R_EST + 6
+
 _OBS_HIGH = np.array([np.inf, np.inf, 1.0, 1.0, np.inf, np.inf, np.inf, np.pi], dtype=np.float32)
 
 
@@ -112,6 +118,89 @@ def kernels_obs(state: np.ndarray) -> np.ndarray:
     out = np.empty(8)
     kernels.observe(state, out)
     return out
+
+
+# ---------------------------------------------------------------------------- an episode's draws
+# The single environment and the vector environment (slider_gym.vector) both start an episode with
+# these functions, on the environment's own generator and in this order (start, plant, estimate), so
+# that the same seed gives the same episode in both.
+RESET_OPTIONS = ("state", "plant")
+
+
+def check_reset_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``options`` as a dict, or ``ValueError`` for an unknown one (the options are :data:`RESET_OPTIONS`)."""
+    options = dict(options or {})
+    unknown = set(options) - set(RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are 'state' and 'plant'")
+    return options
+
+
+def sample_start(config: SliderConfig, rng: np.random.Generator) -> np.ndarray:
+    """A start state from the distribution of :class:`SliderDockEnv`'s docstring ("Starting State")."""
+    cfg = config
+    phi = rng.uniform(-math.pi, math.pi)
+    r_lo = max(cfg.start_r_min, 2.0 * cfg.a * (1.0 - math.cos(phi)) + cfg.start_margin)
+    r = rng.uniform(r_lo, cfg.start_r_max)
+    rx, ry = r * math.cos(phi), r * math.sin(phi)
+    psi = math.atan2(-ry, -rx)
+    if cfg.start_view == "in_view":
+        theta = psi + rng.uniform(-0.8, 0.8) * cfg.theta_v
+    elif cfg.start_view == "out_of_view":
+        theta = psi + rng.choice((-1.0, 1.0)) * rng.uniform(1.5 * cfg.theta_v, math.pi)
+    else:
+        theta = rng.uniform(-math.pi, math.pi)
+    return np.array((rx, ry, _wrap(theta), 0.0, 0.0, 0.0))
+
+
+def draw_plant(config: SliderConfig, rng: np.random.Generator) -> "PlantDraw":
+    """A plant drawn uniformly within the declared uncertainty (the force uniformly in its disc)."""
+    un = config.uncertainty
+    rad, ang = un.force * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+    return PlantDraw(config, rng.uniform(*un.gain_ratio), rng.uniform(*un.mass_ratio),
+                     rng.uniform(*un.inertia_ratio), (rad * math.cos(ang), rad * math.sin(ang)),
+                     rng.uniform(-un.torque, un.torque))
+
+
+def draw_estimate(state: np.ndarray, task: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The state estimate: ``state`` plus an error drawn uniformly within the declared bounds
+    (:func:`slider_gym.kernels.estimate_error`); ``state`` itself, and no draw from ``rng``, when no
+    estimate error is declared (``task``: :func:`slider_gym.kernels.task_params`)."""
+    if not task[kernels.T_NOISY] > 0.0:
+        return state
+    out = np.empty(6)
+    kernels.estimate_error(state, rng.random(kernels.N_DRAWS), task, out)
+    return out
+
+
+def episode_start(config: SliderConfig, rng: np.random.Generator, options: dict[str, Any], plant: "PlantDraw",
+                  task: np.ndarray) -> tuple[np.ndarray, "PlantDraw", np.ndarray]:
+    """``(state, plant, estimate)`` of a new episode: the start (``options["state"]``, validated, or
+    :func:`sample_start`), the plant (``options["plant"]``, :func:`draw_plant` under a declared
+    uncertainty, else ``plant`` unchanged) and the first estimate (:func:`draw_estimate`), drawn in
+    that order from ``rng``. ``options`` has passed :func:`check_reset_options`."""
+    if "state" in options:
+        state = validate_state(options["state"], config)
+    else:
+        state = sample_start(config, rng)
+    if "plant" in options:
+        spec = options["plant"]
+        if not isinstance(spec, Mapping) or set(spec) - set(PlantDraw.FIELDS):
+            raise ValueError(f"reset option 'plant' must be a mapping with keys from {PlantDraw.FIELDS}, "
+                             f"got {spec!r}")
+        plant = PlantDraw(config, **spec)
+    elif not config.uncertainty.exact:
+        plant = draw_plant(config, rng)
+    return state, plant, draw_estimate(state, task, rng)
+
+
+def reset_info(config: SliderConfig, state: np.ndarray, estimate: np.ndarray) -> dict[str, Any]:
+    """The ``info`` of a reset to ``state`` (the keys of every step's info, at time 0, nothing applied)."""
+    h1, h2, h3, _, _, _, _, _ = barrier_kernel(state[0], state[1], state[2], config.a, config.theta_v)
+    h = np.array((h1, h2, h3))
+    return {"state": state.copy(), "estimate": estimate.copy(), "time": 0.0, "is_success": False, "h": h,
+            "violation": h < 0.0, "locked": bool(h2 >= 0.0 and h3 >= 0.0), "docked": False, "collided": False,
+            "action_clipped": False, "action": np.zeros(3)}
 
 
 class SliderDockEnv(gym.Env):
@@ -260,11 +349,11 @@ class SliderDockEnv(gym.Env):
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
 
         self._task = kernels.task_params(config)
+        self._noisy = config.uncertainty.noisy
         self.plant = PlantDraw(config)
+        self._params = np.concatenate([self._task, self.plant.vector])  # kernels.env_period's packed parameters
         self.state: np.ndarray | None = None
         self.estimate: np.ndarray | None = None
-        self._out = np.empty(kernels.N_OUT)
-        self._obs = np.empty(8)
         self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
@@ -277,28 +366,13 @@ class SliderDockEnv(gym.Env):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"state", "plant"}
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are 'state' and 'plant'")
-        if "state" in options:
-            state = validate_state(options["state"], self.config)
-        else:
-            state = self._sample_start()
-        if "plant" in options:
-            plant = options["plant"]
-            if not isinstance(plant, Mapping) or set(plant) - set(PlantDraw.FIELDS):
-                raise ValueError(f"reset option 'plant' must be a mapping with keys from {PlantDraw.FIELDS}, "
-                                 f"got {plant!r}")
-            self.plant = PlantDraw(self.config, **plant)
-        elif not self.config.uncertainty.exact:
-            self.plant = self._draw_plant()
-        self.state = state
-        self.estimate = self._estimate(state)
+        options = check_reset_options(options)
+        self.state, self.plant, self.estimate = episode_start(self.config, self.np_random, options, self.plant,
+                                                              self._task)
+        self._params = np.concatenate([self._task, self.plant.vector])
         self.steps = 0
         self._trail = [(self.state[0], self.state[1])]
-        h, locked, _, _ = self._barriers(self.state)
-        info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3))
+        info = reset_info(self.config, self.state, self.estimate)
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
@@ -306,24 +380,41 @@ class SliderDockEnv(gym.Env):
     def step(self, action):
         if self.state is None:
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
-        u = self._check_action(action)
-        out, new = self._out, np.empty(6)
-        code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        if not (type(action) is np.ndarray and action.shape == (3,) and action.dtype in _FLOAT_DTYPES):
+            action = self._check_action(action)
+        # one compiled call: the period, the new estimate, the observation and the info's arrays
+        new, obs, res, violation = np.empty(6), np.empty(8, dtype=np.float32), np.empty(_N_RES), np.empty(3, np.bool_)
+        est = np.empty(6) if self._noisy else new
+        draws = self.np_random.random(kernels.N_DRAWS) if self._noisy else _NO_DRAWS
+        code = kernels.env_period(self.state, action, self.estimate[2], draws, self._params, new, est, obs, res,
+                                  violation)
         if code != kernels.OK:
-            raise ValueError(f"SliderDock-v0: the command {u.tolist()} from state {self.state.tolist()} would give a "
-                             f"non-finite state; the state is unchanged")
+            if code == kernels.BAD_ACTION:
+                self._check_action(action)  # raises, naming the value
+            raise ValueError(f"SliderDock-v0: the command {np.asarray(action, dtype=np.float64).tolist()} from state "
+                             f"{self.state.tolist()} would give a non-finite state; the state is unchanged")
         self.state = new
-        self.estimate = self._estimate(new)
+        self.estimate = est
         self.steps += 1
         if self.render_mode is not None:
             self._trail.append((new[0], new[1]))
-        docked, collided = bool(out[kernels.O_DOCKED] > 0.5), bool(out[kernels.O_COLLIDED] > 0.5)
-        terminated = docked or (collided and self.config.terminate_on_collision)
-        info = self._info(out[kernels.O_H1:kernels.O_H3 + 1].copy(), bool(out[kernels.O_LOCKED] > 0.5), docked,
-                          collided, bool(out[kernels.O_CLIPPED] > 0.5), out[kernels.O_UX:kernels.O_UW + 1].copy())
+        docked, collided = bool(res[kernels.O_DOCKED] > 0.5), bool(res[kernels.O_COLLIDED] > 0.5)
+        info = {
+            "state": res[_R_STATE:_R_STATE + 6],
+            "estimate": res[_R_EST:_R_EST + 6],
+            "time": self.steps * self.config.dt,
+            "is_success": docked,
+            "h": res[kernels.O_H1:kernels.O_H3 + 1],
+            "violation": violation,
+            "locked": bool(res[kernels.O_LOCKED] > 0.5),
+            "docked": docked,
+            "collided": collided,
+            "action_clipped": bool(res[kernels.O_CLIPPED] > 0.5),
+            "action": res[kernels.O_UX:kernels.O_UW + 1],
+        }
         if self.render_mode == "human":
             self.render()
-        return self._observation(), float(out[kernels.O_REWARD]), terminated, False, info
+        return obs, float(res[kernels.O_REWARD]), docked or (collided and self.config.terminate_on_collision), False, info
 
     def render(self):
         if self.render_mode is None:
@@ -355,69 +446,11 @@ class SliderDockEnv(gym.Env):
             raise ValueError(f"action must be finite, got {u.tolist()}; the state is unchanged")
         return u
 
-    def _barriers(self, s: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
-        """``(h, locked, bearing error wrap(psi - theta), heading error |wrap(theta - pi)|)``."""
-        h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0], s[1], s[2], self.config.a, self.config.theta_v)
-        return np.array((h1, h2, h3)), bool(h2 >= 0.0 and h3 >= 0.0), bearing, abs(_wrap(s[2] - math.pi))
-
     def _observation(self) -> np.ndarray:
         """The observation of the state estimate (the exact state when no estimate error is declared)."""
-        kernels.observe(self.estimate, self._obs)
-        return self._obs.astype(np.float32)
-
-    def _estimate(self, state: np.ndarray) -> np.ndarray:
-        """The state estimate: ``state`` plus an error drawn uniformly within the declared bounds
-        (position and body velocity in discs, heading and yaw rate in intervals); ``state`` itself,
-        and no draw from ``np_random``, when no estimate error is declared."""
-        un = self.config.uncertainty
-        if not un.noisy:
-            return state
-        rng = self.np_random
-        e = np.zeros(6)
-        for i, radius in ((0, un.position_error), (3, un.velocity_error)):
-            rad, ang = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
-            e[i], e[i + 1] = rad * math.cos(ang), rad * math.sin(ang)
-        e[2] = rng.uniform(-un.heading_error, un.heading_error)
-        e[5] = rng.uniform(-un.yaw_rate_error, un.yaw_rate_error)
-        return state + e
-
-    def _draw_plant(self) -> PlantDraw:
-        """A plant drawn uniformly within the declared uncertainty (the force uniformly in its disc)."""
-        un, rng = self.config.uncertainty, self.np_random
-        rad, ang = un.force * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
-        return PlantDraw(self.config, rng.uniform(*un.gain_ratio), rng.uniform(*un.mass_ratio),
-                         rng.uniform(*un.inertia_ratio), (rad * math.cos(ang), rad * math.sin(ang)),
-                         rng.uniform(-un.torque, un.torque))
-
-    def _info(self, h, locked, docked, collided, clipped, action) -> dict[str, Any]:
-        return {
-            "state": self.state.copy(),
-            "estimate": self.estimate.copy(),
-            "time": self.time,
-            "is_success": bool(docked),
-            "h": h,
-            "violation": h < 0.0,
-            "locked": locked,
-            "docked": bool(docked),
-            "collided": bool(collided),
-            "action_clipped": clipped,
-            "action": action,
-        }
-
-    def _sample_start(self) -> np.ndarray:
-        cfg, rng = self.config, self.np_random
-        phi = rng.uniform(-math.pi, math.pi)
-        r_lo = max(cfg.start_r_min, 2.0 * cfg.a * (1.0 - math.cos(phi)) + cfg.start_margin)
-        r = rng.uniform(r_lo, cfg.start_r_max)
-        rx, ry = r * math.cos(phi), r * math.sin(phi)
-        psi = math.atan2(-ry, -rx)
-        if cfg.start_view == "in_view":
-            theta = psi + rng.uniform(-0.8, 0.8) * cfg.theta_v
-        elif cfg.start_view == "out_of_view":
-            theta = psi + rng.choice((-1.0, 1.0)) * rng.uniform(1.5 * cfg.theta_v, math.pi)
-        else:
-            theta = rng.uniform(-math.pi, math.pi)
-        return np.array((rx, ry, _wrap(theta), 0.0, 0.0, 0.0))
+        obs = np.empty(8, dtype=np.float32)
+        kernels.observe32(self.estimate, obs)
+        return obs
 
 
 def _wrap(x: float) -> float:

@@ -5,8 +5,21 @@ environment and the falsification harness all step through :func:`task_period`,
 so there is one definition of the reward, of docking and of a collision.
 
 The task's parameters travel as one float64 vector (:func:`task_params`, indices
-``T_*``), the plant's as :func:`plant_vector` (the layout of
-:func:`slider_gym.dynamics.propagate_body`).
+``T_*``, which also holds the declared bounds of the state estimate's error and
+whether a collision ends the episode), the plant's as :func:`plant_vector` (the
+layout of :func:`slider_gym.dynamics.propagate_body`).
+
+Around :func:`task_period`:
+
+- :func:`estimate_error` adds the state estimate's error to a state, from six
+  uniform draws on [0, 1) (the one definition of the estimate's distribution);
+- :func:`env_period` is the single environment's whole step (the period, the new
+  estimate, the observation), one compiled call;
+- :func:`vector_period` is one period of one environment of the vector
+  environment, on its state arrays, drawing the estimate's error from the
+  environment's own generator (:mod:`slider_gym.pcg64`); :func:`vector_step` runs it
+  for every environment and ``hold`` periods (``shields.vector`` runs it too, after
+  the shield's projection).
 
 Outputs of :func:`task_period` (indices ``O_*`` of ``out``): the barriers ``h1``
 [m^4], ``h2``, ``h3`` [rad] and the bearing error ``wrap(psi - theta)`` [rad] at the
@@ -19,27 +32,34 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from slider_gym import pcg64
 from slider_gym.barriers import barrier_kernel, keepout_violated
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body, propagate_body
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
- T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION) = range(17)
-N_TASK = 17
+ T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
+ T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W) = range(23)
+N_TASK = 23
 (O_H1, O_H2, O_H3, O_BEARING, O_LOCKED, O_DOCKED, O_COLLIDED, O_CLIPPED, O_REWARD,
  O_UX, O_UY, O_UW) = range(12)
 N_OUT = 12
-OK, NONFINITE = 0, 1
+OK, NONFINITE, BAD_ACTION = 0, 1, 2
+N_DRAWS = 6
+"""Uniform draws on [0, 1) per state estimate (:func:`estimate_error`)."""
 
 
 def task_params(config: SliderConfig) -> np.ndarray:
-    """The task's parameters as the float64 vector :func:`task_period` reads."""
-    c = config
+    """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
+    weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
+    bounds, for :func:`env_period` and :func:`vector_period`)."""
+    c, un = config, config.uncertainty
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
-                     c.reward_collision], dtype=np.float64)
+                     c.reward_collision, float(c.terminate_on_collision), float(un.noisy), un.position_error,
+                     un.heading_error, un.velocity_error, un.yaw_rate_error], dtype=np.float64)
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -141,3 +161,165 @@ def observe(state, out):
     out[5] = s * state[3] + c * state[4]
     out[6] = state[5]
     out[7] = wrap(psi - state[2])
+
+
+@njit(cache=True)
+def estimate_error(state, d, task, out):
+    """The state estimate: ``out = state + e``, the error ``e`` drawn uniformly within the declared bounds.
+
+    Position and body velocity in discs (radius ``bound * sqrt(d)``, angle uniform on
+    [-pi, pi)), heading and yaw rate in intervals [-bound, bound], from the six
+    uniform draws ``d`` on [0, 1) in that order: ``Generator.uniform(low, high)`` is
+    ``low + (high - low) * d`` (:mod:`slider_gym.pcg64`), so a generator's
+    ``random(6)`` gives exactly the draws of six ``uniform`` calls.
+    """
+    pi = math.pi
+    rad = task[T_ERR_R] * math.sqrt(d[0])
+    ang = -pi + (pi - -pi) * d[1]
+    out[0] = state[0] + rad * math.cos(ang)
+    out[1] = state[1] + rad * math.sin(ang)
+    rad = task[T_ERR_V] * math.sqrt(d[2])
+    ang = -pi + (pi - -pi) * d[3]
+    out[3] = state[3] + rad * math.cos(ang)
+    out[4] = state[4] + rad * math.sin(ang)
+    he, we = task[T_ERR_TH], task[T_ERR_W]
+    out[2] = state[2] + (-he + (he - -he) * d[4])
+    out[5] = state[5] + (-we + (we - -we) * d[5])
+
+
+@njit(cache=True)
+def observe32(state, out):
+    """:func:`observe`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``)."""
+    o = np.empty(8)
+    observe(state, o)
+    for j in range(8):
+        out[j] = np.float32(o[j])
+
+
+@njit(cache=True)
+def env_period(state, action, theta_cmd, d, params, new_state, new_est, obs, res, violation):
+    """The single environment's step, one compiled call: :func:`task_period` with the checks and
+    outputs :class:`slider_gym.env.SliderDockEnv` needs.
+
+    ``params`` is ``(task_params, plant_vector)`` concatenated. The action must be
+    finite (else ``BAD_ACTION`` and nothing is written). On ``OK``, ``new_state`` is
+    the state after the period, ``new_est`` its estimate (``d``: the six draws of
+    :func:`estimate_error` when the task's estimate is noisy), ``obs`` (8,) float32
+    the observation of the estimate, ``res`` the outputs ``out`` of :func:`task_period`
+    (``N_OUT``) followed by a copy of the new state and of the estimate (for the info),
+    and ``violation`` (3,) bool ``h < 0``.
+    """
+    for j in range(3):
+        if not math.isfinite(action[j]):
+            return BAD_ACTION
+    u = np.empty(3)
+    for j in range(3):
+        u[j] = action[j]
+    task = params[:N_TASK]
+    code = task_period(state, u, theta_cmd, params[N_TASK:], task, new_state, res)
+    if code != OK:
+        return code
+    if task[T_NOISY] > 0.0:
+        estimate_error(new_state, d, task, new_est)
+    else:
+        for j in range(6):
+            new_est[j] = new_state[j]
+    observe32(new_est, obs)
+    for j in range(6):
+        res[N_OUT + j] = new_state[j]
+        res[N_OUT + 6 + j] = new_est[j]
+    for j in range(3):
+        violation[j] = res[O_H1 + j] < 0.0
+    return OK
+
+
+@njit(cache=True)
+def vector_period(i, u, states, estimates, plants, task, rngs, out, scratch):
+    """One period of environment ``i`` of the vector environment, in place on its arrays.
+
+    ``u`` (3,) is the finite command; it is rotated into the body frame with the
+    estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. On ``OK``,
+    ``states[i]`` and ``estimates[i]`` are the new state and its estimate (the
+    error drawn from the PCG64 state ``rngs[i]`` when noisy) and ``out`` (N_OUT,)
+    holds :func:`task_period`'s outputs; otherwise nothing is changed. ``scratch``:
+    room for 6 + N_DRAWS floats.
+    """
+    new = scratch[:6]
+    code = task_period(states[i], u, estimates[i, 2], plants[i], task, new, out)
+    if code != OK:
+        return code
+    for j in range(6):
+        states[i, j] = new[j]
+    if task[T_NOISY] > 0.0:
+        d = scratch[6:6 + N_DRAWS]
+        row = rngs[i]
+        for j in range(N_DRAWS):
+            d[j] = pcg64.next_double(row)
+        estimate_error(new, d, task, estimates[i])
+    else:
+        for j in range(6):
+            estimates[i, j] = new[j]
+    return OK
+
+
+@njit(cache=True, inline="always")
+def period_end(out, task, steps_i, max_steps):
+    """``(terminated, truncated)`` after a period with outputs ``out``, ``steps_i`` periods into the
+    episode: docked, or collided when that terminates; ``steps_i >= max_steps`` (``max_steps <= 0``: never)."""
+    terminated = out[O_DOCKED] > 0.5 or (out[O_COLLIDED] > 0.5 and task[T_TERMINATE] > 0.0)
+    truncated = max_steps > 0 and steps_i >= max_steps
+    return terminated, truncated
+
+
+@njit(cache=True)
+def _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
+                obs, codes):
+    """Environment ``i`` of :func:`vector_step`."""
+    scratch = np.empty(6 + N_DRAWS)
+    u = np.empty(3)
+    for j in range(3):
+        u[j] = actions[i, j]
+    total = 0.0
+    terminated = truncated = False
+    code = OK
+    for _ in range(hold):
+        code = vector_period(i, u, states, estimates, plants, task, rngs, outs[i], scratch)
+        if code != OK:
+            break
+        steps[i] += 1
+        total += outs[i, O_REWARD]
+        terminated, truncated = period_end(outs[i], task, steps[i], max_steps)
+        if terminated or truncated:
+            break
+    codes[i] = code
+    rewards[i] = total
+    flags[i, 0] = terminated
+    flags[i, 1] = truncated
+    observe32(estimates[i], obs[i])
+
+
+@njit(cache=True)
+def vector_step(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
+                obs, codes):
+    """Advance every environment ``i`` with ``run[i]`` by ``hold`` periods of ``actions[i]`` (finite), stopping
+    at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards are summed.
+
+    Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``rngs`` (N, 4) uint64,
+    ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``flags`` (N, 2) bool
+    (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
+    (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
+    """
+    for i in range(actions.shape[0]):
+        if run[i]:
+            _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                        outs, obs, codes)
+
+
+@njit(cache=True, parallel=True)
+def vector_step_parallel(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                         outs, obs, codes):
+    """:func:`vector_step` with the environments spread over numba's threads (``prange``); the same answers."""
+    for i in prange(actions.shape[0]):
+        if run[i]:
+            _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                        outs, obs, codes)
