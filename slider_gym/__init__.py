@@ -1,18 +1,21 @@
 """SliderDock-v0: the Slider floating platform docking onto a port, as a Gymnasium env.
 
 ``import slider_gym`` registers ``SliderDock-v0``; ``gymnasium.make("slider_gym:SliderDock-v0")``
-does the import itself.
+does the import itself. ``gymnasium.make_vec("SliderDock-v0", num_envs=N)`` builds the native vector
+environment, :class:`slider_gym.vector.SliderDockVectorEnv` (its ``vector_entry_point``).
 """
 
 from gymnasium.envs.registration import register, registry
 
 from slider_gym.config import SliderConfig
 from slider_gym.env import SliderDockEnv, validate_state
+from slider_gym.vector import SliderDockVectorEnv
 
 ENV_ID = "SliderDock-v0"
 MAX_EPISODE_STEPS = 6000  # 60 s of simulated time at the default dt = 0.01 s
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="slider_gym.env:SliderDockEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    register(id=ENV_ID, entry_point="slider_gym.env:SliderDockEnv",
+             vector_entry_point="slider_gym.vector:SliderDockVectorEnv", max_episode_steps=MAX_EPISODE_STEPS)
 
-__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SliderConfig", "SliderDockEnv", "validate_state"]
+__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SliderConfig", "SliderDockEnv", "SliderDockVectorEnv", "validate_state"]

@@ -1,0 +1,221 @@
+"""The CBF shield on the native vector environment: one compiled loop projects and steps every plant.
+
+:class:`ShieldedVectorEnv` is to :class:`slider_gym.vector.SliderDockVectorEnv` what
+:class:`shields.ShieldWrapper` is to SliderDock-v0: every control period, every
+environment's action is replaced by the shield's projection at that environment's
+state estimate before the plant sees it, with the finite-time lock mode
+(``qp.AUTO_LOCK``) and a certificate memory per environment.
+
+Why a wrapper here, and not an option of the vector environment: the floors
+(``tests/test_layout.py``) keep ``slider_gym`` free of ``shields``, so the
+environment cannot call the QP. Why not a plain wrapper that projects the batch and
+then calls the environment's ``step``: with ``hold`` > 1 the shield must re-project
+inside the hold, every period, at the state the previous period reached; that is
+the vector environment's compiled loop. So the wrapper replaces the period loop: its
+kernel (:func:`shielded_step`) runs, per environment and per period,
+:func:`shields.qp.project_one` and then :func:`slider_gym.kernels.vector_period`, the
+very period function of the unshielded environment, over the environment's own
+state arrays, and the environment does the rest (the checks, the autoreset, its
+infos) through its stepping protocol (``prepare_step``, ``finish_step``). With the
+same seeds and actions the trajectories and infos are those of N
+``ShieldWrapper(gym.make("SliderDock-v0"))`` stacks, bit for bit (``tests/test_vector_env.py``).
+
+Only the ``"fast"`` backend runs in a compiled loop; for the ``"cvxpy"`` reference, use
+``ShieldWrapper`` on single environments.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import VectorWrapper
+from numba import njit, prange
+
+from shields import qp
+from shields.envelope import envelope
+from shields.shield import Shield
+from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS
+from slider_gym import kernels
+from slider_gym.vector import SliderDockVectorEnv, add_info_arrays
+
+SHIELD_STEP_KEYS = ("shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h", "shield_b",
+                    "shield_active", "shield_slack", "shield_status", "shield_mode", "shield_lock_mode",
+                    "shield_theta_v", "shield_lock_certified", "shield_in_capture")
+"""The info keys :class:`shields.ShieldWrapper` adds to every step."""
+SHIELD_RESET_KEYS = ("shield_lock_mode", "shield_in_envelope", "shield_lock_in_envelope", "shield_envelope")
+"""The info keys :class:`shields.ShieldWrapper` adds to every reset."""
+
+_STATUS = np.array(qp.STATUS_NAMES, dtype=object)
+_MODES = np.array(qp.MODE_NAMES, dtype=object)
+_LOCK_MODES = np.array((LOCKED, ACQUIRING), dtype=object)
+
+
+@njit(cache=True)
+def _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
+                  obs, codes, sp, memory, res, active, status, mode, counts):
+    """Environment ``i`` of :func:`shielded_step`."""
+    scratch = np.empty(6 + kernels.N_DRAWS)
+    r = res[i]
+    up = r[qp.R_UP:qp.R_UP + 3]
+    u = r[qp.R_U:qp.R_U + 3]
+    for j in range(3):
+        up[j] = actions[i, j]
+    total = 0.0
+    terminated = truncated = False
+    code = kernels.OK
+    for _ in range(hold):
+        st, md = qp.project_one(estimates[i], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
+                                r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB])
+        status[i], mode[i] = st, md
+        memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
+        counts[i, st] += 1
+        code = kernels.vector_period(i, u, states, estimates, plants, task, rngs, outs[i], scratch)
+        if code != kernels.OK:
+            break
+        steps[i] += 1
+        total += outs[i, kernels.O_REWARD]
+        terminated, truncated = kernels.period_end(outs[i], task, steps[i], max_steps)
+        if terminated or truncated:
+            break
+    d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
+    r[qp.R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    codes[i] = code
+    rewards[i] = total
+    flags[i, 0] = terminated
+    flags[i, 1] = truncated
+    kernels.observe32(estimates[i], obs[i])
+
+
+@njit(cache=True)
+def shielded_step(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
+                  obs, codes, sp, memory, res, active, status, mode, counts):
+    """:func:`slider_gym.kernels.vector_step` with the shield: each period, each environment's action is
+    projected at its estimate (``qp.project_one``, ``AUTO_LOCK``, its certificate memory ``memory[i]``) and
+    the projection is applied.
+
+    Shield arrays, batch first: ``sp`` the shield's parameters, ``memory`` (N,) int64 (updated), and the last
+    period's outputs ``res`` (N, ``qp.N_RES``: u, u_policy, slack, h, out_b, correction), ``active`` (N, 3)
+    bool, ``status``, ``mode`` (N,) int64; ``counts`` (N, 3) int64 accumulates the statuses of every period.
+    """
+    for i in range(actions.shape[0]):
+        if run[i]:
+            _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                          outs, obs, codes, sp, memory, res, active, status, mode, counts)
+
+
+@njit(cache=True, parallel=True)
+def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                           outs, obs, codes, sp, memory, res, active, status, mode, counts):
+    """:func:`shielded_step` with the environments spread over numba's threads (``prange``); the same answers."""
+    for i in prange(actions.shape[0]):
+        if run[i]:
+            _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
+                          outs, obs, codes, sp, memory, res, active, status, mode, counts)
+
+
+class ShieldedVectorEnv(VectorWrapper):
+    """The CBF shield on every environment of a :class:`slider_gym.vector.SliderDockVectorEnv`, every period.
+
+    The vector counterpart of :class:`shields.ShieldWrapper` (whose docstring documents
+    the shield, the lock mode and the info keys): the same projection, at each
+    environment's state estimate (never the observation), with the finite-time lock
+    mode and a certificate memory per environment, and the same info keys
+    (:data:`SHIELD_STEP_KEYS` every step, :data:`SHIELD_RESET_KEYS` every reset), as
+    arrays with the batch first and ``"_" + key`` masks. With the environment's
+    ``hold``, the shield re-projects the held action every period. See the module
+    docstring for why this is a wrapper that runs its own compiled loop.
+
+    It must wrap the vector environment itself (nothing between them may change the
+    actions). Per-environment shield state: :attr:`memory` (N,), :attr:`lock_mode` (N,)
+    and :attr:`status_counts` (N, 3) periods per status (``qp.STATUS_NAMES``).
+
+    Parameters
+    ----------
+    env : SliderDockVectorEnv
+        ``gymnasium.make_vec("SliderDock-v0", num_envs=N, ...)``.
+    **overrides
+        Shield-only fields of :class:`slider_gym.SliderConfig` (:data:`shields.wrapper.SHIELD_FIELDS`),
+        as for :class:`shields.ShieldWrapper`.
+    """
+
+    def __init__(self, env: SliderDockVectorEnv, **overrides: Any):
+        if not isinstance(env, SliderDockVectorEnv):
+            raise TypeError(f"ShieldedVectorEnv must wrap a SliderDockVectorEnv directly (the shield runs in its "
+                            f"compiled loop), got {type(env).__name__}; put other wrappers outside the shield")
+        super().__init__(env)
+        known = set(env.config.to_dict())
+        owned = sorted(k for k in overrides if k in known and k not in SHIELD_FIELDS)
+        if owned:
+            raise ValueError(f"ShieldedVectorEnv cannot override {owned}: the environment owns them; "
+                             f"shield-only fields are {list(SHIELD_FIELDS)}")
+        self.shield = Shield(env.config.replace(**overrides) if overrides else env.config)
+        n = env.num_envs
+        self.memory = np.zeros(n, dtype=np.int64)
+        self.lock_mode = np.full(n, LOCKED, dtype=object)
+        self.status_counts = np.zeros((n, 3), dtype=np.int64)
+        self._res = np.zeros((n, qp.N_RES))
+        self._active = np.zeros((n, 3), dtype=np.bool_)
+        self._status = np.zeros(n, dtype=np.int64)
+        self._mode = np.zeros(n, dtype=np.int64)
+
+    def reset(self, *, seed=None, options=None):
+        mask = None if options is None else options.get("reset_mask")
+        obs, infos = self.env.reset(seed=seed, options=options)
+        envs = range(self.num_envs) if mask is None else np.flatnonzero(mask)
+        for i in envs:
+            self._reset_shield(int(i), infos)
+        return obs, infos
+
+    def step(self, actions):
+        base: SliderDockVectorEnv = self.env
+        u, run = base.prepare_step(actions)
+        step = shielded_step_parallel if base.parallel else shielded_step
+        step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.rng_rows, base.steps,
+             base.max_steps, base.rewards, base.flags, base.outs, base.observations, base.codes, self.shield.params,
+             self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
+        obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
+        if stepped.any() or final.any():
+            values = self.step_info()
+            if stepped.any():
+                self.lock_mode[stepped] = values["shield_lock_mode"][stepped]
+                add_info_arrays(infos, values if not final.any() else {k: v.copy() for k, v in values.items()},
+                                stepped)
+            if final.any():
+                add_info_arrays(infos["final_info"], values, final)
+        for i in np.flatnonzero(reset):
+            self._reset_shield(int(i), infos)
+        return obs, rewards, terminated, truncated, infos
+
+    def step_info(self) -> dict[str, np.ndarray]:
+        """:class:`shields.ShieldWrapper`'s step keys for every environment, from the last period's outputs."""
+        r = self._res
+        theta_v = r[:, qp.R_B + qp.OB_TV].copy()
+        u, up = r[:, qp.R_U:qp.R_U + 3].copy(), r[:, qp.R_UP:qp.R_UP + 3].copy()
+        return {
+            "shield_u_policy": up,
+            "shield_u": u,
+            "shield_intervened": (u != up).any(axis=1),
+            "shield_correction": r[:, qp.R_CORRECTION].copy(),
+            "shield_h": r[:, qp.R_H:qp.R_H + 3].copy(),
+            "shield_b": r[:, qp.R_B:qp.R_B + 3].copy(),
+            "shield_active": self._active.copy(),
+            "shield_slack": r[:, qp.R_SLACK:qp.R_SLACK + 3].copy(),
+            "shield_status": _STATUS[self._status],
+            "shield_mode": _MODES[self._mode],
+            "shield_lock_mode": _LOCK_MODES[(theta_v != self.shield.config.theta_v).astype(np.int64)],
+            "shield_theta_v": theta_v,
+            "shield_lock_certified": r[:, qp.R_B + qp.OB_LOCK_CERT] > 0.5,
+            "shield_in_capture": self._mode == qp.CAPTURE,
+        }
+
+    def _reset_shield(self, i: int, infos: dict[str, Any]) -> None:
+        """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
+        and :class:`shields.ShieldWrapper`'s reset keys are added to ``infos``."""
+        base: SliderDockVectorEnv = self.env
+        cover = envelope(base.states[i], self.shield.config)
+        self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING
+        self.memory[i] = 0
+        base._add_info(infos, {"shield_lock_mode": self.lock_mode[i], "shield_in_envelope": cover.keepout,
+                               "shield_lock_in_envelope": cover.lock, "shield_envelope": cover.reason}, i)

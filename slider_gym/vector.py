@@ -1,0 +1,372 @@
+"""SliderDock-v0 as a native vector environment: N plants stepped in one compiled call."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+from gymnasium import error, logger
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from slider_gym import kernels, pcg64
+from slider_gym.config import SliderConfig
+from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
+
+PARALLEL_MIN_ENVS = 64
+"""With ``parallel=None`` (the default), the kernels run in parallel from this many environments on."""
+STEP_INFO_KEYS = ("state", "estimate", "time", "is_success", "h", "violation", "locked", "docked", "collided",
+                  "action_clipped", "action")
+"""The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
+
+
+def add_info_arrays(infos: dict[str, Any], values: Mapping[str, np.ndarray], mask: np.ndarray) -> dict[str, Any]:
+    """Merge per-environment ``values`` (arrays with the batch first) into the vector ``infos`` where ``mask``.
+
+    The same layout as :meth:`gymnasium.vector.VectorEnv._add_info` gives N single
+    environments' infos: each key holds an array (zeros, or ``None`` for objects,
+    where an environment has no value) and ``"_" + key`` the mask of the
+    environments that have one. ``values`` are taken over, not copied, where the
+    mask holds for all environments.
+    """
+    every = bool(mask.all())
+    for key, value in values.items():
+        if key in infos:
+            infos[key][mask] = value[mask]
+            infos["_" + key] |= mask
+            continue
+        if every:
+            array = value
+        else:
+            array = (np.full(value.shape, None, dtype=object) if value.dtype == object
+                     else np.zeros(value.shape, dtype=value.dtype))
+            array[mask] = value[mask]
+        infos[key] = array
+        infos["_" + key] = mask.copy()
+    return infos
+
+
+class SliderDockVectorEnv(VectorEnv):
+    r"""
+    ## Description
+
+    `num_envs` independent copies of SliderDock-v0 (:class:`slider_gym.env.SliderDockEnv`,
+    whose docstring documents the task, the spaces, the reward, the starts and the
+    ends), as a native :class:`gymnasium.vector.VectorEnv`: all the state is held in
+    arrays with the batch first, and one compiled call
+    (:func:`slider_gym.kernels.vector_step`) advances every plant, with the same period
+    function (:func:`slider_gym.kernels.task_period`) as the single environment. With
+    the same seeds and actions it produces the same trajectories, rewards and infos
+    as `num_envs` single environments in `gymnasium.make("SliderDock-v0")`'s stack
+    (time limit included), bit for bit (`tests/test_vector_env.py`).
+
+    ```python
+    import gymnasium as gym
+    import slider_gym
+    envs = gym.make_vec("SliderDock-v0", num_envs=1024)          # this class (vector_entry_point)
+    envs = gym.make_vec("SliderDock-v0", num_envs=8, hold=10, autoreset_mode="SameStep")
+    ```
+
+    This environment does not filter actions: wrap it in `shields.vector.ShieldedVectorEnv`
+    for the CBF safety shield, which runs inside the same compiled loop.
+
+    ## Spaces
+
+    `single_action_space` and `single_observation_space` are the single environment's;
+    `action_space` and `observation_space` are batched with
+    `gymnasium.vector.utils.batch_space`: actions `(num_envs, 3)` float32 (float64 is
+    taken too), observations `(num_envs, 8)` float32.
+
+    ## Hold
+
+    `hold` (default 1): each action is held for `hold` control periods inside the
+    compiled call, the rewards summed, stopping at the first period that terminates
+    or truncates: Gymnasium's `RepeatAction(hold)` around each environment, at the
+    cost of one call. The infos are those of the last period.
+
+    ## Autoreset
+
+    `metadata["autoreset_mode"]` is `AutoresetMode.NEXT_STEP` by default, as in
+    Gymnasium's `SyncVectorEnv` and `CartPoleVectorEnv`: the `step` after an episode
+    ends resets that environment (its action is ignored; reward 0, not terminated,
+    not truncated, the reset's observation and info). `autoreset_mode="SameStep"`
+    resets it within the step that ended it, returning the new episode's observation
+    and info with `info["final_obs"]` and `info["final_info"]` (as `SyncVectorEnv`
+    does; SB3's convention). `autoreset_mode="Disabled"`: an environment that has
+    ended is not advanced (reward 0, not terminated, not truncated, no info) until
+    `reset(options={"reset_mask": mask})`.
+
+    ## Seeding
+
+    Each environment has its own generator, as the single environment's
+    `np_random` (`np_random` is the tuple of them): `reset(seed=s)` seeds environment
+    `i` with `s + i`, `reset(seed=[s_0, ..., s_n-1])` with `s_i`, and an autoreset
+    continues the generator. Start and plant draws happen in Python at a reset, on
+    those generators; the per-period draws of a noisy state estimate happen inside
+    the compiled loop, on a copy of the generator's state
+    (:mod:`slider_gym.pcg64`), which is copied back before Python draws again.
+
+    ## Info
+
+    Every `reset` and `step` returns the single environment's info keys
+    (:data:`STEP_INFO_KEYS`) as arrays with the batch first, each with the
+    `"_" + key` mask, laid out as `SyncVectorEnv` lays out N single environments'
+    infos.
+
+    ## Arguments
+
+    `num_envs`; `max_episode_steps` (the registration's 6000; `None` for no time
+    limit); `hold`; `autoreset_mode` (an `AutoresetMode` or its value); `parallel`
+    (spread the environments over numba's threads, `prange`; the answers do not
+    depend on it; default: from :data:`PARALLEL_MIN_ENVS` environments on. On a machine
+    shared with other work, numba's default OpenMP layer can stall a parallel call for a
+    scheduler time slice; the scripts select numba's `workqueue` layer); and, as for the single environment, `config=` or
+    any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
+    every environment, or (num_envs, 6)), `plant` (a mapping, for every environment)
+    and `reset_mask`. Rendering is not supported (`render_mode` must be None).
+
+    ## Stepping protocol for wrappers
+
+    A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
+    :meth:`prepare_step` (the checked actions and the mask of environments that
+    step), runs its own compiled loop over the arrays (`states`, `estimates`,
+    `plants`, `task`, `rng_rows`, `steps`, `max_steps`, `rewards`, `flags`, `outs`,
+    `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, hold: int = 1,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, parallel: bool | None = None,
+                 render_mode: str | None = None, config: SliderConfig | Mapping[str, Any] | None = None,
+                 **kwargs: Any):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if isinstance(hold, bool) or not isinstance(hold, (int, np.integer)) or hold < 1:
+            raise ValueError(f"hold must be a positive integer, got {hold!r}")
+        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or int(max_episode_steps) < 1):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        if render_mode is not None:
+            raise ValueError(f"SliderDockVectorEnv does not render; render_mode must be None, got {render_mode!r}")
+        # the single environment validates the config and the keywords, and defines the spaces
+        single = SliderDockEnv(config=config, **kwargs)
+        self.config: SliderConfig = single.config
+        self.num_envs = int(num_envs)
+        self.hold = int(hold)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.max_steps = 0 if max_episode_steps is None else int(max_episode_steps)  # the kernel's: 0 = none
+        self.autoreset_mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) \
+            else AutoresetMode(autoreset_mode)
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = None
+        # below a few dozen environments a parallel region costs more than it saves
+        self.parallel = self.num_envs >= PARALLEL_MIN_ENVS if parallel is None else bool(parallel)
+        self.single_action_space = single.action_space
+        self.single_observation_space = single.observation_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+        n = self.num_envs
+        self.task = kernels.task_params(self.config)
+        self.noisy = self.config.uncertainty.noisy
+        self.plant_draws = [PlantDraw(self.config) for _ in range(n)]
+        self.states = np.zeros((n, 6))
+        self.estimates = np.zeros((n, 6))
+        self.plants = np.array([p.vector for p in self.plant_draws])
+        self.rng_rows = np.zeros((n, 4), dtype=np.uint64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.rewards = np.zeros(n)
+        self.flags = np.zeros((n, 2), dtype=np.bool_)  # terminated, truncated of the last step
+        self.outs = np.zeros((n, kernels.N_OUT))
+        self.observations = np.zeros((n, 8), dtype=np.float32)
+        self.codes = np.zeros(n, dtype=np.int64)
+        self._ended = np.zeros(n, dtype=np.bool_)  # the episode ended in the last step (not yet reset)
+        self._generators: list[np.random.Generator | None] = [None] * n
+        self._seeds: list[int | None] = [None] * n
+        self._has_reset = False
+
+    # ------------------------------------------------------------------ Gymnasium API
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset every environment (or those of ``options["reset_mask"]``); ``seed`` as ``SyncVectorEnv``'s."""
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"If seeds are passed as a list the length must match num_envs={n} but got "
+                                 f"length={len(seeds)}.")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=np.bool_)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with a True value, "
+                             f"got {mask!r}")
+        options = check_reset_options(options)
+        states = options.pop("state", None)
+        per_env = states is not None and np.ndim(states) == 2
+        if per_env and len(states) != n:
+            raise ValueError(f"reset option 'state' must be one state (6,) or one per environment ({n}, 6), "
+                             f"got {len(states)} states")
+        infos: dict[str, Any] = {}
+        for i in np.flatnonzero(mask):
+            opts = dict(options)
+            if states is not None:
+                opts["state"] = states[i] if per_env else states
+            info = self.reset_env(int(i), seeds[i], opts)
+            infos = self._add_info(infos, info, int(i))
+        self._has_reset = True
+        return self.observations.copy(), infos
+
+    def step(self, actions):
+        """Advance every environment by ``hold`` periods of its action, in one compiled call."""
+        u, run = self.prepare_step(actions)
+        step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
+        step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.rng_rows, self.steps,
+             self.max_steps, self.rewards, self.flags, self.outs, self.observations, self.codes)
+        obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
+        return obs, rewards, terminated, truncated, infos
+
+    def render(self):
+        logger.warn("SliderDockVectorEnv does not render; use SliderDock-v0 (gym.make) with a render_mode")
+        return None
+
+    @property
+    def np_random(self) -> tuple[np.random.Generator, ...]:
+        """The environments' generators (their states brought up to date with the compiled draws)."""
+        for i in range(self.num_envs):
+            self._generator(i, None)
+        return tuple(self._generators)
+
+    @property
+    def np_random_seed(self) -> tuple[int | None, ...]:
+        return tuple(self._seeds)
+
+    # ------------------------------------------------------------------ the stepping protocol
+    def prepare_step(self, actions) -> tuple[np.ndarray, np.ndarray]:
+        """The checked actions, as a C-contiguous float32 or float64 (N, 3) array, and the mask of the
+        environments that step now (not those an autoreset or ``Disabled`` mode holds back).
+
+        Raises ``ResetNeeded`` before the first reset, ``ValueError`` for actions of the
+        wrong shape, not real or not finite (nothing is changed then).
+        """
+        if not self._has_reset:
+            raise error.ResetNeeded("SliderDockVectorEnv: call reset() before step()")
+        a = actions if type(actions) is np.ndarray else np.asarray(actions)
+        if a.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got shape {a.shape}")
+        if a.dtype not in (np.float64, np.float32):
+            if a.dtype.kind not in "iuf":
+                raise ValueError(f"actions must be real numbers (not {a.dtype}), got {actions!r}")
+            a = a.astype(np.float64)
+        a = np.ascontiguousarray(a)
+        finite = np.isfinite(a).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"actions must be finite; environment {i} got {a[i].tolist()}; nothing was changed")
+        return a, ~self._ended
+
+    def finish_step(self, run: np.ndarray):
+        """After the compiled loop: check its codes, autoreset, and report.
+
+        Returns ``(observations, rewards, terminated, truncated, infos, stepped, final, reset)``:
+        the step's results, and the masks of the environments whose step info is in ``infos``
+        (``stepped``), in ``infos["final_info"]`` (``final``, the ``SameStep`` mode's ended
+        episodes) and of those reset now (``reset``), for a wrapper to add its own keys.
+        """
+        n = self.num_envs
+        bad = run & (self.codes != kernels.OK)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"SliderDockVectorEnv: environment {i}'s command from state {self.states[i].tolist()} "
+                             f"would give a non-finite state; that environment stays at its last finite state")
+        terminated = self.flags[:, 0] & run
+        truncated = self.flags[:, 1] & run
+        rewards = np.where(run, self.rewards, 0.0)
+        ended = terminated | truncated
+        infos: dict[str, Any] = {}
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            reset = self._ended.copy()
+            stepped, final = run, np.zeros(n, dtype=np.bool_)
+            self._ended = ended
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP:
+            reset = ended
+            stepped, final = run & ~ended, ended
+        else:  # DISABLED
+            reset = np.zeros(n, dtype=np.bool_)
+            stepped, final = run, np.zeros(n, dtype=np.bool_)
+            self._ended = self._ended | ended
+        values = self.step_info() if (stepped.any() or final.any()) else {}
+        if stepped.any():
+            add_info_arrays(infos, values if not final.any() else {k: v.copy() for k, v in values.items()}, stepped)
+        if final.any():
+            obs_final = self.observations.copy()
+            final_info: dict[str, Any] = {}
+            add_info_arrays(final_info, values, final)
+            fo = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(final):
+                fo[i] = obs_final[i]
+            infos["final_obs"], infos["_final_obs"] = fo, final.copy()
+            infos["final_info"], infos["_final_info"] = final_info, final.copy()
+        for i in np.flatnonzero(reset):
+            infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
+        return self.observations.copy(), rewards, terminated, truncated, infos, stepped, final, reset
+
+    def step_info(self) -> dict[str, np.ndarray]:
+        """The single environment's step info keys, for every environment, from the last step's arrays."""
+        out = self.outs
+        h = out[:, kernels.O_H1:kernels.O_H3 + 1].copy()
+        docked = out[:, kernels.O_DOCKED] > 0.5
+        return {
+            "state": self.states.copy(),
+            "estimate": self.estimates.copy(),
+            "time": self.steps * self.config.dt,
+            "is_success": docked,
+            "h": h,
+            "violation": h < 0.0,
+            "locked": out[:, kernels.O_LOCKED] > 0.5,
+            "docked": docked.copy(),
+            "collided": out[:, kernels.O_COLLIDED] > 0.5,
+            "action_clipped": out[:, kernels.O_CLIPPED] > 0.5,
+            "action": out[:, kernels.O_UX:kernels.O_UW + 1].copy(),
+        }
+
+    def reset_env(self, i: int, seed: int | None, options: dict[str, Any]) -> dict[str, Any]:
+        """Start a new episode in environment ``i`` (the single environment's draws, in its order, on
+        its generator), write its arrays and observation; return its reset info."""
+        gen = self._generator(i, seed)
+        state, plant, estimate = episode_start(self.config, gen, options, self.plant_draws[i], self.task)
+        if self.noisy:
+            pcg64.pack(gen, self.rng_rows[i])
+        self.plant_draws[i] = plant
+        self.states[i] = state
+        self.estimates[i] = estimate
+        self.plants[i] = plant.vector
+        self.steps[i] = 0
+        self.flags[i] = False
+        self._ended[i] = False
+        kernels.observe32(estimate, self.observations[i])
+        return reset_info(self.config, state, estimate)
+
+    def _generator(self, i: int, seed: int | None) -> np.random.Generator:
+        """Environment ``i``'s generator, as ``gymnasium.Env.reset(seed=seed)`` keeps it (a new one for a
+        seed, else the current one), in step with the compiled draws."""
+        if seed is not None or self._generators[i] is None:
+            self._generators[i], self._seeds[i] = seeding.np_random(seed)
+            if self.noisy:
+                pcg64.pack(self._generators[i], self.rng_rows[i])
+        elif self.noisy:
+            pcg64.unpack(self.rng_rows[i], self._generators[i])
+        return self._generators[i]
+
+    def __repr__(self) -> str:
+        return f"SliderDockVectorEnv(num_envs={self.num_envs}, hold={self.hold}, autoreset_mode={self.autoreset_mode.value})"
+
