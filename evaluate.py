@@ -18,17 +18,15 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import tyro
-from tqdm import tqdm
 
-from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, ppo_model_path,
-                                    run_job)
+from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, chunks,
+                                    ppo_model_path, run_jobs)
 from experiments.metrics import format_table, summarise
 from slider_gym.config import SliderConfig
 
@@ -97,36 +95,25 @@ def prepare_output(out: Path) -> Path:
     return out
 
 
-def _worker_init() -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-
-
 def main(cfg: EvaluateConfig) -> dict:
     """Run the comparison; return the summary table and per-episode rows (also written to ``cfg.out``)."""
     out = prepare_output(cfg.out)
     agents = list(cfg.agents) or available_agents(cfg.models_dir)
     env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False))
-    jobs = [Job(agent, shield, cfg.seed + i, backend=cfg.backend, env_kwargs=env_kwargs,
+    seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    # each job runs its seeds together in one vector environment; a few jobs per worker balance the load
+    size = cfg.episodes if cfg.workers == 1 else -(-cfg.episodes // (2 * cfg.workers))
+    jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
-                keep_trajectory=i < cfg.trajectories)
-            for agent in agents for shield in (True, False) for i in range(cfg.episodes)]
+                keep_trajectories=tuple(seeds[:cfg.trajectories]))
+            for agent in agents for shield in (True, False) for part in chunks(seeds, size)]
     t0 = time.perf_counter()
-    desc = f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
-    if cfg.workers == 1:
-        rows = [run_job(j) for j in tqdm(jobs, desc=desc, unit="ep")]
-    else:
-        with ProcessPoolExecutor(max_workers=cfg.workers, initializer=_worker_init) as pool:
-            rows = list(tqdm(pool.map(run_job, jobs, chunksize=4), total=len(jobs), desc=desc, unit="ep"))
+    rows = run_jobs(jobs, cfg.workers, f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes")
     wall = time.perf_counter() - t0
     table = summarise(rows)
 
     print(format_table(table, EVALUATE_COLUMNS))
-    print(f"\n{len(jobs)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
+    print(f"\n{len(rows)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
           f"start_view={cfg.start_view}, backend={cfg.backend}; safety counted outside the capture radius")
 
     with open(out / "summary.csv", "w", newline="") as fh:

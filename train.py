@@ -6,7 +6,11 @@
 
 The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
 -> RescaleAction(-1, 1) under SB3's VecNormalize: the policy acts in [-1, 1]^3 every
-``hold`` control periods, and the shield, inside, re-projects the held action at 100 Hz. Progress is shown with a
+``hold`` control periods, and the shield, inside, re-projects the held action at 100 Hz.
+By default it runs on the native vector environment (``gym.make_vec``: every env, the
+shield and the hold in one compiled call; ``experiments.training.make_native_train_env``);
+``--vec-env dummy`` / ``subproc`` build the same stack per env under SB3's DummyVecEnv /
+SubprocVecEnv. Progress is shown with a
 progress bar; TensorBoard logs, checkpoints, the evaluation curve and the final
 model with its observation statistics go to ``out``.
 """
@@ -39,8 +43,10 @@ class TrainConfig:
     """Control periods (10 ms each) per policy action: the policy acts at 100/hold Hz."""
     n_envs: int = 8
     """Parallel training environments."""
-    vec_env: Literal["dummy", "subproc"] = "dummy"
-    """DummyVecEnv (one process) or SubprocVecEnv (one process per env)."""
+    vec_env: Literal["native", "dummy", "subproc"] = "native"
+    """The native vector environment (all envs, the shield and the hold in one compiled call, through
+    experiments.sb3_vec_env.SB3VecEnv), or SB3's DummyVecEnv (one process) or SubprocVecEnv (one process per
+    env) of single-env stacks."""
     normalize: bool = True
     """Normalise observations and rewards with VecNormalize."""
     learning_rate: float = 3e-4
@@ -103,7 +109,7 @@ def main(cfg: TrainConfig) -> dict:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     from experiments.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
-                                 make_train_env)
+                                      make_native_train_env, make_train_env)
     from slider_gym.config import SliderConfig
 
     torch.set_num_threads(1)
@@ -113,9 +119,13 @@ def main(cfg: TrainConfig) -> dict:
     # This one config builds the training and evaluation environments and is recorded in the metadata.
     env_overrides = {"start_view": cfg.start_view}
     env_config = SliderConfig(**env_overrides)
-    vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
-    venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,
-                        seed=cfg.seed, vec_env_cls=vec_cls)
+    if cfg.vec_env == "native":
+        venv = make_native_train_env(cfg.shield, cfg.hold, cfg.n_envs, **env_overrides)
+        venv.seed(cfg.seed)  # env i uses seed + i, as make_vec_env seeds them
+    else:
+        vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
+        venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,
+                            seed=cfg.seed, vec_env_cls=vec_cls)
     vec_norm = None
     if cfg.normalize:
         venv = vec_norm = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)

@@ -20,12 +20,15 @@ class RandomAgent:
     def __init__(self, u_max=(0.5, 0.5, 0.5), seed: int | None = None):
         self.u_max = np.broadcast_to(np.asarray(u_max, dtype=np.float64), (3,)).copy()
         self.rng = np.random.default_rng(seed)
+        self._low, self._range = -self.u_max, self.u_max - -self.u_max
 
     def predict(self, observation, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         obs = np.asarray(observation)
         n = None if obs.ndim == 1 else obs.shape[0]
         shape = (3,) if n is None else (n, 3)
-        return self.rng.uniform(-self.u_max, self.u_max, size=shape), state
+        # rng.uniform(-u_max, u_max, size=shape), which is low + (high - low) * random() elementwise, without
+        # its per-call checks of array bounds (the same numbers, bit for bit)
+        return self._low + self._range * self.rng.random(shape), state
 
 
 class AdversarialAgent:

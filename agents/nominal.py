@@ -56,3 +56,8 @@ class NominalController:
         obs, single = as_batch(observation, 6, "NominalController")
         u = nominal_command(obs, self.p)
         return (u[0] if single else u), state
+
+    def predict_rows(self, observations) -> np.ndarray:
+        """:meth:`predict` for a batch (N, 6): row i is, bit for bit, what :meth:`predict` gives for row i
+        alone (the command is elementwise in the state)."""
+        return self.predict(observations)[0]

@@ -89,6 +89,34 @@ class PPOAgent:
         return self.model.predict(self.normalize(observation), state=state, episode_start=episode_start,
                                   deterministic=deterministic)
 
+    def predict_rows(self, observations) -> np.ndarray:
+        """Deterministic actions for a batch of observations (N, 8), row i bit for bit :meth:`predict`'s for
+        row i alone.
+
+        A batched forward pass rounds differently from a one-row pass (the matrix products
+        accumulate in another order), and a one-bit difference in an action changes the
+        episode, so the network runs one row at a time; what it saves over calling
+        :meth:`predict` per row is SB3's per-call conversions. The normalisation is
+        elementwise and runs on the batch. For a policy other than SB3's Gaussian MLP
+        policy, this falls back to :meth:`predict` per row.
+        """
+        import torch
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+
+        obs = self.normalize(observations)
+        policy = self.model.policy
+        if not (isinstance(policy.action_dist, DiagGaussianDistribution) and not policy.squash_output
+                and hasattr(policy, "mlp_extractor") and obs.dtype == np.float32):
+            return np.stack([self.model.predict(o, deterministic=True)[0] for o in obs])
+        out = np.empty((obs.shape[0], *self.model.action_space.shape), dtype=np.float32)
+        with torch.no_grad():
+            x = torch.as_tensor(obs)
+            for i in range(obs.shape[0]):
+                # ActorCriticPolicy._predict, deterministic: the Gaussian's mode, the mean of the action net
+                features = policy.extract_features(x[i:i + 1], policy.pi_features_extractor)
+                out[i] = policy.action_net(policy.mlp_extractor.forward_actor(features))[0].numpy()
+        return np.clip(out, self.model.action_space.low, self.model.action_space.high)
+
 
 def _observation_venv():
     """A one-env DummyVecEnv with SliderDock-v0's spaces, for ``VecNormalize.load`` to attach to."""

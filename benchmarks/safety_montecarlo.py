@@ -12,7 +12,9 @@ short. It reports per row:
   counting only steps where the shield's capture rule was not in force;
 - the docking rate;
 
-all as defined in :mod:`experiments.metrics`, under the same names.
+all as defined in :mod:`experiments.metrics`, under the same names. The episodes
+of one policy and shield setting run together in the native vector environment,
+in chunks spread over the worker processes (:func:`experiments.evaluation.run_job`).
 
     python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
 
@@ -25,12 +27,9 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from tqdm import tqdm
-
-from experiments.evaluation import Job, run_job
+from experiments.evaluation import Job, chunks, run_jobs
 from experiments.metrics import format_table, summarise
 
 POLICIES = ("nominal", "random", "adversarial")
@@ -38,17 +37,12 @@ COLUMNS = ("agent", "shield", "episodes", "min_h1", "violating_steps", "violatin
            "docked_episodes", "relaxed_solves", "fallback_solves")
 
 
-def run_one(args: tuple[str, bool, int, float]) -> dict:
-    name, shield, seed, margin = args
-    return run_job(Job(name, shield, seed, env_kwargs=(("terminate_on_collision", False),),
-                       shield_overrides=(("margin", margin),)))
-
-
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=1000, help="episodes per policy and shield setting")
     parser.add_argument("--seed", type=int, default=10_000, help="first episode seed (the tests use 0-19)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--chunk", type=int, default=100, help="episodes per job (one vector environment each)")
     parser.add_argument("--margin", type=float, default=1.0, help="the shield's margin (0 = the paper's QP)")
     parser.add_argument("--policies", default=",".join(POLICIES))
     parser.add_argument("--out", type=Path, default=Path("outputs/montecarlo"))
@@ -61,14 +55,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"unknown policies {bad}; choose from {list(POLICIES)}")
     args.out.mkdir(parents=True, exist_ok=True)
 
-    jobs = [(p, s, args.seed + i, args.margin) for p in policies for s in (True, False) for i in range(args.episodes)]
+    seeds = [args.seed + i for i in range(args.episodes)]
+    jobs = [Job(p, s, part, env_kwargs=(("terminate_on_collision", False),),
+                shield_overrides=(("margin", args.margin),))
+            for p in policies for s in (True, False) for part in chunks(seeds, args.chunk)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        rows = list(tqdm(pool.map(run_one, jobs, chunksize=8), total=len(jobs), desc="episodes", unit="ep"))
+    rows = run_jobs(jobs, args.workers, "episodes")
     table = summarise(rows)
     wall = time.perf_counter() - t0
     print(format_table(table, COLUMNS))
-    print(f"\n{len(jobs)} episodes in {wall:.0f} s (margin={args.margin}, seeds {args.seed}..{args.seed + args.episodes - 1})")
+    print(f"\n{len(rows)} episodes in {wall:.0f} s (margin={args.margin}, seeds {args.seed}..{args.seed + args.episodes - 1})")
     (args.out / "montecarlo.json").write_text(json.dumps(
         {"margin": args.margin, "first_seed": args.seed, "episodes": args.episodes, "wall_s": wall,
          "table": table, "episodes_detail": rows}, indent=1))

@@ -1,11 +1,17 @@
-"""Evaluate named agents with and without the shield, episode by episode.
+"""Evaluate named agents with and without the shield on seeded episodes.
 
-Used by ``evaluate.py`` and ``benchmarks/safety_montecarlo.py``. The metrics are
+Used by ``evaluate.py`` and ``benchmarks/safety_montecarlo.py``. A :class:`Job` is a
+batch of seeds for one agent and shield setting; :func:`run_job` runs them together
+in one native vector environment (:func:`experiments.rollout.run_vector_episodes`,
+the same episodes, bit for bit, as one by one in the single-env stack), with the
+agent built once per job and a PPO model loaded once per process. The metrics are
 those of :mod:`experiments.metrics`.
 """
 
 from __future__ import annotations
 
+import functools
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,10 +19,12 @@ from typing import Any
 from agents import SHIPPED_MODELS, AdversarialAgent, NominalController, RandomAgent, load_policy
 from agents.ppo import model_files, models_dir
 from experiments.metrics import episode_metrics
-from experiments.rollout import make_agent_env, run_episode
+from experiments.rollout import make_agent_env, run_episode, run_vector_episodes
 from slider_gym.config import SliderConfig
 
 BUILTIN_AGENTS = ("nominal", "random", "adversarial")
+SEEDED_AGENTS = ("random", "adversarial")
+"""Agents with a random generator of their own, seeded per episode (one agent per episode)."""
 PPO_AGENTS = tuple(SHIPPED_MODELS)
 EVALUATE_COLUMNS = ("agent", "shield", "success_rate", "violation_episode_rate", "lock_lost_episode_rate", "min_h1",
                     "violation_time_fraction", "median_time_to_dock", "mean_correction", "relaxed_solves",
@@ -45,41 +53,107 @@ def make_agent(name: str, seed: int, config: SliderConfig, models: Path | None =
     if name == "adversarial":
         return AdversarialAgent(a=config.a, u_max=config.u_max, seed=seed)
     if name in PPO_AGENTS:
-        return load_policy(ppo_model_path(name, models), name=name)
+        return _load_ppo(str(ppo_model_path(name, models)), name)
     raise ValueError(f"unknown agent {name!r}; choose from {list(BUILTIN_AGENTS) + list(PPO_AGENTS)}")
+
+
+@functools.lru_cache(maxsize=None)
+def _load_ppo(path: str, name: str):
+    """A PPO agent, loaded once per process (its ``predict`` is stateless: shared by every episode)."""
+    return load_policy(path, name=name)
 
 
 @dataclass(frozen=True)
 class Job:
-    """One evaluation episode: which agent, shield on or off, which seed, which env settings.
+    """Evaluation episodes: which agent, shield on or off, which seeds, which env settings.
 
     ``models_dir`` is the folder of the PPO models; ``None`` means the shipped ones.
+    ``keep_trajectories``: the seeds whose (x, y) path is kept (``row["xy"]``).
     """
 
     agent: str
     shield: bool
-    seed: int
+    seeds: tuple[int, ...]
     backend: str = "fast"
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     shield_overrides: tuple[tuple[str, Any], ...] = ()
     models_dir: str | None = None
-    keep_trajectory: bool = False
+    keep_trajectories: tuple[int, ...] = ()
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    """Run one :class:`Job` (a top-level function, so it can run in a worker process)."""
+def run_job(job: Job) -> list[dict[str, Any]]:
+    """Run one :class:`Job` (a top-level function, so it can run in a worker process): one metrics row per
+    seed, in the order of ``job.seeds``.
+
+    With the ``"fast"`` backend the episodes run together in one native vector environment; with
+    ``"cvxpy"`` one by one in the single-env stack (the vector environment's shield is compiled).
+    """
     env_kwargs = dict(job.env_kwargs)
     env_kwargs.setdefault("terminate_on_collision", False)
     probe = SliderConfig.from_dict(env_kwargs)
     models = None if job.models_dir is None else Path(job.models_dir)
-    agent = make_agent(job.agent, job.seed, probe, models)
-    env = make_agent_env(agent, shield=job.shield, backend=job.backend,
-                         shield_overrides=dict(job.shield_overrides) if job.shield else None, **env_kwargs)
+    seeds = [int(s) for s in job.seeds]
+    if job.agent in SEEDED_AGENTS:
+        agents = [make_agent(job.agent, s, probe, models) for s in seeds]
+    else:
+        agents = [make_agent(job.agent, seeds[0], probe, models)] * len(seeds)
+    overrides = dict(job.shield_overrides) if job.shield else None
+    if job.backend == "fast":
+        episodes = run_vector_episodes(agents, seeds, shield=job.shield, shield_overrides=overrides, **env_kwargs)
+    else:
+        episodes = []
+        for agent, seed in zip(agents, seeds):
+            env = make_agent_env(agent, shield=job.shield, backend=job.backend, shield_overrides=overrides,
+                                 **env_kwargs)
+            try:
+                episodes.append(run_episode(env, agent, seed=seed))
+            finally:
+                env.close()
+    rows = []
+    for seed, ep in zip(seeds, episodes):
+        row = {"agent": job.agent, "shield": job.shield, "seed": seed, **episode_metrics(ep, probe)}
+        if seed in job.keep_trajectories:
+            row["xy"] = ep.states[:, :2]
+        rows.append(row)
+    return rows
+
+
+def chunks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
+    """``seeds`` in consecutive chunks of at most ``size``: the seeds of one :class:`Job` each."""
+    size = max(1, int(size))
+    return [tuple(seeds[i:i + size]) for i in range(0, len(seeds), size)]
+
+
+def _worker_init() -> None:
+    """One thread per worker process: the workers are the parallelism."""
     try:
-        ep = run_episode(env, agent, seed=job.seed)
-    finally:
-        env.close()
-    row = {"agent": job.agent, "shield": job.shield, "seed": job.seed, **episode_metrics(ep, env.unwrapped.config)}
-    if job.keep_trajectory:
-        row["xy"] = ep.states[:, :2]
-    return row
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def run_jobs(jobs: list[Job], workers: int, desc: str) -> list[dict[str, Any]]:
+    """Every job's rows, in the order of the jobs (and of their seeds), in ``workers`` processes (in this
+    one if 1), with a progress bar over the episodes."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=sum(len(j.seeds) for j in jobs), desc=desc, unit="ep")
+    results: list[list[dict[str, Any]]] = [[] for _ in jobs]
+    if workers == 1:
+        for k, job in enumerate(jobs):
+            results[k] = run_job(job)
+            bar.update(len(job.seeds))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
+            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
+            for future in as_completed(futures):
+                k = futures[future]
+                results[k] = future.result()
+                bar.update(len(jobs[k].seeds))
+    bar.close()
+    return [row for rows in results for row in rows]

@@ -13,6 +13,17 @@ Training (``experiments.training``) and evaluation use the same builder, so a
 PPO policy is evaluated in exactly the stack it was trained in, while the
 recorder below ``RepeatAction`` still sees, and the metrics still check, every
 10 ms control period.
+
+The native vector environment has the same stack, as vector wrappers
+(:func:`make_vector_env`)::
+
+    gym.make_vec("SliderDock-v0", num_envs, hold)   the plants (and the hold), one compiled call
+    ShieldedVectorEnv                               (shield=True) projects every period, inside that call
+    TransformAction(rescale)                        (action_kind="unit") [-1, 1]^3 onto U, RescaleAction's map
+
+and :func:`run_vector_episodes` runs seeded episodes on it, one per environment,
+recording every period as :func:`run_episode` does: the same :class:`Episode` for
+the same seed, bit for bit, so the metrics are computed by the same functions.
 """
 
 from __future__ import annotations
@@ -24,7 +35,10 @@ import gymnasium as gym
 import numpy as np
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
+from gymnasium.vector.utils import batch_space
+from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
+from shields.vector import ShieldedVectorEnv
 from slider_gym.wrappers import ExactState
 
 OBSERVATION_KINDS = ("obs", "state")
@@ -230,3 +244,150 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
                    bool(rec.collided_any), bool(truncated), float(rec.time))
+
+
+# ---------------------------------------------------------------------------- the native vector environment
+def unit_actions(space: gym.spaces.Box) -> tuple[gym.spaces.Box, Any]:
+    """``([-1, 1]^n, f)``: the box ``RescaleAction(env, -1, 1)`` exposes for ``space`` and its map ``f`` onto
+    ``space``, Gymnasium's own (``rescale_box``), so that it maps a batch exactly as it maps each action."""
+    ones = np.ones(space.shape, dtype=np.float32)
+    unit, _, to_space = rescale_box(space, -ones, ones)
+    return unit, to_space
+
+
+def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", action_kind: str = "physical",
+                    hold: int = 1, autoreset_mode: str = "SameStep", parallel: bool | None = None,
+                    shield_overrides: dict[str, Any] | None = None, **config: Any) -> gym.vector.VectorEnv:
+    """The stack of the module docstring on the native vector environment.
+
+    Parameters
+    ----------
+    num_envs, hold, autoreset_mode, parallel
+        For :class:`slider_gym.vector.SliderDockVectorEnv` (``SameStep``: SB3's convention).
+    shield, shield_overrides
+        :class:`shields.vector.ShieldedVectorEnv` and its shield-only config fields.
+    backend : ``"fast"``
+        The compiled loop runs the fast backend only (``make_env`` has ``"cvxpy"``).
+    action_kind : ``"physical"`` or ``"unit"``
+        ``"unit"`` maps actions from ``[-1, 1]^3`` onto U as ``RescaleAction(-1, 1)`` does.
+    **config
+        :class:`slider_gym.SliderConfig` fields.
+    """
+    if backend != "fast":
+        raise ValueError(f"the vector environment's shield runs the 'fast' backend only, got {backend!r} "
+                         f"(make_env builds single environments with any backend)")
+    if action_kind not in ACTION_KINDS:
+        raise ValueError(f"action_kind must be one of {ACTION_KINDS}, got {action_kind!r}")
+    env = gym.make_vec("SliderDock-v0", num_envs=num_envs, hold=hold, autoreset_mode=autoreset_mode,
+                       parallel=parallel, **config)
+    if shield:
+        env = ShieldedVectorEnv(env, **(shield_overrides or {}))
+    elif shield_overrides:
+        raise ValueError(f"shield_overrides {shield_overrides} given without a shield")
+    if action_kind == "unit":
+        unit, to_space = unit_actions(env.single_action_space)
+        env = gym.wrappers.vector.TransformAction(env, to_space, batch_space(unit, num_envs), unit)
+    return env
+
+
+def _act(agents: list, obs: np.ndarray, first: bool) -> np.ndarray:
+    """The agents' actions for the rows of ``obs``: one batched call of a shared agent's ``predict_rows``
+    (row i bit for bit its ``predict`` on row i), else each agent's ``predict`` on its row."""
+    if all(a is agents[0] for a in agents) and hasattr(agents[0], "predict_rows"):
+        return np.asarray(agents[0].predict_rows(obs))
+    start = np.array([first])
+    return np.stack([np.asarray(a.predict(o, state=None, episode_start=start, deterministic=True)[0])
+                     for a, o in zip(agents, obs)])
+
+
+def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | None = None,
+                        options: dict | None = None, shield_overrides: dict[str, Any] | None = None,
+                        parallel: bool | None = False, **config: Any) -> list[Episode]:
+    """One seeded episode per seed, all in one native vector environment, every period recorded.
+
+    ``agents`` is one agent for every episode or one per seed (an agent with its own
+    random generator, seeded per episode); they share ``observation_kind``,
+    ``action_kind`` and ``hold``. Episode ``i`` is, bit for bit, what
+    :func:`run_episode` records for ``agents[i]`` in ``make_agent_env(agents[i], shield)``
+    with ``seed=seeds[i]``: the vector environment steps period by period (``hold`` 1,
+    ``Disabled`` autoreset: an ended episode stays ended) and each agent acts every
+    ``hold`` periods, as ``RepeatAction`` holds. ``max_steps`` bounds the periods, as in
+    :func:`run_episode`; ``parallel`` goes to the vector environment (off by default:
+    the evaluation runs one worker per core).
+    """
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    if n == 0:
+        return []
+    agents = list(agents) if isinstance(agents, (list, tuple)) else [agents] * n
+    if len(agents) != n:
+        raise ValueError(f"give one agent, or one per seed ({n}), got {len(agents)}")
+    kinds = {(a.observation_kind, a.action_kind, a.hold) for a in agents}
+    if len(kinds) != 1:
+        raise ValueError(f"the agents must share observation_kind, action_kind and hold, got {sorted(kinds)}")
+    ((observation_kind, action_kind, hold),) = kinds
+    env = make_vector_env(n, shield=shield, hold=1, autoreset_mode="Disabled", parallel=parallel,
+                          shield_overrides=shield_overrides if shield else None, **config)
+    capture = env.unwrapped.config.capture
+    to_space = unit_actions(env.single_action_space)[1] if action_kind == "unit" else None
+    obs, info = env.reset(seed=seeds, options=options)
+    keys = ["state", "h", "action", "collided", "docked", "time"]
+    if shield:
+        keys += ["shield_u_policy", "shield_status", "shield_lock_mode", "shield_in_capture"]
+    first = {k: require(info, k) for k in ("state", "h", "time")}
+    rec: dict[str, list] = {k: [] for k in keys + ["stepped", "reward", "truncated", "u"]}
+    active = np.ones(n, dtype=np.bool_)
+    actions = None
+    t = 0
+    while active.any():
+        if t % hold == 0:
+            if max_steps is not None and t >= max_steps:
+                break
+            seen = info["state"] if observation_kind == "state" else obs
+            actions = _act(agents, seen, t == 0)
+            if to_space is not None:
+                actions = to_space(actions)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        for k in keys:
+            rec[k].append(require(info, k))
+        rec["stepped"].append(require(info, "_state"))
+        rec["reward"].append(reward)
+        rec["truncated"].append(truncated)
+        rec["u"].append(np.asarray(actions, dtype=np.float64))
+        active &= ~(terminated | truncated)
+        t += 1
+    env.close()
+    return _episodes(rec, shield, capture, first, n)
+
+
+def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[str, np.ndarray],
+              n: int) -> list[Episode]:
+    """Cut the per-period records of :func:`run_vector_episodes` into one :class:`Episode` per environment
+    (environment ``i`` steps in a prefix of the periods: it stops when its episode ends)."""
+    if rec["stepped"]:
+        arrays = {k: np.stack(v) for k, v in rec.items()}
+        lengths = arrays["stepped"].sum(axis=0)
+    else:
+        arrays, lengths = {}, np.zeros(n, dtype=np.int64)
+    episodes = []
+    for i in range(n):
+        m = int(lengths[i])
+        col = {k: v[:m, i] for k, v in arrays.items()}
+        states = np.concatenate([first["state"][i:i + 1], col["state"]]) if m else first["state"][i:i + 1].copy()
+        h = np.concatenate([first["h"][i:i + 1], col["h"]]) if m else first["h"][i:i + 1].copy()
+        if shield:
+            u_policy = col["shield_u_policy"] if m else np.zeros((0, 3))
+            status = np.array(col["shield_status"].tolist()) if m else np.array([])
+            lock_mode = np.array(col["shield_lock_mode"].tolist()) if m else np.array([])
+            in_capture = col["shield_in_capture"].astype(bool) if m else np.zeros(0, dtype=bool)
+        else:
+            u_policy = col["u"] if m else np.zeros((0, 3))
+            status = np.array(["none"] * m)
+            lock_mode = np.array(["none"] * m)
+            in_capture = np.hypot(states[:-1, 0], states[:-1, 1]) <= capture
+        episodes.append(Episode(
+            states, h, u_policy.reshape(m, 3), (col["action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
+            lock_mode, in_capture, col["reward"].astype(np.float64) if m else np.array([]),
+            bool(col["docked"][-1]) if m else False, bool(col["collided"].any()) if m else False,
+            bool(col["truncated"][-1]) if m else False, float(col["time"][-1]) if m else float(first["time"][i])))
+    return episodes

@@ -13,7 +13,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.ppo import PPOAgent, model_files
 from experiments.metrics import episode_metrics, summary
-from experiments.rollout import make_agent_env, make_env, run_episode
+from experiments.rollout import make_env, make_vector_env, run_vector_episodes
+from experiments.sb3_vec_env import SB3VecEnv
+from slider_gym.config import SliderConfig
 
 EVAL_METRICS = ("success_rate", "violation_episode_rate", "violating_steps", "lock_lost_episode_rate",
                 "median_time_to_dock", "mean_correction")
@@ -33,17 +35,25 @@ def make_train_env(shield: bool, hold: int, backend: str = "fast", **config: Any
     return thunk
 
 
+def make_native_train_env(shield: bool, hold: int, n_envs: int, **config: Any):
+    """The training stack on the native vector environment, as an SB3 ``VecEnv``:
+    ``make_vec("SliderDock-v0", hold) -> ShieldedVectorEnv -> [-1, 1]^3 onto U -> SB3VecEnv -> VecMonitor``,
+    with ``SameStep`` autoreset (SB3's convention). ``VecMonitor`` records what SB3's ``Monitor`` does in
+    ``make_vec_env``'s stack (returns and lengths in policy steps)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = make_vector_env(n_envs, shield=shield, action_kind="unit", hold=hold, autoreset_mode="SameStep", **config)
+    return VecMonitor(SB3VecEnv(venv))
+
+
 def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, Any]:
-    """Run ``agent`` in its stack on seeded episodes, every control period recorded; the metrics' summary."""
-    env = make_agent_env(agent, shield=shield, terminate_on_collision=False, **config)
-    rows = []
-    try:
-        for seed in seeds:
-            ep = run_episode(env, agent, seed=int(seed))
-            rows.append(episode_metrics(ep, env.unwrapped.config))
-    finally:
-        env.close()
-    return summary(rows)
+    """Run ``agent`` in its stack on seeded episodes, every control period recorded; the metrics' summary.
+
+    The episodes run together in one native vector environment
+    (:func:`experiments.rollout.run_vector_episodes`, the same episodes as one by one)."""
+    config = {"terminate_on_collision": False, **config}
+    episodes = run_vector_episodes(agent, [int(s) for s in seeds], shield=shield, **config)
+    return summary([episode_metrics(ep, SliderConfig.from_dict(config)) for ep in episodes])
 
 
 class SafetyEvalCallback(BaseCallback):
