@@ -113,7 +113,7 @@ def run_job(job: Job) -> list[dict[str, Any]]:
     for seed, ep in zip(seeds, episodes):
         row = {"agent": job.agent, "shield": job.shield, "seed": seed, **episode_metrics(ep, probe)}
         if seed in job.keep_trajectories:
-            row["xy"] = ep.states[:, :2]
+            row["xy"] = ep.relative  # in the port's frame
         rows.append(row)
     return rows
 

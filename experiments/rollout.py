@@ -39,9 +39,9 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
 from shields.vector import ShieldedVectorEnv
-from slider_gym.wrappers import ExactState
+from slider_gym.wrappers import ExactState, state_relative_to_port
 
-OBSERVATION_KINDS = ("obs", "state")
+OBSERVATION_KINDS = ("obs", "state", "state_port")
 ACTION_KINDS = ("physical", "unit")
 
 
@@ -86,6 +86,7 @@ class PeriodRecorder(gym.Wrapper):
 
     def _clear(self) -> None:
         self.states: list[np.ndarray] = []
+        self.ports: list[np.ndarray] = []
         self.h: list[np.ndarray] = []
         self.u_policy: list[np.ndarray] = []
         self.u_applied: list[np.ndarray] = []
@@ -101,14 +102,16 @@ class PeriodRecorder(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._clear()
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.time = require(info, "time")
         return obs, info
 
     def step(self, action):
-        before = self.states[-1]
+        before = self.states[-1] - np.concatenate([self.ports[-1][:2], np.zeros(4)])  # relative to the port
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.u_applied.append(require(info, "action"))
         if self.shielded:
@@ -139,9 +142,10 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         Wrap in :class:`shields.ShieldWrapper`.
     backend : str
         The shield's QP backend.
-    observation_kind : ``"obs"`` or ``"state"``
+    observation_kind : ``"obs"``, ``"state"`` or ``"state_port"``
         ``"state"`` adds :class:`slider_gym.wrappers.ExactState` for agents that
-        need the exact 6-state.
+        need the exact 6-state; ``"state_port"`` the same relative to the port, with
+        the port's velocity.
     action_kind : ``"physical"`` or ``"unit"``
         ``"unit"`` adds ``RescaleAction(-1, 1)`` outermost, as in training.
     hold : int
@@ -166,8 +170,8 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         raise ValueError(f"shield_overrides {shield_overrides} given without a shield")
     if record:
         env = PeriodRecorder(env)
-    if observation_kind == "state":
-        env = ExactState(env)
+    if observation_kind in ("state", "state_port"):
+        env = ExactState(env, port=observation_kind == "state_port")
     if hold > 1:
         env = gym.wrappers.RepeatAction(env, int(hold))
     if action_kind == "unit":
@@ -189,7 +193,9 @@ class Episode:
 
     Attributes
     ----------
-    states : (T + 1, 6) exact states.
+    states : (T + 1, 6) exact states (inertial position and heading, body-frame velocities).
+    ports : (T + 1, 6) the port ``(p_x, p_y, v_x, v_y, a_x, a_y)`` at the same times
+        (zeros for the paper's fixed port); :attr:`relative` is the position relative to it.
     h : (T + 1, 3) ``(h1, h2, h3)`` with the environment's ``theta_v``.
     u_policy : (T, 3) the agent's commands in U; ``u_applied`` (T, 3) what the plant got.
     status : (T,) shield status per period ("none" without a shield).
@@ -202,6 +208,7 @@ class Episode:
     """
 
     states: np.ndarray
+    ports: np.ndarray
     h: np.ndarray
     u_policy: np.ndarray
     u_applied: np.ndarray
@@ -217,6 +224,11 @@ class Episode:
     @property
     def steps(self) -> int:
         return len(self.reward)
+
+    @property
+    def relative(self) -> np.ndarray:
+        """(T + 1, 2) the position relative to the port [m]."""
+        return self.states[:, :2] - self.ports[:, :2]
 
 
 def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | None = None,
@@ -240,7 +252,7 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
         if max_steps is not None and len(rec.reward) >= max_steps:
             break
     n = len(rec.reward)
-    return Episode(np.array(rec.states), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
+    return Episode(np.array(rec.states), np.array(rec.ports), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
                    bool(rec.collided_any), bool(truncated), float(rec.time))
@@ -331,10 +343,10 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
     capture = env.unwrapped.config.capture
     to_space = unit_actions(env.single_action_space)[1] if action_kind == "unit" else None
     obs, info = env.reset(seed=seeds, options=options)
-    keys = ["state", "h", "action", "collided", "docked", "time"]
+    keys = ["state", "port", "h", "action", "collided", "docked", "time"]
     if shield:
         keys += ["shield_u_policy", "shield_status", "shield_lock_mode", "shield_in_capture"]
-    first = {k: require(info, k) for k in ("state", "h", "time")}
+    first = {k: require(info, k) for k in ("state", "port", "h", "time")}
     rec: dict[str, list] = {k: [] for k in keys + ["stepped", "reward", "truncated", "u"]}
     active = np.ones(n, dtype=np.bool_)
     actions = None
@@ -343,7 +355,12 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
         if t % hold == 0:
             if max_steps is not None and t >= max_steps:
                 break
-            seen = info["state"] if observation_kind == "state" else obs
+            if observation_kind == "state":
+                seen = info["state"]
+            elif observation_kind == "state_port":  # ExactState(port=True), row by row (its very arithmetic)
+                seen = np.stack([state_relative_to_port(s, p) for s, p in zip(info["state"], info["port"])])
+            else:
+                seen = obs
             actions = _act(agents, seen, t == 0)
             if to_space is not None:
                 actions = to_space(actions)
@@ -374,6 +391,7 @@ def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[st
         m = int(lengths[i])
         col = {k: v[:m, i] for k, v in arrays.items()}
         states = np.concatenate([first["state"][i:i + 1], col["state"]]) if m else first["state"][i:i + 1].copy()
+        ports = np.concatenate([first["port"][i:i + 1], col["port"]]) if m else first["port"][i:i + 1].copy()
         h = np.concatenate([first["h"][i:i + 1], col["h"]]) if m else first["h"][i:i + 1].copy()
         if shield:
             u_policy = col["shield_u_policy"] if m else np.zeros((0, 3))
@@ -384,9 +402,10 @@ def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[st
             u_policy = col["u"] if m else np.zeros((0, 3))
             status = np.array(["none"] * m)
             lock_mode = np.array(["none"] * m)
-            in_capture = np.hypot(states[:-1, 0], states[:-1, 1]) <= capture
+            rel = states[:-1, :2] - ports[:-1, :2]  # relative to the port, as PeriodRecorder
+            in_capture = np.hypot(rel[:, 0], rel[:, 1]) <= capture
         episodes.append(Episode(
-            states, h, u_policy.reshape(m, 3), (col["action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
+            states, ports, h, u_policy.reshape(m, 3), (col["action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
             lock_mode, in_capture, col["reward"].astype(np.float64) if m else np.array([]),
             bool(col["docked"][-1]) if m else False, bool(col["collided"].any()) if m else False,
             bool(col["truncated"][-1]) if m else False, float(col["time"][-1]) if m else float(first["time"][i])))

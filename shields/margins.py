@@ -37,6 +37,7 @@ import math
 import numpy as np
 from numba import njit
 
+from slider_gym import station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
 
@@ -47,8 +48,8 @@ ALPHA_CODES = {"linear": 0, "cubic": 1}
 (P_A, P_THETA_V, P_THETA_V_BAR, P_K1, P_K2, P_K3, P_ALPHA, P_MARGIN, P_CAPTURE, P_CHAT,
  P_UMAX_X, P_UMAX_Y, P_UMAX_W, P_RHO, P_KAPPA, P_C1, P_C2, P_C3, P_DT,
  P_GV_LO, P_GV_HI, P_GW_LO, P_GW_HI, P_CORIOLIS, P_ACC_V, P_ACC_W,
- P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W) = range(30)
-N_PARAMS = 30
+ P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W, P_PORT_V, P_PORT_A) = range(32)
+N_PARAMS = 32
 SQRT768 = math.sqrt(768.0)
 
 
@@ -63,7 +64,9 @@ def shield_params(config: SliderConfig) -> np.ndarray:
       of the second-order barrier, the centre of the possible translational lag
       rates (``c`` itself for the exact, isotropic default);
     - the residual Coriolis factor ``max |1 - 1/mass_ratio|`` [-] and the disturbance
-      accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2].
+      accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2];
+    - the bounds on the port's speed [m/s] and acceleration [m/s^2]
+      (:func:`slider_gym.station.bounds`; both 0 for the paper's fixed port).
     """
     c, un = config, config.uncertainty
     gv = (un.gain_ratio[0] / un.mass_ratio[1], un.gain_ratio[1] / un.mass_ratio[0])
@@ -88,6 +91,7 @@ def shield_params(config: SliderConfig) -> np.ndarray:
     p[P_ACC_W] = un.torque / (c.inertia * un.inertia_ratio[0])
     p[P_EPS_R], p[P_EPS_TH] = un.position_error, un.heading_error
     p[P_EPS_V], p[P_EPS_W] = un.velocity_error, un.yaw_rate_error
+    p[P_PORT_V], p[P_PORT_A] = station.bounds(c)
     return p
 
 
@@ -214,30 +218,93 @@ def alpha_value(code, h):
     return h if code == 0 else h * h * h
 
 
+NO_PORT = np.zeros(4)
+"""The paper's port: fixed at the origin, ``(p_x, p_y, v_x, v_y)`` all zero."""
+
+
 @njit(cache=True)
-def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
+def relative_bounds(state, port, box, sp, pb, out):
+    """One period's reachable set relative to a moving port (``docs/safety.md``, "A moving station").
+
+    ``pb`` is :func:`period_bounds`'s output for this state and box; ``box`` (6,) the
+    command's lower and upper bounds. Fills ``out`` with ``(U_q, S_q, rho_q, rho_qd)``: the
+    largest ``|u' - pdot(t)|`` [m/s] (the applied command, rotated by the heading error
+    and motion, relative to the port's velocity), the largest relative speed
+    ``|rdot(t) - pdot(t)|`` [m/s], and how far the true relative position [m] and relative
+    velocity [m/s] can be from the estimate's at any time in the period.
+
+    With ``V = |pdot_0|`` and ``A`` the port's acceleration bound, each is the smaller of
+    two bounds: the absolute one plus the port's own motion (``U + V + A dt``, ...), and
+    one in the frame moving at ``pdot_0``, where the lag pulls the relative velocity
+    towards the relative command (bounded by the box around the port's velocity) exactly
+    as it pulls the absolute one towards the command, plus the rotation of the command
+    and of the velocity with the heading (they rotate about the origin, not about
+    ``pdot_0``) and ``A dt``. For a fixed port the relative bounds are the absolute ones.
+    """
+    s, rho_r, rho_th, rho_rd, e_v, e_rd = pb[0], pb[2], pb[3], pb[4], pb[6], pb[8]
+    pvx, pvy = port[2], port[3]
+    pa = sp[P_PORT_A]
+    dt = sp[P_DT]
+    uxy = math.hypot(max(-box[0], box[3]), max(-box[1], box[4]))
+    if pvx == 0.0 and pvy == 0.0 and pa == 0.0:
+        out[0], out[1], out[2], out[3] = uxy, s, rho_r, rho_rd
+        return
+    vx, vy = state[3], state[4]
+    ev, eth = sp[P_EPS_V], sp[P_EPS_TH]
+    c1, c2 = sp[P_C1], sp[P_C2]
+    vp = math.hypot(pvx, pvy)
+    vn = math.hypot(vx, vy) + ev
+    cs, sn = math.cos(state[2]), math.sin(state[2])
+    qx, qy = cs * vx - sn * vy - pvx, sn * vx + cs * vy - pvy  # the estimate's velocity relative to the port
+    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    uq_c = uqn + eth * uxy  # the command relative to pdot_0, rotated by the heading error
+    vq0 = min(math.hypot(qx, qy) + e_rd, vn + vp)  # the true relative velocity at the sample
+    if c1 == c2:
+        s0q = max(vq0, uq_c)
+    else:  # per body axis, as period_bounds
+        qbx, qby = cs * qx + sn * qy, -sn * qx + cs * qy
+        s0q = math.hypot(max(abs(qbx) + e_rd, uq_c), max(abs(qby) + e_rd, uq_c))
+    rot = rho_th - eth  # the heading's motion within the period
+    slow_v, fast_v = sp[P_GV_LO] * min(c1, c2), sp[P_GV_HI] * max(c1, c2)
+    out[0] = min(uqn + rho_th * uxy, uxy + vp) + pa * dt
+    out[1] = min(s0q + dt * e_v + rot * s, s + vp) + pa * dt
+    out[2] = min(sp[P_EPS_R] + vq0 * _lag_integral(slow_v, dt) + uq_c * (dt - _lag_integral(fast_v, dt))
+                 + 0.5 * dt * dt * e_v + rot * s * dt,
+                 rho_r + vp * dt) + 0.5 * pa * dt * dt
+    out[3] = min(rho_rd, e_rd + (1.0 - math.exp(-fast_v * dt)) * (uq_c + vq0) + dt * e_v + rot * vn) + pa * dt
+
+
+@njit(cache=True)
+def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     """The shield's row ``out_g . u >= b`` for barrier ``kind`` at the state estimate ``state``.
 
-    ``tv`` is the visual-lock half-angle in force [rad]; ``ubox`` (3,) the box the
-    command is confined to in this mode (the derived margin depends on it).
+    ``port`` (4,) is the port's position [m] and inertial velocity [m/s] at the sample,
+    ``(p_x, p_y, v_x, v_y)`` (:data:`NO_PORT` for the paper's fixed port); the barrier is
+    evaluated at the position relative to it. ``tv`` is the visual-lock half-angle in
+    force [rad]; ``box`` (6,) the lower and upper bounds of the inertial command in this
+    mode (the derived margin depends on them).
 
-    With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``. Otherwise
-    it is the derived row of the module docstring: with ``a = K g / c_hat`` (``K =
-    R C R^T``, the translational lag rates in the inertial frame),
+    With ``margin = 0`` this is the paper's row ``grad h . u >= -k alpha(h)``, with the
+    port's motion ``grad h . (u - pdot) >= -k alpha(h)``. Otherwise it is the derived row
+    of the module docstring: with ``a = K g / c_hat`` (``K = R C R^T``, the
+    translational lag rates in the inertial frame),
 
         gamma_v a . (u - rdot) + gamma_w a_theta (u_w - w) + P0 - nu >= 0   for every gamma
 
-    where ``P0 = g . qdot + qdot^T H qdot / c_hat + (w / c_hat) g . J rdot + k alpha(B_lo)``,
-    ``nu`` bounds how far ``dB/dt`` can fall below its value at the estimate during the
-    period, and ``B_lo`` how far ``B`` itself can fall (``docs/safety.md``); both times
-    ``margin``.
+    where ``P0 = g . (rdot - pdot) + g_theta w + (rdot - pdot)^T H (rdot - pdot) / c_hat
+    + (w / c_hat) g . J rdot + k alpha(B_lo)``, ``nu`` bounds how far ``dB/dt`` can fall
+    below its value at the estimate during the period (with a moving port, also its
+    unknown acceleration, ``-g . pddot / c_hat``), and ``B_lo`` how far ``B`` itself can
+    fall (``docs/safety.md``); both times ``margin``.
 
     Returns ``(b, h, B, dh_noise, dB_noise, ok)``: the right-hand side, the barrier
     and its second-order form at the estimate, how far the true ``h`` and ``B`` can
     be below them (estimate error), and False if the row is undefined here.
     ``out_diag`` (8,) receives the margin's terms, for reports.
     """
-    rx, ry, th, vx, vy, w = state[0], state[1], state[2], state[3], state[4], state[5]
+    th, vx, vy, w = state[2], state[3], state[4], state[5]
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    pvx, pvy = port[2], port[3]
     loc = np.empty(7)
     ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
     for i in range(8):
@@ -253,25 +320,36 @@ def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
     margin = sp[P_MARGIN]
     if margin == 0.0:
         out_g[0], out_g[1], out_g[2] = gx, gy, gth
-        return -k * alpha_value(code, h), h, h, 0.0, 0.0, True
+        return -k * alpha_value(code, h) + (gx * pvx + gy * pvy), h, h, 0.0, 0.0, True
 
     c_hat = sp[P_CHAT]
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
     cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
     cs, sn = math.cos(th), math.sin(th)
-    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy
+    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
     rd = math.hypot(rdx, rdy)
-    uxy = math.hypot(ubox[0], ubox[1])
-    uw = ubox[2]
+    qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
+    qd = math.hypot(qx, qy)
+    umag = np.empty(3)
+    for j in range(3):
+        umag[j] = max(-box[j], box[3 + j])
+    uxy = math.hypot(umag[0], umag[1])
+    uw = umag[2]
+    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    dt = sp[P_DT]
+    pa = sp[P_PORT_A]
 
     pb = np.empty(9)
-    period_bounds(state, ubox, sp, pb)
+    period_bounds(state, umag, sp, pb)
     s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
+    rel = np.empty(4)
+    relative_bounds(state, port, box, sp, pb, rel)
+    uq, sq, rho_q, rho_qd = rel[0], rel[1], rel[2], rel[3]
 
     g_norm = math.hypot(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
-    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_r)
+    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_q)
     gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
     if not (math.isfinite(gb) and math.isfinite(hb) and math.isfinite(tb)):
         out_g[0] = out_g[1] = out_g[2] = 0.0
@@ -281,24 +359,27 @@ def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
     mw = max(abs(1.0 - gwlo * c3 / c_hat), abs(1.0 - gwhi * c3 / c_hat))
 
     # values at the estimate
-    qdg = gx * rdx + gy * rdy + gth * w
+    qdg = gx * qx + gy * qy + gth * w
     bval = h + qdg / c_hat
-    curv = (rdx * (hxx * rdx + hxy * rdy) + rdy * (hxy * rdx + hyy * rdy)) / c_hat
+    curv = (qx * (hxx * qx + hxy * qy) + qy * (hxy * qx + hyy * qy)) / c_hat
     cor = (w / c_hat) * (-gx * rdy + gy * rdx)
 
-    # how much dB/dt can change within the period and the estimate's error
-    e_bar = (gb * e_v + agth * e_w) / c_hat
-    d_au = gvhi * ((cmax * hb * rho_r + cdiff * rho_th * gb) / c_hat * uxy + (cmax * gb / c_hat) * uxy * rho_th)
-    d_res = hb * rho_r * mv * s + gb * (gvhi * cdiff * rho_th / c_hat) * s + gb * mv * rho_rd + agth * mw * rho_w
-    d_curv = (tb * rho_r * s * s + h_norm * rho_rd * (s + rd)) / c_hat
-    d_cor = (rho_w * gb * s + wb * hb * rho_r * s + wb * gb * rho_rd) / c_hat
+    # how much dB/dt can change within the period and the estimate's error. The translational part of dB/dt
+    # is g (I - gamma K / c_hat) (rdot - pdot) + gamma a . (u' - pdot): its coefficient a changes with the
+    # position and the heading (times |u' - pdot| <= U_q), the command rotates (times |u|), the port's velocity
+    # changes (A dt); the first term changes with the position, the heading and the relative velocity
+    e_bar = (gb * (e_v + pa) + agth * e_w) / c_hat
+    d_au = gvhi * ((cmax * hb * rho_q + cdiff * rho_th * gb) / c_hat * uq
+                   + (cmax * gb / c_hat) * (uxy * rho_th + pa * dt))
+    d_res = hb * rho_q * mv * sq + gb * (gvhi * cdiff * rho_th / c_hat) * sq + gb * mv * rho_qd + agth * mw * rho_w
+    d_curv = (tb * rho_q * sq * sq + h_norm * rho_qd * (sq + qd)) / c_hat
+    d_cor = (rho_w * gb * s + wb * hb * rho_q * s + wb * gb * rho_rd) / c_hat
     nu = margin * (d_au + d_res + d_curv + d_cor + e_bar)  # how far dB/dt can fall below its value at the estimate
     dh_noise = margin * (gbn * sp[P_EPS_R] + agth * sp[P_EPS_TH])
-    db_noise = dh_noise + margin * (hbn * sp[P_EPS_R] * s + gbn * e_rd + agth * sp[P_EPS_W]) / c_hat
+    db_noise = dh_noise + margin * (hbn * sp[P_EPS_R] * sq + gbn * e_rd + agth * sp[P_EPS_W]) / c_hat
     # B over the period stays above b_lo (B_lo + dt k alpha(B_lo) = B_hat - db_noise): the row asks for
     # dB/dt >= -k alpha(b_lo), which then holds psi >= 0 at every instant (docs/safety.md, "The class-K term")
     b_n = bval - db_noise
-    dt = sp[P_DT]
     if b_n <= 0.0:
         b_lo = b_n
     elif code == 0:
@@ -322,9 +403,10 @@ def derived_row(kind, state, tv, ubox, sp, out_g, out_diag):
         out_g[0], out_g[1], out_g[2] = ax, ay, 0.0
         return a_rd + need / gam, h, bval, dh_noise, db_noise, True
     # two uncertain factors (translation, yaw): the mid values, and their spread bounded over the box
+    # (|u - rdot| <= |u| + |rdot|, or, relative to the port, |u - pdot| + |rdot - pdot|)
     athe = c3 * gth / c_hat
     gvm, gvs = 0.5 * (gvlo + gvhi), 0.5 * (gvhi - gvlo)
     gwm, gws = 0.5 * (gwlo + gwhi), 0.5 * (gwhi - gwlo)
     out_g[0], out_g[1], out_g[2] = gvm * ax, gvm * ay, gwm * athe
-    spread = gvs * math.hypot(ax, ay) * (uxy + rd) + gws * abs(athe) * (uw + abs(w))
+    spread = gvs * math.hypot(ax, ay) * min(uxy + rd, uqn + qd) + gws * abs(athe) * (uw + abs(w))
     return gvm * a_rd + gwm * athe * w + spread + nu - p0, h, bval, dh_noise, db_noise, True

@@ -13,7 +13,8 @@ then calls the environment's ``step``: with ``hold`` > 1 the shield must re-proj
 inside the hold, every period, at the state the previous period reached; that is
 the vector environment's compiled loop. So the wrapper replaces the period loop: its
 kernel (:func:`shielded_step`) runs, per environment and per period,
-:func:`shields.qp.project_one` and then :func:`slider_gym.kernels.vector_period`, the
+:func:`shields.qp.project_one` (at the environment's port) and then
+:func:`slider_gym.kernels.vector_period`, the
 very period function of the unshielded environment, over the environment's own
 state arrays, and the environment does the rest (the checks, the autoreset, its
 infos) through its stepping protocol (``prepare_step``, ``finish_step``). With the
@@ -53,10 +54,10 @@ _LOCK_MODES = np.array((LOCKED, ACQUIRING), dtype=object)
 
 
 @njit(cache=True)
-def _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
-                  obs, codes, sp, memory, res, active, status, mode, counts):
+def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
+                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """Environment ``i`` of :func:`shielded_step`."""
-    scratch = np.empty(6 + kernels.N_DRAWS)
+    scratch = np.empty(12 + kernels.N_DRAWS)
     r = res[i]
     up = r[qp.R_UP:qp.R_UP + 3]
     u = r[qp.R_U:qp.R_U + 3]
@@ -66,12 +67,13 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps
     terminated = truncated = False
     code = kernels.OK
     for _ in range(hold):
-        st, md = qp.project_one(estimates[i], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
+        st, md = qp.project_one(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
                                 r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB])
         status[i], mode[i] = st, md
         memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
         counts[i, st] += 1
-        code = kernels.vector_period(i, u, states, estimates, plants, task, rngs, outs[i], scratch)
+        code = kernels.vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i],
+                                     scratch)
         if code != kernels.OK:
             break
         steps[i] += 1
@@ -85,15 +87,19 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps
     rewards[i] = total
     flags[i, 0] = terminated
     flags[i, 1] = truncated
-    kernels.observe32(estimates[i], obs[i])
+    kernels.observe32_port(estimates[i], ports[i], obs[i])
 
 
 @njit(cache=True)
-def shielded_step(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
-                  obs, codes, sp, memory, res, active, status, mode, counts):
+def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
+                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """:func:`slider_gym.kernels.vector_step` with the shield: each period, each environment's action is
     projected at its estimate (``qp.project_one``, ``AUTO_LOCK``, its certificate memory ``memory[i]``) and
     the projection is applied.
+
+    Each environment's port ``ports[i, :4]`` (its position and velocity at the period's start) goes to the
+    projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``; the stations' arrays
+    ``trajs``, ``ports`` are :func:`slider_gym.kernels.vector_step`'s.
 
     Shield arrays, batch first: ``sp`` the shield's parameters, ``memory`` (N,) int64 (updated), and the last
     period's outputs ``res`` (N, ``qp.N_RES``: u, u_policy, slack, h, out_b, correction), ``active`` (N, 3)
@@ -101,18 +107,18 @@ def shielded_step(actions, run, hold, states, estimates, plants, task, rngs, ste
     """
     for i in range(actions.shape[0]):
         if run[i]:
-            _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                          outs, obs, codes, sp, memory, res, active, status, mode, counts)
+            _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts)
 
 
 @njit(cache=True, parallel=True)
-def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                           outs, obs, codes, sp, memory, res, active, status, mode, counts):
+def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                           rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """:func:`shielded_step` with the environments spread over numba's threads (``prange``); the same answers."""
     for i in prange(actions.shape[0]):
         if run[i]:
-            _shielded_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                          outs, obs, codes, sp, memory, res, active, status, mode, counts)
+            _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts)
 
 
 class ShieldedVectorEnv(VectorWrapper):
@@ -172,8 +178,8 @@ class ShieldedVectorEnv(VectorWrapper):
         base: SliderDockVectorEnv = self.env
         u, run = base.prepare_step(actions)
         step = shielded_step_parallel if base.parallel else shielded_step
-        step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.rng_rows, base.steps,
-             base.max_steps, base.rewards, base.flags, base.outs, base.observations, base.codes, self.shield.params,
+        step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.trajectories, base.ports,
+             base.rng_rows, base.steps, base.max_steps, base.rewards, base.flags, base.outs, base.observations, base.codes, self.shield.params,
              self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         if stepped.any() or final.any():
@@ -214,7 +220,7 @@ class ShieldedVectorEnv(VectorWrapper):
         """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
         and :class:`shields.ShieldWrapper`'s reset keys are added to ``infos``."""
         base: SliderDockVectorEnv = self.env
-        cover = envelope(base.states[i], self.shield.config)
+        cover = envelope(base.states[i], self.shield.config, base.ports[i, :4])
         self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING
         self.memory[i] = 0
         base._add_info(infos, {"shield_lock_mode": self.lock_mode[i], "shield_in_envelope": cover.keepout,

@@ -50,7 +50,9 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replace each action by the shield's projection before the environment sees it.
 
     The wrapper reads the state estimate from ``env.unwrapped.estimate`` (the exact
-    state when no estimate error is declared; never the observation) and projects
+    state when no estimate error is declared; never the observation) and the port's
+    position and velocity from ``env.unwrapped.port`` (a moving station broadcasts
+    them; fixed at the origin by default), and projects
     the policy's inertial velocity command through the shield's QP
     (:class:`shields.Shield`) with the barrier parameters, gains, bounds, margin and
     declared uncertainty of ``env.unwrapped.config``.
@@ -110,9 +112,10 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         recorded = {"backend": backend, **({"solver_options": solver_options} if solver_options else {}), **overrides}
         gym.utils.RecordConstructorArgs.__init__(self, **recorded)
         base = env.unwrapped
-        if not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "estimate"):
+        if (not isinstance(getattr(base, "config", None), SliderConfig) or not hasattr(base, "estimate")
+                or not hasattr(base, "port")):
             raise TypeError(
-                f"ShieldWrapper needs an environment whose unwrapped env has `estimate` and a SliderConfig "
+                f"ShieldWrapper needs an environment whose unwrapped env has `estimate`, `port` and a SliderConfig "
                 f"`config` (SliderDock-v0); got {type(base).__name__}"
             )
         if not isinstance(env.action_space, gym.spaces.Box) or env.action_space.shape != (3,):
@@ -142,7 +145,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        cover = envelope(info["state"], self.shield.config)
+        cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4])
         self.lock_mode = LOCKED if cover.lock else ACQUIRING
         self.memory = 0
         info["shield_lock_mode"] = self.lock_mode
@@ -160,13 +163,16 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
             a = action if _is_vector(action, 3) else _check("u_policy", action, (3,))
             t0 = time.perf_counter()
-            code, mode_code, intervened = qp.project_packed(base.estimate, a, qp.AUTO_LOCK, self.shield.params,
-                                                            self.memory, res, active)
+            port = base.port[:4]
+            code, mode_code, intervened = qp.project_packed(base.estimate, port, a, qp.AUTO_LOCK,
+                                                            self.shield.params, self.memory, res, active)
             self.shield.solve_time += time.perf_counter() - t0
             self.shield.solve_count += 1
-            if code < 0:  # a non-finite input: the checks name it
+            if code < 0:  # a bad input: the checks name it
                 _check("state", base.estimate, (6,))
                 _check("u_policy", action, (3,))
+                self.shield._port(port)
+                raise AssertionError(f"project_packed refused the input (code {code}) that the checks accept")
             u = res[qp.R_U:qp.R_U + 3]
             theta_v = float(res[qp.R_B + qp.OB_TV])
             status, mode = qp.STATUS_NAMES[code], qp.MODE_NAMES[mode_code]
@@ -189,7 +195,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "shield_in_capture": mode_code == qp.CAPTURE,
             }
         else:
-            r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory)
+            r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory, port=base.port[:4])
             u, status, memory = r.u, r.status, r.memory
             lock_mode = LOCKED if r.theta_v == self._theta_v else ACQUIRING
             shield_info = {

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from slider_gym import kernels
+from slider_gym import kernels, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig, Uncertainty
 from slider_gym.dynamics import propagate_body
@@ -62,9 +62,6 @@ class PlantDraw:
 
 _FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
 _NO_DRAWS = np.zeros(kernels.N_DRAWS)
-_R_STATE = kernels.N_OUT  # kernels.env_period's res: its outputs, then copies of the state and the estimate
-_R_EST = _R_STATE + 6
-_N_RES = _R_EST + 6
 
 _OBS_HIGH = np.array([np.inf, np.inf, 1.0, 1.0, np.inf, np.inf, np.inf, np.pi], dtype=np.float32)
 
@@ -122,7 +119,8 @@ def kernels_obs(state: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- an episode's draws
 # The single environment and the vector environment (slider_gym.vector) both start an episode with
-# these functions, on the environment's own generator and in this order (start, plant, estimate), so
+# these functions, on the environment's own generator and in this order (start, plant, the station's
+# trajectory, estimate), so
 # that the same seed gives the same episode in both.
 RESET_OPTIONS = ("state", "plant")
 
@@ -174,11 +172,14 @@ def draw_estimate(state: np.ndarray, task: np.ndarray, rng: np.random.Generator)
 
 
 def episode_start(config: SliderConfig, rng: np.random.Generator, options: dict[str, Any], plant: "PlantDraw",
-                  task: np.ndarray) -> tuple[np.ndarray, "PlantDraw", np.ndarray]:
-    """``(state, plant, estimate)`` of a new episode: the start (``options["state"]``, validated, or
-    :func:`sample_start`), the plant (``options["plant"]``, :func:`draw_plant` under a declared
-    uncertainty, else ``plant`` unchanged) and the first estimate (:func:`draw_estimate`), drawn in
-    that order from ``rng``. ``options`` has passed :func:`check_reset_options`."""
+                  trajectory: np.ndarray | None,
+                  task: np.ndarray) -> tuple[np.ndarray, "PlantDraw", np.ndarray, np.ndarray]:
+    """``(state, plant, trajectory, estimate)`` of a new episode: the start (``options["state"]``,
+    validated, or :func:`sample_start`), the plant (``options["plant"]``, :func:`draw_plant` under a
+    declared uncertainty, else ``plant`` unchanged), the station's trajectory (a new
+    :func:`slider_gym.station.trajectory` for ``station_motion="random"``, else ``trajectory``
+    unchanged) and the first estimate (:func:`draw_estimate`), drawn in that order from ``rng``.
+    ``options`` has passed :func:`check_reset_options`."""
     if "state" in options:
         state = validate_state(options["state"], config)
     else:
@@ -191,16 +192,22 @@ def episode_start(config: SliderConfig, rng: np.random.Generator, options: dict[
         plant = PlantDraw(config, **spec)
     elif not config.uncertainty.exact:
         plant = draw_plant(config, rng)
-    return state, plant, draw_estimate(state, task, rng)
+    if config.station_motion == "random":
+        trajectory = station.trajectory(config, rng)
+    if trajectory is None:
+        raise ValueError(f"no station trajectory for station_motion={config.station_motion!r}")
+    return state, plant, trajectory, draw_estimate(state, task, rng)
 
 
-def reset_info(config: SliderConfig, state: np.ndarray, estimate: np.ndarray) -> dict[str, Any]:
-    """The ``info`` of a reset to ``state`` (the keys of every step's info, at time 0, nothing applied)."""
-    h1, h2, h3, _, _, _, _, _ = barrier_kernel(state[0], state[1], state[2], config.a, config.theta_v)
+def reset_info(config: SliderConfig, state: np.ndarray, estimate: np.ndarray, port: np.ndarray) -> dict[str, Any]:
+    """The ``info`` of a reset to ``state`` with the port at ``port`` (6,) (the keys of every step's info, at
+    time 0, nothing applied; the barriers relative to the port)."""
+    h1, h2, h3, _, _, _, _, _ = barrier_kernel(state[0] - port[0], state[1] - port[1], state[2], config.a,
+                                               config.theta_v)
     h = np.array((h1, h2, h3))
-    return {"state": state.copy(), "estimate": estimate.copy(), "time": 0.0, "is_success": False, "h": h,
-            "violation": h < 0.0, "locked": bool(h2 >= 0.0 and h3 >= 0.0), "docked": False, "collided": False,
-            "action_clipped": False, "action": np.zeros(3)}
+    return {"state": state.copy(), "estimate": estimate.copy(), "port": port.copy(), "time": 0.0,
+            "is_success": False, "h": h, "violation": h < 0.0, "locked": bool(h2 >= 0.0 and h3 >= 0.0),
+            "docked": False, "collided": False, "action_clipped": False, "action": np.zeros(3)}
 
 
 class SliderDockEnv(gym.Env):
@@ -210,7 +217,7 @@ class SliderDockEnv(gym.Env):
     The Slider is a planar floating platform, a rigid body on an air-bearing table
     with body-frame thrusters (Saradagi et al., "Safe Autonomous Docking Maneuvers
     for a Floating Platform based on Input Sharing Control Barrier Functions",
-    arXiv 2209.06618). It must dock onto a port fixed at the origin, arriving with
+    arXiv 2209.06618). It must dock onto a port (at the origin; or moving, below), arriving with
     heading `theta = pi` (facing `-x`), without entering the keep-out around the
     docking station, and keeping the port in its camera's field of view.
 
@@ -226,6 +233,25 @@ class SliderDockEnv(gym.Env):
     runs in continuous time inside an RK4 integrator (`substeps` steps per period).
     The action is a velocity command held for one control period `dt` (a 100 Hz
     zero-order hold); the velocity lags it with time constant `1/c`.
+
+    With a declared `uncertainty` (`slider_gym.config.Uncertainty`, the exact model
+    by default) the plant of each episode is drawn within its bounds at `reset`
+    (true gains, mass and inertia, a constant disturbance force and torque;
+    `env.unwrapped.plant`), and the controller sees a state estimate whose error is
+    drawn within its bounds every period (`env.unwrapped.estimate`): the
+    observation is computed from the estimate, and the command is rotated into the
+    body frame with the estimated heading. With the exact model nothing is drawn,
+    so seeded runs are unchanged.
+
+    **A moving station** is an option of this environment (not a separate id):
+    `station_motion="constant"`, `"circle"` or `"random"` (a seeded smooth path drawn
+    at each `reset`), at most `station_speed` [m/s] and with a path turn rate of at
+    most `station_turn_rate` [rad/s] (`slider_gym.station`). The station translates,
+    its docking axis keeping the direction +x. The port starts at the origin; its
+    position, velocity and acceleration now are `env.unwrapped.port` and
+    `info["port"]`. The task is posed relative to it: the observation's position
+    and velocity, the barriers, the distance, the docking speed and the reward. The
+    default, `"fixed"`, is the paper's port.
 
     This environment does not filter actions: wrap it in `shields.ShieldWrapper`
     for the CBF safety shield.
@@ -243,14 +269,18 @@ class SliderDockEnv(gym.Env):
     | 2   | `w_z`, yaw rate                | -0.5 | 0.5 | rad/s |
 
     An action outside the box is clipped and `info["action_clipped"]` is True. A
-    NaN or infinite action, or one of the wrong shape, raises `ValueError` and
-    leaves the state unchanged.
+    NaN or infinite action, one of the wrong shape, or one that is not made of real
+    numbers (strings, bools, complex numbers, objects) raises `ValueError` and
+    leaves the state unchanged; so does a command that would make the state
+    non-finite.
 
     ## Observation Space
 
-    `Box((8,), float32)`, chosen for learning. The exact float64 6-state
+    `Box((8,), float32)`, chosen for learning, computed from the state estimate
+    (the exact state when no estimate error is declared). The exact float64 6-state
     `(r_x, r_y, theta, v_x, v_y, w_z)` (body-frame velocities, heading not
-    wrapped) is `env.unwrapped.state` and `info["state"]`.
+    wrapped) is `env.unwrapped.state` and `info["state"]`; the estimate is
+    `info["estimate"]`.
 
     | Num | Observation                           | Min  | Max | Unit  |
     |-----|---------------------------------------|------|-----|-------|
@@ -270,7 +300,7 @@ class SliderDockEnv(gym.Env):
     gives a shaping term `Phi(s') - Phi(s)` each step (potential-based, so it does
     not change the optimal policy). On top of it, each step costs `reward_time`,
     and `reward_lock` more while the port is out of view; docking earns
-    `reward_dock` and a collision (h1 < 0) costs `reward_collision`. Defaults:
+    `reward_dock` and a collision (below) costs `reward_collision`. Defaults:
     10 per metre, 1 per radian, 0.001, 0.002, +100 and -100.
 
     ## Starting State
@@ -286,14 +316,20 @@ class SliderDockEnv(gym.Env):
     - `"any"`: `theta` uniform on the circle.
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
-    inside the keep-out, not finite or not of shape (6,) raises `ValueError`.
+    inside the keep-out, not finite, not of shape (6,), not made of real numbers,
+    or out of range (barriers that overflow, a period from it that is not finite)
+    raises `ValueError`. `reset(options={"plant": {...}})` sets the episode's plant
+    (`gain_ratio`, `mass_ratio`, `inertia_ratio`, `force` (2,) [N], `torque` [N m]),
+    which must lie within the declared uncertainty.
 
     ## Episode End
 
     - Termination, docked: `d <= dock_radius` (0.05 m), `|wrap(theta - pi)| <=
       dock_heading_tol` (0.05 rad) and linear speed `<= dock_speed_tol` (0.05 m/s).
-    - Termination, collision: `h1 < 0`, when `terminate_on_collision` (default True).
-      Set it to False to keep counting violations.
+    - Termination, collision: `h1 < 0` outside the capture radius (inside it the port
+      is being reached; `slider_gym.barriers.keepout_violated` is the one definition,
+      which the metrics use too), when `terminate_on_collision` (default True). Set it
+      to False to keep counting violations.
     - Truncation: 6000 steps (60 s of simulated time at the default `dt`), set at
       registration.
 
@@ -301,12 +337,14 @@ class SliderDockEnv(gym.Env):
 
     ## Info
 
-    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `time`
+    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `estimate`
+    (float64 (6,), the state the controller sees), `time`
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
-    the end of an episode), `collided`, `action_clipped`, and `action` (the float64
-    command actually applied, after clipping).
+    the end of an episode), `collided`, `action_clipped`, `action` (the float64
+    command actually applied, after clipping), and `port` (float64 (6,), the port's
+    position, velocity and acceleration; zeros for the fixed port).
 
     ## Arguments
 
@@ -351,9 +389,12 @@ class SliderDockEnv(gym.Env):
         self._task = kernels.task_params(config)
         self._noisy = config.uncertainty.noisy
         self.plant = PlantDraw(config)
-        self._params = np.concatenate([self._task, self.plant.vector])  # kernels.env_period's packed parameters
         self.state: np.ndarray | None = None
         self.estimate: np.ndarray | None = None
+        self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
+        # kernels.env_period's packed parameters (task, plant, trajectory), set at each reset
+        self._params: np.ndarray | None = None
+        self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
@@ -367,12 +408,14 @@ class SliderDockEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = check_reset_options(options)
-        self.state, self.plant, self.estimate = episode_start(self.config, self.np_random, options, self.plant,
-                                                              self._task)
-        self._params = np.concatenate([self._task, self.plant.vector])
+        self.state, self.plant, self.trajectory, self.estimate = episode_start(
+            self.config, self.np_random, options, self.plant, self.trajectory, self._task)
+        self._params = np.concatenate([self._task, self.plant.vector, self.trajectory])
+        self.port = np.zeros(6)
+        station.port_state(self.trajectory, 0.0, self.port)
         self.steps = 0
-        self._trail = [(self.state[0], self.state[1])]
-        info = reset_info(self.config, self.state, self.estimate)
+        self._trail = [(self.state[0] - self.port[0], self.state[1] - self.port[1])]
+        info = reset_info(self.config, self.state, self.estimate, self.port)
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
@@ -382,26 +425,30 @@ class SliderDockEnv(gym.Env):
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
         if not (type(action) is np.ndarray and action.shape == (3,) and action.dtype in _FLOAT_DTYPES):
             action = self._check_action(action)
-        # one compiled call: the period, the new estimate, the observation and the info's arrays
-        new, obs, res, violation = np.empty(6), np.empty(8, dtype=np.float32), np.empty(_N_RES), np.empty(3, np.bool_)
+        # one compiled call: the port's motion, the period, the new estimate, the observation and the info's arrays
+        new, obs = np.empty(6), np.empty(8, dtype=np.float32)
+        res, violation = np.empty(kernels.N_ENV_RES), np.empty(3, np.bool_)
         est = np.empty(6) if self._noisy else new
         draws = self.np_random.random(kernels.N_DRAWS) if self._noisy else _NO_DRAWS
-        code = kernels.env_period(self.state, action, self.estimate[2], draws, self._params, new, est, obs, res,
-                                  violation)
+        code = kernels.env_period(self.state, action, self.estimate[2], draws, self._params, self.port,
+                                  (self.steps + 1) * self.config.dt, new, est, obs, res, violation)
         if code != kernels.OK:
             if code == kernels.BAD_ACTION:
                 self._check_action(action)  # raises, naming the value
             raise ValueError(f"SliderDock-v0: the command {np.asarray(action, dtype=np.float64).tolist()} from state "
                              f"{self.state.tolist()} would give a non-finite state; the state is unchanged")
         self.state = new
+        port1 = res[kernels.R_PORT:kernels.R_PORT + 6]
+        self.port = port1.copy()
         self.estimate = est
         self.steps += 1
         if self.render_mode is not None:
-            self._trail.append((new[0], new[1]))
+            self._trail.append((new[0] - port1[0], new[1] - port1[1]))
         docked, collided = bool(res[kernels.O_DOCKED] > 0.5), bool(res[kernels.O_COLLIDED] > 0.5)
         info = {
-            "state": res[_R_STATE:_R_STATE + 6],
-            "estimate": res[_R_EST:_R_EST + 6],
+            "state": res[kernels.R_STATE:kernels.R_STATE + 6],
+            "estimate": res[kernels.R_EST:kernels.R_EST + 6],
+            "port": port1,
             "time": self.steps * self.config.dt,
             "is_success": docked,
             "h": res[kernels.O_H1:kernels.O_H3 + 1],
@@ -426,10 +473,13 @@ class SliderDockEnv(gym.Env):
             from slider_gym.render import FrameRenderer
 
             self._renderer = FrameRenderer(self.config)
+        # drawn in the port's frame (the paper's picture; a moving port stays at the origin)
         trail = np.asarray(self._trail)
+        rel = self.state.copy()
+        rel[:2] -= self.port[:2]
         if self.render_mode == "rgb_array":
-            return self._renderer.rgb_array(self.state, trail)
-        self._renderer.show(self.state, trail)
+            return self._renderer.rgb_array(rel, trail)
+        self._renderer.show(rel, trail)
         return None
 
     def close(self):
@@ -447,9 +497,10 @@ class SliderDockEnv(gym.Env):
         return u
 
     def _observation(self) -> np.ndarray:
-        """The observation of the state estimate (the exact state when no estimate error is declared)."""
+        """The observation of the state estimate (the exact state when no estimate error is declared),
+        relative to the port."""
         obs = np.empty(8, dtype=np.float32)
-        kernels.observe32(self.estimate, obs)
+        kernels.observe32_port(self.estimate, self.port, obs)
         return obs
 
 

@@ -1,8 +1,10 @@
 """One control period of the docking task, compiled: the plant, the barriers, the reward, the outcome.
 
 The single environment (:class:`slider_gym.env.SliderDockEnv`), the vector
-environment and the falsification harness all step through :func:`task_period`,
-so there is one definition of the reward, of docking and of a collision.
+environment and the falsification harness all step through :func:`task_period`
+(:func:`task_period_port` for a moving station), so there is one definition of the
+reward, of docking and of a collision. Everything the task measures is relative to
+the port: the barriers, the distance, the docking speed.
 
 The task's parameters travel as one float64 vector (:func:`task_params`, indices
 ``T_*``, which also holds the declared bounds of the state estimate's error and
@@ -34,7 +36,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from slider_gym import pcg64
+from slider_gym import pcg64, station
 from slider_gym.barriers import barrier_kernel, keepout_violated
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body, propagate_body
@@ -81,14 +83,25 @@ def wrap(x):
     return x - 2.0 * math.pi * math.floor((x + math.pi) / (2.0 * math.pi))
 
 
+NO_PORT = np.zeros(6)
+"""A port fixed at the origin: ``(p_x, p_y, v_x, v_y, a_x, a_y)`` all zero."""
+
+
 @njit(cache=True)
 def task_period(state, action, theta_cmd, plant, task, out_state, out):
+    """:func:`task_period_port` with the port fixed at the origin (the paper's task)."""
+    return task_period_port(state, action, theta_cmd, plant, task, NO_PORT, NO_PORT, out_state, out)
+
+
+@njit(cache=True)
+def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_state, out):
     """Advance the task by one control period.
 
     Parameters
     ----------
     state : (6,) float64
-        The exact state at the start of the period.
+        The exact state at the start of the period (inertial position and heading,
+        body-frame velocities).
     action : (3,) float64
         The finite inertial command ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``; it is
         clipped to U.
@@ -97,10 +110,13 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
         with: the state's own heading, or its estimate.
     plant, task : float64 vectors
         :func:`plant_vector`, :func:`task_params`.
+    port0, port1 : (6,) float64
+        The port at the start and at the end of the period,
+        ``(p_x, p_y, v_x, v_y, a_x, a_y)`` (:func:`slider_gym.station.port_state`).
     out_state : (6,) float64
         The state at the end of the period (written only when the result is ``OK``).
     out : (N_OUT,) float64
-        The outputs of the module docstring.
+        The outputs of the module docstring, relative to the port.
 
     Returns
     -------
@@ -120,18 +136,23 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
     for j in range(6):
         if not math.isfinite(new[j]):
             return NONFINITE
-    h1, h2, h3, g1x, g1y, _, _, bearing = barrier_kernel(new[0], new[1], new[2], task[T_A], task[T_THETA_V])
+    rx, ry = new[0] - port1[0], new[1] - port1[1]
+    h1, h2, h3, g1x, g1y, _, _, bearing = barrier_kernel(rx, ry, new[2], task[T_A], task[T_THETA_V])
     if not (math.isfinite(h1) and math.isfinite(g1x) and math.isfinite(g1y)):
         return NONFINITE
     for j in range(6):
         out_state[j] = new[j]
-    dist = math.hypot(new[0], new[1])
-    speed = math.hypot(new[3], new[4])
+    dist = math.hypot(rx, ry)
+    if port1[2] == 0.0 and port1[3] == 0.0:
+        speed = math.hypot(new[3], new[4])
+    else:
+        c, s = math.cos(new[2]), math.sin(new[2])
+        speed = math.hypot(c * new[3] - s * new[4] - port1[2], s * new[3] + c * new[4] - port1[3])
     heading_err = abs(wrap(new[2] - math.pi))
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
-    collided = (not docked) and keepout_violated(h1, new[0], new[1], task[T_CAPTURE])
-    prev_dist = math.hypot(state[0], state[1])
+    collided = (not docked) and keepout_violated(h1, rx, ry, task[T_CAPTURE])
+    prev_dist = math.hypot(state[0] - port0[0], state[1] - port0[1])
     prev_heading = abs(wrap(state[2] - math.pi))
     reward = (task[T_W_PROGRESS] * (prev_dist - dist) + task[T_W_HEADING] * (prev_heading - heading_err)
               - task[T_W_TIME] - (0.0 if locked else task[T_W_LOCK]))
@@ -151,14 +172,22 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
 
 @njit(cache=True)
 def observe(state, out):
-    """The observation (8,) of a 6-state: ``r_x, r_y, cos theta, sin theta, vbar_x, vbar_y, w_z,
-    wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad]."""
+    """:func:`observe_port` with the port fixed at the origin."""
+    observe_port(state, NO_PORT, out)
+
+
+@njit(cache=True)
+def observe_port(state, port, out):
+    """The observation (8,) of a 6-state relative to the port: ``r_x, r_y, cos theta, sin theta,
+    vbar_x, vbar_y, w_z, wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad], with ``r`` the position
+    and ``vbar`` the inertial velocity relative to the port (``port`` as in :func:`task_period_port`)."""
     c, s = math.cos(state[2]), math.sin(state[2])
-    r2 = state[0] * state[0] + state[1] * state[1]
-    psi = math.atan2(-state[1], -state[0]) if r2 > 0.0 else 0.0
-    out[0], out[1], out[2], out[3] = state[0], state[1], c, s
-    out[4] = c * state[3] - s * state[4]
-    out[5] = s * state[3] + c * state[4]
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    r2 = rx * rx + ry * ry
+    psi = math.atan2(-ry, -rx) if r2 > 0.0 else 0.0
+    out[0], out[1], out[2], out[3] = rx, ry, c, s
+    out[4] = c * state[3] - s * state[4] - port[2]
+    out[5] = s * state[3] + c * state[4] - port[3]
     out[6] = state[5]
     out[7] = wrap(psi - state[2])
 
@@ -190,24 +219,45 @@ def estimate_error(state, d, task, out):
 @njit(cache=True)
 def observe32(state, out):
     """:func:`observe`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``)."""
+    observe32_port(state, NO_PORT, out)
+
+
+@njit(cache=True)
+def observe32_port(state, port, out):
+    """:func:`observe_port`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``)."""
     o = np.empty(8)
-    observe(state, o)
+    observe_port(state, port, o)
     for j in range(8):
         out[j] = np.float32(o[j])
 
 
+N_PLANT = 10
+"""Entries of :func:`plant_vector`."""
+P_TRAJ = N_TASK + N_PLANT
+"""Where the station's trajectory (:func:`slider_gym.station.trajectory`) starts in :func:`env_period`'s ``params``."""
+N_ENV_PARAMS = P_TRAJ + station.N_TRAJ
+(R_STATE, R_EST, R_PORT) = (N_OUT, N_OUT + 6, N_OUT + 12)
+N_ENV_RES = N_OUT + 18
+""":func:`env_period`'s ``res``: the outputs of :func:`task_period_port`, then the new state, its estimate, the
+port at the end of the period."""
+
+
 @njit(cache=True)
-def env_period(state, action, theta_cmd, d, params, new_state, new_est, obs, res, violation):
-    """The single environment's step, one compiled call: :func:`task_period` with the checks and
+def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_est, obs, res, violation):
+    """The single environment's step, one compiled call: :func:`task_period_port` with the checks and
     outputs :class:`slider_gym.env.SliderDockEnv` needs.
 
-    ``params`` is ``(task_params, plant_vector)`` concatenated. The action must be
-    finite (else ``BAD_ACTION`` and nothing is written). On ``OK``, ``new_state`` is
-    the state after the period, ``new_est`` its estimate (``d``: the six draws of
-    :func:`estimate_error` when the task's estimate is noisy), ``obs`` (8,) float32
-    the observation of the estimate, ``res`` the outputs ``out`` of :func:`task_period`
-    (``N_OUT``) followed by a copy of the new state and of the estimate (for the info),
-    and ``violation`` (3,) bool ``h < 0``.
+    ``params`` (``N_ENV_PARAMS``) is ``(task_params, plant_vector, trajectory)`` concatenated (the
+    station's trajectory, :func:`slider_gym.station.trajectory`); ``port0`` (6,) the port at the
+    start of the period and ``t1`` [s] the time at its end, where the port is
+    :func:`slider_gym.station.port_state`. The action must be finite (else ``BAD_ACTION``
+    and nothing is written). On ``OK``, ``new_state`` is the state after the period,
+    ``new_est`` its estimate (``d``: the six draws of :func:`estimate_error` when the
+    task's estimate is noisy), ``obs`` (8,) float32 the observation of the estimate
+    relative to the new port, ``res`` (``N_ENV_RES``) the outputs ``out`` of
+    :func:`task_period_port` (``N_OUT``) followed by a copy of the new state, of the
+    estimate and the port at ``t1`` (``R_STATE``, ``R_EST``, ``R_PORT``), and ``violation``
+    (3,) bool ``h < 0``.
     """
     for j in range(3):
         if not math.isfinite(action[j]):
@@ -216,7 +266,9 @@ def env_period(state, action, theta_cmd, d, params, new_state, new_est, obs, res
     for j in range(3):
         u[j] = action[j]
     task = params[:N_TASK]
-    code = task_period(state, u, theta_cmd, params[N_TASK:], task, new_state, res)
+    port1 = res[R_PORT:R_PORT + 6]
+    station.port_state(params[P_TRAJ:N_ENV_PARAMS], t1, port1)
+    code = task_period_port(state, u, theta_cmd, params[N_TASK:P_TRAJ], task, port0, port1, new_state, res)
     if code != OK:
         return code
     if task[T_NOISY] > 0.0:
@@ -224,34 +276,39 @@ def env_period(state, action, theta_cmd, d, params, new_state, new_est, obs, res
     else:
         for j in range(6):
             new_est[j] = new_state[j]
-    observe32(new_est, obs)
+    observe32_port(new_est, port1, obs)
     for j in range(6):
-        res[N_OUT + j] = new_state[j]
-        res[N_OUT + 6 + j] = new_est[j]
+        res[R_STATE + j] = new_state[j]
+        res[R_EST + j] = new_est[j]
     for j in range(3):
         violation[j] = res[O_H1 + j] < 0.0
     return OK
 
 
 @njit(cache=True)
-def vector_period(i, u, states, estimates, plants, task, rngs, out, scratch):
+def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, out, scratch):
     """One period of environment ``i`` of the vector environment, in place on its arrays.
 
     ``u`` (3,) is the finite command; it is rotated into the body frame with the
-    estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. On ``OK``,
-    ``states[i]`` and ``estimates[i]`` are the new state and its estimate (the
-    error drawn from the PCG64 state ``rngs[i]`` when noisy) and ``out`` (N_OUT,)
-    holds :func:`task_period`'s outputs; otherwise nothing is changed. ``scratch``:
-    room for 6 + N_DRAWS floats.
+    estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. The port moves
+    from ``ports[i]`` (6,) to its place on the trajectory ``trajs[i]`` at the period's
+    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``,
+    ``states[i]``, ``estimates[i]`` and ``ports[i]`` are the new state, its estimate (the
+    error drawn from the PCG64 state ``rngs[i]`` when noisy) and the new port, and ``out``
+    (N_OUT,) holds :func:`task_period_port`'s outputs; otherwise nothing is changed
+    (``steps`` is the caller's to advance). ``scratch``: room for 12 + N_DRAWS floats.
     """
     new = scratch[:6]
-    code = task_period(states[i], u, estimates[i, 2], plants[i], task, new, out)
+    port1 = scratch[6:12]
+    station.port_state(trajs[i], (steps[i] + 1) * task[T_DT], port1)
+    code = task_period_port(states[i], u, estimates[i, 2], plants[i], task, ports[i], port1, new, out)
     if code != OK:
         return code
     for j in range(6):
         states[i, j] = new[j]
+        ports[i, j] = port1[j]
     if task[T_NOISY] > 0.0:
-        d = scratch[6:6 + N_DRAWS]
+        d = scratch[12:12 + N_DRAWS]
         row = rngs[i]
         for j in range(N_DRAWS):
             d[j] = pcg64.next_double(row)
@@ -272,10 +329,10 @@ def period_end(out, task, steps_i, max_steps):
 
 
 @njit(cache=True)
-def _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
-                obs, codes):
+def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
+                flags, outs, obs, codes):
     """Environment ``i`` of :func:`vector_step`."""
-    scratch = np.empty(6 + N_DRAWS)
+    scratch = np.empty(12 + N_DRAWS)
     u = np.empty(3)
     for j in range(3):
         u[j] = actions[i, j]
@@ -283,7 +340,7 @@ def _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, 
     terminated = truncated = False
     code = OK
     for _ in range(hold):
-        code = vector_period(i, u, states, estimates, plants, task, rngs, outs[i], scratch)
+        code = vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i], scratch)
         if code != OK:
             break
         steps[i] += 1
@@ -295,31 +352,32 @@ def _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, 
     rewards[i] = total
     flags[i, 0] = terminated
     flags[i, 1] = truncated
-    observe32(estimates[i], obs[i])
+    observe32_port(estimates[i], ports[i], obs[i])
 
 
 @njit(cache=True)
-def vector_step(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags, outs,
-                obs, codes):
+def vector_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
+                flags, outs, obs, codes):
     """Advance every environment ``i`` with ``run[i]`` by ``hold`` periods of ``actions[i]`` (finite), stopping
     at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards are summed.
 
-    Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``rngs`` (N, 4) uint64,
+    Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``trajs`` (N, station.N_TRAJ)
+    the stations' trajectories, ``ports`` (N, 6) the ports now (updated), ``rngs`` (N, 4) uint64,
     ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``flags`` (N, 2) bool
     (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
     (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
     """
     for i in range(actions.shape[0]):
         if run[i]:
-            _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                        outs, obs, codes)
+            _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                        rewards, flags, outs, obs, codes)
 
 
 @njit(cache=True, parallel=True)
-def vector_step_parallel(actions, run, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                         outs, obs, codes):
+def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                         rewards, flags, outs, obs, codes):
     """:func:`vector_step` with the environments spread over numba's threads (``prange``); the same answers."""
     for i in prange(actions.shape[0]):
         if run[i]:
-            _vector_env(i, actions, hold, states, estimates, plants, task, rngs, steps, max_steps, rewards, flags,
-                        outs, obs, codes)
+            _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                        rewards, flags, outs, obs, codes)

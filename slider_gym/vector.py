@@ -10,13 +10,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from slider_gym import kernels, pcg64
+from slider_gym import kernels, pcg64, station
 from slider_gym.config import SliderConfig
 from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
 
 PARALLEL_MIN_ENVS = 64
 """With ``parallel=None`` (the default), the kernels run in parallel from this many environments on."""
-STEP_INFO_KEYS = ("state", "estimate", "time", "is_success", "h", "violation", "locked", "docked", "collided",
+STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
                   "action_clipped", "action")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
 
@@ -107,6 +107,15 @@ class SliderDockVectorEnv(VectorEnv):
     the compiled loop, on a copy of the generator's state
     (:mod:`slider_gym.pcg64`), which is copied back before Python draws again.
 
+    ## Station
+
+    The station options of the single environment (`station_motion`, `station_speed`,
+    `station_turn_rate`, `station_course`) hold for every environment: each has its own
+    trajectory (`trajectories` (num_envs, `slider_gym.station.N_TRAJ`), a random one drawn
+    at each of its episodes' starts from its own generator, in the single environment's
+    order) and its port now (`ports` (num_envs, 6), `(p_x, p_y, v_x, v_y, a_x, a_y)`),
+    which the compiled loop moves every period; `info["port"]` is `ports`.
+
     ## Info
 
     Every `reset` and `step` returns the single environment's info keys
@@ -121,8 +130,9 @@ class SliderDockVectorEnv(VectorEnv):
     (spread the environments over numba's threads, `prange`; the answers do not
     depend on it; default: from :data:`PARALLEL_MIN_ENVS` environments on. On a machine
     shared with other work, numba's default OpenMP layer can stall a parallel call for a
-    scheduler time slice; the scripts select numba's `workqueue` layer); and, as for the single environment, `config=` or
-    any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
+    scheduler time slice; `benchmarks/bench_env.py` selects numba's `workqueue` layer, and so
+    can a script, with `numba.config.THREADING_LAYER` before the first parallel call); and, as for the
+    single environment, `config=` or any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
     every environment, or (num_envs, 6)), `plant` (a mapping, for every environment)
     and `reset_mask`. Rendering is not supported (`render_mode` must be None).
 
@@ -131,7 +141,7 @@ class SliderDockVectorEnv(VectorEnv):
     A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
     :meth:`prepare_step` (the checked actions and the mask of environments that
     step), runs its own compiled loop over the arrays (`states`, `estimates`,
-    `plants`, `task`, `rng_rows`, `steps`, `max_steps`, `rewards`, `flags`, `outs`,
+    `plants`, `task`, `trajectories`, `ports`, `rng_rows`, `steps`, `max_steps`, `rewards`, `flags`, `outs`,
     `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
 
     ## Version History
@@ -178,6 +188,11 @@ class SliderDockVectorEnv(VectorEnv):
         self.states = np.zeros((n, 6))
         self.estimates = np.zeros((n, 6))
         self.plants = np.array([p.vector for p in self.plant_draws])
+        # the stations' trajectories (drawn per episode for station_motion="random") and the ports now
+        self.trajectories = np.zeros((n, station.N_TRAJ))
+        if self.config.station_motion != "random":
+            self.trajectories[:] = station.trajectory(self.config)
+        self.ports = np.zeros((n, 6))
         self.rng_rows = np.zeros((n, 4), dtype=np.uint64)
         self.steps = np.zeros(n, dtype=np.int64)
         self.rewards = np.zeros(n)
@@ -230,8 +245,9 @@ class SliderDockVectorEnv(VectorEnv):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
         step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
-        step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.rng_rows, self.steps,
-             self.max_steps, self.rewards, self.flags, self.outs, self.observations, self.codes)
+        step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
+             self.rng_rows, self.steps, self.max_steps, self.rewards, self.flags, self.outs, self.observations,
+             self.codes)
         obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
         return obs, rewards, terminated, truncated, infos
 
@@ -328,6 +344,7 @@ class SliderDockVectorEnv(VectorEnv):
         return {
             "state": self.states.copy(),
             "estimate": self.estimates.copy(),
+            "port": self.ports.copy(),
             "time": self.steps * self.config.dt,
             "is_success": docked,
             "h": h,
@@ -343,18 +360,21 @@ class SliderDockVectorEnv(VectorEnv):
         """Start a new episode in environment ``i`` (the single environment's draws, in its order, on
         its generator), write its arrays and observation; return its reset info."""
         gen = self._generator(i, seed)
-        state, plant, estimate = episode_start(self.config, gen, options, self.plant_draws[i], self.task)
+        state, plant, trajectory, estimate = episode_start(self.config, gen, options, self.plant_draws[i],
+                                                           self.trajectories[i], self.task)
         if self.noisy:
             pcg64.pack(gen, self.rng_rows[i])
         self.plant_draws[i] = plant
         self.states[i] = state
         self.estimates[i] = estimate
         self.plants[i] = plant.vector
+        self.trajectories[i] = trajectory
+        station.port_state(self.trajectories[i], 0.0, self.ports[i])
         self.steps[i] = 0
         self.flags[i] = False
         self._ended[i] = False
-        kernels.observe32(estimate, self.observations[i])
-        return reset_info(self.config, state, estimate)
+        kernels.observe32_port(estimate, self.ports[i], self.observations[i])
+        return reset_info(self.config, state, estimate, self.ports[i])
 
     def _generator(self, i: int, seed: int | None) -> np.random.Generator:
         """Environment ``i``'s generator, as ``gymnasium.Env.reset(seed=seed)`` keeps it (a new one for a

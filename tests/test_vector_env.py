@@ -5,7 +5,8 @@ stack (time limit included), behind ``ShieldWrapper`` for the shielded one and `
 for the hold, in a ``SyncVectorEnv`` with the same autoreset mode. With the same seeds and actions
 every observation, reward, flag and info (keys, masks, dtypes, values) must be equal, bit for bit:
 the exact model and a declared uncertainty (plant draws and a noisy estimate, drawn inside the
-compiled loop), with docking, collisions and truncations inside the run. Then: the autoreset
+compiled loop), a fixed and a moving station (a circle, and seeded random paths drawn per episode),
+with docking, collisions and truncations inside the run. Then: the autoreset
 modes, the info layout, Gymnasium's checkers, the compiled generator against NumPy's, and the
 prange kernels against the serial ones.
 """
@@ -74,10 +75,12 @@ def _pair(shield: bool, hold: int, mode: str, **config):
     return native, sync
 
 
-def _actions(t: int, rng: np.random.Generator) -> np.ndarray:
+def _actions(t: int, rng: np.random.Generator, port: np.ndarray) -> np.ndarray:
     """Env 0 creeps into the port (it docks), env 1 drives into the keep-out from behind (it collides
-    unshielded), env 2 acts at random; float32 and float64 in turn."""
+    unshielded), both relative to the port (``port`` (N, 6), the last info's: its velocity added), env 2
+    acts at random; float32 and float64 in turn."""
     a = np.array([[-0.02, 0.0, 0.0], [0.5, 0.0, 0.0], rng.uniform(-0.6, 0.6, 3)])
+    a[:2, :2] += port[:2, 2:4]
     return a.astype(np.float32) if t % 2 else a
 
 
@@ -93,17 +96,26 @@ def _start(env, seed):
 
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 @pytest.mark.parametrize("hold", [1, 10])
-@pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC})],
-                         ids=["exact-next-step", "uncertain-same-step"])
+@pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC}),
+                                          ("NextStep", {"station_motion": "circle"}),
+                                          ("SameStep", {"station_motion": "random", "uncertainty": UNC})],
+                         ids=["exact-next-step", "uncertain-same-step", "circle-station-next-step",
+                              "random-station-uncertain-same-step"])
 def test_the_vector_env_is_n_single_envs_bit_for_bit(shield, hold, mode, config):
     native, sync = _pair(shield, hold, mode, **config)
-    _same(_start(native, 5), _start(sync, 5))
+    started = _start(native, 5)
+    _same(started, _start(sync, 5))
+    port = started[-1][1]["port"]
+    moving = config.get("station_motion", "fixed") != "fixed"
     rng = np.random.default_rng(0)
     ended = {"terminated": 0, "truncated": 0, "collided": 0, "docked": 0}
     for t in range(300 // hold):
-        a = _actions(t, rng)
+        a = _actions(t, rng, port)
         got, want = native.step(a), sync.step(a)
         _same(got, want, (t,))
+        port = got[4]["port"]
+        if moving:
+            assert np.any(port[:, 2:4] != 0.0)  # the ports move (and the comparison covers them)
         ended["terminated"] += int(got[2].sum())
         ended["truncated"] += int(got[3].sum())
         final = got[4].get("final_info", got[4])
