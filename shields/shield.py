@@ -116,6 +116,9 @@ class BatchResult:
 
 
 _FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+PARALLEL_MIN_STATES = 256
+""":meth:`Shield.project_batch` runs in parallel from this many states on (below, a parallel region costs more
+than it saves)."""
 
 
 def _is_vector(value, n: int) -> bool:
@@ -280,13 +283,16 @@ class Shield:
             raise ValueError(f"theta_v must be finite and in (0, pi/2), got {theta_v!r}")
         return tv
 
-    def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None) -> BatchResult:
+    def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None,
+                      parallel: bool | None = None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
 
         ``theta_v`` is a half-angle [rad], an (N,) array of them, or ``"auto"``;
         ``memory`` an (N,) array of certificate memories (default none); ``ports`` (N, 4)
-        the ports (default fixed at the origin). The answers are those of
-        :meth:`project`, state by state.
+        the ports (default fixed at the origin). ``parallel`` spreads the states over
+        numba's threads (``qp.project_batch_parallel``; default: from
+        :data:`PARALLEL_MIN_STATES` states on; the fast backend only). The answers are those
+        of :meth:`project`, state by state, either way.
         """
         raw = np.asarray(states)
         n = raw.shape[0] if raw.ndim == 2 else -1
@@ -310,7 +316,9 @@ class Shield:
         mem = np.zeros(n, dtype=np.int64) if memory is None else np.asarray(memory, dtype=np.int64).reshape(n)
         t0 = time.perf_counter()
         if self._cvx is None:
-            qp.project_batch(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
+            run = qp.project_batch_parallel if (n >= PARALLEL_MIN_STATES if parallel is None else parallel) \
+                else qp.project_batch
+            run(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
         else:
             for i in range(n):
                 out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), out_u[i],

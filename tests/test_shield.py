@@ -818,6 +818,25 @@ def test_project_batch_equals_project_row_by_row():
             assert b2.u[i].tobytes() == shield.project(states[i], ups[i], theta_v=TVB).u.tobytes()
 
 
+def test_project_batch_in_parallel_equals_the_serial_batch():
+    """qp.project_batch_parallel (prange) gives the serial batch's answers, bit for bit, with ports too."""
+    rng = np.random.default_rng(5)
+    for cfg in (CFG0, CFG, CFG.replace(station_motion="random")):
+        shield = Shield(cfg)
+        n = 600
+        states = _random_states(rng, n, vmax=2.0, wmax=2.0, outside=False)
+        ups = rng.uniform(-1.0, 1.0, (n, 3))
+        ports = np.zeros((n, 4))
+        if cfg.station_motion != "fixed":
+            ports[:, :2] = rng.uniform(-0.3, 0.3, (n, 2))
+            ang = rng.uniform(-np.pi, np.pi, n)
+            ports[:, 2], ports[:, 3] = 0.9 * cfg.station_speed * np.cos(ang), 0.9 * cfg.station_speed * np.sin(ang)
+        serial = shield.project_batch(states, ups, theta_v="auto", ports=ports, parallel=False)
+        par = shield.project_batch(states, ups, theta_v="auto", ports=ports, parallel=True)
+        for name in ("u", "status", "h", "active", "slack", "mode", "b"):
+            assert getattr(serial, name).tobytes() == getattr(par, name).tobytes(), name
+
+
 def test_project_batch_cvxpy_backend_matches_fast():
     rng = np.random.default_rng(13)
     states = _random_states(rng, 40)
