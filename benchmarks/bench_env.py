@@ -1,16 +1,30 @@
-"""Steps per second of SliderDock-v0 against Gymnasium's Pendulum-v1, measured side by side.
+"""Environment steps per second of SliderDock-v0 against Gymnasium's Pendulum-v1, measured side by side.
 
-Both go through ``gym.make`` (with its default wrappers) and step through
-pre-sampled actions, resetting on episode end. The two are timed in alternating
-rounds in the same process, and the median round is reported, so machine noise
-hits both alike. Also reports the shielded stack, for information.
+In one process, in alternating rounds (so machine noise hits every entry alike),
+reporting the median round of each:
 
-    python benchmarks/bench_env.py [--steps 20000] [--rounds 5]
+- ``Pendulum-v1``: ``gym.make`` (its default wrappers), one environment: the reference;
+- ``SliderDock-v0``: ``gym.make``, one environment, unshielded (target >= 1.5x Pendulum-v1);
+- ``SliderDock-v0 + shield``: ``ShieldWrapper(gym.make(...))`` (target >= 1.0x Pendulum-v1);
+- ``make_vec sync + shield``: ``gym.make_vec(..., vectorization_mode="sync",
+  wrappers=[ShieldWrapper])``, the Gymnasium vector route without the native
+  environment, for reference;
+- ``native vector`` and ``native vector + shield``: ``gym.make_vec("SliderDock-v0",
+  num_envs=N)`` (``slider_gym.vector.SliderDockVectorEnv``), bare and in
+  ``shields.vector.ShieldedVectorEnv``, over numba's threads (target for the shielded
+  one at N = 1024 on 2 cores: >= 1,000,000 env steps/s and >= 12x Pendulum-v1).
+
+Every entry steps through pre-sampled actions (uniform in the action box) and
+resets on episode end (the vector environments autoreset). Env steps/s counts
+one environment advancing one control period.
+
+    python benchmarks/bench_env.py [--steps 20000] [--rounds 5] [--num-envs 1024] [--station fixed]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -18,9 +32,17 @@ import gymnasium as gym
 import numpy as np
 
 import slider_gym  # noqa: F401
+from slider_gym import station
+
+TARGETS = {  # entry: (least ratio to Pendulum-v1, least env steps/s or None)
+    "SliderDock-v0": (1.5, None),
+    "SliderDock-v0 + shield": (1.0, None),
+    "native vector + shield": (12.0, 1_000_000.0),
+}
 
 
 def steps_per_second(env: gym.Env, actions: np.ndarray, seed: int = 0) -> float:
+    """One environment: env steps/s over ``actions`` (one per step)."""
     env.reset(seed=seed)
     t0 = time.perf_counter()
     for a in actions:
@@ -30,34 +52,84 @@ def steps_per_second(env: gym.Env, actions: np.ndarray, seed: int = 0) -> float:
     return len(actions) / (time.perf_counter() - t0)
 
 
+def vector_steps_per_second(env: gym.vector.VectorEnv, actions: np.ndarray, calls: int) -> float:
+    """A vector environment: env steps/s over ``calls`` steps, cycling through the batches ``actions``
+    (K, N, 3); it autoresets."""
+    t0 = time.perf_counter()
+    for t in range(calls):
+        env.step(actions[t % len(actions)])
+    return calls * env.num_envs / (time.perf_counter() - t0)
+
+
 def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=20000, help="steps per round")
+    parser.add_argument("--steps", type=int, default=20000, help="steps per round of each single environment")
     parser.add_argument("--rounds", type=int, default=5, help="alternating timing rounds")
+    parser.add_argument("--num-envs", type=int, default=1024, help="environments of the native vector env")
+    parser.add_argument("--vec-env-steps", type=int, default=400_000,
+                        help="env steps per round of each native vector env (num_envs per call)")
+    parser.add_argument("--sync-envs", type=int, default=16, help="environments of the make_vec sync reference")
+    parser.add_argument("--station", choices=sorted(station.CHOICES), default="fixed",
+                        help="the docking station of every SliderDock entry")
+    parser.add_argument("--threading-layer", default="workqueue",
+                        help="numba's threading layer for the parallel kernels ('default': numba's choice)")
     args = parser.parse_args(argv)
 
-    from shields import ShieldWrapper
+    import numba
 
+    if args.threading_layer != "default":
+        numba.config.THREADING_LAYER = args.threading_layer
+    from shields import ShieldWrapper
+    from shields.vector import ShieldedVectorEnv
+
+    kw = {"station_motion": station.CHOICES[args.station]}
     rng = np.random.default_rng(0)
-    envs = {
-        "SliderDock-v0": (gym.make("SliderDock-v0"), rng.uniform(-0.5, 0.5, (args.steps, 3)).astype(np.float32)),
+    n, k = args.num_envs, 8
+    calls = max(1, args.vec_env_steps // n)
+    single = {
         "Pendulum-v1": (gym.make("Pendulum-v1"), rng.uniform(-2, 2, (args.steps, 1)).astype(np.float32)),
-        "SliderDock-v0 + shield": (ShieldWrapper(gym.make("SliderDock-v0")),
+        "SliderDock-v0": (gym.make("SliderDock-v0", **kw),
+                          rng.uniform(-0.5, 0.5, (args.steps, 3)).astype(np.float32)),
+        "SliderDock-v0 + shield": (ShieldWrapper(gym.make("SliderDock-v0", **kw)),
                                    rng.uniform(-0.5, 0.5, (args.steps, 3)).astype(np.float32)),
     }
-    for env, actions in envs.values():  # warm-up: numba compilation, first-step checker
+    sync = gym.make_vec("SliderDock-v0", num_envs=args.sync_envs, vectorization_mode="sync",
+                        wrappers=[ShieldWrapper], **kw)
+    vector = {
+        f"make_vec sync + shield (N={args.sync_envs})":
+            (sync, rng.uniform(-0.5, 0.5, (k, args.sync_envs, 3)).astype(np.float32),
+             max(1, args.steps // (4 * args.sync_envs))),
+        "native vector": (gym.make_vec("SliderDock-v0", num_envs=n, **kw),
+                          rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
+        "native vector + shield": (ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=n, **kw)),
+                                   rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
+    }
+    for env, actions in single.values():  # warm-up: numba compilation, first-step checker
         steps_per_second(env, actions[:500])
-    rates: dict[str, list[float]] = {name: [] for name in envs}
+    for env, actions, _ in vector.values():
+        env.reset(seed=0)
+        vector_steps_per_second(env, actions, 5)
+    rates: dict[str, list[float]] = {name: [] for name in [*single, *vector]}
     for _ in range(args.rounds):
-        for name, (env, actions) in envs.items():
+        for name, (env, actions) in single.items():
             rates[name].append(steps_per_second(env, actions))
+        for name, (env, actions, c) in vector.items():
+            rates[name].append(vector_steps_per_second(env, actions, c))
     med = {name: statistics.median(r) for name, r in rates.items()}
-    print(f"{'environment':26s} {'steps/s':>10s} {'us/step':>9s}")
+    ref = med["Pendulum-v1"]
+    layer = numba.threading_layer()  # set once a parallel kernel has run (the warm-up)
+    print(f"station={args.station}, native N={n}, numba threads={numba.get_num_threads()} ({layer} layer), "
+          f"{os.cpu_count()} cpus; medians of {args.rounds} alternating rounds")
+    print(f"{'entry':34s} {'env steps/s':>12s} {'us/env step':>12s} {'x Pendulum':>11s}  target")
     for name, r in med.items():
-        print(f"{name:26s} {r:10.0f} {1e6 / r:9.1f}")
-    ratio = med["SliderDock-v0"] / med["Pendulum-v1"]
-    print(f"ratio SliderDock-v0 / Pendulum-v1 = {ratio:.2f}  (target >= 0.3)")
-    return {**med, "ratio": ratio}
+        target = ""
+        if name in TARGETS:
+            least_ratio, least_rate = TARGETS[name]
+            ok = r / ref >= least_ratio and (least_rate is None or r >= least_rate)
+            target = f">= {least_ratio:g}x" + (f" and >= {least_rate:,.0f}/s" if least_rate else "") + \
+                ("  met" if ok else "  MISSED")
+        print(f"{name:34s} {r:12,.0f} {1e6 / r:12.3f} {r / ref:11.2f}  {target}")
+    return {**med, **{f"ratio {name}": r / ref for name, r in med.items()}}
 
 
 if __name__ == "__main__":
