@@ -115,6 +115,18 @@ class BatchResult:
                             int(self.b[i, qp.OB_MEMORY]))
 
 
+_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+PARALLEL_MIN_STATES = 256
+""":meth:`Shield.project_batch` runs in parallel from this many states on (below, a parallel region costs more
+than it saves)."""
+
+
+def _is_vector(value, n: int) -> bool:
+    """Whether ``value`` is a float64 or float32 ndarray of shape (n,): the compiled call takes it as it is
+    (and checks that it is finite)."""
+    return type(value) is np.ndarray and value.shape == (n,) and value.dtype in _FLOATS
+
+
 def _check(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     try:
         raw = np.asarray(value)
@@ -210,22 +222,37 @@ class Shield:
             If the state, the action or the port has the wrong shape, is not real or
             not finite, or the port moves faster than the config declares.
         """
-        x = _check("state", state, (6,))
-        up = _check("u_policy", u_policy, (3,))
-        pt = self._port(port)
+        x = state if _is_vector(state, 6) and state.dtype == np.float64 else _check("state", state, (6,))
+        up = u_policy if _is_vector(u_policy, 3) else _check("u_policy", u_policy, (3,))
+        if port is None:
+            pt = margins.NO_PORT
+        elif _is_vector(port, 4) and port.dtype == np.float64:
+            pt = port  # the compiled call checks it (qp.port_ok)
+        else:
+            pt = self._port(port)
         tv = self._half_angle(theta_v)
         t0 = time.perf_counter()
-        u, active, slack, h = np.empty(3), np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3)
-        bv = np.empty(qp.N_OUTB)
+        res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
         if self._cvx is None:
-            status, mode = qp.project_one(x, pt, up, tv, self.params, int(memory), u, active, slack, h, bv)
+            status, mode, _ = qp.project_packed(x, pt, up, tv, self.params, int(memory), res, active)
+            if status < 0:  # a bad input: the checks name it
+                _check("state", state, (6,))
+                _check("u_policy", u_policy, (3,))
+                self._port(port)
+                raise AssertionError(f"project_packed refused the input (code {status}) that the checks accept")
         else:
-            status, mode = self._cvx.project(x, pt, up, tv, int(memory), u, active, slack, h, bv)
+            pt = self._port(port)
+            res[qp.R_UP:qp.R_UP + 3] = up
+            status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, int(memory), res[qp.R_U:qp.R_U + 3],
+                                             active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
+                                             res[qp.R_B:qp.R_B + qp.N_OUTB])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += 1
-        return ShieldResult(u, up, qp.STATUS_NAMES[status], h, active, slack, mode == qp.CAPTURE,
-                            float(bv[qp.OB_TV]), qp.MODE_NAMES[mode], bv[:3].copy(), bool(bv[qp.OB_LOCK_CERT] > 0.5),
-                            int(bv[qp.OB_MEMORY]))
+        b = res[qp.R_B:qp.R_B + qp.N_OUTB]
+        return ShieldResult(res[qp.R_U:qp.R_U + 3], res[qp.R_UP:qp.R_UP + 3], qp.STATUS_NAMES[status],
+                            res[qp.R_H:qp.R_H + 3], active, res[qp.R_SLACK:qp.R_SLACK + 3], mode == qp.CAPTURE,
+                            float(b[qp.OB_TV]), qp.MODE_NAMES[mode], b[:3], bool(b[qp.OB_LOCK_CERT] > 0.5),
+                            int(b[qp.OB_MEMORY]))
 
     def _port(self, port) -> np.ndarray:
         """The port as a checked (4,) float64 array; its speed within the config's bound."""
@@ -256,13 +283,16 @@ class Shield:
             raise ValueError(f"theta_v must be finite and in (0, pi/2), got {theta_v!r}")
         return tv
 
-    def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None) -> BatchResult:
+    def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None,
+                      parallel: bool | None = None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
 
         ``theta_v`` is a half-angle [rad], an (N,) array of them, or ``"auto"``;
         ``memory`` an (N,) array of certificate memories (default none); ``ports`` (N, 4)
-        the ports (default fixed at the origin). The answers are those of
-        :meth:`project`, state by state.
+        the ports (default fixed at the origin). ``parallel`` spreads the states over
+        numba's threads (``qp.project_batch_parallel``; default: from
+        :data:`PARALLEL_MIN_STATES` states on; the fast backend only). The answers are those
+        of :meth:`project`, state by state, either way.
         """
         raw = np.asarray(states)
         n = raw.shape[0] if raw.ndim == 2 else -1
@@ -286,7 +316,9 @@ class Shield:
         mem = np.zeros(n, dtype=np.int64) if memory is None else np.asarray(memory, dtype=np.int64).reshape(n)
         t0 = time.perf_counter()
         if self._cvx is None:
-            qp.project_batch(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
+            run = qp.project_batch_parallel if (n >= PARALLEL_MIN_STATES if parallel is None else parallel) \
+                else qp.project_batch
+            run(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
         else:
             for i in range(n):
                 out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), out_u[i],

@@ -36,9 +36,15 @@ class ExactState(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         s = np.array(base.state, dtype=np.float64)
         if not self.port:
             return s
-        p = base.port
-        if p[2] == 0.0 and p[3] == 0.0 and p[0] == 0.0 and p[1] == 0.0:
-            return np.concatenate([s, np.zeros(2)])
-        c, sn = np.cos(s[2]), np.sin(s[2])
-        vx, vy = c * p[2] + sn * p[3], -sn * p[2] + c * p[3]  # the port's velocity in the body frame
-        return np.array([s[0] - p[0], s[1] - p[1], s[2], s[3] - vx, s[4] - vy, s[5], p[2], p[3]])
+        return state_relative_to_port(s, base.port)
+
+
+def state_relative_to_port(state: np.ndarray, port: np.ndarray) -> np.ndarray:
+    """:class:`ExactState`'s ``port=True`` observation (8,) of the float64 6-state ``state`` and the port
+    ``port`` (>= 4 entries, ``(p_x, p_y, v_x, v_y, ...)`` [m, m/s]): for a fixed port the 6-state and two zeros."""
+    s, p = state, port
+    if p[2] == 0.0 and p[3] == 0.0 and p[0] == 0.0 and p[1] == 0.0:
+        return np.concatenate([s, np.zeros(2)])
+    c, sn = np.cos(s[2]), np.sin(s[2])
+    vx, vy = c * p[2] + sn * p[3], -sn * p[2] + c * p[3]  # the port's velocity in the body frame
+    return np.array([s[0] - p[0], s[1] - p[1], s[2], s[3] - vx, s[4] - vy, s[5], p[2], p[3]])
