@@ -81,6 +81,7 @@ class PeriodRecorder(gym.Wrapper):
         self.reward: list[float] = []
         self.docked = False
         self.collided_any = False
+        self.off_table = False
         self.time = 0.0
 
     def reset(self, **kwargs):
@@ -110,6 +111,7 @@ class PeriodRecorder(gym.Wrapper):
         self.reward.append(float(reward))
         self.collided_any |= bool(require(info, "collided"))
         self.docked = bool(require(info, "docked"))
+        self.off_table = bool(require(info, "off_table"))
         self.time = require(info, "time")
         return obs, reward, terminated, truncated, info
 
@@ -185,6 +187,7 @@ class Episode:
     reward : (T,) the environment's reward per period.
     docked, collided_any, truncated : outcome flags.
     time : simulated duration [s] (periods x dt).
+    off_table : the episode ended because the Slider left the table (``info["off_table"]``).
     """
 
     states: np.ndarray
@@ -199,6 +202,7 @@ class Episode:
     collided_any: bool
     truncated: bool
     time: float
+    off_table: bool = False
 
     @property
     def steps(self) -> int:
@@ -229,4 +233,4 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
     return Episode(np.array(rec.states), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
-                   bool(rec.collided_any), bool(truncated), float(rec.time))
+                   bool(rec.collided_any), bool(truncated), float(rec.time), bool(rec.off_table))

@@ -169,6 +169,11 @@ class SliderConfig:
     - ``dock_radius`` [m], ``dock_heading_tol`` [rad], ``dock_speed_tol`` [m/s]:
       the docking tolerance (position, heading about pi, linear speed).
     - ``terminate_on_collision``: end the episode when h1 < 0.
+    - ``table_half_x``, ``table_half_y`` [m]: the air-bearing table is the rectangle
+      ``[-table_half_x, table_half_x] x [-table_half_y, table_half_y]`` around the port;
+      the episode ends when the Slider's centre leaves it. Every start of the start
+      distribution (up to ``start_r_max`` from the port, in any direction) must lie
+      strictly inside it.
     - ``start_r_min``, ``start_r_max`` [m]: range of the start distance to the port.
     - ``start_margin`` [m]: radial clearance of the start outside the cardioid.
     - ``start_view``: ``"in_view"``, ``"out_of_view"`` or ``"any"``: whether the
@@ -201,6 +206,8 @@ class SliderConfig:
     dock_heading_tol: float = 0.05
     dock_speed_tol: float = 0.05
     terminate_on_collision: bool = True
+    table_half_x: float = 5.0
+    table_half_y: float = 5.0
     start_r_min: float = 1.5
     start_r_max: float = 4.0
     start_margin: float = 0.25
@@ -246,7 +253,8 @@ class SliderConfig:
             set_(f.name, float(v))
 
         positive = ("mass", "inertia", "dt", "a", "dock_radius", "dock_heading_tol",
-                    "dock_speed_tol", "start_r_min", "slack_penalty", "theta_v_bar", "port_speed_gain")
+                    "dock_speed_tol", "start_r_min", "slack_penalty", "theta_v_bar", "port_speed_gain",
+                    "table_half_x", "table_half_y")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -274,6 +282,13 @@ class SliderConfig:
                 f"start_r_max must exceed 4*a + start_margin = {4 * self.a + self.start_margin}, "
                 f"got {self.start_r_max!r}"
             )
+        if self.start_r_max >= min(self.table_half_x, self.table_half_y):
+            # Starts lie up to start_r_max from the port in every direction: the disc must be on the table.
+            raise ValueError(
+                f"the start distribution (up to start_r_max = {self.start_r_max} m from the port, in any direction) "
+                f"must fit strictly inside the table [-{self.table_half_x}, {self.table_half_x}] x "
+                f"[-{self.table_half_y}, {self.table_half_y}] m; enlarge table_half_x/table_half_y or reduce "
+                f"start_r_max")
         if self.alpha not in ALPHA_KINDS:
             raise ValueError(f"alpha must be one of {ALPHA_KINDS}, got {self.alpha!r}")
         if self.start_view not in START_VIEWS:
@@ -303,6 +318,37 @@ class SliderConfig:
     def capture(self) -> float:
         """The effective capture radius [m]."""
         return self.dock_radius if self.capture_radius is None else self.capture_radius
+
+    @property
+    def max_speed(self) -> float:
+        """A bound [m/s] on the linear speed that the plant never exceeds once it is below it.
+
+        In the body frame the inner loop gives, per linear axis i, ``dv_i/dt = -kappa_i (v_i - v_i^d)
+        + F_i / m_true + (a term perpendicular to v)`` with ``kappa_i = (m / m_true) g c_i`` (``g`` the
+        true gain ratio; the Coriolis residual ``w (1 - m / m_true) (v_y, -v_x)`` does not change
+        ``|v|``). So ``d|v|/dt <= -kappa_min |v| + kappa_max |v^d| + |F| / m_true``: the disc
+        ``|v| <= max_speed`` is invariant, with ``|v^d| <= hypot(u_max_x, u_max_y)`` (a rotated command
+        in U) and
+
+            max_speed = hypot(u_max_x, u_max_y) * max(c1, c2) / min(c1, c2)
+                        + force / (m * gain_ratio_lo * min(c1, c2)),
+
+        where the mass ratio cancels. For the defaults it is ``sqrt(0.5) = 0.7071`` m/s.
+        ``reset(options={"state": ...})`` rejects faster starts.
+        """
+        un, c_lin = self.uncertainty, self.c[:2]
+        return (math.hypot(self.u_max[0], self.u_max[1]) * max(c_lin) / min(c_lin)
+                + un.force / (self.mass * un.gain_ratio[0] * min(c_lin)))
+
+    @property
+    def max_yaw_rate(self) -> float:
+        """A bound [rad/s] on the yaw rate that the plant never exceeds once it is below it.
+
+        ``dw/dt = -(I_zz / I_true) g c3 (w - w^d) + tau / I_true``, so ``|w|`` stays within
+        ``u_max_w + torque / (I_zz * gain_ratio_lo * c3)`` (0.5 rad/s for the defaults).
+        """
+        un = self.uncertainty
+        return self.u_max[2] + un.torque / (self.inertia * un.gain_ratio[0] * self.c[2])
 
     @property
     def plant_params(self) -> np.ndarray:

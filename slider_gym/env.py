@@ -60,7 +60,29 @@ class PlantDraw:
     def __repr__(self) -> str:
         return f"PlantDraw({self.to_dict()})"
 
-_OBS_HIGH = np.array([np.inf, np.inf, 1.0, 1.0, np.inf, np.inf, np.inf, np.pi], dtype=np.float32)
+def observation_high(config: SliderConfig) -> np.ndarray:
+    """The upper bounds (8,) float32 of the observation (the lower bounds are their negatives).
+
+    - positions: the table's half-width, plus one control period at ``max_speed`` (the last
+      state of an episode that leaves the table is at most that far past its edge), plus the
+      declared position error of the estimate [m];
+    - velocities: ``config.max_speed`` plus the declared velocity error [m/s] (each inertial
+      component is at most the speed), ``config.max_yaw_rate`` plus the yaw-rate error [rad/s];
+    - ``cos``, ``sin``: 1; the bearing error ``wrap(psi - theta)``: pi.
+
+    Each bound is rounded up to the next float32, so that no float32 observation of a state
+    within the float64 bounds falls outside the space.
+    """
+    un = config.uncertainty
+    reach = config.max_speed * config.dt + un.position_error
+    vel = config.max_speed * (1.0 + 1e-9) + un.velocity_error
+    high = np.array([config.table_half_x + reach, config.table_half_y + reach, 1.0, 1.0, vel, vel,
+                     config.max_yaw_rate * (1.0 + 1e-9) + un.yaw_rate_error, math.pi], dtype=np.float64)
+    out = high.astype(np.float32)
+    low = out.astype(np.float64) < high
+    out[low] = np.nextafter(out[low], np.float32(np.inf))
+    return out
+
 
 
 def _real_array(value, name: str, what: str) -> np.ndarray:
@@ -83,8 +105,11 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
     A state must be 6 real numbers (not bools, complex numbers, strings or objects),
     finite, with finite barriers and gradients (positions beyond about 1e77 m
     overflow h1), and outside the keep-out (h1 >= 0). Given the whole ``config``
-    (not only the cardioid size ``a`` [m]), one control period from the state must
-    also stay finite (a velocity of 1e300 m/s does not).
+    (not only the cardioid size ``a`` [m]), it must also be on the table
+    (``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``), no faster than the plant's
+    invariant bounds (linear speed ``hypot(v_x, v_y) <= config.max_speed``, ``|w_z| <=
+    config.max_yaw_rate``, within a relative 1e-9), and one control period from it must
+    stay finite.
     """
     a = config.a if isinstance(config, SliderConfig) else float(config)
     s = _real_array(state, "state", "6 numbers (r_x, r_y, theta, v_x, v_y, w_z)")
@@ -100,6 +125,15 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
             f"state {s.tolist()} is inside the cardioid keep-out zone (h1 = {h1:.6g} < 0, a = {a})"
         )
     if isinstance(config, SliderConfig):
+        if abs(s[0]) > config.table_half_x or abs(s[1]) > config.table_half_y:
+            raise ValueError(f"state {s.tolist()} is off the table [-{config.table_half_x}, {config.table_half_x}] x "
+                             f"[-{config.table_half_y}, {config.table_half_y}] m")
+        speed, tol = math.hypot(s[3], s[4]), 1.0 + 1e-9
+        if speed > config.max_speed * tol or abs(s[5]) > config.max_yaw_rate * tol:
+            raise ValueError(
+                f"state {s.tolist()} moves faster than the plant can: linear speed {speed:.6g} m/s (bound "
+                f"max_speed = {config.max_speed:.6g}), yaw rate {abs(s[5]):.6g} rad/s (bound max_yaw_rate = "
+                f"{config.max_yaw_rate:.6g}); see SliderConfig.max_speed")
         trial, out = np.empty(6), np.empty(kernels.N_OUT)
         if kernels.task_period(s, np.zeros(3), s[2], config.plant_params, kernels.task_params(config), trial,
                                out) != kernels.OK or not np.all(np.abs(kernels_obs(trial)) < 3e38):
@@ -163,16 +197,29 @@ class SliderDockEnv(gym.Env):
     `(r_x, r_y, theta, v_x, v_y, w_z)` (body-frame velocities, heading not
     wrapped) is `env.unwrapped.state` and `info["state"]`.
 
-    | Num | Observation                           | Min  | Max | Unit  |
-    |-----|---------------------------------------|------|-----|-------|
-    | 0   | `r_x`, position                       | -Inf | Inf | m     |
-    | 1   | `r_y`, position                       | -Inf | Inf | m     |
-    | 2   | `cos(theta)`                          | -1   | 1   | -     |
-    | 3   | `sin(theta)`                          | -1   | 1   | -     |
-    | 4   | `vbar_x`, inertial velocity           | -Inf | Inf | m/s   |
-    | 5   | `vbar_y`, inertial velocity           | -Inf | Inf | m/s   |
-    | 6   | `w_z`, yaw rate                       | -Inf | Inf | rad/s |
-    | 7   | `wrap(psi - theta)`, port bearing     | -pi  | pi  | rad   |
+    | Num | Observation                           | Min      | Max     | Unit  |
+    |-----|---------------------------------------|----------|---------|-------|
+    | 0   | `r_x`, position                       | -5.0071  | 5.0071  | m     |
+    | 1   | `r_y`, position                       | -5.0071  | 5.0071  | m     |
+    | 2   | `cos(theta)`                          | -1       | 1       | -     |
+    | 3   | `sin(theta)`                          | -1       | 1       | -     |
+    | 4   | `vbar_x`, inertial velocity           | -0.7071  | 0.7071  | m/s   |
+    | 5   | `vbar_y`, inertial velocity           | -0.7071  | 0.7071  | m/s   |
+    | 6   | `w_z`, yaw rate                       | -0.5     | 0.5     | rad/s |
+    | 7   | `wrap(psi - theta)`, port bearing     | -pi      | pi      | rad   |
+
+    The bounds are finite (`observation_high(config)`; the values above are the
+    defaults). Positions stay on the table (`table_half_x`, `table_half_y`, 5 m)
+    plus one control period of travel, since the episode ends on the first state
+    off it. Velocities stay within the plant's invariant bounds
+    `SliderConfig.max_speed` and `max_yaw_rate`: the inner loop pulls the body
+    velocity towards a command whose linear part is at most `hypot(u_max_x,
+    u_max_y)` long (its Coriolis residual is perpendicular to `v` and does not
+    change the speed), so a speed below `sqrt(0.5) = 0.7071` m/s stays below it, and
+    `|w_z|` stays within `u_max_w`; the declared disturbance and gain uncertainty
+    raise both bounds (see `SliderConfig.max_speed`). A declared estimate error
+    widens each bound by its size. `reset(options={"state": ...})` rejects starts
+    outside these bounds, so every observation lies in the space.
 
     ## Rewards
 
@@ -197,7 +244,10 @@ class SliderDockEnv(gym.Env):
     - `"any"`: `theta` uniform on the circle.
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
-    inside the keep-out, not finite or not of shape (6,) raises `ValueError`.
+    inside the keep-out, off the table, faster than `max_speed` (linear) or
+    `max_yaw_rate`, not finite or not of shape (6,) raises `ValueError`
+    (`validate_state`). The configuration checks that every sampled start lies
+    on the table (`start_r_max` < both half-widths).
 
     ## Episode End
 
@@ -205,6 +255,11 @@ class SliderDockEnv(gym.Env):
       dock_heading_tol` (0.05 rad) and linear speed `<= dock_speed_tol` (0.05 m/s).
     - Termination, collision: `h1 < 0`, when `terminate_on_collision` (default True).
       Set it to False to keep counting violations.
+    - Termination, off the table: the Slider's centre leaves the air-bearing table,
+      `|r_x| > table_half_x` or `|r_y| > table_half_y` (5 m each by default; the
+      port is at the centre). Always on: there is no table to come back to. It
+      has no reward of its own; the progress potential already charges
+      `reward_progress` per metre of the way out.
     - Truncation: 6000 steps (60 s of simulated time at the default `dt`), set at
       registration.
 
@@ -216,8 +271,10 @@ class SliderDockEnv(gym.Env):
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
-    the end of an episode), `collided`, `action_clipped`, and `action` (the float64
-    command actually applied, after clipping).
+    the end of an episode), `collided`, `off_table` (the new state is off the table;
+    False at `reset`), `action_clipped`, `action` (the float64 command actually
+    applied, after clipping), and `estimate` (the state estimate the observation
+    is made of).
 
     ## Arguments
 
@@ -235,7 +292,8 @@ class SliderDockEnv(gym.Env):
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version. Before the first release, the table's edges (termination
+      and `info["off_table"]`) and finite observation bounds were added under the same id.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -257,7 +315,8 @@ class SliderDockEnv(gym.Env):
         self.render_mode = render_mode
         high = np.array(config.u_max, dtype=np.float32)
         self.action_space = spaces.Box(-high, high, dtype=np.float32)
-        self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
+        obs_high = observation_high(config)
+        self.observation_space = spaces.Box(-obs_high, obs_high, dtype=np.float32)
 
         self._task = kernels.task_params(config)
         self.plant = PlantDraw(config)
@@ -298,7 +357,7 @@ class SliderDockEnv(gym.Env):
         self.steps = 0
         self._trail = [(self.state[0], self.state[1])]
         h, locked, _, _ = self._barriers(self.state)
-        info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3))
+        info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3), off_table=False)
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
@@ -318,9 +377,11 @@ class SliderDockEnv(gym.Env):
         if self.render_mode is not None:
             self._trail.append((new[0], new[1]))
         docked, collided = bool(out[kernels.O_DOCKED] > 0.5), bool(out[kernels.O_COLLIDED] > 0.5)
-        terminated = docked or (collided and self.config.terminate_on_collision)
+        off_table = bool(out[kernels.O_OFF_TABLE] > 0.5)
+        terminated = docked or off_table or (collided and self.config.terminate_on_collision)
         info = self._info(out[kernels.O_H1:kernels.O_H3 + 1].copy(), bool(out[kernels.O_LOCKED] > 0.5), docked,
-                          collided, bool(out[kernels.O_CLIPPED] > 0.5), out[kernels.O_UX:kernels.O_UW + 1].copy())
+                          collided, bool(out[kernels.O_CLIPPED] > 0.5), out[kernels.O_UX:kernels.O_UW + 1].copy(),
+                          off_table)
         if self.render_mode == "human":
             self.render()
         return self._observation(), float(out[kernels.O_REWARD]), terminated, False, info
@@ -389,7 +450,7 @@ class SliderDockEnv(gym.Env):
                          rng.uniform(*un.inertia_ratio), (rad * math.cos(ang), rad * math.sin(ang)),
                          rng.uniform(-un.torque, un.torque))
 
-    def _info(self, h, locked, docked, collided, clipped, action) -> dict[str, Any]:
+    def _info(self, h, locked, docked, collided, clipped, action, off_table) -> dict[str, Any]:
         return {
             "state": self.state.copy(),
             "estimate": self.estimate.copy(),
@@ -400,6 +461,7 @@ class SliderDockEnv(gym.Env):
             "locked": locked,
             "docked": bool(docked),
             "collided": bool(collided),
+            "off_table": bool(off_table),
             "action_clipped": clipped,
             "action": action,
         }

@@ -11,7 +11,9 @@ The task's parameters travel as one float64 vector (:func:`task_params`, indices
 Outputs of :func:`task_period` (indices ``O_*`` of ``out``): the barriers ``h1``
 [m^4], ``h2``, ``h3`` [rad] and the bearing error ``wrap(psi - theta)`` [rad] at the
 new state, then ``locked``, ``docked``, ``collided`` and ``clipped`` as 0.0 / 1.0,
-the reward, and the command applied ``(vbar_x, vbar_y, w_z)``.
+the reward, the command applied ``(vbar_x, vbar_y, w_z)``, and ``off_table`` (0.0 / 1.0:
+the new position is outside the table ``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``).
+New indices are appended, so the existing ones keep their meaning.
 """
 
 from __future__ import annotations
@@ -26,11 +28,11 @@ from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body, propagate_body
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
- T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION) = range(17)
-N_TASK = 17
+ T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION, T_TABLE_X, T_TABLE_Y) = range(19)
+N_TASK = 19
 (O_H1, O_H2, O_H3, O_BEARING, O_LOCKED, O_DOCKED, O_COLLIDED, O_CLIPPED, O_REWARD,
- O_UX, O_UY, O_UW) = range(12)
-N_OUT = 12
+ O_UX, O_UY, O_UW, O_OFF_TABLE) = range(13)
+N_OUT = 13
 OK, NONFINITE = 0, 1
 
 
@@ -39,7 +41,7 @@ def task_params(config: SliderConfig) -> np.ndarray:
     c = config
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
-                     c.reward_collision], dtype=np.float64)
+                     c.reward_collision, c.table_half_x, c.table_half_y], dtype=np.float64)
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -111,6 +113,8 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
     collided = (not docked) and keepout_violated(h1, new[0], new[1], task[T_CAPTURE])
+    # the Slider's centre has left the air-bearing table (the edges themselves are on it)
+    off_table = abs(new[0]) > task[T_TABLE_X] or abs(new[1]) > task[T_TABLE_Y]
     prev_dist = math.hypot(state[0], state[1])
     prev_heading = abs(wrap(state[2] - math.pi))
     reward = (task[T_W_PROGRESS] * (prev_dist - dist) + task[T_W_HEADING] * (prev_heading - heading_err)
@@ -126,6 +130,7 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
     out[O_CLIPPED] = clipped
     out[O_REWARD] = reward
     out[O_UX], out[O_UY], out[O_UW] = u[0], u[1], u[2]
+    out[O_OFF_TABLE] = 1.0 if off_table else 0.0
     return OK
 
 

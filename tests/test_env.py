@@ -30,7 +30,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = SliderConfig()
 ZERO = np.zeros(3, dtype=np.float32)
 FAR_STATE = np.array([3.5, 0.0, math.pi, 0.0, 0.0, 0.0])  # on the +x axis, facing the port
-INFO_KEYS = {"h", "violation", "locked", "docked", "collided", "time", "state", "action_clipped", "action"}
+INFO_KEYS = {"h", "violation", "locked", "docked", "collided", "off_table", "time", "state", "action_clipped",
+             "action"}
 
 
 def _raw(**kwargs) -> SliderDockEnv:
@@ -471,10 +472,7 @@ def test_reward_is_potential_difference():
 
 
 # ---------------------------------------------------------------- checkers
-_GYM_INF_BOUNDS = ("observation space minimum value is -infinity", "observation space maximum value is infinity")
-
-
-def test_gymnasium_check_env_passes():
+def test_gymnasium_check_env_passes_with_no_warning():
     from gymnasium.utils.env_checker import check_env
 
     for mode, skip_render in ((None, True), ("rgb_array", False)):
@@ -483,11 +481,9 @@ def test_gymnasium_check_env_passes():
             warnings.simplefilter("always")
             check_env(env, skip_render_check=skip_render)
         env.close()
-        # The only warnings are gymnasium's generic remark on the documented (-inf, inf)
-        # bounds of the position/velocity observations; nothing from env behaviour.
-        unexpected = [str(w.message) for w in record if not any(m in str(w.message) for m in _GYM_INF_BOUNDS)]
-        assert unexpected == []
-        assert not any("slider_gym" in w.filename or "shields" in w.filename for w in record)
+        # The observation bounds are finite (the table, the plant's speed bounds), so gymnasium
+        # has nothing to remark on: not even its generic note on infinite bounds.
+        assert [str(w.message) for w in record] == []
 
 
 def test_sb3_check_env_only_warns_about_unnormalised_actions():
@@ -497,8 +493,11 @@ def test_sb3_check_env_only_warns_about_unnormalised_actions():
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         check_env(env, warn=True)
-    unexpected = [str(w.message) for w in record if "symmetric and normalized Box action space" not in str(w.message)]
-    assert unexpected == []
+    # By design: the action is the paper's velocity command in physical units (training puts
+    # RescaleAction(-1, 1) outside the shield), so SB3's hint about a [-1, 1] action space stays.
+    # It is the only warning: the finite observation bounds raise none.
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 1 and "symmetric and normalized Box action space" in messages[0]
 
 
 # ---------------------------------------------------------------- determinism
