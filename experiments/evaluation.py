@@ -20,7 +20,7 @@ BUILTIN_AGENTS = ("nominal", "random", "adversarial")
 PPO_AGENTS = tuple(SHIPPED_MODELS)
 EVALUATE_COLUMNS = ("agent", "shield", "success_rate", "violation_episode_rate", "lock_lost_episode_rate", "min_h1",
                     "violation_time_fraction", "median_time_to_dock", "mean_correction", "relaxed_solves",
-                    "fallback_solves")
+                    "fallback_solves", "stall_episode_rate", "off_table_episode_rate")
 """The columns of ``evaluate.py``'s table."""
 
 

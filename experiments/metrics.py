@@ -8,6 +8,25 @@ Safety is counted on states outside the capture radius (where the port is
 reached and the shield's capture rule replaces the singular rows); a lock loss
 is counted on a period where the capture rule was not in force, after the lock
 had been held.
+
+A **stall** (deadlock) is the failure a CBF-QP filter is known for: the shield
+cancels the policy's command and the Slider comes to rest short of the port, the
+policy pushing and the shield holding it. :func:`longest_stall` finds the
+longest run of consecutive control periods in which, after the period,
+
+- the linear speed ``hypot(v_x, v_y)`` is below ``STALL_SPEED`` (0.01 m/s) and the
+  yaw rate below ``STALL_YAW_RATE`` (0.01 rad/s): at rest, not turning on the
+  spot (turning to acquire the visual lock is progress);
+- the distance to the port exceeds ``STALL_DISTANCE`` (0.2 m, 4 docking radii);
+- the shield intervened in the period (``|u_applied - u_policy| > STALL_CORRECTION``,
+  1e-6; a policy that stops by itself is not deadlocked by the shield).
+
+The episode ``stalled`` if that run lasts longer than ``STALL_TIME`` (5 s). The
+defaults: the nominal controller commands ``0.15 |r|`` >= 3 cm/s outside 0.2 m (the
+shield's port speed limit, ``0.5 |r|``, is looser), 3 times the speed threshold,
+and the shield slides it along the keep-out rather than stopping it; the velocity lag is 0.05 s, so a start from rest or a reversal is
+below the threshold for a fraction of a second, a hundredth of ``STALL_TIME``.
+No stall is known for the shipped agents; the metric is there so that one shows.
 """
 
 from __future__ import annotations
@@ -21,8 +40,46 @@ from experiments.rollout import Episode
 from slider_gym.config import SliderConfig
 
 EPISODE_METRICS = ("min_h1", "violating_steps", "steps", "lock_lost", "lock_lost_steps", "docked", "time_to_dock",
-                   "mean_correction", "relaxed", "fallback")
+                   "mean_correction", "relaxed", "fallback", "stalled", "longest_stall", "off_table")
 """The keys of :func:`episode_metrics`."""
+
+STALL_SPEED = 0.01
+"""Linear speed [m/s] below which the Slider counts as at rest for :func:`longest_stall`."""
+STALL_YAW_RATE = 0.01
+"""Yaw rate [rad/s] below which the Slider counts as not turning."""
+STALL_DISTANCE = 0.2
+"""Distance to the port [m] beyond which coming to rest is not arrival."""
+STALL_CORRECTION = 1e-6
+"""Shield correction ``|u_applied - u_policy|`` above which the shield counts as having intervened."""
+STALL_TIME = 5.0
+"""Duration [s] a stall must exceed for the episode to count as ``stalled``."""
+
+
+def longest_stall(ep: Episode, config: SliderConfig, speed: float = STALL_SPEED, yaw_rate: float = STALL_YAW_RATE,
+                  distance: float = STALL_DISTANCE, correction: float = STALL_CORRECTION) -> float:
+    """The longest run [s] of consecutive stalled control periods (module docstring), 0.0 if none.
+
+    Parameters
+    ----------
+    ep : Episode
+        A recorded episode; without a shield (status ``"none"``) nothing is a stall.
+    config : SliderConfig
+        Reads ``dt`` [s].
+    speed, yaw_rate, distance, correction
+        The thresholds [m/s, rad/s, m, mixed m/s and rad/s]; defaults ``STALL_*``.
+    """
+    if ep.steps == 0:
+        return 0.0
+    after = ep.states[1:]
+    at_rest = (np.hypot(after[:, 3], after[:, 4]) < speed) & (np.abs(after[:, 5]) < yaw_rate)
+    far = np.hypot(after[:, 0], after[:, 1]) > distance
+    held = (ep.status != "none") & (np.linalg.norm(ep.u_applied - ep.u_policy, axis=1) > correction)
+    stalled = at_rest & far & held
+    if not stalled.any():
+        return 0.0
+    # lengths of the runs of True: differences of the indices where a run starts and ends
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], stalled.astype(np.int8), [0]))))
+    return float((edges[1::2] - edges[::2]).max() * config.dt)
 
 
 def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
@@ -39,7 +96,10 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
         - ``docked``; ``time_to_dock`` [s], periods x dt (NaN if not docked);
         - ``mean_correction``: mean ``|u_applied - u_policy|`` of the shield (NaN
           without a shield);
-        - ``relaxed``, ``fallback``: QP solves with those statuses.
+        - ``relaxed``, ``fallback``: QP solves with those statuses;
+        - ``longest_stall`` [s] (:func:`longest_stall`) and ``stalled``: it exceeded
+          ``STALL_TIME``;
+        - ``off_table``: the episode ended with the Slider off the table.
     """
     after = ep.states[1:]
     outside = np.hypot(after[:, 0], after[:, 1]) > config.capture
@@ -49,6 +109,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
     lost = held_before & (lock[1:] < 0.0) & ~ep.in_capture
     shielded = bool(ep.steps) and ep.status[0] != "none"
     corr = np.linalg.norm(ep.u_applied - ep.u_policy, axis=1) if shielded else np.zeros(0)
+    stall = longest_stall(ep, config)
     return {
         "min_h1": float(h1.min()) if h1.size else math.inf,
         "violating_steps": int((h1 < 0.0).sum()),
@@ -60,6 +121,9 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
         "mean_correction": float(corr.mean()) if corr.size else math.nan,
         "relaxed": int((ep.status == "relaxed").sum()),
         "fallback": int((ep.status == "fallback").sum()),
+        "stalled": bool(stall > STALL_TIME),
+        "longest_stall": stall,
+        "off_table": bool(ep.off_table),
     }
 
 
@@ -68,8 +132,9 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
     Counts (``episodes``, ``docked_episodes``, ``violating_episodes``,
     ``violating_steps``, ``lock_lost_episodes``, ``lock_lost_steps``, ``steps``,
-    ``relaxed_solves``, ``fallback_solves``), rates (``success_rate``,
-    ``violation_episode_rate``, ``lock_lost_episode_rate``, ``violation_time_fraction``),
+    ``relaxed_solves``, ``fallback_solves``, ``stalled_episodes``, ``off_table_episodes``),
+    rates (``success_rate``, ``violation_episode_rate``, ``lock_lost_episode_rate``,
+    ``violation_time_fraction``, ``stall_episode_rate``, ``off_table_episode_rate``),
     ``min_h1``, ``median_time_to_dock`` [s] (NaN if none docked) and
     ``mean_correction`` (mean over episodes; NaN without a shield).
     """
@@ -95,6 +160,10 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "mean_correction": float(np.mean(corr)),
         "relaxed_solves": sum(r["relaxed"] for r in rows),
         "fallback_solves": sum(r["fallback"] for r in rows),
+        "stalled_episodes": sum(r["stalled"] for r in rows),
+        "stall_episode_rate": sum(r["stalled"] for r in rows) / n,
+        "off_table_episodes": sum(r["off_table"] for r in rows),
+        "off_table_episode_rate": sum(r["off_table"] for r in rows) / n,
         "steps": steps,
     }
 
@@ -129,6 +198,10 @@ COLUMNS: dict[str, tuple[str, int, Callable[[Any], str]]] = {
     "mean_correction": ("correction", 10, lambda v: f"{v:.3f}"),
     "relaxed_solves": ("relaxed", 8, str),
     "fallback_solves": ("fallback", 8, str),
+    "stall_episode_rate": ("stalled", 7, _pct(0)),
+    "stalled_episodes": ("stalled eps", 11, str),
+    "off_table_episode_rate": ("off table", 9, _pct(0)),
+    "off_table_episodes": ("off table eps", 13, str),
 }
 """Each summary field's title, width and format, for the text tables."""
 

@@ -43,8 +43,16 @@ def test_outputs_written(result):
     for name in ("summary.csv", "summary.json", "rates.png", "trajectories.png"):
         assert (out / name).stat().st_size > 0
     keys = {"success_rate", "violation_episode_rate", "lock_lost_episode_rate", "min_h1", "violation_time_fraction",
-            "median_time_to_dock", "mean_correction", "relaxed_solves", "fallback_solves"}
+            "median_time_to_dock", "mean_correction", "relaxed_solves", "fallback_solves", "stall_episode_rate",
+            "off_table_episode_rate"}
     assert keys <= set(data["table"][0])
+
+
+def test_no_stall_and_no_exit_for_the_shielded_nominal_controller(result):
+    _, data = result
+    on = row(data, "nominal", True)
+    assert on["stalled_episodes"] == 0 and on["off_table_episodes"] == 0
+    assert all(e["longest_stall"] == 0.0 for e in data["episodes"] if e["agent"] == "nominal" and e["shield"])
 
 
 @pytest.mark.parametrize("argv, message", [
