@@ -3,6 +3,8 @@
     python evaluate.py                 # the main job: every available agent, shield on and off
     python evaluate.py --help          # options
     python evaluate.py reproduce       # the paper's two simulation studies as figures
+    python evaluate.py maps            # feasibility and time-to-dock maps over the start space
+    python evaluate.py animate         # a GIF of one shielded docking episode
 
 The comparison runs N seeded episodes per row from the environment's start
 distribution (the same seeds for every row), with collision termination off so
@@ -82,6 +84,75 @@ class ReproduceConfig:
     """Output folder for case1.png, case2.png and cases.json."""
     backend: Literal["fast", "cvxpy"] = "fast"
     """The shield's QP backend."""
+
+
+@dataclass(frozen=True)
+class MapsConfig:
+    """Map where the shield's QP is feasible and how long the shielded agents take to dock, over the start space."""
+
+    out: Path = Path("outputs/maps")
+    """Output folder for feasibility.png, dock_time.png and maps.json."""
+    resolution: int = 16
+    """Cells per side of the time-to-dock grid of starts over [-extent, extent]^2 (16: 0.5 m cells, 204 starts
+    per agent, about 3.5 minutes on 2 cores)."""
+    feasibility_resolution: int = 161
+    """Cells per side of the feasibility grid (one batched QP per heading)."""
+    scan: int = 36
+    """Heading offsets scanned over [0, pi] for the feasible heading cone (0: no cone panel)."""
+    extent: float = 4.0
+    """Half-width of both grids [m]."""
+    agents: tuple[str, ...] = ("nominal", "ppo-shielded")
+    """Agents of the time-to-dock map, all run under the shield."""
+    workers: int = 2
+    """Worker processes for the time-to-dock episodes."""
+
+    def __post_init__(self) -> None:
+        known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
+        bad = [a for a in self.agents if a not in known]
+        if bad or not self.agents:
+            raise ValueError(f"unknown or no agent(s) {bad}; choose from {known}")
+        for name in ("resolution", "feasibility_resolution", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.scan < 0:
+            raise ValueError(f"scan must be >= 0, got {self.scan}")
+        if not (math.isfinite(self.extent) and 0 < self.extent <= min(SliderConfig().table_half_x,
+                                                                      SliderConfig().table_half_y)):
+            raise ValueError(f"extent must be in (0, the table's half-width], got {self.extent}")
+
+
+@dataclass(frozen=True)
+class AnimateConfig:
+    """Write a GIF of one seeded docking episode: keep-out, field of view, trail, time, and the policy's command,
+    the applied command and the shield's correction as arrows."""
+
+    agent: str = "ppo-shielded"
+    """The agent (nominal, random, adversarial, ppo-shielded, ppo-unshielded)."""
+    seed: int = 100_000
+    """Seed of the episode (a start from the environment's start distribution; evaluate.py's first seed)."""
+    out: Path | None = None
+    """The GIF to write (default: outputs/animate/<agent>.gif)."""
+    fps: float = 20.0
+    """Frames per second of the GIF (GIF stores whole centiseconds: 10, 20, 25, 50 are exact)."""
+    speed: float = 2.0
+    """Simulated seconds per second of GIF."""
+    max_frames: int = 240
+    """At most this many frames (evenly thinned beyond it), which keeps the file small."""
+    size: int = 480
+    """Frame width and height [px]."""
+    shield: bool = True
+    """Run the agent under the shield (without it, the command is what is applied)."""
+    start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
+    """Start distribution of the episode's heading."""
+
+    def __post_init__(self) -> None:
+        known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
+        if self.agent not in known:
+            raise ValueError(f"unknown agent {self.agent!r}; choose from {known}")
+        if not (self.fps > 0 and self.speed > 0):
+            raise ValueError(f"fps and speed must be > 0, got {self.fps}, {self.speed}")
+        if self.max_frames < 2 or self.size < 64:
+            raise ValueError(f"max_frames must be >= 2 and size >= 64, got {self.max_frames}, {self.size}")
 
 
 def prepare_output(out: Path) -> Path:
@@ -183,6 +254,79 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     return facts
 
 
+def maps(cfg: MapsConfig) -> dict:
+    """The feasibility map and the time-to-dock map: figures and maps.json in ``cfg.out``; return the facts."""
+    from experiments.figures import dock_time_figure, feasibility_figure
+    from experiments.maps import dock_time_map, feasibility_map
+
+    out = prepare_output(cfg.out)
+    config = SliderConfig()
+    t0 = time.perf_counter()
+    fmap = feasibility_map(config, extent=cfg.extent, resolution=cfg.feasibility_resolution, scan=cfg.scan)
+    t_feas = time.perf_counter() - t0
+    feasibility_figure(fmap, config, out / "feasibility.png")
+    print(f"feasibility at rest, u_policy = 0, {cfg.feasibility_resolution}^2 points per heading ({t_feas:.1f} s):")
+    for off, frac in zip(fmap.offsets, fmap.fractions()):
+        print(f"  theta - psi = {off:5.3f} rad: optimal {100 * frac['optimal']:5.1f}%, "
+              f"relaxed {100 * frac['relaxed']:5.1f}%, fallback {100 * frac['fallback']:5.1f}%")
+    if fmap.cone is not None:
+        outside = fmap.h1 >= 0
+        print(f"  feasible heading cone outside the keep-out: median {np.median(fmap.cone[outside]):.3f} rad, "
+              f"range {fmap.cone[outside].min():.3f}..{fmap.cone[outside].max():.3f} rad")
+
+    t0 = time.perf_counter()
+    dmaps = dock_time_map(cfg.agents, config, extent=cfg.extent, resolution=cfg.resolution, workers=cfg.workers)
+    t_dock = time.perf_counter() - t0
+    dock_time_figure(dmaps, config, out / "dock_time.png")
+    n_eps = sum(len(m.time) for m in dmaps.values())
+    print(f"time to dock from rest, heading at the port's bearing, shield on ({n_eps} episodes in {t_dock:.0f} s):")
+    facts: dict = {"feasibility": {"offsets": fmap.offsets, "fractions": fmap.fractions(), "seconds": t_feas,
+                                   "resolution": cfg.feasibility_resolution, "u_policy": fmap.u_policy},
+                   "dock_time": {}, "config": {k: (str(v) if isinstance(v, Path) else v)
+                                               for k, v in asdict(cfg).items()}}
+    for name, m in dmaps.items():
+        docked = np.isfinite(m.time)
+        fails = {o: int((m.outcome == o).sum()) for o in ("timeout", "collided", "off table")}
+        line = (f"  {name}: docked {docked.sum()}/{len(m.time)}"
+                + (f", median {np.median(m.time[docked]):.1f} s, range {m.time[docked].min():.1f}.."
+                   f"{m.time[docked].max():.1f} s" if docked.any() else "")
+                + f"; failures {fails}; stalled {int(m.stalled.sum())}")
+        print(line)
+        facts["dock_time"][name] = {"starts": m.starts[:, :2], "time": m.time, "outcome": m.outcome.tolist(),
+                                    "stalled": m.stalled}
+    facts["dock_time_seconds"] = t_dock
+    (out / "maps.json").write_text(json.dumps(_jsonable(facts), indent=1))
+    print(f"wrote {out}/: feasibility.png, dock_time.png, maps.json")
+    return facts
+
+
+def animate(cfg: AnimateConfig) -> dict:
+    """Run one seeded episode of ``cfg.agent`` and write it as a GIF; return the GIF's facts."""
+    from experiments.animation import animate_episode
+    from experiments.evaluation import make_agent
+    from experiments.rollout import make_agent_env, run_episode
+
+    path = Path(cfg.out) if cfg.out is not None else Path("outputs/animate") / f"{cfg.agent}.gif"
+    prepare_output(path.parent)
+    env_config = SliderConfig(start_view=cfg.start_view)
+    agent = make_agent(cfg.agent, cfg.seed, env_config)
+    env = make_agent_env(agent, shield=cfg.shield, start_view=cfg.start_view)
+    try:
+        ep = run_episode(env, agent, seed=cfg.seed)
+    finally:
+        env.close()
+    outcome = (f"docked in {ep.time:.2f} s" if ep.docked else "left the table" if ep.off_table
+               else f"not docked after {ep.time:.2f} s")
+    t0 = time.perf_counter()
+    title = f"{cfg.agent}, shield {'on' if cfg.shield else 'off'}, seed {cfg.seed}"
+    res = animate_episode(ep, env_config, path, fps=cfg.fps, speed=cfg.speed, max_frames=cfg.max_frames,
+                          title=title, size_px=cfg.size)
+    print(f"{title}: start {np.round(ep.states[0, :3], 3).tolist()}, {outcome}; {res['frames']} frames "
+          f"({res['seconds']:.1f} s at {cfg.fps:g} fps) drawn in {time.perf_counter() - t0:.1f} s, "
+          f"{res['bytes'] / 1e6:.2f} MB -> {path}")
+    return {**res, "docked": ep.docked, "time": ep.time, "path": str(path)}
+
+
 def _jsonable(obj):
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
@@ -205,6 +349,10 @@ def cli(argv: list[str] | None = None) -> dict:
     try:
         if argv[:1] == ["reproduce"]:
             return reproduce(tyro.cli(ReproduceConfig, args=argv[1:], prog="evaluate.py reproduce"))
+        if argv[:1] == ["maps"]:
+            return maps(tyro.cli(MapsConfig, args=argv[1:], prog="evaluate.py maps"))
+        if argv[:1] == ["animate"]:
+            return animate(tyro.cli(AnimateConfig, args=argv[1:], prog="evaluate.py animate"))
         return main(tyro.cli(EvaluateConfig, args=argv, prog="evaluate.py"))
     except ValueError as exc:
         raise SystemExit(f"evaluate.py: error: {exc}") from None

@@ -133,3 +133,123 @@ def trajectories_figure(paths: dict[str, list[np.ndarray]], config: SliderConfig
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+_STATUS_COLOURS = ("#4daf4a", "#ff9f1c", "#d7263d")  # optimal, relaxed, fallback
+
+
+def _offset_label(offset: float, theta_v: float) -> str:
+    for value, text in ((0.0, "0"), (theta_v, "\\theta_v"), (2 * theta_v, "2\\theta_v"), (np.pi / 2, "\\pi/2"),
+                        (np.pi, "\\pi")):
+        if abs(offset - value) < 1e-12:
+            return f"${text}$"
+    return f"{offset:.2f} rad"
+
+
+def feasibility_figure(fmap, config: SliderConfig, path: str | Path):
+    """One panel per heading offset: the shield's status at rest on the grid, with the cardioid.
+
+    ``fmap`` is an :class:`experiments.maps.FeasibilityMap`.
+    """
+    plt = _plt()
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from slider_gym.render import cardioid_xy
+
+    k = len(fmap.offsets)
+    panels = k + (fmap.cone is not None)
+    cols = min(panels, 3)
+    rows = -(-panels // cols)
+    fig, grid = plt.subplots(rows, cols, figsize=(4.0 * cols + 0.5, 4.0 * rows), squeeze=False)
+    axes = grid.reshape(1, -1)
+    for ax in axes[0][panels:]:
+        ax.set_visible(False)
+    cmap = ListedColormap(_STATUS_COLOURS)
+    dx = fmap.x[1] - fmap.x[0] if len(fmap.x) > 1 else 1.0
+    ext = (fmap.x[0] - dx / 2, fmap.x[-1] + dx / 2, fmap.y[0] - dx / 2, fmap.y[-1] + dx / 2)
+    card = cardioid_xy(config.a)
+    for i, ax in enumerate(axes[0][:k]):
+        ax.imshow(fmap.status[i], origin="lower", extent=ext, cmap=cmap, vmin=-0.5, vmax=2.5, interpolation="nearest")
+        ax.plot(card[:, 0], card[:, 1], color="k", lw=1.0)
+        ax.plot([0], [0], "o", color="#ffcc00", mec="k", ms=5)
+        frac = fmap.fractions()[i]
+        ax.set_title(f"$\\theta - \\psi$ = {_offset_label(fmap.offsets[i], config.theta_v)}\n"
+                     f"optimal {100 * frac['optimal']:.0f}%, relaxed {100 * frac['relaxed']:.0f}%, "
+                     f"fallback {100 * frac['fallback']:.0f}%", fontsize=8.5)
+        ax.set_xlabel("$r_x$ [m]")
+        ax.set_aspect("equal")
+    if fmap.cone is not None:
+        ax = axes[0, k]
+        outside = fmap.h1 >= 0
+        im = ax.imshow(fmap.cone, origin="lower", extent=ext, cmap="magma", vmin=0.0,
+                       vmax=float(np.max(fmap.cone[outside], initial=1.0)), interpolation="nearest")
+        ax.plot(card[:, 0], card[:, 1], color="w", lw=1.0)
+        ax.plot([0], [0], "o", color="#ffcc00", mec="k", ms=5)
+        ax.set_title(f"feasible heading cone: largest $\\theta - \\psi$\n"
+                     f"with the hard QP feasible (median {np.median(fmap.cone[outside]):.2f} rad outside)",
+                     fontsize=8.5)
+        ax.set_xlabel("$r_x$ [m]")
+        ax.set_aspect("equal")
+        cbar = fig.colorbar(im, ax=ax, shrink=0.8)
+        cbar.set_label("[rad]")
+    for row in grid:
+        row[0].set_ylabel("$r_y$ [m]")
+    handles = [Patch(color=c, label=n) for c, n in zip(_STATUS_COLOURS, ("optimal (hard QP feasible)",
+                                                                       "relaxed (lock rows softened)",
+                                                                       "fallback (cardioid row infeasible)"))]
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.legend(handles=handles, loc="upper center", ncol=3, fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.02))
+    u = ", ".join(f"{v:g}" for v in fmap.u_policy)
+    fig.suptitle(f"shield status at rest (v = 0, u_policy = ({u}), lock rows at theta_v = {fmap.theta_v:.3f} rad),\n"
+                 f"heading theta relative to the port's bearing psi", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def dock_time_figure(maps: dict, config: SliderConfig, path: str | Path):
+    """One panel per agent: time to dock [s] from each start (at rest, facing the port), failures marked.
+
+    ``maps`` maps an agent name to an :class:`experiments.maps.DockTimeMap`.
+    """
+    plt = _plt()
+    from matplotlib.lines import Line2D
+
+    names = list(maps)
+    fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names) + 1.0, 5.0), squeeze=False)
+    finite = np.concatenate([m.time[np.isfinite(m.time)] for m in maps.values()] + [np.array([0.0, 1.0])])
+    vmin, vmax = 0.0, float(np.ceil(finite.max() / 5.0) * 5.0)
+    mesh = None
+    for ax, name in zip(axes[0], names):
+        m = maps[name]
+        dx = m.x[1] - m.x[0] if len(m.x) > 1 else 1.0
+        xe = np.concatenate((m.x - dx / 2, [m.x[-1] + dx / 2]))
+        ye = np.concatenate((m.y - dx / 2, [m.y[-1] + dx / 2]))
+        mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(m.grid()), cmap="viridis", vmin=vmin, vmax=vmax)
+        draw_scene(ax, config)
+        fail = m.outcome != "docked"
+        for outcome, marker in (("timeout", "x"), ("collided", "X"), ("off table", "s")):
+            sel = m.outcome == outcome
+            if sel.any():
+                ax.plot(m.starts[sel, 0], m.starts[sel, 1], marker, color="#d7263d", ms=7, mew=2, ls="none")
+        if m.stalled.any():
+            ax.plot(m.starts[m.stalled, 0], m.starts[m.stalled, 1], "o", mfc="none", mec="k", ms=11, ls="none")
+        docked = np.isfinite(m.time)
+        med = np.median(m.time[docked]) if docked.any() else float("nan")
+        ax.set_title(f"{name}, shield on: docked {docked.sum()}/{len(m.time)}, median {med:.1f} s"
+                     + (f", {fail.sum()} failed" if fail.any() else ""), fontsize=10)
+        ax.set_xlim(xe[0], xe[-1])
+        ax.set_ylim(ye[0], ye[-1])
+        ax.set_xlabel("$r_x$ [m]")
+        ax.set_ylabel("$r_y$ [m]")
+    cbar = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.9)
+    cbar.set_label("time to dock [s]")
+    legend = [Line2D([], [], marker="x", color="#d7263d", ls="none", mew=2, label="timeout (60 s)"),
+              Line2D([], [], marker="X", color="#d7263d", ls="none", label="collided"),
+              Line2D([], [], marker="s", color="#d7263d", ls="none", label="left the table"),
+              Line2D([], [], marker="o", mfc="none", mec="k", ls="none", label="stalled")]
+    axes[0, 0].legend(handles=legend, loc="lower left", fontsize=7.5, framealpha=0.9)
+    fig.suptitle("time to dock from rest, heading at the port's bearing (blank cells: inside the keep-out "
+                 "or its start clearance)", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)

@@ -24,8 +24,9 @@ longest run of consecutive control periods in which, after the period,
 The episode ``stalled`` if that run lasts longer than ``STALL_TIME`` (5 s). The
 defaults: the nominal controller commands ``0.15 |r|`` >= 3 cm/s outside 0.2 m (the
 shield's port speed limit, ``0.5 |r|``, is looser), 3 times the speed threshold,
-and the shield slides it along the keep-out rather than stopping it; the velocity lag is 0.05 s, so a start from rest or a reversal is
-below the threshold for a fraction of a second, a hundredth of ``STALL_TIME``.
+and the shield slides it along the keep-out rather than stopping it; the velocity
+lag is 0.05 s, so a start from rest or a reversal is below the threshold for a
+fraction of a second, a hundredth of ``STALL_TIME``.
 No stall is known for the shipped agents; the metric is there so that one shows.
 """
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from slider_gym.barriers import barrier_kernel
 
-__all__ = ["draw_scene", "draw_fov_wedge", "cardioid_xy", "FrameRenderer"]
+__all__ = ["draw_scene", "draw_fov_wedge", "cardioid_xy", "slider_shapes", "FrameRenderer"]
 
 _MPL_MISSING = "matplotlib is not installed, run `pip install matplotlib`"
 
@@ -121,6 +121,20 @@ def _wedge_xy(x: float, y: float, th: float, theta_v: float, length: float, n: i
     ang = th + np.linspace(-theta_v, theta_v, n)
     arc = np.column_stack((x + length * np.cos(ang), y + length * np.sin(ang)))
     return np.vstack(([x, y], arc))
+
+
+def slider_shapes(x: float, y: float, theta: float, theta_v: float, fov_length: float) -> dict[str, np.ndarray]:
+    """The polygons [m] the Slider is drawn with, for callers that build their own artists (animations).
+
+    Returns
+    -------
+    dict
+        ``"body"`` (4, 2): the ``BODY_SIDE`` square turned by ``theta``; ``"heading"`` (7, 2): the
+        heading arrow; ``"fov"`` (n, 2): the field-of-view wedge of half-angle ``theta_v`` [rad]
+        and radius ``fov_length`` [m], its apex at ``(x, y)``.
+    """
+    return {"body": _body_xy(x, y, theta), "heading": _arrow_xy(x, y, theta, HEADING_LENGTH),
+            "fov": _wedge_xy(x, y, theta, theta_v, fov_length)}
 
 
 def _port_in_view(x: float, y: float, th: float, theta_v: float) -> bool:
