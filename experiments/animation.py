@@ -32,7 +32,7 @@ import numpy as np
 
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
-from slider_gym.render import draw_scene, slider_shapes
+from slider_gym.render import cardioid_xy, draw_scene, slider_shapes
 
 _COMMAND, _APPLIED, _CORRECTION = "#1f5fbf", "#1a9e3a", "#d7263d"
 _FOV_IN = ((0.10, 0.70, 0.20, 0.28), (0.05, 0.45, 0.10, 0.9))
@@ -67,13 +67,15 @@ def frame_indices(periods: int, dt: float, fps: float = 20.0, speed: float = 2.0
 
 def _default_extent(states: np.ndarray, port_pose: np.ndarray, config: SliderConfig,
                     tips: list[np.ndarray]) -> tuple[float, ...]:
-    """A square view [m] holding the path, the arrows' tips, and the whole keep-out around each port pose."""
-    reach = 4.0 * config.a + 0.3
-    xs = np.concatenate([states[:, 0], port_pose[:, 0] - reach, port_pose[:, 0] + reach]
-                        + [t[:, 0] for t in tips])
-    ys = np.concatenate([states[:, 1], port_pose[:, 1] - reach, port_pose[:, 1] + reach]
-                        + [t[:, 1] for t in tips])
-    x0, x1, y0, y1 = xs.min() - 0.8, xs.max() + 0.8, ys.min() - 0.8, ys.max() + 0.8
+    """A square view [m] holding the path, the arrows' tips, and the keep-out at (up to 50 of) the port's poses."""
+    outline = cardioid_xy(config.a, 73)
+    pts = [states[:, :2], *tips]
+    for px, py, pth in port_pose[np.unique(np.linspace(0, len(port_pose) - 1, 50).astype(int))]:
+        c, s = math.cos(pth), math.sin(pth)
+        pts.append(outline @ np.array([[c, s], [-s, c]]) + (px, py))
+    xy = np.concatenate(pts)
+    x0, y0 = xy.min(axis=0) - 0.6
+    x1, y1 = xy.max(axis=0) + 0.6
     half = 0.5 * max(x1 - x0, y1 - y0)
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
     return (cx - half, cx + half, cy - half, cy + half)
