@@ -84,7 +84,6 @@ def observation_high(config: SliderConfig) -> np.ndarray:
     return out
 
 
-
 def _real_array(value, name: str, what: str) -> np.ndarray:
     """``value`` as a float64 array, or ``ValueError``: only real numbers (int, float), not bools,
     complex numbers, strings (numeric or not) or objects."""
