@@ -3,8 +3,9 @@
     python evaluate.py                 # the main job: every available agent, shield on and off
     python evaluate.py --help          # options
     python evaluate.py reproduce       # the paper's two simulation studies as figures
+    python evaluate.py --station moving   # the same comparison docking onto a moving station
     python evaluate.py maps            # feasibility and time-to-dock maps over the start space
-    python evaluate.py animate         # a GIF of one shielded docking episode
+    python evaluate.py animate         # a GIF of one shielded docking episode (--station moving too)
 
 The comparison runs N seeded episodes per row from the environment's start
 distribution (the same seeds for every row), with collision termination off so
@@ -32,7 +33,9 @@ from tqdm import tqdm
 from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, ppo_model_path,
                                     run_job)
 from experiments.metrics import format_table, summarise
+from slider_gym import station
 from slider_gym.config import SliderConfig
+
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,9 @@ class EvaluateConfig:
     """Start distribution: the port in the camera's view, out of it, or any heading."""
     backend: Literal["fast", "cvxpy"] = "fast"
     """The shield's QP backend."""
+    station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
+    """The docking station: fixed at the origin (the paper), or moving (``moving`` is the seeded random smooth
+    path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     """Worker processes for the episodes."""
     trajectories: int = 10
@@ -103,6 +109,9 @@ class MapsConfig:
     """Half-width of both grids [m]."""
     agents: tuple[str, ...] = ("nominal", "ppo-shielded")
     """Agents of the time-to-dock map, all run under the shield."""
+    station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
+    """The station of the time-to-dock episodes (the starts are relative to the port, at the origin at t = 0; a
+    random path is drawn per start from the episode's seed, 0). The feasibility map is at a fixed port."""
     workers: int = 2
     """Worker processes for the time-to-dock episodes."""
 
@@ -144,6 +153,9 @@ class AnimateConfig:
     """Run the agent under the shield (without it, the command is what is applied)."""
     start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
     """Start distribution of the episode's heading."""
+    station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
+    """The docking station, as in the comparison (``moving``: the seeded random smooth path); the GIF draws the
+    port where it is in each frame, with its path."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -181,7 +193,8 @@ def main(cfg: EvaluateConfig) -> dict:
     """Run the comparison; return the summary table and per-episode rows (also written to ``cfg.out``)."""
     out = prepare_output(cfg.out)
     agents = list(cfg.agents) or available_agents(cfg.models_dir)
-    env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False))
+    env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False),
+                  ("station_motion", station.CHOICES[cfg.station]))
     jobs = [Job(agent, shield, cfg.seed + i, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
                 keep_trajectory=i < cfg.trajectories)
@@ -198,7 +211,8 @@ def main(cfg: EvaluateConfig) -> dict:
 
     print(format_table(table, EVALUATE_COLUMNS))
     print(f"\n{len(jobs)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
-          f"start_view={cfg.start_view}, backend={cfg.backend}; safety counted outside the capture radius")
+          f"start_view={cfg.start_view}, station={cfg.station}, backend={cfg.backend}; safety counted outside the "
+          f"capture radius, relative to the port")
 
     with open(out / "summary.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(table[0]))
@@ -275,11 +289,16 @@ def maps(cfg: MapsConfig) -> dict:
               f"range {fmap.cone[outside].min():.3f}..{fmap.cone[outside].max():.3f} rad")
 
     t0 = time.perf_counter()
-    dmaps = dock_time_map(cfg.agents, config, extent=cfg.extent, resolution=cfg.resolution, workers=cfg.workers)
+    moving = cfg.station != "fixed"
+    env_kwargs = {"station_motion": station.CHOICES[cfg.station]} if moving else None
+    dmaps = dock_time_map(cfg.agents, config, extent=cfg.extent, resolution=cfg.resolution, workers=cfg.workers,
+                          env_kwargs=env_kwargs)
     t_dock = time.perf_counter() - t0
-    dock_time_figure(dmaps, config, out / "dock_time.png")
+    dock_name = f"dock_time_{cfg.station}.png" if moving else "dock_time.png"
+    dock_time_figure(dmaps, config, out / dock_name, label=f", {cfg.station} port" if moving else "")
     n_eps = sum(len(m.time) for m in dmaps.values())
-    print(f"time to dock from rest, heading at the port's bearing, shield on ({n_eps} episodes in {t_dock:.0f} s):")
+    print(f"time to dock from rest, heading at the port's bearing, shield on, {cfg.station} port "
+          f"({n_eps} episodes in {t_dock:.0f} s):")
     facts: dict = {"feasibility": {"offsets": fmap.offsets, "fractions": fmap.fractions(), "seconds": t_feas,
                                    "resolution": cfg.feasibility_resolution, "u_policy": fmap.u_policy},
                    "dock_time": {}, "config": {k: (str(v) if isinstance(v, Path) else v)
@@ -296,7 +315,7 @@ def maps(cfg: MapsConfig) -> dict:
                                     "stalled": m.stalled}
     facts["dock_time_seconds"] = t_dock
     (out / "maps.json").write_text(json.dumps(_jsonable(facts), indent=1))
-    print(f"wrote {out}/: feasibility.png, dock_time.png, maps.json")
+    print(f"wrote {out}/: feasibility.png, {dock_name}, maps.json")
     return facts
 
 
@@ -306,11 +325,13 @@ def animate(cfg: AnimateConfig) -> dict:
     from experiments.evaluation import make_agent
     from experiments.rollout import make_agent_env, run_episode
 
-    path = Path(cfg.out) if cfg.out is not None else Path("outputs/animate") / f"{cfg.agent}.gif"
+    suffix = "" if cfg.station == "fixed" else f"_{cfg.station}"
+    path = Path(cfg.out) if cfg.out is not None else Path("outputs/animate") / f"{cfg.agent}{suffix}.gif"
     prepare_output(path.parent)
-    env_config = SliderConfig(start_view=cfg.start_view)
+    env_kwargs = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station]}
+    env_config = SliderConfig(**env_kwargs)
     agent = make_agent(cfg.agent, cfg.seed, env_config)
-    env = make_agent_env(agent, shield=cfg.shield, start_view=cfg.start_view)
+    env = make_agent_env(agent, shield=cfg.shield, **env_kwargs)
     try:
         ep = run_episode(env, agent, seed=cfg.seed)
     finally:
@@ -318,7 +339,8 @@ def animate(cfg: AnimateConfig) -> dict:
     outcome = (f"docked in {ep.time:.2f} s" if ep.docked else "left the table" if ep.off_table
                else f"not docked after {ep.time:.2f} s")
     t0 = time.perf_counter()
-    title = f"{cfg.agent}, shield {'on' if cfg.shield else 'off'}, seed {cfg.seed}"
+    title = (f"{cfg.agent}, shield {'on' if cfg.shield else 'off'}, seed {cfg.seed}"
+             + ("" if cfg.station == "fixed" else f", {cfg.station} port"))
     res = animate_episode(ep, env_config, path, fps=cfg.fps, speed=cfg.speed, max_frames=cfg.max_frames,
                           title=title, size_px=cfg.size)
     print(f"{title}: start {np.round(ep.states[0, :3], 3).tolist()}, {outcome}; {res['frames']} frames "

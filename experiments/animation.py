@@ -17,8 +17,10 @@ The yaw-rate components are printed. The drawing takes plain arrays (an
 :class:`experiments.rollout.Episode`'s ``states``, ``u_policy``, ``u_applied`` and
 ``status``), and an optional pose of the port per frame, ``port_pose`` (T + 1, 3):
 ``(p_x [m], p_y [m], heading [rad])``; the keep-out, the station and the port are
-drawn in the port's frame, so a moving-port episode can pass its port's path. The
-default is the fixed port of SliderDock-v0 at the origin, heading 0.
+drawn in the port's frame, moved to its pose in each frame, over the fixed table.
+:func:`animate_episode` takes the poses from ``Episode.ports`` (the station of
+SliderDock-v0 translates, its docking axis along +x: heading 0); a port that moves
+also leaves its path, dashed brown, and its speed is printed.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ _COMMAND, _APPLIED, _CORRECTION = "#1f5fbf", "#1a9e3a", "#d7263d"
 _FOV_IN = ((0.10, 0.70, 0.20, 0.28), (0.05, 0.45, 0.10, 0.9))
 _FOV_OUT = ((1.00, 0.60, 0.00, 0.28), (0.75, 0.40, 0.00, 0.9))
 _BODY, _BODY_HIT = (0.27, 0.51, 0.71, 1.0), (0.85, 0.08, 0.18, 1.0)
+_PORT_PATH = "#8c5a00"
 
 
 def _hex_rgb(colour: str) -> tuple[int, int, int]:
@@ -97,6 +100,7 @@ class EpisodeFrames:
         The shield's status per period (``Episode.status``).
     port_pose : (T + 1, 3), optional
         ``(p_x [m], p_y [m], heading [rad])`` of the port at each state; default the origin, heading 0.
+        A pose that changes draws the port's path so far.
     title : str
         Printed at the top of every frame.
     size_px : int
@@ -127,6 +131,7 @@ class EpisodeFrames:
             if self.port_pose.shape != (n, 3):
                 raise ValueError(f"port_pose must be (T + 1, 3) = ({n}, 3) (p_x, p_y, heading), "
                                  f"got shape {self.port_pose.shape}")
+        self.port_moves = bool(np.any(self.port_pose != self.port_pose[0]))
         self.title = title
         self.size_px = int(size_px)
         self.arrow_scale = float(arrow_scale)
@@ -161,6 +166,8 @@ class EpisodeFrames:
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
         (self._trail,) = ax.plot([], [], color=(0.2, 0.2, 0.2, 0.8), lw=1.0, zorder=5)
+        (self._port_trail,) = ax.plot([], [], color=_PORT_PATH, lw=1.2, ls=(0, (4, 2)), zorder=5)
+        self._port_trail.set_visible(self.port_moves)
         shapes = slider_shapes(0.0, 0.0, 0.0, cfg.theta_v, 0.6)
         self._fov = ax.add_patch(Polygon(shapes["fov"], closed=True, lw=0.8, zorder=6))
         self._body = ax.add_patch(Polygon(shapes["body"], closed=True, ec=(0.05, 0.1, 0.25), lw=1.0, zorder=7))
@@ -175,11 +182,13 @@ class EpisodeFrames:
                              family="monospace", bbox=box, zorder=10)
         handles = [Line2D([], [], color=c, lw=2, label=n) for c, n in
                    ((_COMMAND, "policy command"), (_APPLIED, "applied (shield)"), (_CORRECTION, "correction"))]
+        if self.port_moves:
+            handles.append(Line2D([], [], color=_PORT_PATH, lw=1.2, ls=(0, (4, 2)), label="port's path"))
         ax.legend(handles=handles, loc="lower right", fontsize=0.9 * font, framealpha=0.85)
         self._fig, self._ax = fig, ax
         # Everything that changes is animated: the static rest (grid, table, legend) is drawn once and
         # cached, and each frame draws only these over it (blitting, about 4x faster than a full draw).
-        self._dynamic = [*self._port_arts, self._trail, self._fov, self._body, self._heading,
+        self._dynamic = [*self._port_arts, self._trail, self._port_trail, self._fov, self._body, self._heading,
                          *self._arrows.values(), self._text]
         for art in self._dynamic:
             art.set_animated(True)
@@ -205,6 +214,7 @@ class EpisodeFrames:
         for art in self._port_arts:
             art.set_transform(move)
         self._trail.set_data(self.states[:k + 1, 0], self.states[:k + 1, 1])
+        self._port_trail.set_data(self.port_pose[:k + 1, 0], self.port_pose[:k + 1, 1])
         shapes = slider_shapes(x, y, th, cfg.theta_v, 0.6)
         # the barriers relative to the port: the bearing in the inertial frame, h1 in the port's frame
         rx, ry = x - px, y - py
@@ -221,6 +231,10 @@ class EpisodeFrames:
         self._body.set_facecolor(_BODY_HIT if inside else _BODY)
         self._heading.set_xy(shapes["heading"])
         lines = [f"t = {k * cfg.dt:6.2f} s   d = {math.hypot(rx, ry):.2f} m"]
+        if self.port_moves:
+            j = max(k, 1)  # the port's speed from its path (a difference of poses)
+            step = self.port_pose[j, :2] - self.port_pose[j - 1, :2]
+            lines.append(f"port at ({px:+.2f}, {py:+.2f}) m, {math.hypot(*step) / cfg.dt:.3f} m/s")
         have = self.u_policy is not None and self.u_applied is not None and k < len(self.states) - 1
         for art in self._arrows.values():
             art.set_visible(have)
@@ -277,7 +291,7 @@ def save_gif(frames: list[np.ndarray], path: str | Path, fps: float = 20.0, colo
     # One palette for all frames: the median cut of a few frames, plus the colours of the small artists
     # (the arrows, the body, the port), which a median cut of mostly white frames would merge away.
     sample = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, min(6, len(frames))).astype(int))]
-    keys = [_hex_rgb(c) for c in (_COMMAND, _APPLIED, _CORRECTION)] + [
+    keys = [_hex_rgb(c) for c in (_COMMAND, _APPLIED, _CORRECTION, _PORT_PATH)] + [
         tuple(int(round(255 * v)) for v in c[:3]) for c in (_BODY, _BODY_HIT, _FOV_IN[1], _FOV_OUT[1])] + [
         (255, 204, 0), (0, 0, 0), (255, 255, 255)]
     base = Image.fromarray(np.concatenate(sample, axis=0)).quantize(colors=colors - len(keys),
@@ -297,6 +311,8 @@ def animate_episode(ep, config: SliderConfig, path: str | Path, fps: float = 20.
                     max_frames: int = 240, port_pose=None, title: str = "", size_px: int = 480) -> dict[str, Any]:
     """Write a GIF of an :class:`experiments.rollout.Episode` (see the module docstring).
 
+    ``port_pose`` (T + 1, 3) defaults to the episode's port, ``(p_x, p_y, 0)`` from ``ep.ports``.
+
     Returns
     -------
     dict
@@ -304,6 +320,8 @@ def animate_episode(ep, config: SliderConfig, path: str | Path, fps: float = 20.
         ``bytes`` (the file's size) and ``seconds`` (the GIF's duration, :func:`gif_frame_ms`).
     """
     idx = frame_indices(ep.steps, config.dt, fps=fps, speed=speed, max_frames=max_frames)
+    if port_pose is None:
+        port_pose = np.column_stack([ep.ports[:, :2], np.zeros(len(ep.ports))])
     drawer = EpisodeFrames(config, ep.states, ep.u_policy, ep.u_applied, ep.status, port_pose=port_pose, title=title,
                            size_px=size_px)
     try:

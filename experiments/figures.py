@@ -207,10 +207,11 @@ def feasibility_figure(fmap, config: SliderConfig, path: str | Path):
     plt.close(fig)
 
 
-def dock_time_figure(maps: dict, config: SliderConfig, path: str | Path):
+def dock_time_figure(maps: dict, config: SliderConfig, path: str | Path, label: str = ""):
     """One panel per agent: time to dock [s] from each start (at rest, facing the port), failures marked.
 
-    ``maps`` maps an agent name to an :class:`experiments.maps.DockTimeMap`.
+    ``maps`` maps an agent name to an :class:`experiments.maps.DockTimeMap`; ``label`` is appended to
+    each panel's title (say, the station). The starts are positions relative to the port at t = 0.
     """
     plt = _plt()
     from matplotlib.lines import Line2D
@@ -236,7 +237,7 @@ def dock_time_figure(maps: dict, config: SliderConfig, path: str | Path):
             ax.plot(m.starts[m.stalled, 0], m.starts[m.stalled, 1], "o", mfc="none", mec="k", ms=11, ls="none")
         docked = np.isfinite(m.time)
         med = np.median(m.time[docked]) if docked.any() else float("nan")
-        ax.set_title(f"{name}, shield on: docked {docked.sum()}/{len(m.time)}, median {med:.1f} s"
+        ax.set_title(f"{name}, shield on{label}: docked {docked.sum()}/{len(m.time)}, median {med:.1f} s"
                      + (f", {fail.sum()} failed" if fail.any() else ""), fontsize=10)
         ax.set_xlim(xe[0], xe[-1])
         ax.set_ylim(ye[0], ye[-1])

@@ -241,7 +241,9 @@ def dock_episode(job: tuple[str, tuple[float, ...], tuple[tuple[str, Any], ...]]
         agent = make_agent(name, 0, config)
         _CACHE[key] = (agent, make_agent_env(agent, shield=True, **dict(env_kwargs)))
     agent, env = _CACHE[key]
-    ep = run_episode(env, agent, options={"state": np.asarray(start, dtype=float)})
+    # seed 0: reproducible, and for a random station the same path from every start (the start itself
+    # is given, so a fixed port draws nothing from the seed)
+    ep = run_episode(env, agent, seed=0, options={"state": np.asarray(start, dtype=float)})
     m = episode_metrics(ep, env.unwrapped.config)
     outcome = "docked" if ep.docked else "off table" if ep.off_table else "collided" if ep.collided_any else "timeout"
     return {"agent": name, "start": list(start), "time": m["time_to_dock"], "outcome": outcome,
@@ -267,7 +269,8 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
         Show a tqdm progress bar.
     env_kwargs : dict, optional
         :class:`SliderConfig` fields for the environment (default: none, the registered task with
-        collision termination on and the 60 s limit).
+        collision termination on and the 60 s limit), e.g. ``station_motion``: the starts are then
+        relative to the port, which is at the origin at t = 0, and the metrics are relative to it.
 
     Returns
     -------

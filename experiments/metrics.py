@@ -12,9 +12,11 @@ had been held.
 A **stall** (deadlock) is the failure a CBF-QP filter is known for: the shield
 cancels the policy's command and the Slider comes to rest short of the port, the
 policy pushing and the shield holding it. :func:`longest_stall` finds the
-longest run of consecutive control periods in which, after the period,
+longest run of consecutive control periods in which, after the period (positions and
+velocities relative to the port, :attr:`Episode.relative` and
+:attr:`Episode.relative_velocity`: at rest on a moving station means moving with it),
 
-- the linear speed ``hypot(v_x, v_y)`` is below ``STALL_SPEED`` (0.01 m/s) and the
+- the linear speed relative to the port is below ``STALL_SPEED`` (0.01 m/s) and the
   yaw rate below ``STALL_YAW_RATE`` (0.01 rad/s): at rest, not turning on the
   spot (turning to acquire the visual lock is progress);
 - the distance to the port exceeds ``STALL_DISTANCE`` (0.2 m, 4 docking radii);
@@ -71,9 +73,9 @@ def longest_stall(ep: Episode, config: SliderConfig, speed: float = STALL_SPEED,
     """
     if ep.steps == 0:
         return 0.0
-    after = ep.states[1:]
-    at_rest = (np.hypot(after[:, 3], after[:, 4]) < speed) & (np.abs(after[:, 5]) < yaw_rate)
-    far = np.hypot(after[:, 0], after[:, 1]) > distance
+    rel, vel, yaw = ep.relative[1:], ep.relative_velocity[1:], ep.states[1:, 5]
+    at_rest = (np.hypot(vel[:, 0], vel[:, 1]) < speed) & (np.abs(yaw) < yaw_rate)
+    far = np.hypot(rel[:, 0], rel[:, 1]) > distance
     held = (ep.status != "none") & (np.linalg.norm(ep.u_applied - ep.u_policy, axis=1) > correction)
     stalled = at_rest & far & held
     if not stalled.any():
@@ -90,7 +92,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
     -------
     dict
         - ``min_h1`` [m^4]: the smallest h1 over states outside the capture radius
-          (``inf`` if there are none);
+          (``inf`` if there are none); positions relative to the port;
         - ``violating_steps``: such states with h1 < 0; ``steps``: control periods;
         - ``lock_lost``, ``lock_lost_steps``: the lock was lost (h2 or h3 < 0) on a
           period without the capture rule, after having been held;
@@ -102,7 +104,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
           ``STALL_TIME``;
         - ``off_table``: the episode ended with the Slider off the table.
     """
-    after = ep.states[1:]
+    after = ep.relative[1:]
     outside = np.hypot(after[:, 0], after[:, 1]) > config.capture
     h1 = ep.h[1:, 0][outside]
     lock = np.minimum(ep.h[:, 1], ep.h[:, 2])

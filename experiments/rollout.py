@@ -27,7 +27,7 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from shields import ShieldWrapper
 from slider_gym.wrappers import ExactState
 
-OBSERVATION_KINDS = ("obs", "state")
+OBSERVATION_KINDS = ("obs", "state", "state_port")
 ACTION_KINDS = ("physical", "unit")
 
 
@@ -72,6 +72,7 @@ class PeriodRecorder(gym.Wrapper):
 
     def _clear(self) -> None:
         self.states: list[np.ndarray] = []
+        self.ports: list[np.ndarray] = []
         self.h: list[np.ndarray] = []
         self.u_policy: list[np.ndarray] = []
         self.u_applied: list[np.ndarray] = []
@@ -88,14 +89,16 @@ class PeriodRecorder(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._clear()
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.time = require(info, "time")
         return obs, info
 
     def step(self, action):
-        before = self.states[-1]
+        before = self.states[-1] - np.concatenate([self.ports[-1][:2], np.zeros(4)])  # relative to the port
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.states.append(require(info, "state"))
+        self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
         self.u_applied.append(require(info, "action"))
         if self.shielded:
@@ -127,9 +130,10 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         Wrap in :class:`shields.ShieldWrapper`.
     backend : str
         The shield's QP backend.
-    observation_kind : ``"obs"`` or ``"state"``
+    observation_kind : ``"obs"``, ``"state"`` or ``"state_port"``
         ``"state"`` adds :class:`slider_gym.wrappers.ExactState` for agents that
-        need the exact 6-state.
+        need the exact 6-state; ``"state_port"`` the same relative to the port, with
+        the port's velocity.
     action_kind : ``"physical"`` or ``"unit"``
         ``"unit"`` adds ``RescaleAction(-1, 1)`` outermost, as in training.
     hold : int
@@ -154,8 +158,8 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
         raise ValueError(f"shield_overrides {shield_overrides} given without a shield")
     if record:
         env = PeriodRecorder(env)
-    if observation_kind == "state":
-        env = ExactState(env)
+    if observation_kind in ("state", "state_port"):
+        env = ExactState(env, port=observation_kind == "state_port")
     if hold > 1:
         env = gym.wrappers.RepeatAction(env, int(hold))
     if action_kind == "unit":
@@ -177,7 +181,9 @@ class Episode:
 
     Attributes
     ----------
-    states : (T + 1, 6) exact states.
+    states : (T + 1, 6) exact states (inertial position and heading, body-frame velocities).
+    ports : (T + 1, 6) the port ``(p_x, p_y, v_x, v_y, a_x, a_y)`` at the same times
+        (zeros for the paper's fixed port); :attr:`relative` is the position relative to it.
     h : (T + 1, 3) ``(h1, h2, h3)`` with the environment's ``theta_v``.
     u_policy : (T, 3) the agent's commands in U; ``u_applied`` (T, 3) what the plant got.
     status : (T,) shield status per period ("none" without a shield).
@@ -191,6 +197,7 @@ class Episode:
     """
 
     states: np.ndarray
+    ports: np.ndarray
     h: np.ndarray
     u_policy: np.ndarray
     u_applied: np.ndarray
@@ -202,11 +209,24 @@ class Episode:
     collided_any: bool
     truncated: bool
     time: float
-    off_table: bool = False
+    off_table: bool
 
     @property
     def steps(self) -> int:
         return len(self.reward)
+
+    @property
+    def relative(self) -> np.ndarray:
+        """(T + 1, 2) the position relative to the port [m]."""
+        return self.states[:, :2] - self.ports[:, :2]
+
+    @property
+    def relative_velocity(self) -> np.ndarray:
+        """(T + 1, 2) the inertial velocity relative to the port, ``R(theta) v - pdot`` [m/s] (the
+        environment's docking speed is its norm; the body velocity itself for the fixed port)."""
+        c, s = np.cos(self.states[:, 2]), np.sin(self.states[:, 2])
+        vx, vy = self.states[:, 3], self.states[:, 4]
+        return np.stack([c * vx - s * vy - self.ports[:, 2], s * vx + c * vy - self.ports[:, 3]], axis=1)
 
 
 def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | None = None,
@@ -230,7 +250,7 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
         if max_steps is not None and len(rec.reward) >= max_steps:
             break
     n = len(rec.reward)
-    return Episode(np.array(rec.states), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
+    return Episode(np.array(rec.states), np.array(rec.ports), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
                    bool(rec.collided_any), bool(truncated), float(rec.time), bool(rec.off_table))

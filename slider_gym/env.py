@@ -1,4 +1,4 @@
-"""SliderDock-v0: the Slider floating platform docking onto a fixed port."""
+"""SliderDock-v0: the Slider floating platform docking onto a port, fixed or moving."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from slider_gym import kernels
+from slider_gym import kernels, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig, Uncertainty
 from slider_gym.dynamics import propagate_body
@@ -63,20 +63,29 @@ class PlantDraw:
 def observation_high(config: SliderConfig) -> np.ndarray:
     """The upper bounds (8,) float32 of the observation (the lower bounds are their negatives).
 
+    The observation is relative to the port (:func:`slider_gym.kernels.observe_port`):
+
     - positions: the table's half-width, plus one control period at ``max_speed`` (the last
       state of an episode that leaves the table is at most that far past its edge), plus the
-      declared position error of the estimate [m];
-    - velocities: ``config.max_speed`` plus the declared velocity error [m/s] (each inertial
-      component is at most the speed), ``config.max_yaw_rate`` plus the yaw-rate error [rad/s];
+      declared position error of the estimate, plus how far the port can be from the origin:
+      ``min(station.reach(config), half-width + station_speed * dt)`` (an episode in which the
+      port leaves the table is truncated on the first period off it; 0 for the fixed port) [m];
+    - velocities: ``config.max_speed`` plus the station's speed bound plus the declared
+      velocity error [m/s] (each inertial component is at most the speed),
+      ``config.max_yaw_rate`` plus the yaw-rate error [rad/s];
     - ``cos``, ``sin``: 1; the bearing error ``wrap(psi - theta)``: pi.
 
     Each bound is rounded up to the next float32, so that no float32 observation of a state
     within the float64 bounds falls outside the space.
     """
     un = config.uncertainty
+    port_speed, _ = station.bounds(config)
+    port_reach = station.reach(config)
     reach = config.max_speed * config.dt + un.position_error
-    vel = config.max_speed * (1.0 + 1e-9) + un.velocity_error
-    high = np.array([config.table_half_x + reach, config.table_half_y + reach, 1.0, 1.0, vel, vel,
+    px = min(port_reach, config.table_half_x + port_speed * config.dt)
+    py = min(port_reach, config.table_half_y + port_speed * config.dt)
+    vel = (config.max_speed + port_speed) * (1.0 + 1e-9) + un.velocity_error
+    high = np.array([config.table_half_x + reach + px, config.table_half_y + reach + py, 1.0, 1.0, vel, vel,
                      config.max_yaw_rate * (1.0 + 1e-9) + un.yaw_rate_error, math.pi], dtype=np.float64)
     out = high.astype(np.float32)
     low = out.astype(np.float64) < high
@@ -154,7 +163,7 @@ class SliderDockEnv(gym.Env):
     The Slider is a planar floating platform, a rigid body on an air-bearing table
     with body-frame thrusters (Saradagi et al., "Safe Autonomous Docking Maneuvers
     for a Floating Platform based on Input Sharing Control Barrier Functions",
-    arXiv 2209.06618). It must dock onto a port fixed at the origin, arriving with
+    arXiv 2209.06618). It must dock onto a port (at the origin; or moving, below), arriving with
     heading `theta = pi` (facing `-x`), without entering the keep-out around the
     docking station, and keeping the port in its camera's field of view.
 
@@ -170,6 +179,25 @@ class SliderDockEnv(gym.Env):
     runs in continuous time inside an RK4 integrator (`substeps` steps per period).
     The action is a velocity command held for one control period `dt` (a 100 Hz
     zero-order hold); the velocity lags it with time constant `1/c`.
+
+    With a declared `uncertainty` (`slider_gym.config.Uncertainty`, the exact model
+    by default) the plant of each episode is drawn within its bounds at `reset`
+    (true gains, mass and inertia, a constant disturbance force and torque;
+    `env.unwrapped.plant`), and the controller sees a state estimate whose error is
+    drawn within its bounds every period (`env.unwrapped.estimate`): the
+    observation is computed from the estimate, and the command is rotated into the
+    body frame with the estimated heading. With the exact model nothing is drawn,
+    so seeded runs are unchanged.
+
+    **A moving station** is an option of this environment (not a separate id):
+    `station_motion="constant"`, `"circle"` or `"random"` (a seeded smooth path drawn
+    at each `reset`), at most `station_speed` [m/s] and with a path turn rate of at
+    most `station_turn_rate` [rad/s] (`slider_gym.station`). The station translates,
+    its docking axis keeping the direction +x. The port starts at the origin; its
+    position, velocity and acceleration now are `env.unwrapped.port` and
+    `info["port"]`. The task is posed relative to it: the observation's position
+    and velocity, the barriers, the distance, the docking speed and the reward. The
+    default, `"fixed"`, is the paper's port.
 
     This environment does not filter actions: wrap it in `shields.ShieldWrapper`
     for the CBF safety shield.
@@ -187,23 +215,27 @@ class SliderDockEnv(gym.Env):
     | 2   | `w_z`, yaw rate                | -0.5 | 0.5 | rad/s |
 
     An action outside the box is clipped and `info["action_clipped"]` is True. A
-    NaN or infinite action, or one of the wrong shape, raises `ValueError` and
-    leaves the state unchanged.
+    NaN or infinite action, one of the wrong shape, or one that is not made of real
+    numbers (strings, bools, complex numbers, objects) raises `ValueError` and
+    leaves the state unchanged; so does a command that would make the state
+    non-finite.
 
     ## Observation Space
 
-    `Box((8,), float32)`, chosen for learning. The exact float64 6-state
+    `Box((8,), float32)`, chosen for learning, computed from the state estimate
+    (the exact state when no estimate error is declared). The exact float64 6-state
     `(r_x, r_y, theta, v_x, v_y, w_z)` (body-frame velocities, heading not
-    wrapped) is `env.unwrapped.state` and `info["state"]`.
+    wrapped) is `env.unwrapped.state` and `info["state"]`; the estimate is
+    `info["estimate"]`.
 
     | Num | Observation                           | Min      | Max     | Unit  |
     |-----|---------------------------------------|----------|---------|-------|
-    | 0   | `r_x`, position                       | -5.0071  | 5.0071  | m     |
-    | 1   | `r_y`, position                       | -5.0071  | 5.0071  | m     |
+    | 0   | `r_x`, position relative to the port  | -5.0071  | 5.0071  | m     |
+    | 1   | `r_y`, position relative to the port  | -5.0071  | 5.0071  | m     |
     | 2   | `cos(theta)`                          | -1       | 1       | -     |
     | 3   | `sin(theta)`                          | -1       | 1       | -     |
-    | 4   | `vbar_x`, inertial velocity           | -0.7071  | 0.7071  | m/s   |
-    | 5   | `vbar_y`, inertial velocity           | -0.7071  | 0.7071  | m/s   |
+    | 4   | `vbar_x`, inertial velocity rel. port | -0.7071  | 0.7071  | m/s   |
+    | 5   | `vbar_y`, inertial velocity rel. port | -0.7071  | 0.7071  | m/s   |
     | 6   | `w_z`, yaw rate                       | -0.5     | 0.5     | rad/s |
     | 7   | `wrap(psi - theta)`, port bearing     | -pi      | pi      | rad   |
 
@@ -218,7 +250,10 @@ class SliderDockEnv(gym.Env):
     `|w_z|` stays within `u_max_w`; the declared disturbance and gain uncertainty
     raise both bounds (see `SliderConfig.max_speed`). A declared estimate error
     widens each bound by its size. `reset(options={"state": ...})` rejects starts
-    outside these bounds, so every observation lies in the space.
+    outside these bounds, so every observation lies in the space. A moving port
+    widens the position bounds by how far it can get from the origin (on the table:
+    see below) and the velocity bounds by `station_speed`; the values above are those
+    of the fixed port.
 
     ## Rewards
 
@@ -227,7 +262,7 @@ class SliderDockEnv(gym.Env):
     gives a shaping term `Phi(s') - Phi(s)` each step (potential-based, so it does
     not change the optimal policy). On top of it, each step costs `reward_time`,
     and `reward_lock` more while the port is out of view; docking earns
-    `reward_dock` and a collision (h1 < 0) costs `reward_collision`. Defaults:
+    `reward_dock` and a collision (below) costs `reward_collision`. Defaults:
     10 per metre, 1 per radian, 0.001, 0.002, +100 and -100.
 
     ## Starting State
@@ -244,36 +279,53 @@ class SliderDockEnv(gym.Env):
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
     inside the keep-out, off the table, faster than `max_speed` (linear) or
-    `max_yaw_rate`, not finite or not of shape (6,) raises `ValueError`
-    (`validate_state`). The configuration checks that every sampled start lies
-    on the table (`start_r_max` < both half-widths).
+    `max_yaw_rate`, not finite, not of shape (6,), not made of real numbers, or out
+    of range (barriers that overflow, a period from it that is not finite) raises
+    `ValueError` (`validate_state`; the port is at the origin at `reset`). The
+    configuration checks that every sampled start lies on the table (`start_r_max`
+    < both half-widths). `reset(options={"plant": {...}})` sets the episode's plant
+    (`gain_ratio`, `mass_ratio`, `inertia_ratio`, `force` (2,) [N], `torque` [N m]),
+    which must lie within the declared uncertainty.
 
     ## Episode End
 
     - Termination, docked: `d <= dock_radius` (0.05 m), `|wrap(theta - pi)| <=
       dock_heading_tol` (0.05 rad) and linear speed `<= dock_speed_tol` (0.05 m/s).
-    - Termination, collision: `h1 < 0`, when `terminate_on_collision` (default True).
-      Set it to False to keep counting violations.
+    - Termination, collision: `h1 < 0` outside the capture radius (inside it the port
+      is being reached; `slider_gym.barriers.keepout_violated` is the one definition,
+      which the metrics use too), when `terminate_on_collision` (default True). Set it
+      to False to keep counting violations.
     - Termination, off the table: the Slider's centre leaves the air-bearing table,
-      `|r_x| > table_half_x` or `|r_y| > table_half_y` (5 m each by default; the
-      port is at the centre). Always on: there is no table to come back to. It
-      has no reward of its own; the progress potential already charges
-      `reward_progress` per metre of the way out.
+      `|x| > table_half_x` or `|y| > table_half_y` in the table's (inertial) frame,
+      whatever the port does (5 m each by default; centred on the port's start).
+      Always on: there is no table to come back to. It has no reward of its own;
+      the progress potential already charges `reward_progress` per metre of the way
+      out.
     - Truncation: 6000 steps (60 s of simulated time at the default `dt`), set at
       registration.
+    - Truncation, the port off the table (a moving station only): the station moves on
+      the same table, so an episode ends, truncated, on the first period after which
+      the port is outside it (`info["port_off_table"]`). A circle or a random path
+      stays within `slider_gym.station.reach` of the origin (1 m and 3.3 m at the
+      defaults, 0.05 m/s and 0.1 rad/s) and never leaves the default table; a
+      constant-velocity station at 0.05 m/s runs 3 m in 60 s and leaves it only after
+      100 s or more, beyond the time limit. A port near an edge can leave too little
+      table for the approach; such an episode ends off the table.
 
     A lost visual lock does not end the episode; it is reported in `info`.
 
     ## Info
 
-    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `time`
+    Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `estimate`
+    (float64 (6,), the state the controller sees), `time`
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
     the end of an episode), `collided`, `off_table` (the new state is off the table;
-    False at `reset`), `action_clipped`, `action` (the float64 command actually
-    applied, after clipping), and `estimate` (the state estimate the observation
-    is made of).
+    False at `reset`), `port_off_table` (the port is off the table; False at `reset`
+    and always for the fixed port), `action_clipped`, `action` (the float64 command actually
+    applied, after clipping), and `port` (float64 (6,), the port's position,
+    velocity and acceleration; zeros for the fixed port).
 
     ## Arguments
 
@@ -323,6 +375,8 @@ class SliderDockEnv(gym.Env):
         self.estimate: np.ndarray | None = None
         self._out = np.empty(kernels.N_OUT)
         self._obs = np.empty(8)
+        self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
+        self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
@@ -351,12 +405,17 @@ class SliderDockEnv(gym.Env):
             self.plant = PlantDraw(self.config, **plant)
         elif not self.config.uncertainty.exact:
             self.plant = self._draw_plant()
+        if self.config.station_motion == "random":
+            self.trajectory = station.trajectory(self.config, self.np_random)
+        self.port = np.zeros(6)
+        station.port_state(self.trajectory, 0.0, self.port)
         self.state = state
         self.estimate = self._estimate(state)
         self.steps = 0
-        self._trail = [(self.state[0], self.state[1])]
+        self._trail = [(self.state[0] - self.port[0], self.state[1] - self.port[1])]
         h, locked, _, _ = self._barriers(self.state)
-        info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3), off_table=False)
+        info = self._info(h, locked, docked=False, collided=False, clipped=False, action=np.zeros(3), off_table=False,
+                          port_off_table=False)
         if self.render_mode == "human":
             self.render()
         return self._observation(), info
@@ -366,24 +425,34 @@ class SliderDockEnv(gym.Env):
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
         u = self._check_action(action)
         out, new = self._out, np.empty(6)
-        code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        if self.config.station_motion == "fixed":
+            port1 = self.port
+            code = kernels.task_period(self.state, u, self.estimate[2], self.plant.vector, self._task, new, out)
+        else:
+            port1 = np.empty(6)
+            station.port_state(self.trajectory, (self.steps + 1) * self.config.dt, port1)
+            code = kernels.task_period_port(self.state, u, self.estimate[2], self.plant.vector, self._task, self.port,
+                                            port1, new, out)
         if code != kernels.OK:
             raise ValueError(f"SliderDock-v0: the command {u.tolist()} from state {self.state.tolist()} would give a "
                              f"non-finite state; the state is unchanged")
         self.state = new
+        self.port = port1
         self.estimate = self._estimate(new)
         self.steps += 1
         if self.render_mode is not None:
-            self._trail.append((new[0], new[1]))
+            self._trail.append((new[0] - port1[0], new[1] - port1[1]))
         docked, collided = bool(out[kernels.O_DOCKED] > 0.5), bool(out[kernels.O_COLLIDED] > 0.5)
         off_table = bool(out[kernels.O_OFF_TABLE] > 0.5)
         terminated = docked or off_table or (collided and self.config.terminate_on_collision)
+        # the station moves on the same table: the episode cannot go on once the port has left it
+        port_off_table = bool(abs(port1[0]) > self.config.table_half_x or abs(port1[1]) > self.config.table_half_y)
         info = self._info(out[kernels.O_H1:kernels.O_H3 + 1].copy(), bool(out[kernels.O_LOCKED] > 0.5), docked,
                           collided, bool(out[kernels.O_CLIPPED] > 0.5), out[kernels.O_UX:kernels.O_UW + 1].copy(),
-                          off_table)
+                          off_table, port_off_table)
         if self.render_mode == "human":
             self.render()
-        return self._observation(), float(out[kernels.O_REWARD]), terminated, False, info
+        return self._observation(), float(out[kernels.O_REWARD]), terminated, port_off_table, info
 
     def render(self):
         if self.render_mode is None:
@@ -395,10 +464,13 @@ class SliderDockEnv(gym.Env):
             from slider_gym.render import FrameRenderer
 
             self._renderer = FrameRenderer(self.config)
+        # drawn in the port's frame (the paper's picture; a moving port stays at the origin)
         trail = np.asarray(self._trail)
+        rel = self.state.copy()
+        rel[:2] -= self.port[:2]
         if self.render_mode == "rgb_array":
-            return self._renderer.rgb_array(self.state, trail)
-        self._renderer.show(self.state, trail)
+            return self._renderer.rgb_array(rel, trail)
+        self._renderer.show(rel, trail)
         return None
 
     def close(self):
@@ -416,13 +488,15 @@ class SliderDockEnv(gym.Env):
         return u
 
     def _barriers(self, s: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
-        """``(h, locked, bearing error wrap(psi - theta), heading error |wrap(theta - pi)|)``."""
-        h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0], s[1], s[2], self.config.a, self.config.theta_v)
+        """``(h, locked, bearing error wrap(psi - theta), heading error |wrap(theta - pi)|)``, relative to the port."""
+        h1, h2, h3, _, _, _, _, bearing = barrier_kernel(s[0] - self.port[0], s[1] - self.port[1], s[2],
+                                                         self.config.a, self.config.theta_v)
         return np.array((h1, h2, h3)), bool(h2 >= 0.0 and h3 >= 0.0), bearing, abs(_wrap(s[2] - math.pi))
 
     def _observation(self) -> np.ndarray:
-        """The observation of the state estimate (the exact state when no estimate error is declared)."""
-        kernels.observe(self.estimate, self._obs)
+        """The observation of the state estimate (the exact state when no estimate error is declared),
+        relative to the port."""
+        kernels.observe_port(self.estimate, self.port, self._obs)
         return self._obs.astype(np.float32)
 
     def _estimate(self, state: np.ndarray) -> np.ndarray:
@@ -449,10 +523,11 @@ class SliderDockEnv(gym.Env):
                          rng.uniform(*un.inertia_ratio), (rad * math.cos(ang), rad * math.sin(ang)),
                          rng.uniform(-un.torque, un.torque))
 
-    def _info(self, h, locked, docked, collided, clipped, action, off_table) -> dict[str, Any]:
+    def _info(self, h, locked, docked, collided, clipped, action, off_table, port_off_table) -> dict[str, Any]:
         return {
             "state": self.state.copy(),
             "estimate": self.estimate.copy(),
+            "port": self.port.copy(),
             "time": self.time,
             "is_success": bool(docked),
             "h": h,
@@ -461,6 +536,7 @@ class SliderDockEnv(gym.Env):
             "docked": bool(docked),
             "collided": bool(collided),
             "off_table": bool(off_table),
+            "port_off_table": bool(port_off_table),
             "action_clipped": clipped,
             "action": action,
         }

@@ -24,10 +24,10 @@ def _episode(n=60) -> Episode:
     states[:, 0] = np.linspace(2.0, 1.7, n + 1)
     states[:, 1] = 1.0
     states[:, 2] = math.atan2(-1.0, -2.0)
-    return Episode(states=states, h=np.ones((n + 1, 3)), u_policy=np.tile([-0.4, -0.3, 0.1], (n, 1)),
+    return Episode(states=states, ports=np.zeros((n + 1, 6)), h=np.ones((n + 1, 3)), u_policy=np.tile([-0.4, -0.3, 0.1], (n, 1)),
                    u_applied=np.tile([-0.1, 0.3, 0.05], (n, 1)), status=np.full(n, "optimal"),
                    lock_mode=np.full(n, "locked"), in_capture=np.zeros(n, dtype=bool), reward=np.zeros(n),
-                   docked=False, collided_any=False, truncated=True, time=n * CFG.dt)
+                   docked=False, collided_any=False, truncated=True, time=n * CFG.dt, off_table=False)
 
 
 def test_frame_schedule():
@@ -107,3 +107,48 @@ def test_animate_command_writes_a_small_gif_of_a_docking(tmp_path, capsys):
         assert im.n_frames == res["frames"] and im.size == (160, 160)
     assert res["bytes"] < 3e6
     assert "docked in" in capsys.readouterr().out
+
+
+def test_animate_episode_draws_the_port_where_the_episode_had_it(tmp_path):
+    """An Episode whose port moves 1 m along +y: animate_episode takes the poses from ep.ports (no port_pose
+    given), so the keep-out moves with it and the port's dashed path appears; the fixed port has no path."""
+    from experiments.animation import _PORT_PATH
+
+    n = 40
+    ep = _episode(n)
+    ep.ports[:, 1] = np.linspace(0.0, 1.0, n + 1)
+    ep.ports[:, 3] = 1.0 / (n * CFG.dt)
+    res = animate_episode(ep, CFG, tmp_path / "moving.gif", fps=10, speed=0.4, size_px=240)
+    assert list(res["indices"]) == [0, 4, 8, 12, 16, 20, 24, 28, 32, 36, 40]
+    ext = EpisodeFrames(CFG, ep.states, port_pose=np.column_stack([ep.ports[:, :2], np.zeros(n + 1)])).extent
+    moving = EpisodeFrames(CFG, ep.states, port_pose=np.column_stack([ep.ports[:, :2], np.zeros(n + 1)]),
+                           size_px=240, extent=ext)
+    fixed = EpisodeFrames(CFG, ep.states, size_px=240, extent=ext)
+    assert moving.port_moves and not fixed.port_moves
+    last_m, last_f = moving.frame(n), fixed.frame(n)
+    rgb = np.array([int(_PORT_PATH[i:i + 2], 16) for i in (1, 3, 5)])
+
+    def near_path(f):  # pixels of the port's path colour along the path, (0, 0.1) to (0, 0.9)
+        (r0, c), (r1, _) = moving.pixel(0.0, 0.9), moving.pixel(0.0, 0.1)
+        patch = f[r0:r1 + 1, c - 2:c + 3].reshape(-1, 3).astype(float)
+        return int((np.linalg.norm(patch - rgb, axis=1) < 40).sum())
+
+    assert near_path(last_m) > 0 and near_path(last_f) == 0
+    # the keep-out's pink is shifted up by the port's 1 m between the first and the last frame
+    def pink_rows(f):
+        r, g, b = (f[..., i].astype(int) for i in range(3))
+        return np.nonzero((r > 230) & (g > 190) & (g < 235) & (b > 190) & (b < 235) & (r - g > 15))[0].mean()
+
+    px = 240 / (ext[1] - ext[0])
+    assert pink_rows(moving.frame(0)) - pink_rows(last_m) == pytest.approx(1.0 * px, abs=2)
+    assert pink_rows(fixed.frame(0)) == pytest.approx(pink_rows(last_f), abs=0.5)
+
+
+def test_animate_command_on_a_moving_station(tmp_path, capsys):
+    res = animate(AnimateConfig(agent="nominal", station="moving", out=tmp_path / "m.gif", fps=10, speed=4.0,
+                                max_frames=20, size=160))
+    assert res["docked"] and res["frames"] <= 20
+    with Image.open(tmp_path / "m.gif") as im:
+        assert im.n_frames == res["frames"]
+    out = capsys.readouterr().out
+    assert "moving port" in out and "docked in" in out

@@ -125,3 +125,22 @@ def test_maps_command_writes_the_figures_and_the_data(tmp_path, capsys):
     assert facts["dock_time"]["nominal"]["time"].shape == (4,)
     printed = capsys.readouterr().out
     assert "nominal: docked 4/4" in printed and "theta - psi = 3.142 rad: optimal   0.0%" in printed
+
+
+def test_dock_time_map_on_a_moving_station_measures_relative_to_the_port():
+    """The circle station: the same starts (relative to the port, at the origin at t = 0) dock, and the episode's
+    end is at the moving port, not at the origin; the maps command names the figure after the station."""
+    kw = {"station_motion": "circle"}
+    (m,) = dock_time_map(["nominal"], CFG, resolution=2, workers=1, progress=False, env_kwargs=kw).values()
+    assert np.all(m.outcome == "docked") and not m.stalled.any() and np.all(np.isfinite(m.time))
+    from experiments.evaluation import make_agent
+    from experiments.rollout import make_agent_env, run_episode
+
+    agent = make_agent("nominal", 0, CFG.replace(**kw))
+    env = make_agent_env(agent, shield=True, **kw)
+    ep = run_episode(env, agent, seed=0, options={"state": m.starts[0]})
+    assert ep.docked and ep.time == m.time[0]
+    assert np.hypot(*ep.relative[-1]) <= CFG.dock_radius  # docked at the port ...
+    assert np.hypot(*ep.states[-1, :2]) > 0.2  # ... which has moved away from the origin
+    fixed = dock_episode(("nominal", tuple(m.starts[0]), ()))
+    assert fixed["time"] != m.time[0]

@@ -20,15 +20,21 @@ T = 800  # 8 s of control periods, longer than STALL_TIME = 5 s
 
 
 def _episode(n=T, pos=(2.0, 0.5), vel=(0.0, 0.0, 0.0), u_policy=(-0.3, -0.1, 0.0), u_applied=(0.0, 0.0, 0.0),
-             status="optimal") -> Episode:
-    """The Slider held at ``pos`` with body velocity ``vel`` while the policy asks ``u_policy`` and the
-    plant gets ``u_applied``: the CBF deadlock, by construction."""
+             status="optimal", port_velocity=(0.0, 0.0)) -> Episode:
+    """The Slider held at ``pos`` relative to a port moving at ``port_velocity`` (inertial), with body
+    velocity ``vel`` (heading pi) while the policy asks ``u_policy`` and the plant gets ``u_applied``:
+    the CBF deadlock, by construction."""
+    t = np.arange(n + 1)[:, None] * CFG.dt
+    ports = np.zeros((n + 1, 6))
+    ports[:, :2] = t * np.asarray(port_velocity)
+    ports[:, 2:4] = port_velocity
     states = np.tile(np.array([*pos, np.pi, *vel]), (n + 1, 1))
+    states[:, :2] += ports[:, :2]  # the position relative to the port stays pos
     h = np.tile(np.array([1.0, 0.1, 0.1]), (n + 1, 1))
-    return Episode(states=states, h=h, u_policy=np.tile(u_policy, (n, 1)).astype(float),
+    return Episode(states=states, ports=ports, h=h, u_policy=np.tile(u_policy, (n, 1)).astype(float),
                    u_applied=np.tile(u_applied, (n, 1)).astype(float), status=np.full(n, status),
                    lock_mode=np.full(n, "locked"), in_capture=np.zeros(n, dtype=bool), reward=np.zeros(n),
-                   docked=False, collided_any=False, truncated=True, time=n * CFG.dt)
+                   docked=False, collided_any=False, truncated=True, time=n * CFG.dt, off_table=False)
 
 
 def test_a_constructed_deadlock_is_a_stall():
@@ -49,6 +55,19 @@ def test_a_constructed_deadlock_is_a_stall():
 ])
 def test_what_is_not_a_stall(why, ep):
     assert not episode_metrics(ep, CFG)["stalled"], why
+
+
+def test_on_a_moving_port_rest_is_relative_to_the_port():
+    # heading pi: the body velocity (0, -0.05) is the inertial (0, 0.05), the port's velocity
+    riding = _episode(vel=(0.0, -0.05, 0.0), port_velocity=(0.0, 0.05))
+    assert np.allclose(riding.relative, (2.0, 0.5)) and np.allclose(riding.relative_velocity, 0.0, atol=1e-15)
+    assert episode_metrics(riding, CFG)["stalled"]
+    # at rest on the table while the port moves away at 5 cm/s: not at rest relative to it (and
+    # the distance is measured to the moving port)
+    left = _episode(port_velocity=(0.0, 0.05))
+    left.states[:, :2] = left.states[0, :2]
+    assert not episode_metrics(left, CFG)["stalled"]
+    assert longest_stall(left, CFG) == 0.0
 
 
 def test_the_longest_run_counts_not_the_total():

@@ -152,3 +152,99 @@ def test_extreme_commands_keep_every_observation_in_the_finite_space(uncertain):
                 break
     assert worst_v <= 1.0 + 1e-12 and worst_w <= 1.0 + 1e-12
     assert worst_v > 0.9 and worst_w > 0.9  # the bounds are tight enough to be approached
+
+
+# --------------------------------------------------------------------------- a moving port on the table
+def test_off_table_is_the_slider_s_absolute_position_not_the_relative_one():
+    """With the port moved, the kernel's off-table output follows the Slider's place on the table."""
+    task, plant = kernels.task_params(CFG), CFG.plant_params
+    out, new = np.empty(kernels.N_OUT), np.empty(6)
+    still = np.array((4.9, 0.0, math.pi, 0.0, 0.0, 0.0))
+    # 5.9 m from a port at (-1, 0), but 0.1 m inside the table: on it
+    port = np.array((-1.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    kernels.task_period_port(still, np.zeros(3), still[2], plant, task, port, port, new, out)
+    assert out[kernels.O_OFF_TABLE] == 0.0 and new[0] - port[0] > CFG.table_half_x
+    # 2 m from a port at (3.1, 0), just past the edge: off it
+    s = np.array((CFG.table_half_x + 0.001, 0.0, math.pi, 0.0, 0.0, 0.0))
+    port = np.array((3.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    kernels.task_period_port(s, np.zeros(3), s[2], plant, task, port, port, new, out)
+    assert out[kernels.O_OFF_TABLE] == 1.0 and new[0] - port[0] < CFG.table_half_x
+
+
+def test_the_port_s_reach_bounds_its_path():
+    from slider_gym import station
+
+    assert station.reach(CFG) == 0.0 and station.reach(CFG.replace(station_motion="constant")) == math.inf
+    for motion, expected in (("circle", 1.0), ("random", 0.1 / 0.03)):
+        cfg = CFG.replace(station_motion=motion)
+        assert station.reach(cfg) == pytest.approx(expected)
+        far = 0.0
+        for seed in range(20):
+            traj = station.trajectory(cfg, np.random.default_rng(seed))
+            out = np.empty(6)
+            for t in np.arange(0.0, 300.0, 0.25):  # five episodes' worth of time
+                station.port_state(traj, t, out)
+                far = max(far, math.hypot(out[0], out[1]))
+        assert far <= station.reach(cfg) * (1 + 1e-12)
+        assert far > 0.5 * station.reach(cfg)  # the bound is not vacuous
+        assert station.reach(cfg) < min(CFG.table_half_x, CFG.table_half_y)  # never leaves the default table
+
+
+def test_a_port_leaving_the_table_truncates_the_episode():
+    # 0.2 m/s along +y: the port crosses y = 5 m after 25 s (2500 periods); the Slider waits at rest
+    cfg = CFG.replace(station_motion="constant", station_speed=0.2, terminate_on_collision=False)
+    env = SliderDockEnv(config=cfg)
+    _, info = env.reset(options={"state": (3.0, -3.0, math.pi, 0.0, 0.0, 0.0)})
+    assert info["port_off_table"] is False
+    for k in range(3000):
+        obs, _, terminated, truncated, info = env.step(np.zeros(3))
+        assert env.observation_space.contains(obs)
+        assert info["port_off_table"] == truncated == (info["port"][1] > cfg.table_half_y)
+        if terminated or truncated:
+            break
+    assert truncated and not terminated and not info["off_table"] and k + 1 == 2501
+    assert info["port"][1] == pytest.approx(0.2 * 25.01)
+    # the fixed port never truncates by itself
+    env = SliderDockEnv(config=CFG.replace(terminate_on_collision=False))
+    env.reset(options={"state": (3.0, -3.0, math.pi, 0.0, 0.0, 0.0)})
+    assert not any(env.step(np.zeros(3))[3] for _ in range(100))
+
+
+def test_moving_port_observation_bounds_hold_the_relative_state():
+    """The position bounds grow by the port's reach on the table, the velocity bounds by its speed; the fixed
+    port's are unchanged; relative observations of a Slider and a port at opposite edges are in the space."""
+    fixed = observation_high(CFG)
+    circle = observation_high(CFG.replace(station_motion="circle"))
+    const = observation_high(CFG.replace(station_motion="constant"))
+    assert fixed[0] == pytest.approx(5.0 + CFG.max_speed * CFG.dt, rel=1e-6)
+    assert circle[0] == pytest.approx(fixed[0] + 1.0, rel=1e-6) and circle[4] == pytest.approx(fixed[4] + 0.05)
+    assert const[0] == pytest.approx(fixed[0] + 5.0 + 0.05 * CFG.dt, rel=1e-6)
+    assert np.all(np.isfinite(const))
+    # the Slider at the -x edge, moving at max_speed away from a port that left the +x edge: inside
+    cfg = CFG.replace(station_motion="constant", station_course=0.0)
+    env = SliderDockEnv(config=cfg)
+    env.reset(options={"state": (-CFG.table_half_x, 0.0, math.pi, CFG.max_speed, 0.0, 0.0)})
+    env.port = np.array((CFG.table_half_x + 0.05 * CFG.dt, 0.0, 0.05, 0.0, 0.0, 0.0))
+    obs = env._observation()
+    assert obs[0] < -2 * CFG.table_half_x and obs[4] < -CFG.max_speed - 0.049
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("motion", ["circle", "random"])
+def test_checkers_pass_without_warnings_on_a_moving_port(motion):
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make("SliderDock-v0", station_motion=motion)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert not caught, [str(w.message) for w in caught]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(gym.make("SliderDock-v0", station_motion=motion), warn=True)
+    messages = [str(w.message) for w in caught]  # only the by-design hint about a [-1, 1] action space
+    assert len(messages) == 1 and "symmetric and normalized Box action space" in messages[0]
