@@ -96,6 +96,7 @@ class PeriodRecorder(gym.Wrapper):
         self.reward: list[float] = []
         self.docked = False
         self.collided_any = False
+        self.off_table = False
         self.time = 0.0
 
     def reset(self, **kwargs):
@@ -127,6 +128,7 @@ class PeriodRecorder(gym.Wrapper):
         self.reward.append(float(reward))
         self.collided_any |= bool(require(info, "collided"))
         self.docked = bool(require(info, "docked"))
+        self.off_table = bool(require(info, "off_table"))
         self.time = require(info, "time")
         return obs, reward, terminated, truncated, info
 
@@ -205,6 +207,7 @@ class Episode:
     reward : (T,) the environment's reward per period.
     docked, collided_any, truncated : outcome flags.
     time : simulated duration [s] (periods x dt).
+    off_table : the episode ended because the Slider left the table (``info["off_table"]``).
     """
 
     states: np.ndarray
@@ -220,6 +223,7 @@ class Episode:
     collided_any: bool
     truncated: bool
     time: float
+    off_table: bool
 
     @property
     def steps(self) -> int:
@@ -229,6 +233,14 @@ class Episode:
     def relative(self) -> np.ndarray:
         """(T + 1, 2) the position relative to the port [m]."""
         return self.states[:, :2] - self.ports[:, :2]
+
+    @property
+    def relative_velocity(self) -> np.ndarray:
+        """(T + 1, 2) the inertial velocity relative to the port, ``R(theta) v - pdot`` [m/s] (the
+        environment's docking speed is its norm; the body velocity itself for the fixed port)."""
+        c, s = np.cos(self.states[:, 2]), np.sin(self.states[:, 2])
+        vx, vy = self.states[:, 3], self.states[:, 4]
+        return np.stack([c * vx - s * vy - self.ports[:, 2], s * vx + c * vy - self.ports[:, 3]], axis=1)
 
 
 def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | None = None,
@@ -255,7 +267,7 @@ def run_episode(env: gym.Env, agent, seed: int | None = None, options: dict | No
     return Episode(np.array(rec.states), np.array(rec.ports), np.array(rec.h), np.array(rec.u_policy).reshape(n, 3),
                    np.array(rec.u_applied).reshape(n, 3), np.array(rec.status), np.array(rec.lock_mode),
                    np.array(rec.in_capture, dtype=bool), np.array(rec.reward), bool(rec.docked),
-                   bool(rec.collided_any), bool(truncated), float(rec.time))
+                   bool(rec.collided_any), bool(truncated), float(rec.time), bool(rec.off_table))
 
 
 # ---------------------------------------------------------------------------- the native vector environment
@@ -343,7 +355,7 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
     capture = env.unwrapped.config.capture
     to_space = unit_actions(env.single_action_space)[1] if action_kind == "unit" else None
     obs, info = env.reset(seed=seeds, options=options)
-    keys = ["state", "port", "h", "action", "collided", "docked", "time"]
+    keys = ["state", "port", "h", "action", "collided", "docked", "time", "off_table"]
     if shield:
         keys += ["shield_u_policy", "shield_status", "shield_lock_mode", "shield_in_capture"]
     first = {k: require(info, k) for k in ("state", "port", "h", "time")}
@@ -408,5 +420,6 @@ def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[st
             states, ports, h, u_policy.reshape(m, 3), (col["action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
             lock_mode, in_capture, col["reward"].astype(np.float64) if m else np.array([]),
             bool(col["docked"][-1]) if m else False, bool(col["collided"].any()) if m else False,
-            bool(col["truncated"][-1]) if m else False, float(col["time"][-1]) if m else float(first["time"][i])))
+            bool(col["truncated"][-1]) if m else False, float(col["time"][-1]) if m else float(first["time"][i]),
+            bool(col["off_table"][-1]) if m else False))
     return episodes

@@ -1,4 +1,4 @@
-"""SliderDock-v0: the Slider floating platform docking onto a fixed port."""
+"""SliderDock-v0: the Slider floating platform docking onto a port, fixed or moving."""
 
 from __future__ import annotations
 
@@ -63,7 +63,38 @@ class PlantDraw:
 _FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
 _NO_DRAWS = np.zeros(kernels.N_DRAWS)
 
-_OBS_HIGH = np.array([np.inf, np.inf, 1.0, 1.0, np.inf, np.inf, np.inf, np.pi], dtype=np.float32)
+
+def observation_high(config: SliderConfig) -> np.ndarray:
+    """The upper bounds (8,) float32 of the observation (the lower bounds are their negatives).
+
+    The observation is relative to the port (:func:`slider_gym.kernels.observe_port`):
+
+    - positions: the table's half-width, plus one control period at ``max_speed`` (the last
+      state of an episode that leaves the table is at most that far past its edge), plus the
+      declared position error of the estimate, plus how far the port can be from the origin:
+      ``min(station.reach(config), half-width + station_speed * dt)`` (an episode in which the
+      port leaves the table is truncated on the first period off it; 0 for the fixed port) [m];
+    - velocities: ``config.max_speed`` plus the station's speed bound plus the declared
+      velocity error [m/s] (each inertial component is at most the speed),
+      ``config.max_yaw_rate`` plus the yaw-rate error [rad/s];
+    - ``cos``, ``sin``: 1; the bearing error ``wrap(psi - theta)``: pi.
+
+    Each bound is rounded up to the next float32, so that no float32 observation of a state
+    within the float64 bounds falls outside the space.
+    """
+    un = config.uncertainty
+    port_speed, _ = station.bounds(config)
+    port_reach = station.reach(config)
+    reach = config.max_speed * config.dt + un.position_error
+    px = min(port_reach, config.table_half_x + port_speed * config.dt)
+    py = min(port_reach, config.table_half_y + port_speed * config.dt)
+    vel = (config.max_speed + port_speed) * (1.0 + 1e-9) + un.velocity_error
+    high = np.array([config.table_half_x + reach + px, config.table_half_y + reach + py, 1.0, 1.0, vel, vel,
+                     config.max_yaw_rate * (1.0 + 1e-9) + un.yaw_rate_error, math.pi], dtype=np.float64)
+    out = high.astype(np.float32)
+    low = out.astype(np.float64) < high
+    out[low] = np.nextafter(out[low], np.float32(np.inf))
+    return out
 
 
 def _real_array(value, name: str, what: str) -> np.ndarray:
@@ -86,8 +117,11 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
     A state must be 6 real numbers (not bools, complex numbers, strings or objects),
     finite, with finite barriers and gradients (positions beyond about 1e77 m
     overflow h1), and outside the keep-out (h1 >= 0). Given the whole ``config``
-    (not only the cardioid size ``a`` [m]), one control period from the state must
-    also stay finite (a velocity of 1e300 m/s does not).
+    (not only the cardioid size ``a`` [m]), it must also be on the table
+    (``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``), no faster than the plant's
+    invariant bounds (linear speed ``hypot(v_x, v_y) <= config.max_speed``, ``|w_z| <=
+    config.max_yaw_rate``, within a relative 1e-9), and one control period from it must
+    stay finite.
     """
     a = config.a if isinstance(config, SliderConfig) else float(config)
     s = _real_array(state, "state", "6 numbers (r_x, r_y, theta, v_x, v_y, w_z)")
@@ -103,6 +137,15 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
             f"state {s.tolist()} is inside the cardioid keep-out zone (h1 = {h1:.6g} < 0, a = {a})"
         )
     if isinstance(config, SliderConfig):
+        if abs(s[0]) > config.table_half_x or abs(s[1]) > config.table_half_y:
+            raise ValueError(f"state {s.tolist()} is off the table [-{config.table_half_x}, {config.table_half_x}] x "
+                             f"[-{config.table_half_y}, {config.table_half_y}] m")
+        speed, tol = math.hypot(s[3], s[4]), 1.0 + 1e-9
+        if speed > config.max_speed * tol or abs(s[5]) > config.max_yaw_rate * tol:
+            raise ValueError(
+                f"state {s.tolist()} moves faster than the plant can: linear speed {speed:.6g} m/s (bound "
+                f"max_speed = {config.max_speed:.6g}), yaw rate {abs(s[5]):.6g} rad/s (bound max_yaw_rate = "
+                f"{config.max_yaw_rate:.6g}); see SliderConfig.max_speed")
         trial, out = np.empty(6), np.empty(kernels.N_OUT)
         if kernels.task_period(s, np.zeros(3), s[2], config.plant_params, kernels.task_params(config), trial,
                                out) != kernels.OK or not np.all(np.abs(kernels_obs(trial)) < 3e38):
@@ -207,7 +250,8 @@ def reset_info(config: SliderConfig, state: np.ndarray, estimate: np.ndarray, po
     h = np.array((h1, h2, h3))
     return {"state": state.copy(), "estimate": estimate.copy(), "port": port.copy(), "time": 0.0,
             "is_success": False, "h": h, "violation": h < 0.0, "locked": bool(h2 >= 0.0 and h3 >= 0.0),
-            "docked": False, "collided": False, "action_clipped": False, "action": np.zeros(3)}
+            "docked": False, "collided": False, "off_table": False, "port_off_table": False, "action_clipped": False,
+            "action": np.zeros(3)}
 
 
 class SliderDockEnv(gym.Env):
@@ -282,16 +326,32 @@ class SliderDockEnv(gym.Env):
     wrapped) is `env.unwrapped.state` and `info["state"]`; the estimate is
     `info["estimate"]`.
 
-    | Num | Observation                           | Min  | Max | Unit  |
-    |-----|---------------------------------------|------|-----|-------|
-    | 0   | `r_x`, position                       | -Inf | Inf | m     |
-    | 1   | `r_y`, position                       | -Inf | Inf | m     |
-    | 2   | `cos(theta)`                          | -1   | 1   | -     |
-    | 3   | `sin(theta)`                          | -1   | 1   | -     |
-    | 4   | `vbar_x`, inertial velocity           | -Inf | Inf | m/s   |
-    | 5   | `vbar_y`, inertial velocity           | -Inf | Inf | m/s   |
-    | 6   | `w_z`, yaw rate                       | -Inf | Inf | rad/s |
-    | 7   | `wrap(psi - theta)`, port bearing     | -pi  | pi  | rad   |
+    | Num | Observation                           | Min      | Max     | Unit  |
+    |-----|---------------------------------------|----------|---------|-------|
+    | 0   | `r_x`, position relative to the port  | -5.0071  | 5.0071  | m     |
+    | 1   | `r_y`, position relative to the port  | -5.0071  | 5.0071  | m     |
+    | 2   | `cos(theta)`                          | -1       | 1       | -     |
+    | 3   | `sin(theta)`                          | -1       | 1       | -     |
+    | 4   | `vbar_x`, inertial velocity rel. port | -0.7071  | 0.7071  | m/s   |
+    | 5   | `vbar_y`, inertial velocity rel. port | -0.7071  | 0.7071  | m/s   |
+    | 6   | `w_z`, yaw rate                       | -0.5     | 0.5     | rad/s |
+    | 7   | `wrap(psi - theta)`, port bearing     | -pi      | pi      | rad   |
+
+    The bounds are finite (`observation_high(config)`; the values above are the
+    defaults). Positions stay on the table (`table_half_x`, `table_half_y`, 5 m)
+    plus one control period of travel, since the episode ends on the first state
+    off it. Velocities stay within the plant's invariant bounds
+    `SliderConfig.max_speed` and `max_yaw_rate`: the inner loop pulls the body
+    velocity towards a command whose linear part is at most `hypot(u_max_x,
+    u_max_y)` long (its Coriolis residual is perpendicular to `v` and does not
+    change the speed), so a speed below `sqrt(0.5) = 0.7071` m/s stays below it, and
+    `|w_z|` stays within `u_max_w`; the declared disturbance and gain uncertainty
+    raise both bounds (see `SliderConfig.max_speed`). A declared estimate error
+    widens each bound by its size. `reset(options={"state": ...})` rejects starts
+    outside these bounds, so every observation lies in the space. A moving port
+    widens the position bounds by how far it can get from the origin (on the table:
+    see below) and the velocity bounds by `station_speed`; the values above are those
+    of the fixed port.
 
     ## Rewards
 
@@ -316,9 +376,12 @@ class SliderDockEnv(gym.Env):
     - `"any"`: `theta` uniform on the circle.
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
-    inside the keep-out, not finite, not of shape (6,), not made of real numbers,
-    or out of range (barriers that overflow, a period from it that is not finite)
-    raises `ValueError`. `reset(options={"plant": {...}})` sets the episode's plant
+    inside the keep-out, off the table, faster than `max_speed` (linear) or
+    `max_yaw_rate`, not finite, not of shape (6,), not made of real numbers, or out
+    of range (barriers that overflow, a period from it that is not finite) raises
+    `ValueError` (`validate_state`; the port is at the origin at `reset`). The
+    configuration checks that every sampled start lies on the table (`start_r_max`
+    < both half-widths). `reset(options={"plant": {...}})` sets the episode's plant
     (`gain_ratio`, `mass_ratio`, `inertia_ratio`, `force` (2,) [N], `torque` [N m]),
     which must lie within the declared uncertainty.
 
@@ -330,8 +393,22 @@ class SliderDockEnv(gym.Env):
       is being reached; `slider_gym.barriers.keepout_violated` is the one definition,
       which the metrics use too), when `terminate_on_collision` (default True). Set it
       to False to keep counting violations.
+    - Termination, off the table: the Slider's centre leaves the air-bearing table,
+      `|x| > table_half_x` or `|y| > table_half_y` in the table's (inertial) frame,
+      whatever the port does (5 m each by default; centred on the port's start).
+      Always on: there is no table to come back to. It has no reward of its own;
+      the progress potential already charges `reward_progress` per metre of the way
+      out.
     - Truncation: 6000 steps (60 s of simulated time at the default `dt`), set at
       registration.
+    - Truncation, the port off the table (a moving station only): the station moves on
+      the same table, so an episode ends, truncated, on the first period after which
+      the port is outside it (`info["port_off_table"]`). A circle or a random path
+      stays within `slider_gym.station.reach` of the origin (1 m and 3.3 m at the
+      defaults, 0.05 m/s and 0.1 rad/s) and never leaves the default table; a
+      constant-velocity station at 0.05 m/s runs 3 m in 60 s and leaves it only after
+      100 s or more, beyond the time limit. A port near an edge can leave too little
+      table for the approach; such an episode ends off the table.
 
     A lost visual lock does not end the episode; it is reported in `info`.
 
@@ -342,9 +419,11 @@ class SliderDockEnv(gym.Env):
     [s] (control periods x `dt`), `h` (`(h1, h2, h3)` at the new state), `violation`
     (bool (3,), `h < 0`), `locked` (`h2 >= 0 and h3 >= 0`), `docked`, `is_success`
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
-    the end of an episode), `collided`, `action_clipped`, `action` (the float64
-    command actually applied, after clipping), and `port` (float64 (6,), the port's
-    position, velocity and acceleration; zeros for the fixed port).
+    the end of an episode), `collided`, `off_table` (the new state is off the table;
+    False at `reset`), `port_off_table` (the port is off the table; False at `reset`
+    and always for the fixed port), `action_clipped`, `action` (the float64 command actually
+    applied, after clipping), and `port` (float64 (6,), the port's position,
+    velocity and acceleration; zeros for the fixed port).
 
     ## Arguments
 
@@ -362,7 +441,8 @@ class SliderDockEnv(gym.Env):
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version. Before the first release, the table's edges (termination
+      and `info["off_table"]`) and finite observation bounds were added under the same id.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -384,7 +464,8 @@ class SliderDockEnv(gym.Env):
         self.render_mode = render_mode
         high = np.array(config.u_max, dtype=np.float32)
         self.action_space = spaces.Box(-high, high, dtype=np.float32)
-        self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
+        obs_high = observation_high(config)
+        self.observation_space = spaces.Box(-obs_high, obs_high, dtype=np.float32)
 
         self._task = kernels.task_params(config)
         self._noisy = config.uncertainty.noisy
@@ -445,6 +526,7 @@ class SliderDockEnv(gym.Env):
         if self.render_mode is not None:
             self._trail.append((new[0] - port1[0], new[1] - port1[1]))
         docked, collided = bool(res[kernels.O_DOCKED] > 0.5), bool(res[kernels.O_COLLIDED] > 0.5)
+        off_table, port_off_table = bool(res[kernels.O_OFF_TABLE] > 0.5), bool(res[kernels.O_PORT_OFF_TABLE] > 0.5)
         info = {
             "state": res[kernels.R_STATE:kernels.R_STATE + 6],
             "estimate": res[kernels.R_EST:kernels.R_EST + 6],
@@ -456,12 +538,16 @@ class SliderDockEnv(gym.Env):
             "locked": bool(res[kernels.O_LOCKED] > 0.5),
             "docked": docked,
             "collided": collided,
+            "off_table": off_table,
+            "port_off_table": port_off_table,
             "action_clipped": bool(res[kernels.O_CLIPPED] > 0.5),
             "action": res[kernels.O_UX:kernels.O_UW + 1],
         }
         if self.render_mode == "human":
             self.render()
-        return obs, float(res[kernels.O_REWARD]), docked or (collided and self.config.terminate_on_collision), False, info
+        # the station moves on the same table: the episode cannot go on once the port has left it (truncated)
+        return (obs, float(res[kernels.O_REWARD]), docked or off_table or (collided and self.config.terminate_on_collision),
+                port_off_table, info)
 
     def render(self):
         if self.render_mode is None:

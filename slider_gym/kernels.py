@@ -26,7 +26,11 @@ Around :func:`task_period`:
 Outputs of :func:`task_period` (indices ``O_*`` of ``out``): the barriers ``h1``
 [m^4], ``h2``, ``h3`` [rad] and the bearing error ``wrap(psi - theta)`` [rad] at the
 new state, then ``locked``, ``docked``, ``collided`` and ``clipped`` as 0.0 / 1.0,
-the reward, and the command applied ``(vbar_x, vbar_y, w_z)``.
+the reward, the command applied ``(vbar_x, vbar_y, w_z)``, and ``off_table`` (0.0 / 1.0:
+the new absolute position is outside the table ``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``;
+the table is fixed in the inertial frame, the only output not relative to the port), and
+``port_off_table`` (0.0 / 1.0: the port's own position at the period's end is off the table).
+New indices are appended, so the existing ones keep their meaning.
 """
 
 from __future__ import annotations
@@ -43,11 +47,11 @@ from slider_gym.dynamics import inertial_to_body, propagate_body
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
  T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
- T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W) = range(23)
-N_TASK = 23
+ T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W, T_TABLE_X, T_TABLE_Y) = range(25)
+N_TASK = 25
 (O_H1, O_H2, O_H3, O_BEARING, O_LOCKED, O_DOCKED, O_COLLIDED, O_CLIPPED, O_REWARD,
- O_UX, O_UY, O_UW) = range(12)
-N_OUT = 12
+ O_UX, O_UY, O_UW, O_OFF_TABLE, O_PORT_OFF_TABLE) = range(14)
+N_OUT = 14
 OK, NONFINITE, BAD_ACTION = 0, 1, 2
 N_DRAWS = 6
 """Uniform draws on [0, 1) per state estimate (:func:`estimate_error`)."""
@@ -61,7 +65,8 @@ def task_params(config: SliderConfig) -> np.ndarray:
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
                      c.reward_collision, float(c.terminate_on_collision), float(un.noisy), un.position_error,
-                     un.heading_error, un.velocity_error, un.yaw_rate_error], dtype=np.float64)
+                     un.heading_error, un.velocity_error, un.yaw_rate_error, c.table_half_x, c.table_half_y],
+                    dtype=np.float64)
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -152,6 +157,9 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
     collided = (not docked) and keepout_violated(h1, rx, ry, task[T_CAPTURE])
+    # the Slider's centre has left the air-bearing table (the edges themselves are on it); the table is
+    # fixed in the inertial frame, so this is the absolute position, not the one relative to the port
+    off_table = abs(new[0]) > task[T_TABLE_X] or abs(new[1]) > task[T_TABLE_Y]
     prev_dist = math.hypot(state[0] - port0[0], state[1] - port0[1])
     prev_heading = abs(wrap(state[2] - math.pi))
     reward = (task[T_W_PROGRESS] * (prev_dist - dist) + task[T_W_HEADING] * (prev_heading - heading_err)
@@ -167,6 +175,8 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     out[O_CLIPPED] = clipped
     out[O_REWARD] = reward
     out[O_UX], out[O_UY], out[O_UW] = u[0], u[1], u[2]
+    out[O_OFF_TABLE] = 1.0 if off_table else 0.0
+    out[O_PORT_OFF_TABLE] = 1.0 if (abs(port1[0]) > task[T_TABLE_X] or abs(port1[1]) > task[T_TABLE_Y]) else 0.0
     return OK
 
 
@@ -322,9 +332,11 @@ def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rn
 @njit(cache=True, inline="always")
 def period_end(out, task, steps_i, max_steps):
     """``(terminated, truncated)`` after a period with outputs ``out``, ``steps_i`` periods into the
-    episode: docked, or collided when that terminates; ``steps_i >= max_steps`` (``max_steps <= 0``: never)."""
-    terminated = out[O_DOCKED] > 0.5 or (out[O_COLLIDED] > 0.5 and task[T_TERMINATE] > 0.0)
-    truncated = max_steps > 0 and steps_i >= max_steps
+    episode: terminated when docked, off the table, or collided when that terminates; truncated when the
+    port has left the table or ``steps_i >= max_steps`` (``max_steps <= 0``: never), as the single env."""
+    terminated = (out[O_DOCKED] > 0.5 or out[O_OFF_TABLE] > 0.5
+                  or (out[O_COLLIDED] > 0.5 and task[T_TERMINATE] > 0.0))
+    truncated = out[O_PORT_OFF_TABLE] > 0.5 or (max_steps > 0 and steps_i >= max_steps)
     return terminated, truncated
 
 

@@ -39,13 +39,15 @@ N_SINES = 3
 # layout: kind, speed, turn rate, course, then N_SINES x (amplitude, frequency, phase, direction)
 S_KIND, S_SPEED, S_TURN, S_COURSE, S_SINES = 0, 1, 2, 3, 4
 N_TRAJ = S_SINES + 4 * N_SINES
+FREQ_LO = 0.3
+"""The random path's sinusoid frequencies lie in ``[FREQ_LO, 1] * station_turn_rate``."""
 
 
 def trajectory(config: SliderConfig, rng: np.random.Generator | None = None) -> np.ndarray:
     """The station's trajectory for one episode as a float64 vector.
 
     ``"random"`` draws its sinusoids from ``rng`` (the environment's ``np_random``);
-    the other motions draw nothing. Frequencies lie in ``[0.3, 1] * station_turn_rate``
+    the other motions draw nothing. Frequencies lie in ``[FREQ_LO, 1] * station_turn_rate``
     and the amplitudes are ``w_i * speed / f_i`` with weights summing to 1, so the
     speed is at most ``station_speed`` and the acceleration at most
     ``station_speed * station_turn_rate``.
@@ -61,7 +63,7 @@ def trajectory(config: SliderConfig, rng: np.random.Generator | None = None) -> 
             raise ValueError("a random station trajectory needs a random generator")
         w = rng.dirichlet(np.ones(N_SINES))
         for i in range(N_SINES):
-            f = config.station_turn_rate * rng.uniform(0.3, 1.0)
+            f = config.station_turn_rate * rng.uniform(FREQ_LO, 1.0)
             base = S_SINES + 4 * i
             out[base] = w[i] * config.station_speed / f
             out[base + 1] = f
@@ -113,3 +115,24 @@ def bounds(config: SliderConfig) -> tuple[float, float]:
     if config.station_motion == "constant":
         return config.station_speed, 0.0
     return config.station_speed, config.station_speed * config.station_turn_rate
+
+
+def reach(config: SliderConfig) -> float:
+    """A bound [m] on the port's distance from its start (the origin) at any time.
+
+    - ``"fixed"``: 0;
+    - ``"constant"``: ``inf`` (the port goes on in a straight line);
+    - ``"circle"``: the circle's diameter, ``2 station_speed / station_turn_rate``;
+    - ``"random"``: each sinusoid takes the port at most twice its amplitude from the start,
+      ``sum_i 2 w_i speed / f_i <= 2 station_speed / (FREQ_LO * station_turn_rate)``.
+
+    The environment truncates an episode in which the port would leave the table, so
+    ``min(reach, table)`` bounds the port's position there (its observation bounds use it).
+    """
+    if config.station_motion == "fixed":
+        return 0.0
+    if config.station_motion == "constant":
+        return math.inf
+    if config.station_motion == "circle":
+        return 2.0 * config.station_speed / config.station_turn_rate
+    return 2.0 * config.station_speed / (FREQ_LO * config.station_turn_rate)

@@ -307,3 +307,37 @@ def test_bad_actions_are_refused_and_change_nothing():
         ShieldedVectorEnv(gym.wrappers.vector.RecordEpisodeStatistics(gym.make_vec("SliderDock-v0", num_envs=2)))
     with pytest.raises(ValueError, match="cannot override"):
         ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2), a=1.0)
+
+
+@pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
+def test_the_table_ends_episodes_as_in_the_single_env(shield):
+    """A smaller table (4.5 m) and a port drifting off it (0.2 m/s along +y): the vector env ends episodes off
+    the table (terminated, ``off_table``) and when the port leaves (truncated, ``port_off_table``) exactly as N
+    single envs do."""
+    config = {"table_half_x": 4.5, "table_half_y": 4.5, "station_motion": "constant", "station_speed": 0.2,
+              "station_course": math.pi / 2, "terminate_on_collision": False}
+    native = gym.make_vec("SliderDock-v0", num_envs=N, autoreset_mode="NextStep", max_episode_steps=5000, **config)
+    wrappers = [ShieldWrapper] if shield else []
+    if shield:
+        native = ShieldedVectorEnv(native)
+    sync = gym.make_vec("SliderDock-v0", num_envs=N, vectorization_mode="sync", max_episode_steps=5000,
+                        vector_kwargs={"autoreset_mode": "NextStep"}, wrappers=wrappers, **config)
+    got = native.reset(seed=11)
+    _same(got, sync.reset(seed=11))
+    info = got[1]
+    seen = {"off_table": 0, "port_off_table": 0}
+    for t in range(2400):
+        # envs 0 and 1 drive straight away from the port at full speed (off the table); env 2 waits at rest
+        # (the port leaves the table first)
+        rel = info["state"][:, :2] - info["port"][:, :2]
+        a = np.zeros((N, 3))
+        a[:2, :2] = 0.5 * rel[:2] / np.hypot(rel[:2, :1], rel[:2, 1:2])
+        got = native.step(a)
+        _same(got, sync.step(a), (t,))
+        _, _, terminated, truncated, info = got
+        if "off_table" in info:
+            seen["off_table"] += int((info["off_table"] & terminated).sum())
+            seen["port_off_table"] += int((info["port_off_table"] & truncated).sum())
+        if seen["port_off_table"]:
+            break
+    assert seen["off_table"] >= 2 and seen["port_off_table"] >= 1
