@@ -17,7 +17,7 @@ from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episod
 PARALLEL_MIN_ENVS = 64
 """With ``parallel=None`` (the default), the kernels run in parallel from this many environments on."""
 STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
-                  "action_clipped", "action")
+                  "off_table", "port_off_table", "action_clipped", "action")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
 
 
@@ -352,6 +352,8 @@ class SliderDockVectorEnv(VectorEnv):
             "locked": out[:, kernels.O_LOCKED] > 0.5,
             "docked": docked.copy(),
             "collided": out[:, kernels.O_COLLIDED] > 0.5,
+            "off_table": out[:, kernels.O_OFF_TABLE] > 0.5,
+            "port_off_table": out[:, kernels.O_PORT_OFF_TABLE] > 0.5,
             "action_clipped": out[:, kernels.O_CLIPPED] > 0.5,
             "action": out[:, kernels.O_UX:kernels.O_UW + 1].copy(),
         }
