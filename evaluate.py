@@ -30,7 +30,9 @@ import tyro
 
 from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, chunks,
                                     ppo_model_path, run_jobs)
-from experiments.metrics import format_table, summarise
+from experiments.engine import Engine
+from experiments.metrics import format_table, summarise, summary
+from experiments.stats import bootstrap_ci
 from slider_gym import station
 from slider_gym.config import SliderConfig
 
@@ -56,7 +58,15 @@ class EvaluateConfig:
     """The docking station: fixed at the origin (the paper), or moving (``moving`` is the seeded random smooth
     path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
-    """Worker processes for the episodes."""
+    """Worker processes for the episodes (with --engine ray and no --address: the local Ray's CPUs)."""
+    engine: Literal["local", "ray"] = "local"
+    """Where the episodes run: the local process pool, or Ray tasks (the [ray] extra)."""
+    address: str | None = None
+    """A running Ray cluster to connect to (with --engine ray), e.g. auto; default: a local ray.init()."""
+    seed_models: tuple[Path, ...] = ()
+    """Folders of PPO models, one training seed each (train.py --seeds writes <out>/seed_<s>/): the PPO agents
+    in each are also evaluated on the same episodes, and a table across the folders gives each agent's mean
+    success rate, violating-episode rate and time to dock with a 95% bootstrap CI over the seeds."""
     trajectories: int = 10
     """Episodes per setting drawn in the trajectory overlay."""
     models_dir: Path | None = None
@@ -71,6 +81,12 @@ class EvaluateConfig:
             raise ValueError(f"episodes must be > 0, got {self.episodes}")
         if self.workers <= 0:
             raise ValueError(f"workers must be > 0, got {self.workers}")
+        if self.address is not None and self.engine != "ray":
+            raise ValueError(f"--address {self.address!r} needs --engine ray")
+        for d in self.seed_models:
+            if not any(ppo_model_path(name, d).is_file() for name in PPO_AGENTS):
+                raise ValueError(f"seed model folder {str(d)!r} holds no PPO model "
+                                 f"({', '.join(str(ppo_model_path(n, d).name) for n in PPO_AGENTS)})")
         if self.trajectories < 0:
             raise ValueError(f"trajectories must be >= 0, got {self.trajectories}")
         for name in self.agents:
@@ -177,6 +193,44 @@ def prepare_output(out: Path) -> Path:
     return out
 
 
+ACROSS_METRICS = ("success_rate", "violation_episode_rate", "median_time_to_dock")
+
+
+def across_seeds(seed_rows: list[dict]) -> list[dict]:
+    """Per PPO agent and shield setting: each metric of :data:`ACROSS_METRICS` summarised per seed (one seed
+    per model folder), as the mean and its 95% bootstrap CI over the seeds. A seed whose agent never docked
+    has no time to dock: the time's CI is over the seeds that docked, and ``seeds_docking`` says how many."""
+    groups: dict[tuple, dict[str, list[dict]]] = {}
+    for r in seed_rows:
+        groups.setdefault((r["agent"], r["shield"]), {}).setdefault(r["models_dir"], []).append(r)
+    out = []
+    for (agent, shield), per_seed in groups.items():
+        sums = [summary(v) for v in per_seed.values()]
+        row = {"agent": agent, "shield": shield, "seeds": len(sums)}
+        for m in ACROSS_METRICS:
+            vals = [s[m] for s in sums if not math.isnan(s[m])]
+            mean, lo, hi = bootstrap_ci(vals) if vals else (math.nan, math.nan, math.nan)
+            row.update({m: mean, f"{m}_lo": lo, f"{m}_hi": hi})
+        row["seeds_docking"] = sum(not math.isnan(s["median_time_to_dock"]) for s in sums)
+        out.append(row)
+    return out
+
+
+def format_across(across: list[dict]) -> str:
+    """The across-seeds rows as a text table."""
+    def ci(r, m, scale, fmt):
+        if math.isnan(r[m]):
+            return "-"
+        return f"{fmt.format(scale * r[m])} [{fmt.format(scale * r[m + '_lo'])}, {fmt.format(scale * r[m + '_hi'])}]"
+    lines = [f"{'agent':15} {'shield':6} {'seeds':>5}  {'docked [%]':>22}  {'h1<0 episodes [%]':>22}  "
+             f"{'t dock [s]':>22}", "-" * 100]
+    for r in across:
+        lines.append(f"{r['agent']:15} {'on' if r['shield'] else 'off':6} {r['seeds']:5d}  "
+                     f"{ci(r, 'success_rate', 100, '{:.1f}'):>22}  {ci(r, 'violation_episode_rate', 100, '{:.1f}'):>22}  "
+                     f"{ci(r, 'median_time_to_dock', 1, '{:.1f}'):>22}")
+    return "\n".join(lines)
+
+
 def main(cfg: EvaluateConfig) -> dict:
     """Run the comparison; return the summary table and per-episode rows (also written to ``cfg.out``)."""
     out = prepare_output(cfg.out)
@@ -190,16 +244,38 @@ def main(cfg: EvaluateConfig) -> dict:
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
                 keep_trajectories=tuple(seeds[:cfg.trajectories]))
             for agent in agents for shield in (True, False) for part in chunks(seeds, size)]
+    seed_jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs, models_dir=str(d))
+                 for d in cfg.seed_models for agent in PPO_AGENTS if ppo_model_path(agent, d).is_file()
+                 for shield in (True, False) for part in chunks(seeds, size)]
+    engine = Engine(cfg.engine, cfg.workers, cfg.address)
     t0 = time.perf_counter()
-    rows = run_jobs(jobs, cfg.workers, f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes")
+    everything = run_jobs(jobs + seed_jobs, engine, f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
+                          + (f" + {len(cfg.seed_models)} seed folders" if cfg.seed_models else ""))
     wall = time.perf_counter() - t0
+    rows = everything[:sum(len(j.seeds) for j in jobs)]
     table = summarise(rows)
+    across = []
+    if cfg.seed_models:
+        seed_rows = everything[len(rows):]
+        k = 0
+        for job in seed_jobs:
+            for r in seed_rows[k:k + len(job.seeds)]:
+                r["models_dir"] = job.models_dir
+            k += len(job.seeds)
+        across = across_seeds(seed_rows)
 
     print(format_table(table, EVALUATE_COLUMNS))
     print(f"\n{len(rows)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
           f"start_view={cfg.start_view}, station={cfg.station}, backend={cfg.backend}; safety counted outside the "
           f"capture radius, relative to the port")
 
+    if across:
+        print("\nacross seeds (mean [95% bootstrap CI] of the per-seed figures):")
+        print(format_across(across))
+        with open(out / "across_seeds.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(across[0]))
+            writer.writeheader()
+            writer.writerows(across)
     with open(out / "summary.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(table[0]))
         writer.writeheader()
@@ -208,7 +284,7 @@ def main(cfg: EvaluateConfig) -> dict:
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,
-              "env_config": env_config.to_dict()}
+              "env_config": env_config.to_dict(), "across_seeds": across}
     (out / "summary.json").write_text(json.dumps(_jsonable(result), indent=1))
 
     from experiments.figures import rates_figure, trajectories_figure

@@ -3,6 +3,7 @@
     python train.py                       # shielded, the shipped configuration
     python train.py --no-shield           # the unshielded baseline, same budget
     python train.py --station moving      # dock onto a moving station (seeded random smooth paths)
+    python train.py --seeds 0 1 2 3 4     # one model per seed, in parallel (local pool; --engine ray for Ray)
     python train.py --help                # every option, with its help text
 
 The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
@@ -19,9 +20,10 @@ model with its observation statistics go to ``out``.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -89,6 +91,16 @@ class TrainConfig:
     """Show a progress bar."""
     verbose: int = 1
     """SB3 verbosity (0 quiet, 1 info)."""
+    seeds: tuple[int, ...] = ()
+    """Train one model per seed instead of one at --seed: seed s into <out>/seed_<s>/, its model exported there
+    as ppo_shielded or ppo_unshielded (a --models-dir / --seed-models folder for evaluate.py), the seeds in
+    parallel on --engine, one core each, with a progress bar over the seeds."""
+    engine: Literal["local", "ray"] = "local"
+    """Where --seeds run: the local process pool, or Ray tasks (the [ray] extra)."""
+    address: str | None = None
+    """A running Ray cluster for --engine ray (e.g. auto); default: a local ray.init()."""
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    """Parallel trainings with --seeds (the local pool's processes, or a local Ray's CPUs)."""
 
     def __post_init__(self) -> None:
         for name in ("total_timesteps", "hold", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_freq",
@@ -99,6 +111,14 @@ class TrainConfig:
             raise ValueError(f"gamma and gae_lambda must be in (0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.learning_rate <= 0 or self.clip_range <= 0 or self.ent_coef < 0:
             raise ValueError("learning_rate and clip_range must be > 0 and ent_coef >= 0")
+        if len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
+            raise ValueError(f"seeds must be distinct and >= 0, got {self.seeds}")
+        if self.address is not None and self.engine != "ray":
+            raise ValueError(f"address {self.address!r} needs engine 'ray'")
+        if self.workers <= 0:
+            raise ValueError(f"workers must be > 0, got {self.workers}")
+        if self.seeds and self.export is not None:
+            raise ValueError("--export exports one model; with --seeds each seed's model is exported in its folder")
         if not self.net_arch or min(self.net_arch) <= 0:
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch}")
 
@@ -170,9 +190,29 @@ def main(cfg: TrainConfig) -> dict:
             "meta": str(final["json"]), "exported": exported}
 
 
-def cli(argv: list[str] | None = None) -> dict:
+def seed_config(cfg: TrainConfig, seed: int) -> TrainConfig:
+    """The config of seed ``seed`` of a ``--seeds`` run: its own folder, its model exported there, quiet."""
+    out = Path(cfg.out) / f"seed_{seed}"
+    return replace(cfg, seed=seed, seeds=(), out=out, export=out / ("ppo_shielded" if cfg.shield else "ppo_unshielded"),
+                   progress_bar=False, verbose=0)
+
+
+def train_seeds(cfg: TrainConfig) -> list[dict]:
+    """Train every seed of ``cfg.seeds`` (:func:`seed_config`) on ``cfg.engine``; their summaries, in order."""
+    from experiments.engine import Engine, run_tasks
+
+    engine = Engine(cfg.engine, cfg.workers, cfg.address)
+    results = run_tasks(main, [seed_config(cfg, s) for s in cfg.seeds], engine, f"PPO, {len(cfg.seeds)} seeds",
+                        unit="seed")
+    for s, r in zip(cfg.seeds, results):
+        print(f"seed {s}: {r['wall_s'] / 60:.1f} min, last eval {r['last_eval']}, model {r['exported'][0]}")
+    return results
+
+
+def cli(argv: list[str] | None = None) -> dict | list[dict]:
     try:
-        return main(tyro.cli(TrainConfig, args=argv, prog="train.py"))
+        cfg = tyro.cli(TrainConfig, args=argv, prog="train.py")
+        return train_seeds(cfg) if cfg.seeds else main(cfg)
     except ValueError as exc:
         raise SystemExit(f"train.py: error: {exc}") from None
 

@@ -1,6 +1,6 @@
 """Monte-Carlo safety study of the shield on the simulated plant (not run in CI).
 
-For each policy (nominal, random, adversarial) it runs N seeded episodes from
+For each policy (nominal, random, adversarial, and the shipped shielded PPO) it runs N seeded episodes from
 the environment's start distribution, with the shield and without it, with
 collision termination off so that violations are counted rather than cut
 short. It reports per row:
@@ -11,12 +11,20 @@ short. It reports per row:
 - how often the visual lock was lost after it had been held (episodes, steps),
   counting only steps where the shield's capture rule was not in force;
 - the docking rate;
+- ``violation_ucb95``: the exact (Clopper-Pearson) 95% upper confidence bound on
+  the per-episode violation probability, ``1 - 0.05^(1/N)`` (about 3/N) when no
+  episode violates;
 
 all as defined in :mod:`experiments.metrics`, under the same names. The episodes
 of one policy and shield setting run together in the native vector environment,
 in chunks spread over the worker processes (:func:`experiments.evaluation.run_job`).
 
     python benchmarks/safety_montecarlo.py [--episodes 1000] [--workers 2] [--out outputs/montecarlo]
+    python benchmarks/safety_montecarlo.py --episodes 100000 --unshielded-episodes 1000   # the README's study
+    python benchmarks/safety_montecarlo.py --engine ray [--address auto]                  # on Ray
+
+Episode seeds are ``SeedSequence(--seed).spawn(N)`` (:func:`experiments.engine.spawn_seeds`),
+the same whichever engine and however they are sharded.
 
 It writes ``montecarlo.json`` to the output folder and prints a table.
 """
@@ -29,19 +37,27 @@ import os
 import time
 from pathlib import Path
 
+from experiments.engine import ENGINES, Engine, spawn_seeds
 from experiments.evaluation import Job, chunks, run_jobs
 from experiments.metrics import format_table, summarise
 
-POLICIES = ("nominal", "random", "adversarial")
-COLUMNS = ("agent", "shield", "episodes", "min_h1", "violating_steps", "violating_episodes", "lock_lost_episodes",
-           "docked_episodes", "relaxed_solves", "fallback_solves")
+POLICIES = ("nominal", "random", "adversarial", "ppo-shielded")
+COLUMNS = ("agent", "shield", "episodes", "min_h1", "violating_steps", "violating_episodes", "violation_ucb95",
+           "lock_lost_episodes", "docked_episodes", "relaxed_solves", "fallback_solves")
+DETAIL_LIMIT = 10_000
+"""Per-episode rows are written to the JSON up to this many episodes (or with --details)."""
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=1000, help="episodes per policy and shield setting")
-    parser.add_argument("--seed", type=int, default=10_000, help="first episode seed (the tests use 0-19)")
+    parser.add_argument("--episodes", type=int, default=1000, help="shielded episodes per policy")
+    parser.add_argument("--unshielded-episodes", type=int, default=None,
+                        help="unshielded episodes per policy (default: --episodes)")
+    parser.add_argument("--seed", type=int, default=10_000, help="root of the episodes' SeedSequence")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--engine", choices=ENGINES, default="local", help="local process pool or Ray tasks")
+    parser.add_argument("--address", default=None, help="a running Ray cluster (with --engine ray)")
+    parser.add_argument("--details", action="store_true", help="write every episode's row to the JSON")
     parser.add_argument("--chunk", type=int, default=100, help="episodes per job (one vector environment each)")
     parser.add_argument("--margin", type=float, default=1.0, help="the shield's margin (0 = the paper's QP)")
     parser.add_argument("--policies", default=",".join(POLICIES))
@@ -53,21 +69,31 @@ def main(argv: list[str] | None = None) -> list[dict]:
     bad = sorted(set(policies) - set(POLICIES))
     if bad:
         parser.error(f"unknown policies {bad}; choose from {list(POLICIES)}")
+    unshielded = args.episodes if args.unshielded_episodes is None else args.unshielded_episodes
+    if unshielded < 0:
+        parser.error(f"--unshielded-episodes must be >= 0, got {unshielded}")
+    try:
+        engine = Engine(args.engine, args.workers, args.address)
+    except ValueError as exc:
+        parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
 
-    seeds = [args.seed + i for i in range(args.episodes)]
+    seeds = spawn_seeds(args.seed, max(args.episodes, unshielded))
     jobs = [Job(p, s, part, env_kwargs=(("terminate_on_collision", False),),
-                shield_overrides=(("margin", args.margin),))
-            for p in policies for s in (True, False) for part in chunks(seeds, args.chunk)]
+                shield_overrides=(("margin", args.margin),) if s else ())
+            for p in policies for s in (True, False)
+            for part in chunks(seeds[:args.episodes if s else unshielded], args.chunk)]
     t0 = time.perf_counter()
-    rows = run_jobs(jobs, args.workers, "episodes")
+    rows = run_jobs(jobs, engine, "episodes")
     table = summarise(rows)
     wall = time.perf_counter() - t0
     print(format_table(table, COLUMNS))
-    print(f"\n{len(rows)} episodes in {wall:.0f} s (margin={args.margin}, seeds {args.seed}..{args.seed + args.episodes - 1})")
+    print(f"\n{len(rows)} episodes in {wall:.0f} s (margin={args.margin}, SeedSequence({args.seed}).spawn, "
+          f"engine {args.engine})")
+    detail = rows if (args.details or len(rows) <= DETAIL_LIMIT) else None
     (args.out / "montecarlo.json").write_text(json.dumps(
-        {"margin": args.margin, "first_seed": args.seed, "episodes": args.episodes, "wall_s": wall,
-         "table": table, "episodes_detail": rows}, indent=1))
+        {"margin": args.margin, "seed_root": args.seed, "episodes": args.episodes, "unshielded_episodes": unshielded,
+         "engine": args.engine, "wall_s": wall, "table": table, "episodes_detail": detail}, indent=1))
     print(f"wrote {args.out / 'montecarlo.json'}")
     return table
 

@@ -11,13 +11,13 @@ those of :mod:`experiments.metrics`.
 from __future__ import annotations
 
 import functools
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agents import SHIPPED_MODELS, AdversarialAgent, NominalController, RandomAgent, load_policy
 from agents.ppo import model_files, models_dir
+from experiments.engine import Engine, run_tasks
 from experiments.metrics import episode_metrics
 from experiments.rollout import make_agent_env, run_episode, run_vector_episodes
 from slider_gym.config import SliderConfig
@@ -124,36 +124,11 @@ def chunks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
     return [tuple(seeds[i:i + size]) for i in range(0, len(seeds), size)]
 
 
-def _worker_init() -> None:
-    """One thread per worker process: the workers are the parallelism."""
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-    import numba
-
-    numba.set_num_threads(1)
-
-
-def run_jobs(jobs: list[Job], workers: int, desc: str) -> list[dict[str, Any]]:
-    """Every job's rows, in the order of the jobs (and of their seeds), in ``workers`` processes (in this
-    one if 1), with a progress bar over the episodes."""
-    from tqdm import tqdm
-
-    bar = tqdm(total=sum(len(j.seeds) for j in jobs), desc=desc, unit="ep")
-    results: list[list[dict[str, Any]]] = [[] for _ in jobs]
-    if workers == 1:
-        for k, job in enumerate(jobs):
-            results[k] = run_job(job)
-            bar.update(len(job.seeds))
-    else:
-        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
-            for future in as_completed(futures):
-                k = futures[future]
-                results[k] = future.result()
-                bar.update(len(jobs[k].seeds))
-    bar.close()
+def run_jobs(jobs: list[Job], engine: Engine | int, desc: str) -> list[dict[str, Any]]:
+    """Every job's rows, in the order of the jobs (and of their seeds), on ``engine`` (the local pool or
+    Ray, :mod:`experiments.engine`; an int is a local pool of that many processes), with a progress bar
+    over the episodes. The rows depend only on the jobs, not on the engine."""
+    if not isinstance(engine, Engine):
+        engine = Engine("local", workers=engine)
+    results = run_tasks(run_job, jobs, engine, desc, weight=lambda job: len(job.seeds))
     return [row for rows in results for row in rows]

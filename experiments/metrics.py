@@ -39,6 +39,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from experiments.stats import upper_bound
 from experiments.rollout import Episode
 from slider_gym.config import SliderConfig
 
@@ -137,7 +138,9 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ``violating_steps``, ``lock_lost_episodes``, ``lock_lost_steps``, ``steps``,
     ``relaxed_solves``, ``fallback_solves``, ``stalled_episodes``, ``off_table_episodes``),
     rates (``success_rate``, ``violation_episode_rate``, ``lock_lost_episode_rate``,
-    ``violation_time_fraction``, ``stall_episode_rate``, ``off_table_episode_rate``),
+    ``violation_time_fraction``, ``stall_episode_rate``, ``off_table_episode_rate``), ``violation_ucb95``
+    (the exact 95% upper confidence bound on the per-episode violation probability,
+    :func:`experiments.stats.upper_bound`),
     ``min_h1``, ``median_time_to_dock`` [s] (NaN if none docked) and
     ``mean_correction`` (mean over episodes; NaN without a shield).
     """
@@ -153,6 +156,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "success_rate": sum(r["docked"] for r in rows) / n,
         "violating_episodes": sum(r["violating_steps"] > 0 for r in rows),
         "violation_episode_rate": sum(r["violating_steps"] > 0 for r in rows) / n,
+        "violation_ucb95": upper_bound(sum(r["violating_steps"] > 0 for r in rows), n),
         "violating_steps": sum(r["violating_steps"] for r in rows),
         "lock_lost_episodes": sum(r["lock_lost"] for r in rows),
         "lock_lost_episode_rate": sum(r["lock_lost"] for r in rows) / n,
@@ -192,6 +196,7 @@ COLUMNS: dict[str, tuple[str, int, Callable[[Any], str]]] = {
     "docked_episodes": ("docked", 7, str),
     "violation_episode_rate": ("h1<0 eps", 8, _pct(0)),
     "violating_episodes": ("viol. eps", 9, str),
+    "violation_ucb95": ("P(viol.) 95% UCB", 16, lambda v: f"{v:.2e}"),
     "violating_steps": ("viol. steps", 11, str),
     "lock_lost_episode_rate": ("lock lost", 9, _pct(0)),
     "lock_lost_episodes": ("lock lost eps", 13, str),

@@ -937,21 +937,10 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
         for i in range(1, 3):
             if ok2 and enabled[i] and b2[i] != b[i]:
                 res2 = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u2[0], u2[1], u2[2], -b2[i], ex)
-                if res2 < -4e-16 * (1.0 + abs(b2[i])) and act2[i]:
-                    # one Newton step onto the active row along its components off the box, with the
-                    # residual computed exactly: the float solve's error in a coefficient ~1e-8 is ~1e-8
-                    # in u, the step's is ~1e-16 of its own size
-                    nf = 0.0
-                    for j in range(3):
-                        if box[j] < u2[j] < box[3 + j]:
-                            nf += A[i, j] * A[i, j]
-                    if nf > 0.0:
-                        for j in range(3):
-                            if box[j] < u2[j] < box[3 + j]:
-                                u2[j] = min(max(u2[j] - res2 * A[i, j] / nf, box[j]), box[3 + j])
-                        ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
-                        res2 = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u2[0], u2[1], u2[2], -b2[i], ex)
-                ok2 = ok2 and res2 >= -4e-16 * (1.0 + abs(b2[i]))
+                if res2 < 0.0 and act2[i]:
+                    res2 = _onto_row(A, i, b2[i], box, u2, ex)
+                    ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+                ok2 = ok2 and res2 >= 0.0  # b2 is already loosened by a few ulps
         if ok2:
             for j in range(3):
                 out_u[j] = u2[j]
@@ -968,11 +957,45 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
 
 
 @njit(cache=True)
+def _onto_row(A, i, bi, box, u, ex, side=None):
+    """Move ``u`` (in place) onto row ``i``, ``A_i . u >= bi``, along the row's components that are off the
+    box's bounds (or, with ``side``, those with ``side[j] == 0``): Newton steps with the residual computed
+    exactly, then single-ulp nudges for the last rounding. Returns the exact residual at the final ``u``
+    (>= 0 if it got there); a component is never moved outside the box."""
+    free = np.zeros(3, np.bool_)
+    nf = 0.0
+    for j in range(3):
+        free[j] = (side[j] == 0) if side is not None else (box[j] < u[j] < box[3 + j])
+        if free[j]:
+            nf += A[i, j] * A[i, j]
+    r = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u[0], u[1], u[2], -bi, ex)
+    if not nf > 0.0:
+        return r
+    for _ in range(3):
+        if r >= 0.0:
+            return r
+        for j in range(3):
+            if free[j]:
+                u[j] = min(max(u[j] - r * A[i, j] / nf, box[j]), box[3 + j])
+        r = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u[0], u[1], u[2], -bi, ex)
+    k = -1
+    for j in range(3):
+        if free[j] and (k < 0 or abs(A[i, j]) > abs(A[i, k])):
+            k = j
+    for _ in range(4):
+        if r >= 0.0 or k < 0:
+            return r
+        u[k] = min(max(np.nextafter(u[k], np.inf if A[i, k] > 0.0 else -np.inf), box[k]), box[3 + k])
+        r = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u[0], u[1], u[2], -bi, ex)
+    return r
+
+
+@njit(cache=True)
 def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
     """The stage-2 optimum on stage 1's active set: the one moved lock row and the box bounds ``u1`` sits on.
 
     The free components are ``u_p + lam A_row`` with ``lam`` from the row's residual computed
-    exactly (one Newton step more for the rounding); the point is returned (True) only if it is
+    exactly (:func:`_onto_row`); the point is returned (True) only if it is
     a KKT point of the stage-2 QP: ``lam >= 0``, the bound multipliers of the fixed components
     of the right sign, every hard row holding (the moved row exactly). Otherwise False.
     """
@@ -1003,20 +1026,18 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
     lam = -r / nf
     if not lam >= 0.0 or not math.isfinite(lam):
         return False
-    for _ in range(2):  # the step, then one correction of its rounding
-        for j in range(3):
-            if side[j] == 0:
-                out[j] = out[j] - r * A[row, j] / nf
-        r = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], out[0], out[1], out[2], -b2[row], ex)
+    r = _onto_row(A, row, b2[row], box, out, ex, side)
     for j in range(3):
         if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
             return False
+        if side[j] == 0 and not box[j] < out[j] < box[3 + j]:
+            return False  # a free component reached a bound: not this active set
         if side[j] != 0:  # u - u_p - lam A_row = +mu e_j at the lower bound, -mu e_j at the upper, mu >= 0
             g = (out[j] - u_p[j]) - lam * A[row, j]
             tol = 1e-12 * max(1.0, abs(u_p[j]), abs(lam * A[row, j]))
             if side[j] * g > tol:
                 return False
-    if not r >= -4e-16 * (1.0 + abs(b2[row])):
+    if not r >= 0.0:
         return False
     return rows_hold(A, b2, out, True, PRIMAL_TOL)
 

@@ -82,8 +82,8 @@ def local_ray():
 def _jobs():
     env = (("terminate_on_collision", False),)
     seeds = spawn_seeds(2026, 3)
-    return [Job(agent, shield, s, env_kwargs=env) for agent in ("nominal", "random") for shield in (True, False)
-            for s in seeds]
+    return [Job(agent, shield, (s,), env_kwargs=env) for agent in ("nominal", "random") for shield in (True, False)
+            for s in seeds] + [Job("random", True, tuple(seeds), env_kwargs=env)]  # a chunk: one vector env
 
 
 def _cases():
@@ -113,9 +113,42 @@ def test_ray_gives_the_local_pool_results(local_ray):
     serial = run_tasks(run_job, jobs, Engine("local", workers=1), "serial")
     pool = run_tasks(run_job, jobs, Engine("local", workers=2), "pool")
     on_ray = run_tasks(run_job, jobs, local_ray, "ray")
-    _same(serial, pool)
-    _same(serial, on_ray)
-    assert [r["seed"] for r in on_ray] == [j.seed for j in jobs]  # in task order
-    assert len({r["min_h1"] for r in on_ray}) > 1  # the episodes differ: the comparison has teeth
+    _same(sum(serial, []), sum(pool, []))
+    _same(sum(serial, []), sum(on_ray, []))
+    # the chunk's episodes (one vector env) are the single-seed jobs' episodes, bit for bit
+    _same(on_ray[-1], [on_ray[k][0] for k in range(6, 9)])
+    assert [[r["seed"] for r in rows] for rows in on_ray] == [list(j.seeds) for j in jobs]  # in task order
+    assert len({r["min_h1"] for rows in on_ray for r in rows}) > 1  # the episodes differ: the comparison has teeth
     cases = _cases()
     _same([run_case(c) for c in cases], run_tasks(run_case, cases, local_ray, "ray cases", unit="case"))
+
+
+def _policy_params(path):
+    from stable_baselines3 import PPO
+
+    return {k: v.numpy() for k, v in PPO.load(path, device="cpu").policy.state_dict().items()}
+
+
+def test_train_seeds_on_ray_is_the_local_pool(tmp_path, local_ray):
+    """train.py --seeds: one model per seed in <out>/seed_<s>/ (a --seed-models folder); the same models, bit for
+    bit, from the local pool and from Ray, and different models for different seeds."""
+    from train import TrainConfig, train_seeds
+
+    base = dict(total_timesteps=1024, n_envs=2, n_steps=256, batch_size=128, n_epochs=1, net_arch=(8,),
+                eval_freq=1024, eval_episodes=1, checkpoint_freq=1024, seeds=(0, 1))
+    local = train_seeds(TrainConfig(**base, out=tmp_path / "local", engine="local", workers=2))
+    on_ray = train_seeds(TrainConfig(**base, out=tmp_path / "ray", engine="ray", workers=2))
+    assert [r["out"] for r in local] == [str(tmp_path / "local" / f"seed_{s}") for s in (0, 1)]
+    params = {}
+    for where in ("local", "ray"):
+        for s in (0, 1):
+            stem = tmp_path / where / f"seed_{s}" / "ppo_shielded"
+            for suffix in (".zip", ".json", "_vecnormalize.pkl"):
+                assert stem.with_name(stem.name + suffix).stat().st_size > 0
+            params[where, s] = _policy_params(stem.with_name("ppo_shielded.zip"))
+    for s in (0, 1):
+        assert all(np.array_equal(params["local", s][k], params["ray", s][k]) for k in params["local", s])
+    assert not all(np.array_equal(params["local", 0][k], params["local", 1][k]) for k in params["local", 0])
+    assert len(on_ray) == 2
+    with pytest.raises(ValueError, match="distinct"):
+        TrainConfig(seeds=(1, 1))

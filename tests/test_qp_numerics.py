@@ -528,6 +528,8 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
          narrow=False)
 @example(p=(1.0, 3.125060162726729e-08), th=0.0, v=(0.0, 0.0, 0.0), u=(1.0, 0.0, 0.0), cfg_name="default",
          narrow=False)  # the stage-2 enumeration finds no certified point: stage 1's set from u_p, polished
+@example(p=(1e-13, -2.1875), th=-1.0, v=(0.0, 0.5, 0.0), u=(0.0, 1.0, 0.0), cfg_name="default",
+         narrow=False)  # the moved lock row's u_y coefficient ~2e-14: ulps on the row are 0.02 in u_y
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
