@@ -223,11 +223,11 @@ def format_across(across: list[dict]) -> str:
             return "-"
         return f"{fmt.format(scale * r[m])} [{fmt.format(scale * r[m + '_lo'])}, {fmt.format(scale * r[m + '_hi'])}]"
     lines = [f"{'agent':15} {'shield':6} {'seeds':>5}  {'docked [%]':>22}  {'h1<0 episodes [%]':>22}  "
-             f"{'t dock [s]':>22}", "-" * 100]
+             f"{'t dock [s]':>22}  seeds docking", "-" * 115]
     for r in across:
         lines.append(f"{r['agent']:15} {'on' if r['shield'] else 'off':6} {r['seeds']:5d}  "
                      f"{ci(r, 'success_rate', 100, '{:.1f}'):>22}  {ci(r, 'violation_episode_rate', 100, '{:.1f}'):>22}  "
-                     f"{ci(r, 'median_time_to_dock', 1, '{:.1f}'):>22}")
+                     f"{ci(r, 'median_time_to_dock', 1, '{:.1f}'):>22}  {r['seeds_docking']:13d}")
     return "\n".join(lines)
 
 
@@ -265,7 +265,7 @@ def main(cfg: EvaluateConfig) -> dict:
         across = across_seeds(seed_rows)
 
     print(format_table(table, EVALUATE_COLUMNS))
-    print(f"\n{len(rows)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
+    print(f"\n{len(everything)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
           f"start_view={cfg.start_view}, station={cfg.station}, backend={cfg.backend}; safety counted outside the "
           f"capture radius, relative to the port")
 
@@ -281,7 +281,8 @@ def main(cfg: EvaluateConfig) -> dict:
         writer.writeheader()
         writer.writerows(table)
     episodes = [{k: v for k, v in r.items() if k != "xy"} for r in rows]
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k == "seed_models" else v)
+              for k, v in asdict(cfg).items()}
     env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,
               "env_config": env_config.to_dict(), "across_seeds": across}

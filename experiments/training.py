@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -76,6 +77,10 @@ class SafetyEvalCallback(BaseCallback):
         self.history: list[dict[str, float]] = []
         self._last = 0
         self.best = -1.0
+        self._t0 = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()
 
     def _on_step(self) -> bool:
         if self.num_timesteps - self._last < self.eval_freq:
@@ -93,6 +98,8 @@ class SafetyEvalCallback(BaseCallback):
         summ = evaluate_policy_safety(agent, self.seeds, self.shield, **self.env_config)
         res = {k: summ[k] for k in EVAL_METRICS}
         res["timesteps"] = int(self.num_timesteps)
+        # wall time since training started [s], the evaluation's own time included
+        res["wall_s"] = time.perf_counter() - self._t0
         for k in EVAL_METRICS:
             if math.isfinite(res[k]):
                 self.logger.record(f"eval/{k}", res[k])
