@@ -216,8 +216,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"\n{sum(r['episodes'] for r in results)} adversarial episodes, {len(cases)} cases, in {wall:.0f} s; "
           f"violations count in-envelope starts (controls: all starts)")
     if rejected:
-        print(f"{len(rejected)} of {len(config_grid())} configs rejected at construction (the derived margin leaves "
-              f"no feasible action):")
+        swept = sum(r["config"].startswith("k=") for r in rejected)
+        print(f"{swept} of the sweep's {len(config_grid())} configs and {len(rejected) - swept} other configs rejected "
+              f"at construction (the derived margin leaves no feasible action):")
         for r in rejected:
             print(f"  {r['config']}: {r['reason'].split(': ', 1)[1][:160]}")
     bad = [r for r in results if not r["group"].startswith("controls") and r["violating_episodes"]]

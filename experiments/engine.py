@@ -108,7 +108,7 @@ def ray_init(engine: Engine) -> None:
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], engine: Engine, desc: str,
-              weight: Callable[[Any], int] = lambda task: 1, unit: str = "ep") -> list[Any]:
+              weight: Callable[[Any], int] = lambda task: 1, unit: str = "ep", progress: bool = True) -> list[Any]:
     """``[fn(t) for t in tasks]``, computed on ``engine``, with a progress bar of ``sum(weight(t))`` units.
 
     ``fn`` must be a top-level function of an importable module (workers import it; on a
@@ -118,7 +118,7 @@ def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], engine: Engine, de
 
     tasks = list(tasks)
     results: list[Any] = [None] * len(tasks)
-    with tqdm(total=sum(weight(t) for t in tasks), desc=desc, unit=unit) as bar:
+    with tqdm(total=sum(weight(t) for t in tasks), desc=desc, unit=unit, disable=not progress) as bar:
         if engine.kind == "ray":
             ray = _ray()
             ray_init(engine)

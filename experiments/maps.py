@@ -18,12 +18,12 @@ The figures are :func:`experiments.figures.feasibility_figure` and
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from experiments.engine import Engine, run_tasks
 from experiments.evaluation import make_agent
 from experiments.metrics import episode_metrics
 from experiments.rollout import make_agent_env, run_episode
@@ -222,15 +222,6 @@ class DockTimeMap:
 _CACHE: dict[tuple, Any] = {}
 
 
-def _worker_init() -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-
-
 def dock_episode(job: tuple[str, tuple[float, ...], tuple[tuple[str, Any], ...]]) -> dict[str, Any]:
     """Run one dock-time episode ``(agent name, start state, env kwargs)`` under the shield (a top-level
     function for the worker processes; the agent and its environment are built once per process)."""
@@ -264,7 +255,7 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
     extent, resolution
         The grid of starts: ``resolution`` cells per side over ``[-extent, extent]^2``.
     workers : int
-        Worker processes (``concurrent.futures.ProcessPoolExecutor``); 1 runs in this process.
+        Worker processes (the local engine, :func:`experiments.engine.run_tasks`); 1 runs in this process.
     progress : bool
         Show a tqdm progress bar.
     env_kwargs : dict, optional
@@ -277,7 +268,6 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
     dict
         Agent name -> :class:`DockTimeMap`.
     """
-    from tqdm import tqdm
 
     config = SliderConfig() if config is None else config
     agents = list(agents)
@@ -287,12 +277,7 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
     kw = tuple(sorted((env_kwargs or {}).items()))
     jobs = [(name, tuple(map(float, s)), kw) for name in agents for s in starts]
     desc = f"time to dock: {len(agents)} agents x {len(starts)} starts"
-    if workers == 1:
-        rows = [dock_episode(j) for j in tqdm(jobs, desc=desc, unit="ep", disable=not progress)]
-    else:
-        with ProcessPoolExecutor(max_workers=int(workers), initializer=_worker_init) as pool:
-            rows = list(tqdm(pool.map(dock_episode, jobs, chunksize=2), total=len(jobs), desc=desc, unit="ep",
-                             disable=not progress))
+    rows = run_tasks(dock_episode, jobs, Engine("local", workers=int(workers)), desc, progress=progress)
     out = {}
     for name in agents:
         sel = [r for r in rows if r["agent"] == name]
