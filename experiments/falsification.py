@@ -185,10 +185,11 @@ def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, subst
             break
         _port_at(traj, port0, t0, dt if i == substeps - 1 else (i + 1) * h, port1)
         rx, ry = cur[0] - port1[0], cur[1] - port1[1]
-        h1, h2, h3, _, _, _, _, _ = barrier_kernel(rx, ry, cur[2], a, tv)
+        h1, h2, h3, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, cur[2], a, tv)
         if rx * rx + ry * ry > capture * capture:
             min_h1 = min(min_h1, h1)
-            min_d = min(min_d, _signed_distance(rx, ry, a, capture))
+            n = math.hypot(g1x, g1y)  # h1 / |grad h1|, as _signed_distance
+            min_d = min(min_d, h1 / n if n > 0.0 else h1)
         min_lock = min(min_lock, min(h2, h3))
     for j in range(6):
         x_new[j] = cur[j]

@@ -48,8 +48,9 @@ ALPHA_CODES = {"linear": 0, "cubic": 1}
 (P_A, P_THETA_V, P_THETA_V_BAR, P_K1, P_K2, P_K3, P_ALPHA, P_MARGIN, P_CAPTURE, P_CHAT,
  P_UMAX_X, P_UMAX_Y, P_UMAX_W, P_RHO, P_KAPPA, P_C1, P_C2, P_C3, P_DT,
  P_GV_LO, P_GV_HI, P_GW_LO, P_GW_HI, P_CORIOLIS, P_ACC_V, P_ACC_W,
- P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W, P_PORT_V, P_PORT_A) = range(32)
-N_PARAMS = 32
+ P_EPS_R, P_EPS_TH, P_EPS_V, P_EPS_W, P_PORT_V, P_PORT_A,
+ P_LAG_V, P_RISE_V, P_LAG_W, P_RISE_W, P_STEP_V, P_STEP_W) = range(38)
+N_PARAMS = 38
 SQRT768 = math.sqrt(768.0)
 
 
@@ -92,6 +93,12 @@ def shield_params(config: SliderConfig) -> np.ndarray:
     p[P_EPS_R], p[P_EPS_TH] = un.position_error, un.heading_error
     p[P_EPS_V], p[P_EPS_W] = un.velocity_error, un.yaw_rate_error
     p[P_PORT_V], p[P_PORT_A] = station.bounds(c)
+    # the lag's one-period integrals, constant per config (period_bounds, relative_bounds)
+    slow_v, fast_v = gv[0] * min(c.c[0], c.c[1]), gv[1] * max(c.c[0], c.c[1])
+    slow_w, fast_w = gw[0] * c.c[2], gw[1] * c.c[2]
+    p[P_LAG_V], p[P_RISE_V] = _lag_integral(slow_v, c.dt), c.dt - _lag_integral(fast_v, c.dt)
+    p[P_LAG_W], p[P_RISE_W] = _lag_integral(slow_w, c.dt), c.dt - _lag_integral(fast_w, c.dt)
+    p[P_STEP_V], p[P_STEP_W] = 1.0 - math.exp(-fast_v * c.dt), 1.0 - math.exp(-fast_w * c.dt)
     return p
 
 
@@ -131,6 +138,16 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
 
 
 @njit(cache=True, inline="always")
+def hyp(x, y):
+    """``sqrt(x^2 + y^2)``: the plain formula where it neither overflows nor underflows (5x faster than
+    ``math.hypot``, within an ulp of it), ``math.hypot`` elsewhere."""
+    s = x * x + y * y
+    if s < 1e290 and (s > 1e-290 or (x == 0.0 and y == 0.0)):
+        return math.sqrt(s)
+    return math.hypot(x, y)
+
+
+@njit(cache=True, inline="always")
 def sym2_norm(hxx, hxy, hyy):
     """Spectral norm of the symmetric 2x2 matrix [[hxx, hxy], [hxy, hyy]]."""
     return 0.5 * abs(hxx + hyy) + math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
@@ -149,19 +166,18 @@ def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
     - capture disk: ``G = 2 (|r_hat| + rho)``, ``H = 2``, ``T = 0``.
     """
     if kind == CARDIOID:
-        t = SQRT768 * (math.hypot(rx + a, ry) + rho)
+        t = SQRT768 * (hyp(rx + a, ry) + rho)
         hb = h_norm + rho * t
         return g_norm + rho * hb, hb, t
     if kind == DISK:
-        return 2.0 * (math.hypot(rx, ry) + rho), 2.0, 0.0
-    d = math.hypot(rx, ry) - rho
+        return 2.0 * (hyp(rx, ry) + rho), 2.0, 0.0
+    d = hyp(rx, ry) - rho
     if d <= 0.0:
         return np.inf, np.inf, np.inf
     return 1.0 / d, 1.0 / (d * d), 2.0 / (d * d * d)
 
 
-@njit(cache=True, inline="always")
-def _lag_integral(rate, dt):
+def _lag_integral(rate: float, dt: float) -> float:
     """``int_0^dt exp(-rate t) dt = (1 - exp(-rate dt)) / rate`` [s] (``dt`` when ``rate`` is 0)."""
     if rate * dt < 1e-12:
         return dt
@@ -189,24 +205,23 @@ def period_bounds(state, ubox, sp, out):
     """
     vx, vy, w = state[3], state[4], state[5]
     ux, uy, uw = ubox[0], ubox[1], ubox[2]
-    uxy = math.hypot(ux, uy)
+    uxy = hyp(ux, uy)
     dt = sp[P_DT]
     ev, ew, eth = sp[P_EPS_V], sp[P_EPS_W], sp[P_EPS_TH]
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
-    vn = math.hypot(vx, vy) + ev  # bound on the true |v| at the sample
+    vn = hyp(vx, vy) + ev  # bound on the true |v| at the sample
     wn = abs(w) + ew
-    s0 = max(vn, uxy) if c1 == c2 else math.hypot(max(abs(vx) + ev, uxy), max(abs(vy) + ev, uxy))
+    s0 = max(vn, uxy) if c1 == c2 else hyp(max(abs(vx) + ev, uxy), max(abs(vy) + ev, uxy))
     w0 = max(wn, uw)
     e_v = sp[P_CORIOLIS] * w0 * s0 + sp[P_ACC_V]
     e_w = sp[P_ACC_W]
-    slow_v, fast_v = sp[P_GV_LO] * min(c1, c2), sp[P_GV_HI] * max(c1, c2)
-    slow_w, fast_w = sp[P_GW_LO] * c3, sp[P_GW_HI] * c3
-    rho_th = eth + wn * _lag_integral(slow_w, dt) + uw * (dt - _lag_integral(fast_w, dt)) + 0.5 * dt * dt * e_w
-    rho_r = sp[P_EPS_R] + vn * _lag_integral(slow_v, dt) + uxy * (dt - _lag_integral(fast_v, dt)) + 0.5 * dt * dt * e_v
+    # the lag integrals of the slowest and fastest rates are constants of the config (shield_params)
+    rho_th = eth + wn * sp[P_LAG_W] + uw * sp[P_RISE_W] + 0.5 * dt * dt * e_w
+    rho_r = sp[P_EPS_R] + vn * sp[P_LAG_V] + uxy * sp[P_RISE_V] + 0.5 * dt * dt * e_v
     e_rd = ev + eth * (vn - ev)
-    rho_rd = e_rd + (1.0 - math.exp(-fast_v * dt)) * (uxy + vn) + dt * e_v + (rho_th - eth) * vn
-    rho_w = ew + (1.0 - math.exp(-fast_w * dt)) * (uw + wn) + dt * e_w
-    rd = math.hypot(vx, vy)  # |rdot_hat|
+    rho_rd = e_rd + sp[P_STEP_V] * (uxy + vn) + dt * e_v + (rho_th - eth) * vn
+    rho_w = ew + sp[P_STEP_W] * (uw + wn) + dt * e_w
+    rd = hyp(vx, vy)  # |rdot_hat|
     out[0] = min(s0 + dt * e_v, rd + rho_rd)
     out[1] = min(w0 + dt * e_w, abs(w) + rho_w)
     out[2], out[3], out[4], out[5] = rho_r, rho_th, rho_rd, rho_w
@@ -245,33 +260,31 @@ def relative_bounds(state, port, box, sp, pb, out):
     pvx, pvy = port[2], port[3]
     pa = sp[P_PORT_A]
     dt = sp[P_DT]
-    uxy = math.hypot(max(-box[0], box[3]), max(-box[1], box[4]))
+    uxy = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
     if pvx == 0.0 and pvy == 0.0 and pa == 0.0:
         out[0], out[1], out[2], out[3] = uxy, s, rho_r, rho_rd
         return
     vx, vy = state[3], state[4]
     ev, eth = sp[P_EPS_V], sp[P_EPS_TH]
     c1, c2 = sp[P_C1], sp[P_C2]
-    vp = math.hypot(pvx, pvy)
-    vn = math.hypot(vx, vy) + ev
+    vp = hyp(pvx, pvy)
+    vn = hyp(vx, vy) + ev
     cs, sn = math.cos(state[2]), math.sin(state[2])
     qx, qy = cs * vx - sn * vy - pvx, sn * vx + cs * vy - pvy  # the estimate's velocity relative to the port
-    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    uqn = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
     uq_c = uqn + eth * uxy  # the command relative to pdot_0, rotated by the heading error
-    vq0 = min(math.hypot(qx, qy) + e_rd, vn + vp)  # the true relative velocity at the sample
+    vq0 = min(hyp(qx, qy) + e_rd, vn + vp)  # the true relative velocity at the sample
     if c1 == c2:
         s0q = max(vq0, uq_c)
     else:  # per body axis, as period_bounds
         qbx, qby = cs * qx + sn * qy, -sn * qx + cs * qy
-        s0q = math.hypot(max(abs(qbx) + e_rd, uq_c), max(abs(qby) + e_rd, uq_c))
+        s0q = hyp(max(abs(qbx) + e_rd, uq_c), max(abs(qby) + e_rd, uq_c))
     rot = rho_th - eth  # the heading's motion within the period
-    slow_v, fast_v = sp[P_GV_LO] * min(c1, c2), sp[P_GV_HI] * max(c1, c2)
     out[0] = min(uqn + rho_th * uxy, uxy + vp) + pa * dt
     out[1] = min(s0q + dt * e_v + rot * s, s + vp) + pa * dt
-    out[2] = min(sp[P_EPS_R] + vq0 * _lag_integral(slow_v, dt) + uq_c * (dt - _lag_integral(fast_v, dt))
-                 + 0.5 * dt * dt * e_v + rot * s * dt,
+    out[2] = min(sp[P_EPS_R] + vq0 * sp[P_LAG_V] + uq_c * sp[P_RISE_V] + 0.5 * dt * dt * e_v + rot * s * dt,
                  rho_r + vp * dt) + 0.5 * pa * dt * dt
-    out[3] = min(rho_rd, e_rd + (1.0 - math.exp(-fast_v * dt)) * (uq_c + vq0) + dt * e_v + rot * vn) + pa * dt
+    out[3] = min(rho_rd, e_rd + sp[P_STEP_V] * (uq_c + vq0) + dt * e_v + rot * vn) + pa * dt
 
 
 @njit(cache=True)
@@ -302,10 +315,29 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     be below them (estimate error), and False if the row is undefined here.
     ``out_diag`` (8,) receives the margin's terms, for reports.
     """
+    pb, rel, loc = np.empty(9), np.empty(4), np.empty(7)
+    period_box_bounds(state, port, box, sp, pb, rel)
+    return row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc)
+
+
+@njit(cache=True)
+def period_box_bounds(state, port, box, sp, pb, rel):
+    """:func:`period_bounds` (into ``pb`` (9,)) and :func:`relative_bounds` (into ``rel`` (4,)) for the command box
+    ``box`` (6,): what :func:`derived_row` needs of one period, the same for every row of one box."""
+    umag = np.empty(3)
+    for j in range(3):
+        umag[j] = max(-box[j], box[3 + j])
+    period_bounds(state, umag, sp, pb)
+    relative_bounds(state, port, box, sp, pb, rel)
+
+
+@njit(cache=True)
+def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc):
+    """:func:`derived_row` with the period's bounds ``pb``, ``rel`` already computed (:func:`period_box_bounds`
+    for this state, port and box); ``loc`` (7,) is scratch."""
     th, vx, vy, w = state[2], state[3], state[4], state[5]
     rx, ry = state[0] - port[0], state[1] - port[1]
     pvx, pvy = port[2], port[3]
-    loc = np.empty(7)
     ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
     for i in range(8):
         out_diag[i] = 0.0
@@ -328,26 +360,19 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
     cs, sn = math.cos(th), math.sin(th)
     rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
-    rd = math.hypot(rdx, rdy)
+    rd = hyp(rdx, rdy)
     qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
-    qd = math.hypot(qx, qy)
-    umag = np.empty(3)
-    for j in range(3):
-        umag[j] = max(-box[j], box[3 + j])
-    uxy = math.hypot(umag[0], umag[1])
-    uw = umag[2]
-    uqn = math.hypot(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    qd = hyp(qx, qy)
+    uxy = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
+    uw = max(-box[2], box[5])
+    uqn = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
     dt = sp[P_DT]
     pa = sp[P_PORT_A]
 
-    pb = np.empty(9)
-    period_bounds(state, umag, sp, pb)
     s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
-    rel = np.empty(4)
-    relative_bounds(state, port, box, sp, pb, rel)
     uq, sq, rho_q, rho_qd = rel[0], rel[1], rel[2], rel[3]
 
-    g_norm = math.hypot(gx, gy)
+    g_norm = hyp(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
     gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_q)
     gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
@@ -408,5 +433,5 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     gvm, gvs = 0.5 * (gvlo + gvhi), 0.5 * (gvhi - gvlo)
     gwm, gws = 0.5 * (gwlo + gwhi), 0.5 * (gwhi - gwlo)
     out_g[0], out_g[1], out_g[2] = gvm * ax, gvm * ay, gwm * athe
-    spread = gvs * math.hypot(ax, ay) * min(uxy + rd, uqn + qd) + gws * abs(athe) * (uw + abs(w))
+    spread = gvs * hyp(ax, ay) * min(uxy + rd, uqn + qd) + gws * abs(athe) * (uw + abs(w))
     return gvm * a_rd + gwm * athe * w + spread + nu - p0, h, bval, dh_noise, db_noise, True

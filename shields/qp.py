@@ -736,7 +736,7 @@ AUTO_LOCK = -1.0
 
 
 @njit(cache=True)
-def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok):
+def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0):
     """The barrier rows and the box of one mode, at the state estimate ``state`` and the port ``port``
     (4,) ``(p_x, p_y, v_x, v_y)`` [m, m/s] (:data:`shields.margins.NO_PORT` for the paper's fixed port).
 
@@ -755,11 +755,12 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok):
     Fills ``G`` (3, 3) and ``rb`` (3,) (a row that is off has ``G_i = 0``, ``rb_i =
     -inf``), ``box`` (6,) (the lower bounds of ``u``, then the upper ones), and per row
     the barrier value ``hv``, its second-order form ``bv``, and the estimate-error
-    bounds ``dh``, ``db``, and whether it is defined, ``ok``.
+    bounds ``dh``, ``db``, and whether it is defined, ``ok``. With ``first = 1`` only the rows from 1 on
+    are (re)computed (the lock rows at another half-angle; row 0 does not depend on it).
     """
     margin = sp[margins.P_MARGIN]
-    diag = np.empty(8)
-    g = np.empty(3)
+    work = np.empty(31)  # scratch: the margin's terms, a gradient, the period's bounds, the barrier's local form
+    diag, g, pb, rel, loc = work[0:8], work[8:11], work[11:20], work[20:24], work[24:31]
     umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W])
     for j in range(3):
         box[j], box[3 + j] = -umax[j], umax[j]
@@ -767,18 +768,20 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok):
     if margin > 0.0:
         # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge),
         # around the port's own velocity
-        dist = math.hypot(rx, ry) if mode == KEEPOUT else sp[margins.P_CAPTURE]
+        dist = margins.hyp(rx, ry) if mode == KEEPOUT else sp[margins.P_CAPTURE]
         lim = sp[margins.P_KAPPA] * dist
         for j in range(2):
             box[j] = max(-umax[j], port[2 + j] - lim)
             box[3 + j] = min(umax[j], port[2 + j] + lim)
+    if margin > 0.0:  # one period's reachable set: the same for the three rows of this box
+        margins.period_box_bounds(state, port, box, sp, pb, rel)
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
-    for i in range(3):
+    for i in range(first, 3):
         if mode == CAPTURE and i > 0:
             ok[i] = False
         else:
             kind = kinds[i] if mode == KEEPOUT else margins.DISK
-            b, h, bval, dhi, dbi, oki = margins.derived_row(kind, state, port, tv, box, sp, g, diag)
+            b, h, bval, dhi, dbi, oki = margins.row_with_bounds(kind, state, port, tv, box, sp, pb, rel, g, diag, loc)
             ok[i] = oki
             hv[i], bv[i], dh[i], db[i] = h, bval, dhi, dbi
             if oki:
@@ -1117,18 +1120,24 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     wins. Only if none is feasible does the shield relax the lock rows (where the
     keep-out's set is certified), then fall back.
     """
-    Gk = np.zeros((3, 3))
-    rbk = np.empty(3)
-    boxk = np.empty(6)
-    hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    okk = np.zeros(3, dtype=np.bool_)
+    # one scratch block for the two modes' rows, boxes and values (one allocation, not twenty)
+    wf = np.zeros(118)
+    wb = np.zeros(9, dtype=np.bool_)
+    Gk, rbk, boxk = wf[0:9].reshape((3, 3)), wf[9:12], wf[12:18]
+    hv, bv, dh, db = wf[18:21], wf[21:24], wf[24:27], wf[27:30]
+    Gc, rbc, boxc = wf[30:39].reshape((3, 3)), wf[39:42], wf[42:48]
+    hc, bc, dhc, dbc = wf[48:51], wf[51:54], wf[54:57], wf[57:60]
+    A = wf[60:105].reshape((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
+    b = wf[105:114]
+    u_try = wf[114:117]
+    okk, okc, act_try = wb[0:3], wb[3:6], wb[6:9]
     theta_v = sp[margins.P_THETA_V]
     mem_lock = (memory & MEM_LOCK) != 0
     if tv < 0.0:
         mode_rows(KEEPOUT, state, port, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
         if not (mem_lock or lock_certified(hv, bv, dh, db, okk, 0.0)):
             tv = sp[margins.P_THETA_V_BAR]
-            mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+            mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 1)
         else:
             tv = theta_v
     else:
@@ -1149,10 +1158,6 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     inside = margin > 0.0 and math.hypot(rx, ry) - sp[margins.P_EPS_R] <= rc  # may be inside
     cap_ok = False
 
-    A = np.zeros((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
-    b = np.empty(N_CONSTRAINTS)
-    u_try = np.empty(3)
-    act_try = np.zeros(3, dtype=np.bool_)
     best = np.inf
     status = FALLBACK
     mode = KEEPOUT
@@ -1164,12 +1169,7 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
             status, mode = OPTIMAL, KEEPOUT
             for j in range(3):
                 out_u[j], out_active[j] = u_try[j], act_try[j]
-    Gc = np.zeros((3, 3))
-    rbc = np.empty(3)
-    boxc = np.empty(6)
     if inside:
-        hc, bc, dhc, dbc = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-        okc = np.zeros(3, dtype=np.bool_)
         mode_rows(CAPTURE, state, port, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc)
         cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
         if cap_ok:
