@@ -186,7 +186,7 @@ def _exact_optimum(A, b, zp, guess=()):
     """
     m, n = A.shape
     Af = [[Fraction(float(v)) for v in row] for row in A]
-    bf = [Fraction(float(v)) for v in b]
+    bf = [v if isinstance(v, Fraction) else Fraction(float(v)) for v in b]  # exact right sides may be given
     zf = [Fraction(float(v)) for v in zp]
     live = [i for i in range(m) if any(Af[i])]
 
@@ -253,6 +253,47 @@ def _rel_err(u, ref):
     return float(np.max(np.abs(u - ref)) / max(1.0, float(np.max(np.abs(ref)))))
 
 
+B2_ULPS = 8e-16
+"""The relaxed QP's stage-2 right sides are float numbers (``b_i - v_i``, loosened by ``4e-16 (1 + |b_i| + v_i)``,
+``shields.qp._solve_mode``); the answer is held to the exact optimum for right sides within twice that."""
+
+
+def _exact_for_rounded_rhs(case):
+    """Whether a relaxed answer is the exact stage-2 optimum (``RTOL``) for moved lock rows whose right sides
+    lie within ``B2_ULPS (1 + |b_i| + v_i)`` of the exact reference's (a backward error of a few ulps of b).
+
+    Where a moved row's coefficient on a free component is tiny (~1e-13, the port straight ahead or
+    behind), the stage-2 optimum moves by ``ulp(b) / coefficient`` for a change of one ulp in its right
+    side, far more than RTOL: no float right side pins it down. There the answer is checked against the
+    exact optimum for the right side its own rows have at ``u`` (exact arithmetic), if that is within a
+    few ulps of the reference's."""
+    res, A3, b, box = case["res"], case["A3"], case["b"], case["box"]
+    z1, _ = _exact_optimum(case["Ar"], b, np.zeros(5))
+    if z1 is None:
+        return False
+    b2 = _second_stage_rows(A3, b, np.clip(z1[:3], -box, box))
+    rhs = [Fraction(float(v)) for v in b2]
+    for i in (1, 2):
+        if b2[i] != b[i]:
+            r = _residual_exact(A3[i], 0.0, res.u)  # A_i . u, exactly
+            if abs(r - rhs[i]) > Fraction(B2_ULPS) * (1 + abs(Fraction(float(b[i]))) + abs(Fraction(float(b[i]))
+                                                                                       - rhs[i])):
+                return False
+            rhs[i] = r
+    z, _ = _exact_optimum(A3, rhs, case["up"], _near_active(A3, b2, res.u))
+    return z is not None and _rel_err(res.u, z) <= RTOL
+
+
+def _answer_ok(case, ref):
+    """The answer is the exact optimum the status names (``RTOL``), relaxed answers to within the rounding of
+    their stage-2 right sides (:func:`_exact_for_rounded_rhs`)."""
+    if ref is None:
+        return False
+    if _rel_err(case["res"].u, ref) <= RTOL:
+        return True
+    return case["res"].status == RELAXED and _exact_for_rounded_rhs(case)
+
+
 # ----------------------------------------------------------------- the requirement, case by case
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
 def test_never_nan_and_the_hard_rows_hold_exactly(cfg_name):
@@ -304,7 +345,7 @@ def test_answers_are_the_exact_optimum(cfg_name):
             continue
         err = _rel_err(c["res"].u, ref)
         worst = max(worst, err)
-        if err > RTOL:
+        if not _answer_ok(c, ref):
             bad.append((c["s"], c["res"].status, err))
     assert not bad, (len(bad), bad[:5])
     assert worst < 1e-12  # in fact: the largest error seen is a few ulps
@@ -503,7 +544,7 @@ def test_degenerate_directions_at_every_scale():
                 case = dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res)
                 ref = _reference(case)
                 n += 1
-                if res.status == FALLBACK or ref is None or _rel_err(res.u, ref) > RTOL:
+                if res.status == FALLBACK or not _answer_ok(case, ref):
                     bad.append((x[:3], d, s, res.status))
     assert n > 500 and not bad, (len(bad), bad[:5])
 
@@ -530,6 +571,9 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
          narrow=False)  # the stage-2 enumeration finds no certified point: stage 1's set from u_p, polished
 @example(p=(1e-13, -2.1875), th=-1.0, v=(0.0, 0.5, 0.0), u=(0.0, 1.0, 0.0), cfg_name="default",
          narrow=False)  # the moved lock row's u_y coefficient ~2e-14: ulps on the row are 0.02 in u_y
+@example(p=(-2.3637153057540726e-13, -0.5), th=-2.776158954506324, v=(0.0, 0.0, 0.0), u=(0.0, 37661513.0, 0.0),
+         cfg_name="default", narrow=False)  # a moved lock row's u_y coefficient -4e-13 bounds u_y: 3e-9 off the
+# reference's optimum, exact for its own right side (a rounding of the reference's: _exact_for_rounded_rhs)
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
@@ -560,6 +604,7 @@ def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
         assert not _rows_hold_exactly(A3, b, res.u, range(9))
     elif res.status == RELAXED:
         assert not _rows_hold_exactly(A3, b, res.u, [0, *range(3, 9)])
-    ref = _reference(dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res))
+    case = dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res)
+    ref = _reference(case)
     if res.status != FALLBACK:
-        assert ref is not None and _rel_err(res.u, ref) <= RTOL, (res.u, ref)
+        assert _answer_ok(case, ref), (res.u, ref)
