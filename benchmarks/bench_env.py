@@ -71,8 +71,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--sync-envs", type=int, default=16, help="environments of the make_vec sync reference")
     parser.add_argument("--station", choices=sorted(station.CHOICES), default="fixed",
                         help="the docking station of every SliderDock entry")
-    parser.add_argument("--threading-layer", default="workqueue",
-                        help="numba's threading layer for the parallel kernels ('default': numba's choice)")
+    parser.add_argument("--threading-layer", default="default",
+                        help="numba's threading layer for the parallel kernels ('default': numba's choice, OpenMP "
+                             "where it is installed; 'workqueue' to compare)")
     args = parser.parse_args(argv)
 
     import numba

@@ -12,7 +12,7 @@ Measures, in one run and on the same seeded states:
   the row construction, the modes and the result record included; target: >= 2x
   faster than daqp on the solve alone);
 - ``Shield.project_batch`` for N = 1024 states at once, per state: serial, and over
-  numba's threads (target on 2 cores: <= 0.3 us per state);
+  numba's threads (targets on 2 cores: <= 2 us per state, issue 9, and <= 0.3 us, issue 10);
 
 and prints the ratios. Also checks that daqp's answers agree with the shield's.
 
@@ -37,7 +37,7 @@ from slider_gym.barriers import barrier_values, bearing_error
 from slider_gym.config import SliderConfig
 
 PROJECT_VS_DAQP = 2.0
-BATCH_US = 0.3
+BATCH_US = (2.0, 0.3)  # issue 9 ("the batch <= 2 us per state"), issue 10
 
 
 def sample(n: int, cfg: SliderConfig, in_view: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -89,8 +89,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--single-solves", type=int, default=5000)
     parser.add_argument("--batch", type=int, default=1024)
     parser.add_argument("--batch-rounds", type=int, default=200)
-    parser.add_argument("--threading-layer", default="workqueue",
-                        help="numba's threading layer for the parallel batch ('default': numba's choice)")
+    parser.add_argument("--threading-layer", default="default",
+                        help="numba's threading layer for the parallel batch ('default': numba's choice, OpenMP "
+                             "where it is installed; its workers spin between calls, where workqueue's sleep and, "
+                             "on this VM, wake too late to help a 3 ms call)")
     args = parser.parse_args(argv)
 
     import daqp
@@ -141,9 +143,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
               f"   {cvx / single_same:5.0f}x faster than cvxpy")
         print(f"  fast, Shield.project, every state     {single:9.2f} us/solve")
         print(f"  fast, project_batch N={args.batch}, serial  {batch:9.3f} us/state")
+        verdicts = ", ".join(f"<= {t:g} us: {'met' if batch_par <= t else 'MISSED'}" for t in BATCH_US)
         print(f"  fast, project_batch N={args.batch}, {numba.get_num_threads()} threads "
-              f"{batch_par:9.3f} us/state   (target <= {BATCH_US:g} us: {'met' if batch_par <= BATCH_US else 'MISSED'};"
-              f" {numba.threading_layer()} layer, {os.cpu_count()} cpus)")
+              f"{batch_par:9.3f} us/state   (targets {verdicts}; {numba.threading_layer()} layer, "
+              f"{os.cpu_count()} cpus)")
         results[label] = {"cvxpy_us": cvx, "daqp_us": dq, "fast_us": single_same, "fast_all_us": single,
                           "batch_us": batch, "batch_parallel_us": batch_par, "vs_daqp": dq / single_same}
     return results

@@ -28,6 +28,7 @@ directions ``d`` and ``s`` in SCALES, for margin = 0 (the paper's QP) and the de
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import math
@@ -547,6 +548,26 @@ def test_degenerate_directions_at_every_scale():
                 if res.status == FALLBACK or not _answer_ok(case, ref):
                     bad.append((x[:3], d, s, res.status))
     assert n > 500 and not bad, (len(bad), bad[:5])
+
+
+def test_the_rounded_rhs_check_rejects_a_wrong_relaxed_answer():
+    """The backward-error acceptance of relaxed answers (:func:`_exact_for_rounded_rhs`) accepts the shield's
+    answer on a sliver case and rejects the same answer moved by 1e-6 along a component the sliver does not
+    explain, or onto the stage-1 point."""
+    cfg = CONFIGS["default"]
+    x = np.array([-2.3637153057540726e-13, -0.5, -2.776158954506324, 0.0, 0.0, 0.0])
+    up = np.array([0.0, 37661513.0, 0.0])
+    res = SHIELDS["default"].project(x, up, theta_v=cfg.theta_v)
+    assert res.status == RELAXED
+    A3, Ar, b, box, _ = _rows(cfg, x, cfg.theta_v)
+    case = dict(A3=A3, Ar=Ar, b=b, box=box, up=up, res=res)
+    ref = _reference(case)
+    assert _answer_ok(case, ref)
+    z1, _ = _exact_optimum(Ar, b, np.zeros(5))
+    for wrong in (res.u + np.array([-1e-6, 0.0, 0.0]), res.u + np.array([0.0, 0.0, 1e-6]),
+                  np.clip(z1[:3], -box, box)):
+        bad = dataclasses.replace(res, u=wrong)
+        assert not _answer_ok(dict(case, res=bad), ref), wrong
 
 
 # ----------------------------------------------------------------- property test
