@@ -36,6 +36,9 @@ Violations count for in-envelope starts (the envelope is
     python benchmarks/falsify.py --scale 0.1        # a tenth of the episodes
     python benchmarks/falsify.py --out outputs/falsify
     python benchmarks/falsify.py --engine ray [--address auto]   # one Ray task per case
+    python benchmarks/falsify.py --scale 0.6 --seed 1 --out outputs/falsify_s1    # the same cases, other episodes
+    python benchmarks/falsify.py --merge outputs/falsify/falsify.json outputs/falsify_s1/falsify.json \
+        --out outputs/falsify_merged                 # sweeps of different --seed as one table
 
 It prints the table and writes ``falsify.json`` (every case) to ``--out``.
 """
@@ -43,6 +46,7 @@ It prints the table and writes ``falsify.json`` (every case) to ``--out``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import os
@@ -72,8 +76,21 @@ def config_grid() -> list[dict]:
                                                       ("linear", "cubic"), (0.5, 1.0))]
 
 
-def build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
-    """The sweep's cases, each tagged with its group, and the configs the shield rejects."""
+SEED_STRIDE = 1_000_003
+"""``--seed s`` shifts every case's seed by ``s * SEED_STRIDE`` (the cases' own seeds are below 10,000), so sweeps
+with different ``--seed`` draw different starts, plants and adversary noise for the same cases."""
+
+
+def build_cases(scale: float, sweep_seed: int = 0) -> tuple[list[tuple[str, Case]], list[dict]]:
+    """The sweep's cases, each tagged with its group, and the configs the shield rejects; ``sweep_seed``
+    shifts every case's seed (:data:`SEED_STRIDE`)."""
+    cases, rejected = _build_cases(scale)
+    if sweep_seed:
+        cases = [(g, dataclasses.replace(c, seed=c.seed + sweep_seed * SEED_STRIDE)) for g, c in cases]
+    return cases, rejected
+
+
+def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     from shields.certify import certify
 
     n = lambda k: max(3, int(round(k * scale)))  # noqa: E731
@@ -156,12 +173,14 @@ TABLE = [("group", 30), ("cases", 5), ("episodes", 8), ("in env.", 7), ("min h1"
 
 
 def summarise(results: list[dict]) -> list[dict]:
+    """The table, per group: sums and minima over its cases' results (a case run in several sweeps, with
+    different ``--seed``, counts once in ``cases`` and with all its episodes)."""
     groups: dict[str, list[dict]] = {}
     for r in results:
         groups.setdefault(r["group"], []).append(r)
     out = []
     for g, rs in groups.items():
-        out.append({"group": g, "cases": len(rs), "episodes": sum(r["episodes"] for r in rs),
+        out.append({"group": g, "cases": len({r["case"] for r in rs}), "episodes": sum(r["episodes"] for r in rs),
                     "in_envelope": sum(r["in_envelope"] for r in rs),
                     "min_h1": min(r["min_h1"] if r["in_envelope"] else r["min_h1_all"] for r in rs),
                     "violating_episodes": sum(r["violating_episodes"] for r in rs),
@@ -194,6 +213,12 @@ def main(argv: list[str] | None = None) -> dict:
                              "core; ray: one Ray task per case (one core each)")
     parser.add_argument("--address", default=None, help="a running Ray cluster (with --engine ray); default: a "
                                                         "local ray.init()")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="shift every case's seed by this times %d: another sweep of the same cases, other "
+                             "episodes" % SEED_STRIDE)
+    parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
+                        help="run nothing: merge the falsify.json of sweeps of the same cases and scale with "
+                             "different --seed into one table (written to --out)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="CPUs of a local Ray instance (the local engine uses every core within a case)")
     args = parser.parse_args(argv)
@@ -204,16 +229,42 @@ def main(argv: list[str] | None = None) -> dict:
     except ValueError as exc:
         parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        return merge(args.merge, args.out)
     t0 = time.perf_counter()
-    cases, rejected = build_cases(args.scale)
+    cases, rejected = build_cases(args.scale, args.seed)
     results = run_tasks(run_case, [case for _, case in cases], engine, "falsification cases",
                         weight=lambda case: case.episodes, unit="ep")
     for (group, _), r in zip(cases, results):
         r["group"] = group
-    table = summarise(results)
     wall = time.perf_counter() - t0
+    return report({"wall_s": wall, "scale": args.scale, "seeds": [args.seed], "cases": results,
+                   "rejected": rejected}, args.out)
+
+
+def merge(paths: list[Path], out: Path) -> dict:
+    """Merge the ``falsify.json`` of several sweeps (the same scale and cases, different ``--seed``) into one."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    seeds = [sd for r in runs for sd in r.get("seeds", [0])]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"the sweeps to merge must have different --seed; got seeds {seeds}")
+    names = [[(c["group"], c["case"], c["episodes"]) for c in r["cases"]] for r in runs]
+    if any(n != names[0] for n in names[1:]) or any(r["scale"] != runs[0]["scale"] for r in runs):
+        raise SystemExit("the sweeps to merge must have the same scale and cases")
+    return report({"wall_s": sum(r["wall_s"] for r in runs), "scale": runs[0]["scale"], "seeds": seeds,
+                   "cases": [c for r in runs for c in r["cases"]], "rejected": runs[0]["rejected"],
+                   "merged": [str(p) for p in paths]}, out)
+
+
+def report(run: dict, out: Path) -> dict:
+    """Print the table of a sweep (or of merged sweeps) and write ``falsify.json`` to ``out``."""
+    results, rejected, wall = run["cases"], run["rejected"], run["wall_s"]
+    table = summarise(results)
     print(format_table(table))
-    print(f"\n{sum(r['episodes'] for r in results)} adversarial episodes, {len(cases)} cases, in {wall:.0f} s; "
+    n_cases = len({(r["group"], r["case"]) for r in results})
+    seeds = run["seeds"]
+    sweeps = f" x {len(seeds)} sweeps (--seed {', '.join(map(str, seeds))})" if len(seeds) > 1 else ""
+    print(f"\n{sum(r['episodes'] for r in results)} adversarial episodes, {n_cases} cases{sweeps}, in {wall:.0f} s; "
           f"violations count in-envelope starts (controls: all starts)")
     if rejected:
         swept = sum(r["config"].startswith("k=") for r in rejected)
@@ -223,14 +274,13 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  {r['config']}: {r['reason'].split(': ', 1)[1][:160]}")
     bad = [r for r in results if not r["group"].startswith("controls") and r["violating_episodes"]]
     weak = [r for r in results if r["group"].startswith("controls") and not r["violating_episodes_all"]]
-    (args.out / "falsify.json").write_text(json.dumps({"wall_s": wall, "scale": args.scale, "table": table,
-                                                       "cases": results, "rejected": rejected}, indent=1))
-    print(f"wrote {args.out / 'falsify.json'}")
+    (out / "falsify.json").write_text(json.dumps({**run, "table": table}, indent=1))
+    print(f"wrote {out / 'falsify.json'}")
     if bad:
         print("IN-ENVELOPE VIOLATIONS:", [r["case"] for r in bad])
     if weak:
         print("CONTROLS THAT DID NOT VIOLATE (the adversary is too weak):", [r["case"] for r in weak])
-    return {"table": table, "cases": results, "rejected": rejected, "wall_s": wall}
+    return {**run, "table": table}
 
 
 if __name__ == "__main__":

@@ -66,16 +66,6 @@ def action_grid(n_dir: int = 24, magnitudes=(0.35, 1.0), yaw=(-1.0, 0.0, 1.0)) -
     return np.array(out)
 
 
-@njit(cache=True, inline="always")
-def _signed_distance(rx, ry, a, capture):
-    """``h1 / |grad h1|`` [m], about the distance to the keep-out; +inf inside the capture radius."""
-    if rx * rx + ry * ry <= capture * capture:
-        return np.inf
-    h1, _, _, gx, gy, _, _, _ = barrier_kernel(rx, ry, 0.0, a, 0.1)
-    n = math.hypot(gx, gy)
-    return h1 / n if n > 0.0 else h1
-
-
 PORT_ADVERSARIAL = -1.0
 """The trajectory kind (``traj[station.S_KIND]``) of the adversarial port."""
 
@@ -188,7 +178,7 @@ def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, subst
         h1, h2, h3, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, cur[2], a, tv)
         if rx * rx + ry * ry > capture * capture:
             min_h1 = min(min_h1, h1)
-            n = math.hypot(g1x, g1y)  # h1 / |grad h1|, as _signed_distance
+            n = math.hypot(g1x, g1y)  # the signed distance h1 / |grad h1| [m], about the distance to the keep-out
             min_d = min(min_d, h1 / n if n > 0.0 else h1)
         min_lock = min(min_lock, min(h2, h3))
     for j in range(6):

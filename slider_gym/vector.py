@@ -128,10 +128,12 @@ class SliderDockVectorEnv(VectorEnv):
     `num_envs`; `max_episode_steps` (the registration's 6000; `None` for no time
     limit); `hold`; `autoreset_mode` (an `AutoresetMode` or its value); `parallel`
     (spread the environments over numba's threads, `prange`; the answers do not
-    depend on it; default: from :data:`PARALLEL_MIN_ENVS` environments on. On a machine
-    shared with other work, numba's default OpenMP layer can stall a parallel call for a
-    scheduler time slice; `benchmarks/bench_env.py` selects numba's `workqueue` layer, and so
-    can a script, with `numba.config.THREADING_LAYER` before the first parallel call); and, as for the
+    depend on it; default: from :data:`PARALLEL_MIN_ENVS` environments on. numba's default
+    layer, OpenMP where it is installed, keeps its workers spinning between calls, which is
+    what makes the second core pay for a call of a few ms; on a machine loaded with other work
+    spinning workers can stall a call for a scheduler time slice, and a script can choose the
+    `workqueue` layer (its workers sleep) with `numba.config.THREADING_LAYER` before the first
+    parallel call, as `benchmarks/bench_env.py --threading-layer workqueue` does); and, as for the
     single environment, `config=` or any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
     every environment, or (num_envs, 6)), `plant` (a mapping, for every environment)
     and `reset_mask`. Rendering is not supported (`render_mode` must be None).

@@ -74,3 +74,36 @@ def test_the_sweep_covers_what_it_says():
     assert max(c.scale for _, c in cases) >= 1e300
     assert {c.starts for _, c in cases} >= {"mixed", "boundary"}
     assert all("needs" in r["reason"] for r in rejected)
+
+
+def test_sweeps_with_another_seed_merge_into_one_table(tmp_path):
+    """``--seed`` gives the same cases other seeds; ``--merge`` of two sweeps sums their episodes and
+    violations per group, counts each case once, and refuses sweeps of the same seed or other cases."""
+    import json
+
+    from benchmarks import falsify
+
+    a, _ = build_cases(scale=0.01)
+    b, _ = build_cases(scale=0.01, sweep_seed=1)
+    assert [(g, c.name, c.episodes) for g, c in a] == [(g, c.name, c.episodes) for g, c in b]
+    assert all(cb.seed == ca.seed + falsify.SEED_STRIDE for (_, ca), (_, cb) in zip(a, b))
+
+    def result(group, case, episodes, viol, min_h1):
+        return {"group": group, "case": case, "episodes": episodes, "in_envelope": episodes, "min_h1": min_h1,
+                "min_h1_all": min_h1, "violating_episodes": viol, "violating_episodes_all": viol,
+                "lock_envelope": episodes, "lock_lost_episodes": 0, "fallback_steps": 0, "relaxed_steps": 1}
+
+    runs = []
+    for seed, (h, v) in enumerate(((1e-6, 0), (-1e-3, 2))):
+        run = {"wall_s": 10.0, "scale": 0.01, "seeds": [seed], "rejected": [],
+               "cases": [result("configs: greedy, keep-out", "k=1", 3, v, h),
+                         result("controls (must violate)", "margin=0", 3, 1, -0.1)]}
+        path = tmp_path / f"s{seed}.json"
+        path.write_text(json.dumps(run))
+        runs.append(path)
+    merged = falsify.main(["--merge", *map(str, runs), "--out", str(tmp_path / "m")])
+    row = {r["group"]: r for r in merged["table"]}["configs: greedy, keep-out"]
+    assert (row["cases"], row["episodes"], row["violating_episodes"], row["min_h1"]) == (1, 6, 2, -1e-3)
+    assert json.loads((tmp_path / "m" / "falsify.json").read_text())["seeds"] == [0, 1]
+    with pytest.raises(SystemExit):
+        falsify.main(["--merge", str(runs[0]), str(runs[0]), "--out", str(tmp_path / "m2")])
