@@ -927,11 +927,16 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
             if v > 0.0:  # moved by the violation and a few ulps (stage 2 must contain u1)
                 b2[i] = b[i] - v - 4e-16 * (1.0 + abs(b[i]) + v)
     found2, z2, act2 = solve_enumerated(A[:, :3], b2, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
+    near = np.empty(3)  # stage 2's point if it holds every row to the solver's tolerance (the last resort below)
+    near_ok = False
     if found2:
         u2 = np.empty(3)
         for j in range(3):
             u2[j] = min(max(z2[j], box[j]), box[3 + j])
         ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+        near_ok = ok2
+        for j in range(3):
+            near[j] = u2[j]
         # the moved lock rows hold exactly (to the few ulps b2 was loosened by), not to the solver's tolerance:
         # stage 1's point sits on them, often at a corner of the box, where a row with a tiny coefficient
         # leaves a sliver that the tolerance would let the answer leave by far (e.g. the port straight
@@ -955,6 +960,14 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
     if _polish_stage2(A, b, b2, enabled, u_p, box, out_u, u2):
         for j in range(3):
             out_u[j] = u2[j]
+        return True
+    if near_ok:
+        # stage 2's certified point misses a moved lock row by an ulp and cannot be moved onto it (the row's
+        # coefficients on the components off the box's bounds are zero): it holds the hard rows (rechecked) and
+        # the moved ones to the tolerance, and is the stage-2 optimum where stage 1's point is not
+        for j in range(3):
+            out_u[j] = near[j]
+            out_active[j] = act2[j]
         return True
     return True
 

@@ -595,6 +595,8 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
 @example(p=(-2.3637153057540726e-13, -0.5), th=-2.776158954506324, v=(0.0, 0.0, 0.0), u=(0.0, 37661513.0, 0.0),
          cfg_name="default", narrow=False)  # a moved lock row's u_y coefficient -4e-13 bounds u_y: 3e-9 off the
 # reference's optimum, exact for its own right side (a rounding of the reference's: _exact_for_rounded_rhs)
+@example(p=(0.22, 0.0), th=0.0, v=(0.0, 0.0, 0.0), u=(1.0, 0.0, 0.0), cfg_name="default", narrow=False)
+# stage 2's point misses the moved lock row by an ulp and that row has no u_x coefficient: was stage 1's point
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
