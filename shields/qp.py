@@ -773,7 +773,7 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0
         for j in range(2):
             box[j] = max(-umax[j], port[2 + j] - lim)
             box[3 + j] = min(umax[j], port[2 + j] + lim)
-    if margin > 0.0:  # one period's reachable set: the same for the three rows of this box
+        # one period's reachable set: the same for the three rows of this box
         margins.period_box_bounds(state, port, box, sp, pb, rel)
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
     for i in range(first, 3):
