@@ -8,8 +8,9 @@ cardioid from just outside the capture radius to the point behind the station,
 on both sides, on the boundary and moving along it, or just inside the safe set
 and moving towards the boundary as fast as ``B1 = 0`` allows; a polar grid of the
 safe set between the capture radius and 0.75 m with velocities of every
-direction; every speed fraction of the box, both turning directions, several
-headings; with a moving station, the port at its speed bound along each row's
+direction, the box's corners included; every fraction of the speed to the box's edge in
+that direction (up to sqrt(2) times the per-axis limit on a diagonal), both turning
+directions, several headings; with a moving station, the port at its speed bound along each row's
 normal, against it and across it) and the capture disk's row at its edge, and raises ``ValueError``
 naming the worst point if any row there asks for more than the box can deliver.
 
@@ -64,6 +65,34 @@ def _excess(kind, state, port, tv, box, sp, g, diag, out):
 
 
 @njit(cache=True)
+def _edge_speed(box, pvx, pvy, dx, dy):
+    """How fast [m/s] the Slider can move relative to a port moving at ``(pvx, pvy)`` along the unit
+    direction ``(dx, dy)`` with its inertial velocity in the box (lower bounds ``box[:2]``, upper
+    ``box[3:5]``): up to ``sqrt(2)`` times the smallest half-width along a diagonal."""
+    s = np.inf
+    for j, (d, pv) in enumerate(((dx, pvx), (dy, pvy))):
+        if d > 0.0:
+            s = min(s, (box[3 + j] - pv) / d)
+        elif d < 0.0:
+            s = min(s, (box[j] - pv) / d)
+    return max(s, 0.0)
+
+
+@njit(cache=True)
+def _directions(box, pvx, pvy, out):
+    """The grid's directions of relative motion: 8 evenly spaced and the 4 towards the box's corners
+    (which the 8 miss when the port moves), as unit vectors in ``out`` (12, 2)."""
+    for i in range(8):
+        ang = 2.0 * math.pi * i / 8
+        out[i, 0], out[i, 1] = math.cos(ang), math.sin(ang)
+    for i in range(4):
+        cx = (box[3] if i % 2 == 0 else box[0]) - pvx
+        cy = (box[4] if i < 2 else box[1]) - pvy
+        n = math.hypot(cx, cy)
+        out[8 + i, 0], out[8 + i, 1] = (cx / n, cy / n) if n > 0.0 else (1.0, 0.0)
+
+
+@njit(cache=True)
 def _port_velocities(sp, nx, ny):
     """The port velocities the grid tries at a point with outward normal ``(nx, ny)``: none for a
     fixed port; for a moving one, at the speed bound along the normal, against it and across it."""
@@ -93,6 +122,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     port = np.zeros(4)
     state = np.zeros(6)
     res = np.empty(4)
+    dirs = np.empty((12, 2))
     worst = -np.inf
     for ip in range(n_phi):
         phi = phi_min + (math.pi - phi_min) * (ip + 0.5) / n_phi
@@ -112,11 +142,12 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                             for yaw in yaws:
                                 rx, ry = r0x, r0y
                                 _box(sp, math.hypot(rx, ry), port[2], port[3], box, umag)
-                                s = speeds[ks] * min(box[3] - port[2], port[2] - box[0], box[4] - port[3],
-                                                     port[3] - box[1])
+                                sgn = 1.0 if mode == 0 else -1.0
                                 if mode < 2:
-                                    vx, vy = -ny * s * (1.0 if mode == 0 else -1.0), nx * s * (1.0 if mode == 0 else -1.0)
+                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], -ny * sgn, nx * sgn)
+                                    vx, vy = -ny * s * sgn, nx * s * sgn
                                 else:
+                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], -nx, -ny)
                                     # s / c_hat inside (h1 ~ s |g| / c_hat), approaching at s: B1 ~ 0
                                     d = s / sp[margins.P_CHAT]
                                     rx, ry = rx + nx * d, ry + ny * d
@@ -149,13 +180,12 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
             for ipv in range(pvs.shape[0]):
                 port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
                 _box(sp, rr, port[2], port[3], box, umag)
-                smax = min(box[3] - port[2], port[2] - box[0], box[4] - port[3], port[3] - box[1])
+                _directions(box, port[2], port[3], dirs)
                 for th in headings:
                     for ks in range(speeds.shape[0]):
-                        s = speeds[ks] * smax
-                        for idir in range(8):
-                            ang = 2.0 * math.pi * idir / 8
-                            vx, vy = s * math.cos(ang) + port[2], s * math.sin(ang) + port[3]
+                        for idir in range(dirs.shape[0]):
+                            s = speeds[ks] * _edge_speed(box, port[2], port[3], dirs[idir, 0], dirs[idir, 1])
+                            vx, vy = s * dirs[idir, 0] + port[2], s * dirs[idir, 1] + port[3]
                             for yaw in yaws:
                                 c, sn = math.cos(th), math.sin(th)
                                 state[0], state[1], state[2] = rx, ry, th
@@ -177,7 +207,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
         for ipv in range(pvs.shape[0]):
             port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
             _box(sp, cap, port[2], port[3], box, umag)
-            smax = min(box[3] - port[2], port[2] - box[0], box[4] - port[3], port[3] - box[1])
+            smax = _edge_speed(box, port[2], port[3], -math.sin(ph), math.cos(ph))
             for ks in range(speeds.shape[0]):
                 s = speeds[ks] * smax
                 state[0], state[1], state[2] = rx, ry, 0.0

@@ -19,7 +19,7 @@ SAFE_CASES = {
     "default, greedy, capture starts": Case("d-cap", BASE, "greedy", "keepout", "capture", 12, 200, seed=4),
     "k=20 c=40 u_max=1, greedy": Case("agg", BASE.replace(k=20.0, c=40.0, u_max=1.0), "greedy", "keepout", "mixed",
                                       15, 200, seed=5),
-    "dt=0.05, greedy": Case("slow", BASE.replace(dt=0.05), "greedy", "keepout", "mixed", 12, 60, seed=6),
+    "dt=0.05 k=5, greedy": Case("slow", BASE.replace(dt=0.05, k=5.0), "greedy", "keepout", "mixed", 12, 60, seed=6),
     "declared uncertainty, plant hi, force+noise, greedy": Case("u-g", UNC, "greedy", "keepout", "mixed", 15, 200,
                                                                  plant="hi", adversarial=("force", "noise"), seed=7),
     "declared uncertainty, plant lo, noise, CEM": Case("u-c", UNC, "cem", "keepout", "mixed", 6, 100, plant="lo",

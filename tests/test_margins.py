@@ -23,7 +23,7 @@ import math
 import numpy as np
 import pytest
 
-from shields import Shield, envelope
+from shields import Shield, envelope, margins, qp
 from shields.certify import certify
 from slider_gym import kernels
 from slider_gym.config import SliderConfig, Uncertainty
@@ -116,7 +116,7 @@ def _estimate(x, un, rng):
 CASES = {
     "exact": SliderConfig(),
     "k=5, c=40": SliderConfig(k=5.0, c=40.0),
-    "dt=0.05": SliderConfig(dt=0.05),
+    "dt=0.05, k=5": SliderConfig(dt=0.05, k=5.0),
     "cubic, k=5": SliderConfig(alpha="cubic", k=5.0),
     "declared uncertainty": SliderConfig(uncertainty=Uncertainty(
         gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05), force=0.1, torque=0.005,
@@ -185,6 +185,31 @@ def test_a_config_without_a_feasible_action_is_rejected_naming_the_limit(kw, wor
         Shield(cfg)
     for w in words:
         assert w in str(err.value), (w, str(err.value))
+
+
+def test_the_box_corner_speed_near_the_port_is_certified():
+    """The box lets the Slider move at up to sqrt(2) times the per-axis limit along a diagonal. The
+    falsification sweep found, for dt = 0.05 (k = 1), an in-envelope state 5.5 cm from the port moving
+    at 1.35 times the per-axis limit at which the cardioid row misses the box (the shield fell back);
+    a grid of speeds up to the per-axis limit accepted the config. It is rejected now, naming the
+    place, and the shield's fallback at that state shows the rejection is warranted."""
+    cfg = SliderConfig(dt=0.05)
+    with pytest.raises(ValueError, match="the safe set near the port"):
+        certify(cfg)
+    x = np.array([0.05527, -0.000585, -3.2334, -0.02809, 0.02485, -0.4683])  # the sweep's state
+    assert envelope(x, cfg).keepout
+    c, s = math.cos(x[2]), math.sin(x[2])
+    v = np.array([c * x[3] - s * x[4], s * x[3] + c * x[4]])
+    lim = cfg.port_speed_gain * math.hypot(x[0], x[1])
+    assert np.all(np.abs(v) <= lim) and np.hypot(*v) > 1.3 * lim  # inside the box, beyond its inscribed disk
+    # the compiled kernel (Shield refuses the config): no memory and no proposal finds a feasible row there
+    sp = margins.shield_params(cfg)
+    for memory in range(8):
+        for up in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)):
+            out = [np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(qp.N_OUTB)]
+            status, _ = qp.project_one(x, margins.NO_PORT.copy(), np.array(up), qp.AUTO_LOCK, sp, memory, *out)
+            assert status == qp.FALLBACK and out[2][0] > 1e-6  # the cardioid row misses the box
+    assert certify(cfg.replace(k=5.0)) > 0.0  # a larger k buys the slack back
 
 
 def test_the_paper_qp_is_not_certified_and_its_envelope_is_empty():
