@@ -179,7 +179,7 @@ def _two_prod(a, b):
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _grow(ex, m, x):
     """Add ``x`` to the non-overlapping expansion ``ex[:m]`` exactly (Grow-Expansion, zeros dropped); new length."""
     if x == 0.0:
@@ -197,19 +197,19 @@ def _grow(ex, m, x):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _add_prod(ex, m, x, y):
     p, q = _two_prod(x, y)
     return _grow(ex, _grow(ex, m, q), p)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _add_triple(ex, m, x, y, z):
     p, q = _two_prod(y, z)
     return _add_prod(ex, _add_prod(ex, m, x, q), x, p)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _estimate(ex, m):
     """The expansion ``ex[:m]`` rounded: its components summed from the smallest."""
     s = 0.0
@@ -218,7 +218,7 @@ def _estimate(ex, m):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
     """``x . y + c`` computed exactly and rounded once (``ex``: room for 7 components)."""
     m = _grow(ex, 0, c)
@@ -228,7 +228,7 @@ def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
     return _estimate(ex, m)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
     """``det[r; s; t]`` computed exactly and rounded once (``ex``: room for 24 components)."""
     m = _add_triple(ex, 0, r0, s1, t2)
@@ -240,7 +240,7 @@ def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
     return _estimate(ex, m)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _minor_exact(x, y, u, v, ex):
     """``x y - u v`` computed exactly and rounded once."""
     return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
@@ -255,7 +255,7 @@ def _minor_exact(x, y, u, v, ex):
 # candidate us, scratch (24) and the exact-arithmetic expansion (32).
 # Int layout: members (5), hard rows (3), their positions (3), soft rows (5), their positions (5)
 # (and, in solve_enumerated only, a saved set (5) and the slack column of each row).
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _evaluate_set(F, I, m, s1, exact, k, full):
     """The equality-constrained minimiser on the active set ``I[:k]`` and its KKT residuals, in scaled form.
 
@@ -528,6 +528,23 @@ def _evaluate_set(F, I, m, s1, exact, k, full):
 
 @njit(cache=True)
 def solve_enumerated(A, b, zp, n_sets, sets, sizes):
+    """:func:`solve_enumerated_ws` with its own work arrays; returns ``(found, z, active)``."""
+    m = A.shape[0]
+    F = np.empty(N_ENUM_WORK)
+    I = np.empty(N_ENUM_IWORK, dtype=np.int64)
+    z = np.empty(zp.shape[0])
+    active = np.zeros(m, dtype=np.bool_)
+    found = solve_enumerated_ws(A, b, zp, n_sets, sets, sizes, F, I, z, active)
+    return found, z, active
+
+
+N_ENUM_WORK = 7 * N_CONSTRAINTS + 80
+N_ENUM_IWORK = 26 + N_CONSTRAINTS
+"""The sizes of :func:`solve_enumerated_ws`'s float and integer work arrays."""
+
+
+@njit(cache=True, _nrt=False)
+def solve_enumerated_ws(A, b, zp, n_sets, sets, sizes, F, I, z, active):
     """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions, for any finite input.
 
     A point ``z = zp + A_S^T lam`` with ``lam >= 0`` that satisfies every constraint
@@ -559,15 +576,21 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     n_sets : int
         How many sets of the table to try (the table is ordered by size).
     sets, sizes : the table from :func:`_active_set_table`.
+    F, I : (N_ENUM_WORK,) float64 and (N_ENUM_IWORK,) int64 work arrays.
+    z : (n,) float64, written
+        The minimiser (``zp`` if not found).
+    active : (9,) bool, written
+        The active set of the minimiser.
 
     Returns
     -------
     found : bool
         False if no KKT point exists among the sets tried (the QP is infeasible).
-    z : (n,) float64
-        The minimiser (``zp`` if not found).
-    active : (9,) bool
-        The active set of the minimiser.
+
+    It allocates nothing and touches no reference counts (``_nrt=False``, as the
+    shield's other inner functions, with their scratch passed down from
+    :func:`project_one`): in numba each array argument and view otherwise costs an
+    atomic increment and decrement, which took 40% of a projection's time.
     """
     n = zp.shape[0]
     m = A.shape[0]
@@ -581,8 +604,6 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
     exact = e > EXACT_EXPONENT
     BS, NRM, RHO, W, US = 3 * m, 4 * m, 5 * m, 6 * m, 6 * m + 21
     SAVED, COL, COEF = 21, 26, 6 * m + 80  # solve_enumerated's own parts of the work arrays
-    F = np.empty(7 * m + 80)
-    I = np.empty(26 + m, dtype=np.int64)
     for j in range(3):
         F[W + j] = math.ldexp(zp[j], -e) if e else zp[j]
     for r in range(m):
@@ -599,8 +620,10 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
                 F[RHO + r] = 1.0 / (A[r, c] * A[r, c])
                 br = b[r] - A[r, c] * zp[c]  # the row in t - zp_t
         F[BS + r] = math.ldexp(br, -e) if e else br
-    z = zp.copy()
-    active = np.zeros(m, dtype=np.bool_)
+    for j in range(n):
+        z[j] = zp[j]
+    for r in range(m):
+        active[r] = False
 
     # One loop, one call site: the greedy pass, then the table. Greedy: drop the most negative
     # multiplier, else add the most violated row; if that makes the set singular (a 4th hard row, or
@@ -677,7 +700,7 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
             continue
         greedy = False
     if not found:
-        return False, z, active
+        return False
     us0, us1, us2 = F[US], F[US + 1], F[US + 2]
     z[0] = math.ldexp(us0, e) if e else us0
     z[1] = math.ldexp(us1, e) if e else us1
@@ -689,11 +712,17 @@ def solve_enumerated(A, b, zp, n_sets, sets, sizes):
         if c >= 0:  # t = zp_t + (b - a . u) / coef
             t = (F[BS + r] - (A[r, 0] * us0 + A[r, 1] * us1 + A[r, 2] * us2)) / F[COEF + r]
             z[c] = zp[c] + (math.ldexp(t, e) if e else t)
-    return True, z, active
+    return True
 
 
 @njit(cache=True)
 def rows_hold(A, b, u, lock_rows, tol):
+    """:func:`rows_hold_ex` with its own scratch."""
+    return rows_hold_ex(A, b, u, lock_rows, tol, np.empty(8))
+
+
+@njit(cache=True, _nrt=False)
+def rows_hold_ex(A, b, u, lock_rows, tol, ex):
     """Recheck of an answer: whether ``u`` satisfies row 0, the box rows 3-8 and, with
     ``lock_rows``, rows 1 and 2 of the normalised system ``A[:, :3] u >= b``.
 
@@ -701,6 +730,7 @@ def rows_hold(A, b, u, lock_rows, tol):
     uses ``tol = PRIMAL_TOL``). The residual is decided in floating point when its
     rounding error bound is clear of the threshold and otherwise computed exactly,
     so the recheck is not itself subject to cancellation. NaN anywhere fails it.
+    ``ex`` (8,) is scratch for the exact residual.
     """
     nu = _safe_norm3(u[0], u[1], u[2])
     if not math.isfinite(nu):
@@ -717,7 +747,7 @@ def rows_hold(A, b, u, lock_rows, tol):
             continue
         if not r + err >= -thr:
             return False
-        if not _dot3_exact(a0, a1, a2, u[0], u[1], u[2], -b[i], np.empty(8)) >= -thr:
+        if not _dot3_exact(a0, a1, a2, u[0], u[1], u[2], -b[i], ex) >= -thr:
             return False
     return True
 
@@ -735,8 +765,44 @@ AUTO_LOCK = -1.0
 """Pass as ``tv`` to let :func:`project_one` choose the half-angle (the finite-time lock mode)."""
 
 
+@njit(cache=True, _nrt=False)
+def mode_box(mode, state, port, sp, box, pb, rel):
+    """The box of one mode (``box`` (6,), lower bounds then upper), and with the derived margin one period's
+    reachable set for it (``pb`` (9,), ``rel`` (4,): :func:`shields.margins.period_box_bounds`), the same for
+    the three rows of the mode."""
+    umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W])
+    for j in range(3):
+        box[j], box[3 + j] = -umax[j], umax[j]
+    if sp[margins.P_MARGIN] > 0.0:
+        # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge),
+        # around the port's own velocity
+        rx, ry = state[0] - port[0], state[1] - port[1]
+        dist = margins.hyp(rx, ry) if mode == KEEPOUT else sp[margins.P_CAPTURE]
+        lim = sp[margins.P_KAPPA] * dist
+        for j in range(2):
+            box[j] = max(-umax[j], port[2 + j] - lim)
+            box[3 + j] = min(umax[j], port[2 + j] + lim)
+        # one period's reachable set: the same for the three rows of this box
+        margins.period_box_bounds(state, port, box, sp, pb, rel)
+
+
 @njit(cache=True)
 def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0):
+    """:func:`mode_rows_work` with its own scratch; ``first = 1`` recomputes everything but row 0 (the box
+    and the period's bounds too)."""
+    work = np.empty(N_ROW_WORK)
+    if first > 0:
+        mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, 0, work, 1)
+    mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first, work, 0)
+    return True
+
+
+N_ROW_WORK = 31
+"""The size of :func:`mode_rows_work`'s scratch."""
+
+
+@njit(cache=True, _nrt=False)
+def mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first, work, only_bounds):
     """The barrier rows and the box of one mode, at the state estimate ``state`` and the port ``port``
     (4,) ``(p_x, p_y, v_x, v_y)`` [m, m/s] (:data:`shields.margins.NO_PORT` for the paper's fixed port).
 
@@ -755,26 +821,21 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0
     Fills ``G`` (3, 3) and ``rb`` (3,) (a row that is off has ``G_i = 0``, ``rb_i =
     -inf``), ``box`` (6,) (the lower bounds of ``u``, then the upper ones), and per row
     the barrier value ``hv``, its second-order form ``bv``, and the estimate-error
-    bounds ``dh``, ``db``, and whether it is defined, ``ok``. With ``first = 1`` only the rows from 1 on
-    are (re)computed (the lock rows at another half-angle; row 0 does not depend on it).
+    bounds ``dh``, ``db``, and whether it is defined, ``ok``.
+
+    ``work`` (``N_ROW_WORK``,) is scratch that keeps the period's bounds between calls: with ``first = 1``
+    only the rows from 1 on are (re)computed (the lock rows at another half-angle; row 0, the box and the
+    period's bounds do not depend on it), from the bounds a previous call with ``first = 0`` left in
+    ``work`` for the same state, port and mode. With ``only_bounds`` only the box and those bounds.
     """
     margin = sp[margins.P_MARGIN]
-    work = np.empty(31)  # scratch: the margin's terms, a gradient, the period's bounds, the barrier's local form
+    # scratch: the margin's terms, a gradient, the period's bounds, the barrier's local form
     diag, g, pb, rel, loc = work[0:8], work[8:11], work[11:20], work[20:24], work[24:31]
-    umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y], sp[margins.P_UMAX_W])
-    for j in range(3):
-        box[j], box[3 + j] = -umax[j], umax[j]
     rx, ry = state[0] - port[0], state[1] - port[1]
-    if margin > 0.0:
-        # the port speed limit: kappa |r| outside the capture disk, kappa rho_c inside it (continuous at its edge),
-        # around the port's own velocity
-        dist = margins.hyp(rx, ry) if mode == KEEPOUT else sp[margins.P_CAPTURE]
-        lim = sp[margins.P_KAPPA] * dist
-        for j in range(2):
-            box[j] = max(-umax[j], port[2 + j] - lim)
-            box[3 + j] = min(umax[j], port[2 + j] + lim)
-        # one period's reachable set: the same for the three rows of this box
-        margins.period_box_bounds(state, port, box, sp, pb, rel)
+    if first == 0:
+        mode_box(mode, state, port, sp, box, pb, rel)
+    if only_bounds:
+        return True
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
     for i in range(first, 3):
         if mode == CAPTURE and i > 0:
@@ -810,16 +871,24 @@ def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0
 
 @njit(cache=True)
 def normalized_rows(G, rb, box, A, b):
+    """:func:`normalized_rows_into`; returns which barrier rows are enabled (3,) bool."""
+    enabled = np.zeros(3, dtype=np.bool_)
+    normalized_rows_into(G, rb, box, A, b, enabled)
+    return enabled
+
+
+@njit(cache=True, _nrt=False)
+def normalized_rows_into(G, rb, box, A, b, enabled):
     """Fill the 9-constraint system ``A[:, :3] u >= b`` from the barrier rows and the box.
 
     Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row that is off (``rb_i =
     -inf``) or has a zero gradient and ``rb_i <= 0`` becomes ``0 . u >= -1``, always
     satisfied and never active; a zero gradient with ``rb_i > 0`` becomes ``0 . u >= 1``,
-    which no command satisfies. Rows 3-8 are the box ``box[:3] <= u <= box[3:]``. Returns which barrier
-    rows are enabled.
+    which no command satisfies. Rows 3-8 are the box ``box[:3] <= u <= box[3:]``. Writes which barrier
+    rows are enabled into ``enabled`` (3,) bool.
     """
-    enabled = np.zeros(3, dtype=np.bool_)
     for i in range(3):
+        enabled[i] = False
         nrm = norm3(G[i, 0], G[i, 1], G[i, 2])
         for j in range(3):
             A[i, j] = 0.0
@@ -840,10 +909,9 @@ def normalized_rows(G, rb, box, A, b):
         b[3 + j] = box[j]
         A[6 + j, j] = -1.0
         b[6 + j] = -box[3 + j]
-    return enabled
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def row_reachable(A, b, i, box):
     """Whether some u in the box (``box[:3] <= u <= box[3:]``) satisfies normalised row ``i`` alone."""
     reach = 0.0
@@ -852,7 +920,7 @@ def row_reachable(A, b, i, box):
     return reach >= b[i] - PRIMAL_TOL
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def fallback_action(G, box, out_u):
     """The box's corner along ``sign(G_0)``: the box action that does most for row 0 (the cardioid, or the
     capture disk). A component below ``1e-9 |G_0|`` counts as zero (round-off, e.g. on
@@ -868,7 +936,7 @@ def fallback_action(G, box, out_u):
             out_u[j] = box[3 + j] if g > 0.0 else box[j]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def row_violation(G, rb, u, out_slack):
     """``rb_i - G_i . u`` where positive, per barrier row, in the row's own units.
 
@@ -882,8 +950,14 @@ def row_violation(G, rb, u, out_slack):
         out_slack[i] = v if v > PRIMAL_TOL * nrm else 0.0
 
 
-@njit(cache=True)
-def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
+N_QP_WORK = 5 * N_CONSTRAINTS + 5 + N_CONSTRAINTS + 3 + 3 + 8 + N_ENUM_WORK + 5
+N_QP_IWORK = N_ENUM_IWORK + 3
+N_QP_BWORK = 2 * N_CONSTRAINTS
+"""The sizes of :func:`_solve_mode`'s float, integer and bool scratch."""
+
+
+@njit(cache=True, _nrt=False)
+def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi, wbq):
     """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved.
 
     The relaxed QP is lexicographic, so that its answer does not depend on how far
@@ -892,48 +966,63 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
     from ``u_p = 0``), then the hard QP from ``u_p`` with the lock rows moved by
     exactly those violations. A finite penalty against ``|u - u_p|^2`` instead would
     let a large enough ``u_p`` buy the lock rows away.
+
+    ``ws``, ``wi``, ``wbq`` are scratch (``N_QP_WORK`` floats, ``N_QP_IWORK`` integers, ``N_QP_BWORK`` bools).
     """
+    m = N_CONSTRAINTS
+    Ar = ws[0:5 * m].reshape((m, 5))
+    zp5 = ws[5 * m:5 * m + 5]
+    o = 5 * m + 5
+    b2, near, u2, ex = ws[o:o + m], ws[o + m:o + m + 3], ws[o + m + 3:o + m + 6], ws[o + m + 6:o + m + 14]
+    o += m + 14
+    F, z = ws[o:o + N_ENUM_WORK], ws[o + N_ENUM_WORK:o + N_ENUM_WORK + 5]
+    I, side = wi[0:N_ENUM_IWORK], wi[N_ENUM_IWORK:N_ENUM_IWORK + 3]
+    act, act2 = wbq[0:m], wbq[m:2 * m]
     if not row_reachable(A, b, 0, box):
         return False
     if not relaxed:
         if not (row_reachable(A, b, 1, box) and row_reachable(A, b, 2, box)):
             return False
-        found, z, act = solve_enumerated(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
+        found = solve_enumerated_ws(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act)
         if found:
             for j in range(3):
                 out_u[j] = min(max(z[j], box[j]), box[3 + j])  # within CERT_TOL already
                 out_active[j] = act[j]
             # recheck the returned u before it is labelled: every hard row
-            found = rows_hold(A, b, out_u, True, PRIMAL_TOL)
+            found = rows_hold_ex(A, b, out_u, True, PRIMAL_TOL, ex)
         return found
-    Ar = A.copy()
+    for i in range(m):
+        for j in range(5):
+            Ar[i, j] = A[i, j]
+    for j in range(5):
+        zp5[j] = 0.0
     inv = 1.0 / math.sqrt(rho)
     for i in range(1, 3):
         if enabled[i]:
             Ar[i, 2 + i] = inv
-    found, z, act = solve_enumerated(Ar, b, np.zeros(5), SETS_5.shape[0], SETS_5, SIZES_5)
+    found = solve_enumerated_ws(Ar, b, zp5, SETS_5.shape[0], SETS_5, SIZES_5, F, I, z, act)
     if not found:
         return False
     for j in range(3):
         out_u[j] = min(max(z[j], box[j]), box[3 + j])
         out_active[j] = act[j]
-    if not rows_hold(A, b, out_u, False, PRIMAL_TOL):
+    if not rows_hold_ex(A, b, out_u, False, PRIMAL_TOL, ex):
         return False
     # second stage: the closest u to u_p that violates the lock rows no more than the least violation
-    b2 = b.copy()
+    for i in range(m):
+        b2[i] = b[i]
     for i in range(1, 3):
         if enabled[i]:
             v = b[i] - (A[i, 0] * out_u[0] + A[i, 1] * out_u[1] + A[i, 2] * out_u[2])
             if v > 0.0:  # moved by the violation and a few ulps (stage 2 must contain u1)
                 b2[i] = b[i] - v - 4e-16 * (1.0 + abs(b[i]) + v)
-    found2, z2, act2 = solve_enumerated(A[:, :3], b2, u_p, SETS_3.shape[0], SETS_3, SIZES_3)
-    near = np.empty(3)  # stage 2's point if it holds every row to the solver's tolerance (the last resort below)
+    found2 = solve_enumerated_ws(A[:, :3], b2, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act2)
+    # near: stage 2's point if it holds every row to the solver's tolerance (the last resort below)
     near_ok = False
     if found2:
-        u2 = np.empty(3)
         for j in range(3):
-            u2[j] = min(max(z2[j], box[j]), box[3 + j])
-        ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+            u2[j] = min(max(z[j], box[j]), box[3 + j])
+        ok2 = rows_hold_ex(A, b2, u2, True, PRIMAL_TOL, ex)
         near_ok = ok2
         for j in range(3):
             near[j] = u2[j]
@@ -941,13 +1030,12 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
         # stage 1's point sits on them, often at a corner of the box, where a row with a tiny coefficient
         # leaves a sliver that the tolerance would let the answer leave by far (e.g. the port straight
         # behind, where the bearing's gradient along r is ~1e-8)
-        ex = np.empty(8)
         for i in range(1, 3):
             if ok2 and enabled[i] and b2[i] != b[i]:
                 res2 = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u2[0], u2[1], u2[2], -b2[i], ex)
                 if res2 < 0.0 and act2[i]:
                     res2 = _onto_row(A, i, b2[i], box, u2, ex)
-                    ok2 = rows_hold(A, b2, u2, True, PRIMAL_TOL)
+                    ok2 = rows_hold_ex(A, b2, u2, True, PRIMAL_TOL, ex)
                 ok2 = ok2 and res2 >= 0.0  # b2 is already loosened by a few ulps
         if ok2:
             for j in range(3):
@@ -956,8 +1044,7 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
             return True
     # the enumeration found no certified stage-2 point (a row with a tiny coefficient: the float solve is
     # off by ~ulp / coefficient): try stage 1's active set from u_p, its residual computed exactly
-    u2 = np.empty(3)
-    if _polish_stage2(A, b, b2, enabled, u_p, box, out_u, u2):
+    if _polish_stage2(A, b, b2, enabled, u_p, box, out_u, u2, ex, side):
         for j in range(3):
             out_u[j] = u2[j]
         return True
@@ -972,16 +1059,18 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _onto_row(A, i, bi, box, u, ex, side=None):
     """Move ``u`` (in place) onto row ``i``, ``A_i . u >= bi``, along the row's components that are off the
     box's bounds (or, with ``side``, those with ``side[j] == 0``): Newton steps with the residual computed
     exactly, then single-ulp nudges for the last rounding. Returns the exact residual at the final ``u``
     (>= 0 if it got there); a component is never moved outside the box."""
-    free = np.zeros(3, np.bool_)
+    if side is not None:
+        free = (side[0] == 0, side[1] == 0, side[2] == 0)
+    else:
+        free = (box[0] < u[0] < box[3], box[1] < u[1] < box[4], box[2] < u[2] < box[5])
     nf = 0.0
     for j in range(3):
-        free[j] = (side[j] == 0) if side is not None else (box[j] < u[j] < box[3 + j])
         if free[j]:
             nf += A[i, j] * A[i, j]
     r = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u[0], u[1], u[2], -bi, ex)
@@ -1006,14 +1095,15 @@ def _onto_row(A, i, bi, box, u, ex, side=None):
     return r
 
 
-@njit(cache=True)
-def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
+@njit(cache=True, _nrt=False)
+def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out, ex, side):
     """The stage-2 optimum on stage 1's active set: the one moved lock row and the box bounds ``u1`` sits on.
 
     The free components are ``u_p + lam A_row`` with ``lam`` from the row's residual computed
     exactly (:func:`_onto_row`); the point is returned (True) only if it is
     a KKT point of the stage-2 QP: ``lam >= 0``, the bound multipliers of the fixed components
-    of the right sign, every hard row holding (the moved row exactly). Otherwise False.
+    of the right sign, every hard row holding (the moved row exactly). Otherwise False. ``ex`` (8,) float64
+    and ``side`` (3,) int64 are scratch.
     """
     row = -1
     for i in range(1, 3):
@@ -1023,10 +1113,9 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
             row = i
     if row < 0:
         return False
-    ex = np.empty(8)
-    side = np.zeros(3, np.int64)  # -1 at the lower bound, +1 at the upper, 0 free
-    nf = 0.0
+    nf = 0.0  # side: -1 at the lower bound, +1 at the upper, 0 free
     for j in range(3):
+        side[j] = 0
         if u1[j] <= box[j]:
             side[j] = -1
             out[j] = box[j]
@@ -1055,10 +1144,10 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out):
                 return False
     if not r >= 0.0:
         return False
-    return rows_hold(A, b2, out, True, PRIMAL_TOL)
+    return rows_hold_ex(A, b2, out, True, PRIMAL_TOL, ex)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _scaled_cost(u, u_p):
     """``|u - u_p|^2 / s^2`` with ``s = max(1, max |u_p|)``: the QP's objective, comparable between modes,
     without overflow at any finite ``u_p``."""
@@ -1067,7 +1156,7 @@ def _scaled_cost(u, u_p):
     return d0 * d0 + d1 * d1 + d2 * d2
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def lock_certified(hv, bv, dh, db, ok, shift):
     """Whether the lock rows' values certify that the true ``h2, h3, B2, B3`` are >= 0 at a
     half-angle ``shift`` [rad] wider than the one they were computed with."""
@@ -1077,8 +1166,23 @@ def lock_certified(hv, bv, dh, db, ok, shift):
     return cert
 
 
+N_PROJ_WORK = 118 + N_ROW_WORK + N_QP_WORK
+N_PROJ_IWORK = N_QP_IWORK
+N_PROJ_BWORK = 9 + N_QP_BWORK + 3
+"""The sizes of :func:`project_one_ws`'s float, integer and bool scratch."""
+
+
 @njit(cache=True)
 def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b):
+    """:func:`project_one_ws` with its own scratch (see there)."""
+    wf = np.empty(N_PROJ_WORK)
+    wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
+    wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
+    return project_one_ws(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b, wf, wi, wb)
+
+
+@njit(cache=True, _nrt=False)
+def project_one_ws(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b, wf, wi, wb):
     """Project ``u_p`` through the shield QP at the state estimate ``state``; the compiled core.
 
     Parameters
@@ -1107,6 +1211,8 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
         because that set's rows held over the last period. The estimate alone may
         not show it (its error bounds are conservative); without the memory a
         stateless call could find no mode it can certify.
+    wf, wi, wb : scratch, ``N_PROJ_WORK`` float64, ``N_PROJ_IWORK`` int64, ``N_PROJ_BWORK`` bool
+        (reused between calls: a batch allocates them once; every call starts them afresh).
     out_u, out_active, out_slack, out_h, out_b : arrays written in place
         The safe action (3,); which barrier rows are active (3,); each row's
         violation ``max(0, rhs - G . u)`` in the row's own units (3,); the barrier
@@ -1133,9 +1239,11 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     wins. Only if none is feasible does the shield relax the lock rows (where the
     keep-out's set is certified), then fall back.
     """
-    # one scratch block for the two modes' rows, boxes and values (one allocation, not twenty)
-    wf = np.zeros(118)
-    wb = np.zeros(9, dtype=np.bool_)
+    # one scratch block for the two modes' rows, boxes and values, zeroed as a fresh one would be
+    for j in range(118 + N_ROW_WORK):
+        wf[j] = 0.0
+    for j in range(9):
+        wb[j] = False
     Gk, rbk, boxk = wf[0:9].reshape((3, 3)), wf[9:12], wf[12:18]
     hv, bv, dh, db = wf[18:21], wf[21:24], wf[24:27], wf[27:30]
     Gc, rbc, boxc = wf[30:39].reshape((3, 3)), wf[39:42], wf[42:48]
@@ -1143,18 +1251,22 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     A = wf[60:105].reshape((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
     b = wf[105:114]
     u_try = wf[114:117]
+    rw = wf[118:118 + N_ROW_WORK]  # mode_rows_work's scratch: keeps the keep-out box's period bounds
+    ws = wf[118 + N_ROW_WORK:118 + N_ROW_WORK + N_QP_WORK]  # _solve_mode's
+    wbq = wb[9:9 + N_QP_BWORK]
+    enabled = wb[9 + N_QP_BWORK:12 + N_QP_BWORK]
     okk, okc, act_try = wb[0:3], wb[3:6], wb[6:9]
     theta_v = sp[margins.P_THETA_V]
     mem_lock = (memory & MEM_LOCK) != 0
     if tv < 0.0:
-        mode_rows(KEEPOUT, state, port, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        mode_rows_work(KEEPOUT, state, port, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 0, rw, 0)
         if not (mem_lock or lock_certified(hv, bv, dh, db, okk, 0.0)):
             tv = sp[margins.P_THETA_V_BAR]
-            mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 1)
+            mode_rows_work(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 1, rw, 0)
         else:
             tv = theta_v
     else:
-        mode_rows(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk)
+        mode_rows_work(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 0, rw, 0)
     for i in range(3):
         out_h[i] = hv[i]
         out_b[i] = bv[i]
@@ -1176,18 +1288,18 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     mode = KEEPOUT
 
     if (not inside) or (keep_ok and lock_ok):
-        enabled = normalized_rows(Gk, rbk, boxk, A, b)
-        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, False, u_try, act_try):
+        normalized_rows_into(Gk, rbk, boxk, A, b, enabled)
+        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, False, u_try, act_try, ws, wi, wbq):
             best = _scaled_cost(u_try, u_p)
             status, mode = OPTIMAL, KEEPOUT
             for j in range(3):
                 out_u[j], out_active[j] = u_try[j], act_try[j]
     if inside:
-        mode_rows(CAPTURE, state, port, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc)
+        mode_rows_work(CAPTURE, state, port, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc, 0, rw, 0)
         cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
         if cap_ok:
-            enabled = normalized_rows(Gc, rbc, boxc, A, b)
-            if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxc, False, u_try, act_try):
+            normalized_rows_into(Gc, rbc, boxc, A, b, enabled)
+            if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxc, False, u_try, act_try, ws, wi, wbq):
                 cost = _scaled_cost(u_try, u_p)
                 if cost < best:
                     best = cost
@@ -1195,8 +1307,8 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
                     for j in range(3):
                         out_u[j], out_active[j] = u_try[j], act_try[j]
     if status == FALLBACK and ((not inside) or keep_ok):
-        enabled = normalized_rows(Gk, rbk, boxk, A, b)
-        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, True, u_try, act_try):
+        normalized_rows_into(Gk, rbk, boxk, A, b, enabled)
+        if _solve_mode(A, b, enabled, u_p, sp[margins.P_RHO], boxk, True, u_try, act_try, ws, wi, wbq):
             status, mode = RELAXED, KEEPOUT
             for j in range(3):
                 out_u[j], out_active[j] = u_try[j], act_try[j]
@@ -1232,23 +1344,36 @@ def project_batch(states, ports, u_ps, thetas, sp, memories, out_u, out_active, 
                   out_mode):
     """:func:`project_one` over N states: states (N, 6), ports (N, 4), u_ps (N, 3), thetas (N,) half-angles,
     memories (N,)."""
+    wf = np.empty(N_PROJ_WORK)
+    wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
+    wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
     for n in range(states.shape[0]):
-        st, md = project_one(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n],
-                             out_slack[n], out_h[n], out_b[n])
+        st, md = project_one_ws(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n],
+                                out_slack[n], out_h[n], out_b[n], wf, wi, wb)
         out_status[n] = st
         out_mode[n] = md
+
+
+BATCH_CHUNK = 32
+"""States per task of :func:`project_batch_parallel` (one scratch allocation each)."""
 
 
 @njit(cache=True, parallel=True)
 def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, out_u, out_active, out_slack, out_h, out_b,
                            out_status, out_mode):
     """:func:`project_batch` with the states spread over numba's threads (``prange``): the same answers,
-    state by state (each projection is independent and deterministic)."""
-    for n in prange(states.shape[0]):
-        st, md = project_one(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], out_u[n], out_active[n],
-                             out_slack[n], out_h[n], out_b[n])
-        out_status[n] = st
-        out_mode[n] = md
+    state by state (each projection is independent and deterministic), in chunks of ``BATCH_CHUNK`` states
+    that share one scratch."""
+    n_all = states.shape[0]
+    for c in prange((n_all + BATCH_CHUNK - 1) // BATCH_CHUNK):
+        wf = np.empty(N_PROJ_WORK)
+        wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
+        wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
+        for n in range(c * BATCH_CHUNK, min(n_all, (c + 1) * BATCH_CHUNK)):
+            st, md = project_one_ws(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], out_u[n],
+                                    out_active[n], out_slack[n], out_h[n], out_b[n], wf, wi, wb)
+            out_status[n] = st
+            out_mode[n] = md
 
 
 # ----------------------------------------------------------------- one compiled call per projection
@@ -1263,7 +1388,7 @@ BAD_STATE, BAD_ACTION, BAD_PORT = -1, -2, -3
 than the parameters' station bound (nothing is solved)."""
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def port_ok(port, sp):
     """Whether ``port`` (4,) is finite and its speed within the station bound ``sp[P_PORT_V]`` (with the
     relative slack ``1e-9`` that :class:`shields.Shield` allows)."""
