@@ -53,11 +53,18 @@ _MODES = np.array(qp.MODE_NAMES, dtype=object)
 _LOCK_MODES = np.array((LOCKED, ACQUIRING), dtype=object)
 
 
-@njit(cache=True)
+N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
+"""The float scratch of one environment's shielded step (:func:`slider_gym.kernels.vector_period`'s, then
+:func:`shields.qp.project_one_ws`'s)."""
+
+
+@njit(cache=True, _nrt=False)
 def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
-    """Environment ``i`` of :func:`shielded_step`."""
-    scratch = np.empty(12 + kernels.N_DRAWS)
+                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
+    """Environment ``i`` of :func:`shielded_step`; ``wf``, ``wi``, ``wb`` are scratch (``N_SHIELDED_WORK``
+    floats, ``qp.N_PROJ_IWORK`` integers, ``qp.N_PROJ_BWORK`` bools)."""
+    scratch = wf[:12 + kernels.N_DRAWS]
+    pw = wf[12 + kernels.N_DRAWS:N_SHIELDED_WORK]
     r = res[i]
     up = r[qp.R_UP:qp.R_UP + 3]
     u = r[qp.R_U:qp.R_U + 3]
@@ -67,8 +74,9 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
     terminated = truncated = False
     code = kernels.OK
     for _ in range(hold):
-        st, md = qp.project_one(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
-                                r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB])
+        st, md = qp.project_one_ws(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
+                                   r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB],
+                                   pw, wi, wb)
         status[i], mode[i] = st, md
         memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
         counts[i, st] += 1
@@ -105,20 +113,30 @@ def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, po
     period's outputs ``res`` (N, ``qp.N_RES``: u, u_policy, slack, h, out_b, correction), ``active`` (N, 3)
     bool, ``status``, ``mode`` (N,) int64; ``counts`` (N, 3) int64 accumulates the statuses of every period.
     """
+    wf = np.empty(N_SHIELDED_WORK)
+    wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
+    wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
     for i in range(actions.shape[0]):
         if run[i]:
             _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts)
+                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb)
 
 
 @njit(cache=True, parallel=True)
 def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
                            rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
-    """:func:`shielded_step` with the environments spread over numba's threads (``prange``); the same answers."""
-    for i in prange(actions.shape[0]):
-        if run[i]:
-            _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts)
+    """:func:`shielded_step` with the environments spread over numba's threads (``prange``, in chunks of
+    ``kernels.STEP_CHUNK`` environments sharing one scratch); the same answers."""
+    n = actions.shape[0]
+    for c in prange((n + kernels.STEP_CHUNK - 1) // kernels.STEP_CHUNK):
+        wf = np.empty(N_SHIELDED_WORK)
+        wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
+        wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
+        for i in range(c * kernels.STEP_CHUNK, min(n, (c + 1) * kernels.STEP_CHUNK)):
+            if run[i]:
+                _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps,
+                              max_steps, rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode,
+                              counts, wf, wi, wb)
 
 
 class ShieldedVectorEnv(VectorWrapper):

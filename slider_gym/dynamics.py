@@ -131,12 +131,16 @@ def inertial_to_body(theta: float, u: np.ndarray) -> np.ndarray:
     (3,) float64
         ``(R(theta)^T (vbar_x, vbar_y), w_z)``.
     """
-    c, s = np.cos(theta), np.sin(theta)
     out = np.empty(3)
-    out[0] = c * u[0] + s * u[1]
-    out[1] = -s * u[0] + c * u[1]
-    out[2] = u[2]
+    out[0], out[1], out[2] = inertial_to_body3(theta, u[0], u[1], u[2])
     return out
+
+
+@njit(cache=True, _nrt=False)
+def inertial_to_body3(theta: float, ux: float, uy: float, uw: float) -> tuple[float, float, float]:
+    """:func:`inertial_to_body` on scalars: ``(v_x^d [m/s], v_y^d [m/s], w^d [rad/s])``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return c * ux + s * uy, -s * ux + c * uy, uw
 
 
 @njit(cache=True)
@@ -194,7 +198,16 @@ def propagate_body(state: np.ndarray, cmd: np.ndarray, dt: float, substeps: int,
     dt, substeps, params
         As in :func:`propagate`.
     """
-    cx, cy, cw = cmd[0], cmd[1], cmd[2]
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = propagate_body6(state, cmd[0], cmd[1], cmd[2], dt, substeps,
+                                                                     params)
+    return out
+
+
+@njit(cache=True, _nrt=False)
+def propagate_body6(state, cx, cy, cw, dt, substeps, params):
+    """:func:`propagate_body` with the command as three scalars ``cx, cy, cw`` [m/s, m/s, rad/s], returning the
+    6-state as a tuple (it allocates nothing: the vector environments' kernels call it)."""
     m, izz, c1, c2, c3 = params[0], params[1], params[2], params[3], params[4]
     if params.shape[0] >= 10:
         mt, it, dfx, dfy, dtz = params[5], params[6], params[7], params[8], params[9]
@@ -222,9 +235,7 @@ def propagate_body(state: np.ndarray, cmd: np.ndarray, dt: float, substeps: int,
         x3 += g * (a3 + 2.0 * b3 + 2.0 * d3 + e3)
         x4 += g * (a4 + 2.0 * b4 + 2.0 * d4 + e4)
         x5 += g * (a5 + 2.0 * b5 + 2.0 * d5 + e5)
-    out = np.empty(6)
-    out[0], out[1], out[2], out[3], out[4], out[5] = x0, x1, x2, x3, x4, x5
-    return out
+    return x0, x1, x2, x3, x4, x5
 
 
 @njit(cache=True)

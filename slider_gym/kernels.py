@@ -43,7 +43,7 @@ from numba import njit, prange
 from slider_gym import pcg64, station
 from slider_gym.barriers import barrier_kernel, keepout_violated
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import inertial_to_body, propagate_body
+from slider_gym.dynamics import inertial_to_body3, propagate_body6
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
  T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
@@ -92,13 +92,13 @@ NO_PORT = np.zeros(6)
 """A port fixed at the origin: ``(p_x, p_y, v_x, v_y, a_x, a_y)`` all zero."""
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def task_period(state, action, theta_cmd, plant, task, out_state, out):
     """:func:`task_period_port` with the port fixed at the origin (the paper's task)."""
     return task_period_port(state, action, theta_cmd, plant, task, NO_PORT, NO_PORT, out_state, out)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_state, out):
     """Advance the task by one control period.
 
@@ -130,14 +130,14 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
         be finite (``out_state`` is then untouched).
     """
     clipped = 0.0
-    u = np.empty(3)
+    u = (min(max(action[0], -task[T_UMAX_X]), task[T_UMAX_X]), min(max(action[1], -task[T_UMAX_X + 1]),
+                                                                    task[T_UMAX_X + 1]),
+         min(max(action[2], -task[T_UMAX_X + 2]), task[T_UMAX_X + 2]))
     for j in range(3):
-        hi = task[T_UMAX_X + j]
-        v = min(max(action[j], -hi), hi)
-        if v != action[j]:
+        if u[j] != action[j]:
             clipped = 1.0
-        u[j] = v
-    new = propagate_body(state, inertial_to_body(theta_cmd, u), task[T_DT], int(task[T_SUBSTEPS]), plant)
+    cx, cy, cw = inertial_to_body3(theta_cmd, u[0], u[1], u[2])
+    new = propagate_body6(state, cx, cy, cw, task[T_DT], int(task[T_SUBSTEPS]), plant)
     for j in range(6):
         if not math.isfinite(new[j]):
             return NONFINITE
@@ -180,13 +180,13 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def observe(state, out):
     """:func:`observe_port` with the port fixed at the origin."""
     observe_port(state, NO_PORT, out)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def observe_port(state, port, out):
     """The observation (8,) of a 6-state relative to the port: ``r_x, r_y, cos theta, sin theta,
     vbar_x, vbar_y, w_z, wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad], with ``r`` the position
@@ -202,7 +202,7 @@ def observe_port(state, port, out):
     out[7] = wrap(psi - state[2])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def estimate_error(state, d, task, out):
     """The state estimate: ``out = state + e``, the error ``e`` drawn uniformly within the declared bounds.
 
@@ -232,13 +232,11 @@ def observe32(state, out):
     observe32_port(state, NO_PORT, out)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def observe32_port(state, port, out):
-    """:func:`observe_port`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``)."""
-    o = np.empty(8)
-    observe_port(state, port, o)
-    for j in range(8):
-        out[j] = np.float32(o[j])
+    """:func:`observe_port`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``: each value is
+    stored, rounded to nearest, as it is computed)."""
+    observe_port(state, port, out)
 
 
 N_PLANT = 10
@@ -252,7 +250,7 @@ N_ENV_RES = N_OUT + 18
 port at the end of the period."""
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_est, obs, res, violation):
     """The single environment's step, one compiled call: :func:`task_period_port` with the checks and
     outputs :class:`slider_gym.env.SliderDockEnv` needs.
@@ -272,9 +270,7 @@ def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_es
     for j in range(3):
         if not math.isfinite(action[j]):
             return BAD_ACTION
-    u = np.empty(3)
-    for j in range(3):
-        u[j] = action[j]
+    u = (float(action[0]), float(action[1]), float(action[2]))
     task = params[:N_TASK]
     port1 = res[R_PORT:R_PORT + 6]
     station.port_state(params[P_TRAJ:N_ENV_PARAMS], t1, port1)
@@ -295,7 +291,7 @@ def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_es
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, out, scratch):
     """One period of environment ``i`` of the vector environment, in place on its arrays.
 
@@ -340,12 +336,16 @@ def period_end(out, task, steps_i, max_steps):
     return terminated, truncated
 
 
-@njit(cache=True)
+N_STEP_WORK = 12 + N_DRAWS + 3
+"""The scratch of one environment's step in the vector kernels (:func:`vector_period`'s, then the command)."""
+
+
+@njit(cache=True, _nrt=False)
 def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                flags, outs, obs, codes):
-    """Environment ``i`` of :func:`vector_step`."""
-    scratch = np.empty(12 + N_DRAWS)
-    u = np.empty(3)
+                flags, outs, obs, codes, work):
+    """Environment ``i`` of :func:`vector_step`; ``work`` (``N_STEP_WORK``,) is scratch."""
+    scratch = work[:12 + N_DRAWS]
+    u = work[12 + N_DRAWS:N_STEP_WORK]
     for j in range(3):
         u[j] = actions[i, j]
     total = 0.0
@@ -379,17 +379,26 @@ def vector_step(actions, run, hold, states, estimates, plants, task, trajs, port
     (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
     (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
     """
+    work = np.empty(N_STEP_WORK)
     for i in range(actions.shape[0]):
         if run[i]:
             _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                        rewards, flags, outs, obs, codes)
+                        rewards, flags, outs, obs, codes, work)
+
+
+STEP_CHUNK = 32
+"""Environments per task of the parallel vector kernels (one scratch allocation each)."""
 
 
 @njit(cache=True, parallel=True)
 def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
                          rewards, flags, outs, obs, codes):
-    """:func:`vector_step` with the environments spread over numba's threads (``prange``); the same answers."""
-    for i in prange(actions.shape[0]):
-        if run[i]:
-            _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                        rewards, flags, outs, obs, codes)
+    """:func:`vector_step` with the environments spread over numba's threads (``prange``, in chunks of
+    ``STEP_CHUNK`` environments); the same answers."""
+    n = actions.shape[0]
+    for c in prange((n + STEP_CHUNK - 1) // STEP_CHUNK):
+        work = np.empty(N_STEP_WORK)
+        for i in range(c * STEP_CHUNK, min(n, (c + 1) * STEP_CHUNK)):
+            if run[i]:
+                _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
+                            rewards, flags, outs, obs, codes, work)

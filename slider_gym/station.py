@@ -72,7 +72,7 @@ def trajectory(config: SliderConfig, rng: np.random.Generator | None = None) -> 
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def port_state(traj, t, out):
     """The port at time ``t`` [s]: fills ``out`` with ``(p_x, p_y, v_x, v_y, a_x, a_y)``
     [m, m, m/s, m/s, m/s^2, m/s^2]."""
