@@ -419,7 +419,8 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
     the sides, close to the cusp but outside the capture radius), at rest relative to the
     port (as close as the envelope allows: with a declared estimate error, the envelope
     keeps its bound clear) or moving within the envelope (the velocity relative to the port
-    drawn until the start is in it). ``port_of(i, x)`` is the port ``(p_x, p_y, v_x, v_y)``
+    drawn in the envelope's per-axis box, half of the draws at its edge, corners included,
+    until the start is in it). ``port_of(i, x)`` is the port ``(p_x, p_y, v_x, v_y)``
     at time 0 of the ``i``-th start ``x`` (default: fixed at the origin)."""
     a, cap = config.a, config.capture
     phi_min = math.acos(max(-1.0, 1.0 - (cap * 1.2) / (2 * a)))  # the cardioid point at 1.2 x the capture radius
@@ -449,9 +450,19 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
         if not moving and not envelope(x, config, port).keepout:
             continue
         if moving:
-            speed = rng.uniform(0.0, 1.0) * min(config.u_max[0], config.u_max[1])
-            ang = rng.uniform(-math.pi, math.pi)
-            x[3], x[4] = _body(x[2], speed * math.cos(ang) + port[2], speed * math.sin(ang) + port[3])
+            # relative to the port, within the per-axis box the envelope allows here (u_max, and the port speed
+            # limit near the port): anywhere in it, or at its edge in a random direction (up to sqrt(2) times
+            # the per-axis limit towards a corner, where the rows ask the most)
+            lim = [min(config.u_max[j], config.port_speed_gain * math.hypot(x[0] - port[0], x[1] - port[1]))
+                   for j in range(2)]
+            if rng.uniform() < 0.5:
+                vx, vy = rng.uniform(-1.0, 1.0) * lim[0], rng.uniform(-1.0, 1.0) * lim[1]
+            else:
+                ang = rng.uniform(-math.pi, math.pi)
+                dx, dy = math.cos(ang), math.sin(ang)
+                edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300))
+                vx, vy = (e * edge * rng.uniform(0.9, 1.0) for e in (dx, dy))
+            x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
             x[5] = rng.uniform(-1.0, 1.0) * config.u_max[2]
             if not envelope(x, config, port).keepout:
                 continue
