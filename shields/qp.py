@@ -1131,6 +1131,24 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out, ex, side):
     lam = -r / nf
     if not lam >= 0.0 or not math.isfinite(lam):
         return False
+    # the free components on the row, formed without the sum u_p + lam A_row, which cancels when |u_p| is large
+    # (as in _evaluate_set): u_F = P_N u_p + c a / |a|^2, with a the row on the free components, c = b2 less the
+    # fixed components' part (exact, rounded once), and P_N u_p = ((a x w) x a) / |a|^2 in units of sigma = 2^e
+    # (w = u_p / sigma on the free components) from the exact minors of (a, w)
+    big = max(1.0, abs(u_p[0]), abs(u_p[1]), abs(u_p[2]))
+    e = math.frexp(big)[1] if big > 1.0 else 0
+    a0, a1, a2 = (A[row, 0] if side[0] == 0 else 0.0), (A[row, 1] if side[1] == 0 else 0.0), \
+        (A[row, 2] if side[2] == 0 else 0.0)
+    w0, w1, w2 = (math.ldexp(u_p[0], -e) if side[0] == 0 else 0.0), (math.ldexp(u_p[1], -e) if side[1] == 0 else 0.0), \
+        (math.ldexp(u_p[2], -e) if side[2] == 0 else 0.0)
+    m0, m1, m2 = _minor_exact(a1, w2, a2, w1, ex), _minor_exact(a2, w0, a0, w2, ex), _minor_exact(a0, w1, a1, w0, ex)
+    inv = 1.0 / nf
+    c = -_dot3_exact(A[row, 0] - a0, A[row, 1] - a1, A[row, 2] - a2, out[0], out[1], out[2], -b2[row], ex)
+    g = ((m1 * a2 - m2 * a1) * inv, (m2 * a0 - m0 * a2) * inv, (m0 * a1 - m1 * a0) * inv)
+    for j in range(3):
+        if side[j] == 0:
+            aj = a0 if j == 0 else (a1 if j == 1 else a2)
+            out[j] = math.ldexp(g[j], e) + c * aj * inv
     r = _onto_row(A, row, b2[row], box, out, ex, side)
     for j in range(3):
         if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
