@@ -1099,8 +1099,9 @@ def _onto_row(A, i, bi, box, u, ex, side=None):
 def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out, ex, side):
     """The stage-2 optimum on stage 1's active set: the one moved lock row and the box bounds ``u1`` sits on.
 
-    The free components are ``u_p + lam A_row`` with ``lam`` from the row's residual computed
-    exactly (:func:`_onto_row`); the point is returned (True) only if it is
+    The free components are ``u_p + lam A_row`` (formed as ``P_N u_p`` plus the row's offset, in units
+    of ``sigma >= |u_p|``, from exact minors, then put on the row exactly by :func:`_onto_row`); the point is
+    returned (True) only if it is
     a KKT point of the stage-2 QP: ``lam >= 0``, the bound multipliers of the fixed components
     of the right sign, every hard row holding (the moved row exactly). Otherwise False. ``ex`` (8,) float64
     and ``side`` (3,) int64 are scratch.
@@ -1127,38 +1128,44 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out, ex, side):
             nf += A[row, j] * A[row, j]
     if not nf > 0.0:
         return False
-    r = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], out[0], out[1], out[2], -b2[row], ex)
-    lam = -r / nf
-    if not lam >= 0.0 or not math.isfinite(lam):
+    # everything in units of sigma = 2^e >= max(1, |u_p|) (exact), so that nothing overflows for any finite u_p:
+    # w = u_p / sigma, and the row's multiplier lam / sigma from its residual at (u_p on the free components,
+    # the bounds on the others) / sigma, computed exactly
+    big = max(1.0, abs(u_p[0]), abs(u_p[1]), abs(u_p[2]))
+    e = math.frexp(big)[1] if big > 1.0 else 0
+    wf0, wf1, wf2 = math.ldexp(u_p[0], -e), math.ldexp(u_p[1], -e), math.ldexp(u_p[2], -e)
+    rs = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], math.ldexp(out[0], -e), math.ldexp(out[1], -e),
+                     math.ldexp(out[2], -e), -math.ldexp(b2[row], -e), ex)
+    lam_s = -rs / nf
+    if not lam_s >= 0.0 or not math.isfinite(lam_s):
         return False
     # the free components on the row, formed without the sum u_p + lam A_row, which cancels when |u_p| is large
     # (as in _evaluate_set): u_F = P_N u_p + c a / |a|^2, with a the row on the free components, c = b2 less the
-    # fixed components' part (exact, rounded once), and P_N u_p = ((a x w) x a) / |a|^2 in units of sigma = 2^e
-    # (w = u_p / sigma on the free components) from the exact minors of (a, w)
-    big = max(1.0, abs(u_p[0]), abs(u_p[1]), abs(u_p[2]))
-    e = math.frexp(big)[1] if big > 1.0 else 0
+    # fixed components' part (exact, rounded once), and P_N u_p = sigma ((a x w) x a) / |a|^2 from the exact minors
+    # of (a, w), w on the free components
     a0, a1, a2 = (A[row, 0] if side[0] == 0 else 0.0), (A[row, 1] if side[1] == 0 else 0.0), \
         (A[row, 2] if side[2] == 0 else 0.0)
-    w0, w1, w2 = (math.ldexp(u_p[0], -e) if side[0] == 0 else 0.0), (math.ldexp(u_p[1], -e) if side[1] == 0 else 0.0), \
-        (math.ldexp(u_p[2], -e) if side[2] == 0 else 0.0)
+    w0, w1, w2 = (wf0 if side[0] == 0 else 0.0), (wf1 if side[1] == 0 else 0.0), (wf2 if side[2] == 0 else 0.0)
     m0, m1, m2 = _minor_exact(a1, w2, a2, w1, ex), _minor_exact(a2, w0, a0, w2, ex), _minor_exact(a0, w1, a1, w0, ex)
     inv = 1.0 / nf
     c = -_dot3_exact(A[row, 0] - a0, A[row, 1] - a1, A[row, 2] - a2, out[0], out[1], out[2], -b2[row], ex)
-    g = ((m1 * a2 - m2 * a1) * inv, (m2 * a0 - m0 * a2) * inv, (m0 * a1 - m1 * a0) * inv)
+    pn = ((m1 * a2 - m2 * a1) * inv, (m2 * a0 - m0 * a2) * inv, (m0 * a1 - m1 * a0) * inv)
     for j in range(3):
         if side[j] == 0:
             aj = a0 if j == 0 else (a1 if j == 1 else a2)
-            out[j] = math.ldexp(g[j], e) + c * aj * inv
+            out[j] = math.ldexp(pn[j], e) + c * aj * inv
     r = _onto_row(A, row, b2[row], box, out, ex, side)
+    s1 = math.ldexp(1.0, -e)
     for j in range(3):
         if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
             return False
         if side[j] == 0 and not box[j] < out[j] < box[3 + j]:
             return False  # a free component reached a bound: not this active set
         if side[j] != 0:  # u - u_p - lam A_row = +mu e_j at the lower bound, -mu e_j at the upper, mu >= 0
-            g = (out[j] - u_p[j]) - lam * A[row, j]
-            tol = 1e-12 * max(1.0, abs(u_p[j]), abs(lam * A[row, j]))
-            if side[j] * g > tol:
+            wj = wf0 if j == 0 else (wf1 if j == 1 else wf2)
+            gj = (math.ldexp(out[j], -e) - wj) - lam_s * A[row, j]
+            tol = 1e-12 * max(s1, abs(wj), abs(lam_s * A[row, j]))
+            if side[j] * gj > tol:
                 return False
     if not r >= 0.0:
         return False

@@ -599,6 +599,8 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
 # stage 2's point misses the moved lock row by an ulp and that row has no u_x coefficient: was stage 1's point
 @example(p=(1.0, 1e-10), th=0.0, v=(0.0, 0.0, 0.0), u=(1099511627775.0, 0.0, 0.0), cfg_name="default",
          narrow=False)  # stage 2 polished on stage 1's set: u_x = u_p + lam a_x cancelled at |u_p| = 1e12 (2^-13 off)
+@example(p=(1.0, 1e-13), th=0.0, v=(0.0, 0.0, 0.0), u=(1.2711610061536463e+295, 0.0, 0.0), cfg_name="default",
+         narrow=False)  # the same at 1e295: lam = -r / |a|^2 overflowed, and the polish was skipped
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
