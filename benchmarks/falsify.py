@@ -32,7 +32,7 @@ The sweep:
 Violations count for in-envelope starts (the envelope is
 ``shields.envelope``); every start here is in it unless the table says otherwise.
 
-    python benchmarks/falsify.py                    # the full sweep (17,220 episodes; hours on 2 cores)
+    python benchmarks/falsify.py                    # the full sweep (16,620 episodes; about 2 h)
     python benchmarks/falsify.py --scale 0.1        # a tenth of the episodes
     python benchmarks/falsify.py --out outputs/falsify
     python benchmarks/falsify.py --engine ray [--address auto]   # one Ray task per case
