@@ -950,9 +950,9 @@ def row_violation(G, rb, u, out_slack):
         out_slack[i] = v if v > PRIMAL_TOL * nrm else 0.0
 
 
-N_QP_WORK = 5 * N_CONSTRAINTS + 5 + N_CONSTRAINTS + 3 + 3 + 8 + N_ENUM_WORK + 5
+N_QP_WORK = 5 * N_CONSTRAINTS + 5 + N_CONSTRAINTS + 3 + 3 + 32 + N_ENUM_WORK + 5 + 3
 N_QP_IWORK = N_ENUM_IWORK + 3
-N_QP_BWORK = 2 * N_CONSTRAINTS
+N_QP_BWORK = 2 * N_CONSTRAINTS + 3
 """The sizes of :func:`_solve_mode`'s float, integer and bool scratch."""
 
 
@@ -973,11 +973,12 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
     Ar = ws[0:5 * m].reshape((m, 5))
     zp5 = ws[5 * m:5 * m + 5]
     o = 5 * m + 5
-    b2, near, u2, ex = ws[o:o + m], ws[o + m:o + m + 3], ws[o + m + 3:o + m + 6], ws[o + m + 6:o + m + 14]
-    o += m + 14
+    b2, near, u2, ex = ws[o:o + m], ws[o + m:o + m + 3], ws[o + m + 3:o + m + 6], ws[o + m + 6:o + m + 38]
+    o += m + 38
     F, z = ws[o:o + N_ENUM_WORK], ws[o + N_ENUM_WORK:o + N_ENUM_WORK + 5]
+    dl = ws[o + N_ENUM_WORK + 5:o + N_ENUM_WORK + 8]  # each moved row's loosening of b2 (the band's unit)
     I, side = wi[0:N_ENUM_IWORK], wi[N_ENUM_IWORK:N_ENUM_IWORK + 3]
-    act, act2 = wbq[0:m], wbq[m:2 * m]
+    act, act2, inset = wbq[0:m], wbq[m:2 * m], wbq[2 * m:2 * m + 3]
     if not row_reachable(A, b, 0, box):
         return False
     if not relaxed:
@@ -1011,11 +1012,14 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
     # second stage: the closest u to u_p that violates the lock rows no more than the least violation
     for i in range(m):
         b2[i] = b[i]
+    for i in range(3):
+        dl[i] = 0.0
     for i in range(1, 3):
         if enabled[i]:
             v = b[i] - (A[i, 0] * out_u[0] + A[i, 1] * out_u[1] + A[i, 2] * out_u[2])
             if v > 0.0:  # moved by the violation and a few ulps (stage 2 must contain u1)
-                b2[i] = b[i] - v - 4e-16 * (1.0 + abs(b[i]) + v)
+                dl[i] = 4e-16 * (1.0 + abs(b[i]) + v)
+                b2[i] = b[i] - v - dl[i]
     found2 = solve_enumerated_ws(A[:, :3], b2, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act2)
     # near: stage 2's point if it holds every row to the solver's tolerance (the last resort below)
     near_ok = False
@@ -1037,25 +1041,59 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
                     res2 = _onto_row(A, i, b2[i], box, u2, ex)
                     ok2 = rows_hold_ex(A, b2, u2, True, PRIMAL_TOL, ex)
                 ok2 = ok2 and res2 >= 0.0  # b2 is already loosened by a few ulps
+        ok2 = ok2 and moved_rows_in_band(A, b, b2, enabled, u2, act2, dl, 0.0, ex)
         if ok2:
             for j in range(3):
                 out_u[j] = u2[j]
                 out_active[j] = act2[j]
             return True
     # the enumeration found no certified stage-2 point (a row with a tiny coefficient: the float solve is
-    # off by ~ulp / coefficient): try stage 1's active set from u_p, its residual computed exactly
-    if _polish_stage2(A, b, b2, enabled, u_p, box, out_u, u2, ex, side):
+    # off by ~ulp / coefficient): try stage 1's active set from u_p, its residuals computed exactly
+    for i in range(3):
+        inset[i] = i >= 1 and enabled[i] and b2[i] != b[i]
+    for j in range(3):
+        side[j] = -1 if out_u[j] <= box[j] else (1 if out_u[j] >= box[3 + j] else 0)
+    polished = _polish_stage2(A, b, b2, enabled, u_p, box, inset, side, u2, ex, dl)
+    if not polished and found2:
+        # then the set the enumeration's point is on (its bounds told by the set, not by the rounded point)
+        for i in range(3):
+            inset[i] = act2[i]
+        for j in range(3):
+            side[j] = -1 if act2[3 + j] else (1 if act2[6 + j] else 0)
+        polished = _polish_stage2(A, b, b2, enabled, u_p, box, inset, side, u2, ex, dl)
+    if polished:
         for j in range(3):
             out_u[j] = u2[j]
+            out_active[j] = inset[j]
         return True
-    if near_ok:
+    if near_ok and moved_rows_in_band(A, b, b2, enabled, near, act2, dl, -1.0, ex):
         # stage 2's certified point misses a moved lock row by an ulp and cannot be moved onto it (the row's
         # coefficients on the components off the box's bounds are zero): it holds the hard rows (rechecked) and
-        # the moved ones to the tolerance, and is the stage-2 optimum where stage 1's point is not
+        # the moved ones within the band, so it is the stage-2 optimum for right sides within the rounding of b2
         for j in range(3):
             out_u[j] = near[j]
             out_active[j] = act2[j]
         return True
+    # no stage-2 point this solver can certify to the stated backward error: not labelled (the caller falls
+    # back, and reports it); never reached in the property tests' random runs (docs/safety.md)
+    return False
+
+
+@njit(cache=True, _nrt=False)
+def moved_rows_in_band(A, b, b2, enabled, u, act, dl, lo, ex):
+    """Whether ``u`` holds each moved lock row of the relaxed QP's second stage to within the rounding of its
+    right side: with ``d_i = dl[i]`` (``b2_i`` is ``b_i - v_i - d_i``, ``d_i = 4e-16 (1 + |b_i| + v_i)``), the
+    exact residual ``A_i . u - b2_i`` is ``>= lo d_i`` and, for a row in the active set ``act``, ``<= 2 d_i``:
+    then ``u``, certified optimal for its active set, is the exact optimum for right sides within
+    ``8e-16 (1 + |b_i| + v_i)`` of ``b_i - v_i`` (``docs/safety.md``, "The QP, verified"). Exact arithmetic.
+    """
+    for i in range(1, 3):
+        if enabled[i] and b2[i] != b[i]:
+            r = _dot3_exact(A[i, 0], A[i, 1], A[i, 2], u[0], u[1], u[2], -b2[i], ex)
+            if not r >= lo * dl[i]:
+                return False
+            if act[i] and not r <= 2.0 * dl[i]:
+                return False
     return True
 
 
@@ -1096,80 +1134,183 @@ def _onto_row(A, i, bi, box, u, ex, side=None):
 
 
 @njit(cache=True, _nrt=False)
-def _polish_stage2(A, b, b2, enabled, u_p, box, u1, out, ex, side):
-    """The stage-2 optimum on stage 1's active set: the one moved lock row and the box bounds ``u1`` sits on.
+def _polish_stage2(A, b, b2, enabled, u_p, box, inset, side, out, ex, dl):
+    """The stage-2 optimum on one active set, solved in exact-residual form: the barrier rows ``inset`` (one or
+    two; the moved lock rows at ``b2``) and the box bounds ``side`` (-1 at the lower bound, +1 at the upper,
+    0 free).
 
-    The free components are ``u_p + lam A_row`` (formed as ``P_N u_p`` plus the row's offset, in units
-    of ``sigma >= |u_p|``, from exact minors, then put on the row exactly by :func:`_onto_row`); the point is
-    returned (True) only if it is
-    a KKT point of the stage-2 QP: ``lam >= 0``, the bound multipliers of the fixed components
-    of the right sign, every hard row holding (the moved row exactly). Otherwise False. ``ex`` (8,) float64
-    and ``side`` (3,) int64 are scratch.
+    Everything is in units of ``sigma = 2^e >= max(1, |u_p|)`` (exact), so that nothing overflows or cancels
+    for any finite ``u_p``. One row: the free components are ``P_N u_p + c a / |a|^2`` (``P_N u_p``
+    from exact minors), put on the row exactly by :func:`_onto_row`. Two: the free components are fixed by
+    the two rows (two free: Cramer's rule on exact minors; three: ``P_N u_p`` along ``d = a1 x a2`` from the
+    exact ``det[a1; a2; w]``, plus the rows' min-norm point), refined with exactly computed residuals. The
+    point is returned (True) only if it is a KKT point of the stage-2 QP: the rows' multipliers ``>= 0``,
+    the bound multipliers of the fixed components of the right sign, the free components strictly inside
+    the box (or on a bound to within 4 ulps: a degenerate vertex), every hard row holding, and each row of the
+    set on its right side to within its rounding: exact residual in ``[-d_i, 2 d_i]``, ``d_i`` a moved row's
+    loosening of b2 or ``4e-16 (1 + |b_i|)`` (:func:`moved_rows_in_band`). Otherwise False. ``ex`` (32,)
+    float64 is scratch.
     """
-    row = -1
-    for i in range(1, 3):
-        if enabled[i] and b2[i] != b[i]:
-            if row >= 0:
+    r1 = -1
+    r2 = -1
+    for i in range(3):
+        if inset[i]:
+            if not enabled[i] or r2 >= 0:
                 return False
-            row = i
-    if row < 0:
+            if r1 < 0:
+                r1 = i
+            else:
+                r2 = i
+    if r1 < 0:
         return False
-    nf = 0.0  # side: -1 at the lower bound, +1 at the upper, 0 free
+    # each row's band: a moved row's loosening of b2, else the rounding of b itself
+    bt1 = dl[r1] if b2[r1] != b[r1] else 4e-16 * (1.0 + abs(b[r1]))
+    bt2 = 0.0
+    if r2 >= 0:
+        bt2 = dl[r2] if b2[r2] != b[r2] else 4e-16 * (1.0 + abs(b[r2]))
+    nfree = 0
     for j in range(3):
-        side[j] = 0
-        if u1[j] <= box[j]:
-            side[j] = -1
+        if side[j] < 0:
             out[j] = box[j]
-        elif u1[j] >= box[3 + j]:
-            side[j] = 1
+        elif side[j] > 0:
             out[j] = box[3 + j]
         else:
             out[j] = u_p[j]
-            nf += A[row, j] * A[row, j]
-    if not nf > 0.0:
-        return False
-    # everything in units of sigma = 2^e >= max(1, |u_p|) (exact), so that nothing overflows for any finite u_p:
-    # w = u_p / sigma, and the row's multiplier lam / sigma from its residual at (u_p on the free components,
-    # the bounds on the others) / sigma, computed exactly
+            nfree += 1
     big = max(1.0, abs(u_p[0]), abs(u_p[1]), abs(u_p[2]))
     e = math.frexp(big)[1] if big > 1.0 else 0
-    wf0, wf1, wf2 = math.ldexp(u_p[0], -e), math.ldexp(u_p[1], -e), math.ldexp(u_p[2], -e)
-    rs = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], math.ldexp(out[0], -e), math.ldexp(out[1], -e),
-                     math.ldexp(out[2], -e), -math.ldexp(b2[row], -e), ex)
-    lam_s = -rs / nf
-    if not lam_s >= 0.0 or not math.isfinite(lam_s):
-        return False
-    # the free components on the row, formed without the sum u_p + lam A_row, which cancels when |u_p| is large
-    # (as in _evaluate_set): u_F = P_N u_p + c a / |a|^2, with a the row on the free components, c = b2 less the
-    # fixed components' part (exact, rounded once), and P_N u_p = sigma ((a x w) x a) / |a|^2 from the exact minors
-    # of (a, w), w on the free components
-    a0, a1, a2 = (A[row, 0] if side[0] == 0 else 0.0), (A[row, 1] if side[1] == 0 else 0.0), \
-        (A[row, 2] if side[2] == 0 else 0.0)
-    w0, w1, w2 = (wf0 if side[0] == 0 else 0.0), (wf1 if side[1] == 0 else 0.0), (wf2 if side[2] == 0 else 0.0)
-    m0, m1, m2 = _minor_exact(a1, w2, a2, w1, ex), _minor_exact(a2, w0, a0, w2, ex), _minor_exact(a0, w1, a1, w0, ex)
-    inv = 1.0 / nf
-    c = -_dot3_exact(A[row, 0] - a0, A[row, 1] - a1, A[row, 2] - a2, out[0], out[1], out[2], -b2[row], ex)
-    pn = ((m1 * a2 - m2 * a1) * inv, (m2 * a0 - m0 * a2) * inv, (m0 * a1 - m1 * a0) * inv)
-    for j in range(3):
-        if side[j] == 0:
-            aj = a0 if j == 0 else (a1 if j == 1 else a2)
-            out[j] = math.ldexp(pn[j], e) + c * aj * inv
-    r = _onto_row(A, row, b2[row], box, out, ex, side)
     s1 = math.ldexp(1.0, -e)
-    for j in range(3):
-        if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
+    wf0, wf1, wf2 = math.ldexp(u_p[0], -e), math.ldexp(u_p[1], -e), math.ldexp(u_p[2], -e)
+    if r2 < 0:
+        row = r1
+        nf = 0.0
+        for j in range(3):
+            if side[j] == 0:
+                nf += A[row, j] * A[row, j]
+        if not nf > 0.0:
             return False
-        if side[j] == 0 and not box[j] < out[j] < box[3 + j]:
-            return False  # a free component reached a bound: not this active set
-        if side[j] != 0:  # u - u_p - lam A_row = +mu e_j at the lower bound, -mu e_j at the upper, mu >= 0
+        # the row's multiplier lam / sigma from its residual at (u_p on the free components, the bounds on the
+        # others) / sigma, computed exactly
+        rs = _dot3_exact(A[row, 0], A[row, 1], A[row, 2], math.ldexp(out[0], -e), math.ldexp(out[1], -e),
+                         math.ldexp(out[2], -e), -math.ldexp(b2[row], -e), ex)
+        lam_s = -rs / nf
+        if not lam_s >= 0.0 or not math.isfinite(lam_s):
+            return False
+        # the free components on the row, formed without the sum u_p + lam A_row, which cancels when |u_p| is
+        # large (as in _evaluate_set): u_F = P_N u_p + c a / |a|^2, with a the row on the free components,
+        # c = b2 less the fixed components' part (exact, rounded once), and P_N u_p = sigma ((a x w) x a) / |a|^2
+        # from the exact minors of (a, w), w on the free components
+        a0, a1, a2 = (A[row, 0] if side[0] == 0 else 0.0), (A[row, 1] if side[1] == 0 else 0.0), \
+            (A[row, 2] if side[2] == 0 else 0.0)
+        w0, w1, w2 = (wf0 if side[0] == 0 else 0.0), (wf1 if side[1] == 0 else 0.0), (wf2 if side[2] == 0 else 0.0)
+        m0, m1, m2 = _minor_exact(a1, w2, a2, w1, ex), _minor_exact(a2, w0, a0, w2, ex), \
+            _minor_exact(a0, w1, a1, w0, ex)
+        inv = 1.0 / nf
+        c = -_dot3_exact(A[row, 0] - a0, A[row, 1] - a1, A[row, 2] - a2, out[0] if side[0] != 0 else 0.0,
+                         out[1] if side[1] != 0 else 0.0, out[2] if side[2] != 0 else 0.0, -b2[row], ex)
+        pn = ((m1 * a2 - m2 * a1) * inv, (m2 * a0 - m0 * a2) * inv, (m0 * a1 - m1 * a0) * inv)
+        for j in range(3):
+            if side[j] == 0:
+                aj = a0 if j == 0 else (a1 if j == 1 else a2)
+                out[j] = math.ldexp(pn[j], e) + c * aj * inv
+        r = _onto_row(A, row, b2[row], box, out, ex, side)
+        if not -bt1 <= r <= 2.0 * bt1:
+            return False
+        l1, l2 = lam_s, 0.0
+    else:
+        if nfree < 2:
+            return False  # two rows on one free component: not a set of its own
+        # c_i = b2_i less the fixed components' part, exact and rounded once (the free components' u_p left out:
+        # a product with 1e308 overflows the exact product's splitting)
+        for j in range(3):
+            if side[j] == 0:
+                out[j] = 0.0
+        c1 = -_dot3_exact(A[r1, 0] if side[0] != 0 else 0.0, A[r1, 1] if side[1] != 0 else 0.0,
+                          A[r1, 2] if side[2] != 0 else 0.0, out[0], out[1], out[2], -b2[r1], ex)
+        c2 = -_dot3_exact(A[r2, 0] if side[0] != 0 else 0.0, A[r2, 1] if side[1] != 0 else 0.0,
+                          A[r2, 2] if side[2] != 0 else 0.0, out[0], out[1], out[2], -b2[r2], ex)
+        if nfree == 2:
+            f = 0 if side[0] == 0 else 1
+            g = 2 if side[2] == 0 else 1
+            p1, q1, p2, q2 = A[r1, f], A[r1, g], A[r2, f], A[r2, g]
+            D = _minor_exact(p1, q2, q1, p2, ex)
+            if not abs(D) > PIVOT_TOL * math.hypot(p1, q1) * math.hypot(p2, q2):
+                return False
+            out[f] = _minor_exact(c1, q2, q1, c2, ex) / D
+            out[g] = _minor_exact(p1, c2, c1, p2, ex) / D
+            for _ in range(4):  # Newton on the exactly computed residuals (to the vertex itself: see the band)
+                e1 = _dot3_exact(A[r1, 0], A[r1, 1], A[r1, 2], out[0], out[1], out[2], -b2[r1], ex)
+                e2 = _dot3_exact(A[r2, 0], A[r2, 1], A[r2, 2], out[0], out[1], out[2], -b2[r2], ex)
+                if -0.5 * bt1 <= e1 <= bt1 and -0.5 * bt2 <= e2 <= bt2:
+                    break
+                out[f] -= (e1 * q2 - q1 * e2) / D
+                out[g] -= (p1 * e2 - e1 * p2) / D
+            # the multipliers from stationarity on the free components, (u_F - u_p,F) / sigma = A_F^T lam / sigma
+            ef = math.ldexp(out[f], -e) - (wf0 if f == 0 else wf1)
+            eg = math.ldexp(out[g], -e) - (wf2 if g == 2 else wf1)
+            l1 = (ef * q2 - p2 * eg) / D
+            l2 = (p1 * eg - ef * q1) / D
+            tl = 1e-12 * max(s1, abs(ef), abs(eg)) * (abs(p1) + abs(q1) + abs(p2) + abs(q2)) / abs(D)
+        else:
+            a0, a1, a2, b0, b1_, b2_ = A[r1, 0], A[r1, 1], A[r1, 2], A[r2, 0], A[r2, 1], A[r2, 2]
+            d0, d1, d2 = _minor_exact(a1, b2_, a2, b1_, ex), _minor_exact(a2, b0, a0, b2_, ex), \
+                _minor_exact(a0, b1_, a1, b0, ex)
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            na, nb = a0 * a0 + a1 * a1 + a2 * a2, b0 * b0 + b1_ * b1_ + b2_ * b2_
+            if not dd > PIVOT_TOL * PIVOT_TOL * na * nb:
+                return False
+            fw = _det3_exact(a0, a1, a2, b0, b1_, b2_, wf0, wf1, wf2, ex) / dd  # P_N w = fw d
+            # the rows' min-norm point: c1 (b x d) + c2 (d x a), over |d|^2
+            bd = (b1_ * d2 - b2_ * d1, b2_ * d0 - b0 * d2, b0 * d1 - b1_ * d0)
+            da = (d1 * a2 - d2 * a1, d2 * a0 - d0 * a2, d0 * a1 - d1 * a0)
+            dv = (d0, d1, d2)
+            for j in range(3):
+                out[j] = math.ldexp(fw * dv[j], e) + (c1 * bd[j] + c2 * da[j]) / dd
+            for _ in range(4):  # Newton on the exactly computed residuals (to the vertex itself: see the band)
+                e1 = _dot3_exact(a0, a1, a2, out[0], out[1], out[2], -b2[r1], ex)
+                e2 = _dot3_exact(b0, b1_, b2_, out[0], out[1], out[2], -b2[r2], ex)
+                if -0.5 * bt1 <= e1 <= bt1 and -0.5 * bt2 <= e2 <= bt2:
+                    break
+                for j in range(3):
+                    out[j] -= (e1 * bd[j] + e2 * da[j]) / dd
+            # the multipliers: lam / sigma = -G^-1 (A w - c / sigma), G the rows' Gram matrix (det G = |d|^2),
+            # the residuals at u_p computed exactly
+            t1 = _dot3_exact(a0, a1, a2, wf0, wf1, wf2, -math.ldexp(c1, -e), ex)
+            t2 = _dot3_exact(b0, b1_, b2_, wf0, wf1, wf2, -math.ldexp(c2, -e), ex)
+            ab = a0 * b0 + a1 * b1_ + a2 * b2_
+            l1 = -(t1 * nb - t2 * ab) / dd
+            l2 = -(t2 * na - t1 * ab) / dd
+            tl = 1e-12 * (abs(t1) + abs(t2) + s1) * (na + nb + abs(ab)) / dd
+        if not (math.isfinite(l1) and math.isfinite(l2) and l1 >= -tl and l2 >= -tl):
+            return False
+    for j in range(3):
+        if side[j] == 0 and math.isfinite(out[j]):
+            # a free component on its bound to within rounding (a degenerate vertex, the bound's multiplier 0):
+            # onto the bound, the rows rechecked below at the point returned
+            lo, hi = box[j], box[3 + j]
+            if lo - 4.0 * np.spacing(abs(lo)) <= out[j] < lo:
+                out[j] = lo
+            elif hi < out[j] <= hi + 4.0 * np.spacing(abs(hi)):
+                out[j] = hi
+        if not (math.isfinite(out[j]) and box[j] <= out[j] <= box[3 + j]):
+            return False  # (a free component beyond a bound: not this active set)
+        if side[j] != 0:  # u - u_p - A_R^T lam = +mu e_j at the lower bound, -mu e_j at the upper, mu >= 0
             wj = wf0 if j == 0 else (wf1 if j == 1 else wf2)
-            gj = (math.ldexp(out[j], -e) - wj) - lam_s * A[row, j]
-            tol = 1e-12 * max(s1, abs(wj), abs(lam_s * A[row, j]))
+            a2j = A[r2, j] if r2 >= 0 else 0.0
+            gj = (math.ldexp(out[j], -e) - wj) - l1 * A[r1, j] - l2 * a2j
+            tol = 1e-12 * max(s1, abs(wj), abs(l1 * A[r1, j]) + abs(l2 * a2j))
             if side[j] * gj > tol:
                 return False
-    if not r >= 0.0:
+    if not rows_hold_ex(A, b2, out, True, PRIMAL_TOL, ex):
         return False
-    return rows_hold_ex(A, b2, out, True, PRIMAL_TOL, ex)
+    # each row of the set on its right side to within its band [-d_i, 2 d_i] (exact), at the point returned;
+    # the moved rows outside the set hold to -d_i (moved_rows_in_band)
+    if not -bt1 <= _dot3_exact(A[r1, 0], A[r1, 1], A[r1, 2], out[0], out[1], out[2], -b2[r1], ex) <= 2.0 * bt1:
+        return False
+    if r2 >= 0 and not -bt2 <= _dot3_exact(A[r2, 0], A[r2, 1], A[r2, 2], out[0], out[1], out[2], -b2[r2], ex) \
+            <= 2.0 * bt2:
+        return False
+    return moved_rows_in_band(A, b, b2, enabled, out, inset, dl, -1.0, ex)
 
 
 @njit(cache=True, _nrt=False)

@@ -601,6 +601,15 @@ SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
          narrow=False)  # stage 2 polished on stage 1's set: u_x = u_p + lam a_x cancelled at |u_p| = 1e12 (2^-13 off)
 @example(p=(1.0, 1e-13), th=0.0, v=(0.0, 0.0, 0.0), u=(1.2711610061536463e+295, 0.0, 0.0), cfg_name="default",
          narrow=False)  # the same at 1e295: lam = -r / |a|^2 overflowed, and the polish was skipped
+@example(p=(-0.22086876522892032, -7.375002748450444e-11), th=1.9050630590739859, v=(0.0, 0.0, 0.0),
+         u=(1.7976931348623157e+308, -9.789364604967963e+292, 0.0), cfg_name="default", narrow=False)
+@example(p=(-0.502434732003017, -0.5125915359191554), th=2.3856991004568364, v=(0.0, 0.0, 0.0),
+         u=(0.0, 1.7976931348623157e+308, -1.9768551893707662), cfg_name="default", narrow=False)
+@example(p=(0.08940600784116715, 0.09000030896881916), th=-1.765756389904317, v=(0.0, 0.0, 0.0),
+         u=(1.7976931348623157e+308, 0.0, 0.0), cfg_name="default", narrow=True)
+# three where stage 2's point holds a moved row only to ~1.5 ulps of b2 and stage 1's bounds are not the optimum's:
+# polished on the enumeration's own set (without it, no certified stage-2 point: a fallback); in the third that set
+# (the keep-out row and a moved lock row) meets u_x's bound 41 ulps from its vertex, a degenerate vertex
 def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     """Any finite u_p (any magnitude, subnormal to 1.7e308), states in [-3, 3]^2 (keep-out and capture
     radius included), both half-angles: finite, in the box, the status LP-consistent, the claimed rows
@@ -635,3 +644,81 @@ def test_property_any_finite_action(p, th, v, u, cfg_name, narrow):
     ref = _reference(case)
     if res.status != FALLBACK:
         assert _answer_ok(case, ref), (res.u, ref)
+
+
+# ----------------------------------------------------------------- the relaxed QP's stage-2 polish
+def _polish_case(rng, rows, n_fixed, sliver, scale, lam_sign):
+    """A stage-2 problem built around a known KKT point on the barrier rows ``rows`` (the lock rows among them
+    moved, b2 < b) and ``n_fixed`` components at the box's bounds: ``u_p = u* - A_R^T lam - mu`` (``lam_sign``
+    < 0 makes it not a KKT point of that set)."""
+    hi = np.array([0.5, 0.5, 1.0]) * rng.uniform(0.5, 1.5)
+    box = np.concatenate([-hi, hi])
+    A = np.zeros((qp.N_CONSTRAINTS, 5))
+    b = np.zeros(qp.N_CONSTRAINTS)
+    for i in range(3):
+        a = rng.normal(size=3)
+        if sliver and i >= 1:
+            a[rng.integers(3)] = rng.choice([1e-13, -1e-13, 3e-9])
+        A[i, :3] = a / np.linalg.norm(a)
+    for j in range(3):
+        A[3 + j, j], b[3 + j] = 1.0, box[j]
+        A[6 + j, j], b[6 + j] = -1.0, -box[3 + j]
+    fixed = rng.choice(3, size=n_fixed, replace=False)
+    ustar = rng.uniform(-0.9, 0.9, 3) * hi
+    sides = np.zeros(3, dtype=np.int64)
+    for j in fixed:
+        sides[j] = rng.choice([-1, 1])
+        ustar[j] = hi[j] * sides[j]
+    dl = np.zeros(3)
+    for i in range(3):
+        b[i] = float(A[i, :3] @ ustar) - (0.0 if i in rows else rng.uniform(0.01, 1.0))  # others hold, inactive
+    b2 = b.copy()
+    for i in rows:
+        if i >= 1:
+            v = rng.uniform(0.01, 1.0)
+            b[i] = b2[i] + v
+            dl[i] = 4e-16 * (1.0 + abs(b[i]) + v)
+            b2[i] = b[i] - v - dl[i]
+    up = ustar.copy()
+    for i in rows:
+        up -= scale * rng.uniform(0.1, 1.0) * lam_sign * A[i, :3]
+    for j in fixed:
+        up[j] += scale * rng.uniform(0.1, 1.0) * sides[j]  # the bound's multiplier >= 0
+    inset = np.array([i in rows for i in range(3)])
+    return A, b, b2, np.array([True, True, True]), up, box, inset, sides, ustar, dl
+
+
+def test_the_stage2_polish_returns_only_the_exact_optimum():
+    """``qp._polish_stage2`` (one or two rows: a moved lock row, both, or one with the keep-out row; sliver rows
+    with ~1e-13 coefficients; |u_p| up to 1e300) returns True only with the exact stage-2 optimum for right
+    sides within the rounding of b2 (the backward statement of docs/safety.md), and it finds the optimum of
+    well-posed KKT sets."""
+    rng = np.random.default_rng(7)
+    kinds = ((1,), (1, 2), (0, 1))
+    found = dict.fromkeys(kinds, 0)
+    posed = dict.fromkeys(kinds, 0)
+    for t in range(360):
+        rows = kinds[t % 3]
+        n_fixed = int(rng.integers(0, 4 - len(rows)))
+        sliver = t % 5 == 0
+        scale = float(rng.choice([1.0, 1e6, 1e16, 1e300]))
+        lam_sign = -1.0 if t % 7 == 0 else 1.0
+        A, b, b2, enabled, up, box, inset, sides, ustar, dl = _polish_case(rng, rows, n_fixed, sliver, scale,
+                                                                           lam_sign)
+        out = np.zeros(3)
+        ok = qp._polish_stage2(A, b, b2, enabled, up, box, inset, sides, out, np.zeros(32), dl)
+        if lam_sign > 0 and not sliver and scale <= 1e6:  # larger scales round u* out of u_p
+            posed[rows] += 1
+            found[rows] += bool(ok)
+        if not ok:
+            continue
+        assert np.all(np.isfinite(out)) and np.all(box[:3] <= out) and np.all(out <= box[3:])
+        rhs = [Fraction(float(v)) for v in b2]
+        for i in rows:
+            r = _residual_exact(A[i, :3], 0.0, out)
+            assert abs(r - rhs[i]) <= Fraction(B2_ULPS) * (1 + abs(Fraction(float(b[i])))), (t, i, float(r - rhs[i]))
+            rhs[i] = r
+        z, _ = _exact_optimum(A[:, :3], rhs, up)
+        assert z is not None and _rel_err(out, z) <= RTOL, (t, out, z)
+    for k in kinds:
+        assert found[k] >= 0.9 * posed[k] and posed[k] >= 20, (found, posed)
