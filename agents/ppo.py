@@ -96,9 +96,12 @@ class PPOAgent:
         A batched forward pass rounds differently from a one-row pass (the matrix products
         accumulate in another order), and a one-bit difference in an action changes the
         episode, so the network runs one row at a time; what it saves over calling
-        :meth:`predict` per row is SB3's per-call conversions. The normalisation is
-        elementwise and runs on the batch. For a policy other than SB3's Gaussian MLP
-        policy, this falls back to :meth:`predict` per row.
+        :meth:`predict` per row is SB3's per-call conversions and, for SB3's MLP (a flatten,
+        then linear layers and tanh/ReLU), the modules' call machinery: the rows go
+        through the very operators the modules call (``torch.nn.functional.linear``,
+        ``torch.tanh``), on the same one-row shapes, so the numbers are the same. The
+        normalisation is elementwise and runs on the batch. For a policy other than SB3's
+        Gaussian MLP policy, this falls back to :meth:`predict` per row.
         """
         import torch
         from stable_baselines3.common.distributions import DiagGaussianDistribution
@@ -109,13 +112,53 @@ class PPOAgent:
                 and hasattr(policy, "mlp_extractor") and obs.dtype == np.float32):
             return np.stack([self.model.predict(o, deterministic=True)[0] for o in obs])
         out = np.empty((obs.shape[0], *self.model.action_space.shape), dtype=np.float32)
+        layers = self._actor_layers(policy)
         with torch.no_grad():
             x = torch.as_tensor(obs)
-            for i in range(obs.shape[0]):
-                # ActorCriticPolicy._predict, deterministic: the Gaussian's mode, the mean of the action net
-                features = policy.extract_features(x[i:i + 1], policy.pi_features_extractor)
-                out[i] = policy.action_net(policy.mlp_extractor.forward_actor(features))[0].numpy()
+            if layers is not None:
+                linear = torch.nn.functional.linear
+                for i in range(obs.shape[0]):
+                    h = x[i:i + 1]
+                    for weight, bias, act in layers:
+                        h = linear(h, weight, bias)
+                        if act is not None:
+                            h = act(h)
+                    out[i] = h[0].numpy()
+            else:
+                for i in range(obs.shape[0]):
+                    # ActorCriticPolicy._predict, deterministic: the Gaussian's mode, the mean of the action net
+                    features = policy.extract_features(x[i:i + 1], policy.pi_features_extractor)
+                    out[i] = policy.action_net(policy.mlp_extractor.forward_actor(features))[0].numpy()
         return np.clip(out, self.model.action_space.low, self.model.action_space.high)
+
+    @staticmethod
+    def _actor_layers(policy):
+        """The actor of SB3's MLP policy as ``(weight, bias, activation or None)`` per linear layer, or None if
+        it is anything else (another features extractor, another module, a preprocessing that is not the
+        identity on float32 rows)."""
+        import gymnasium as gym
+        import torch
+        from stable_baselines3.common.preprocessing import is_image_space
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        space = policy.observation_space
+        if (type(policy.pi_features_extractor) is not FlattenExtractor or not isinstance(space, gym.spaces.Box)
+                or len(space.shape) != 1 or is_image_space(space)):
+            return None  # (a 1-d float Box: preprocessing and flattening are the identity on float32 rows)
+        net = policy.mlp_extractor.policy_net
+        if type(net) is not torch.nn.Sequential or type(policy.action_net) is not torch.nn.Linear:
+            return None
+        acts = {torch.nn.Tanh: torch.tanh, torch.nn.ReLU: torch.relu}
+        mods = list(net) + [policy.action_net]
+        layers = []
+        for m in mods:
+            if type(m) is torch.nn.Linear:
+                layers.append([m.weight, m.bias, None])
+            elif type(m) in acts and layers and layers[-1][2] is None:
+                layers[-1][2] = acts[type(m)]
+            else:
+                return None
+        return [tuple(layer) for layer in layers]
 
 
 def _observation_venv():

@@ -202,3 +202,17 @@ def test_rl_zoo3_hyperparameters_match_train_py_defaults():
     assert hp["n_timesteps"] == d.total_timesteps
     assert eval(hp["normalize"]) == {"norm_obs": True, "norm_reward": True, "gamma": d.gamma}  # noqa: S307
     assert eval(hp["policy_kwargs"]) == {"net_arch": list(d.net_arch), "log_std_init": d.log_std_init}  # noqa: S307
+
+
+@pytest.mark.parametrize("name", ["ppo-shielded", "ppo-unshielded"])
+def test_predict_rows_is_predict_row_by_row_bit_for_bit(name):
+    """The vector rollouts' batched call (the network's operators on one row at a time) takes, bit for bit, the
+    actions SB3's own predict takes on each row alone, on the shipped models, through the operator path."""
+    agent = make_agent(name, 0, SliderConfig())
+    assert agent._actor_layers(agent.model.policy) is not None  # the fast path is the one under test
+    rng = np.random.default_rng(3)
+    obs = (rng.normal(size=(256, agent.model.observation_space.shape[0])) * rng.choice([0.1, 1.0, 10.0], (256, 1)))
+    rows = agent.predict_rows(obs.astype(np.float32))
+    single = np.stack([agent.predict(o.astype(np.float32))[0] for o in obs])
+    assert rows.dtype == single.dtype and np.array_equal(rows, single)
+    assert np.ptp(rows, axis=0).min() > 0.1  # the actions vary: the comparison is not between constants
