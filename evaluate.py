@@ -238,8 +238,9 @@ def main(cfg: EvaluateConfig) -> dict:
     env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False),
                   ("station_motion", station.CHOICES[cfg.station]))
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
-    # each job runs its seeds together in one vector environment; a few jobs per worker balance the load
-    size = cfg.episodes if cfg.workers == 1 else -(-cfg.episodes // (2 * cfg.workers))
+    # each job runs its seeds together in one vector environment: one job per worker and row (the 8 rows balance
+    # the load; halving the chunks for balance cost more in per-step overhead than it won: 50.4 s against 42.7 s)
+    size = -(-cfg.episodes // cfg.workers)
     jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
                 keep_trajectories=tuple(seeds[:cfg.trajectories]))
