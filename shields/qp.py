@@ -761,6 +761,8 @@ N_OUTB = 6
 MEM_KEEPOUT, MEM_LOCK, MEM_CAPTURE = 1, 2, 4
 """Bits of the certificate memory: which sets the true state is known to be in at the next sample, because
 their rows held, certified, over the period just projected (``docs/safety.md``, "The capture rule")."""
+MEM_ALL = MEM_KEEPOUT | MEM_LOCK | MEM_CAPTURE
+""":attr:`shields.ShieldResult.memory` is an integer in ``[0, MEM_ALL]``."""
 AUTO_LOCK = -1.0
 """Pass as ``tv`` to let :func:`project_one` choose the half-angle (the finite-time lock mode)."""
 
@@ -1545,10 +1547,12 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, out_u, out
 # ----------------------------------------------------------------- one compiled call per projection
 # Shield.project and ShieldWrapper.step make one call of project_packed: the input checks, the projection,
 # and the figures the result reports, with every output in one float buffer (numba's dispatch costs per
-# argument, so few arguments): u (3), u_policy (3), slack (3), h (3), out_b (N_OUTB), |u - u_policy|.
+# argument, so few arguments): u (3), u_policy (3), slack (3), h (3), out_b (N_OUTB), |u - u_policy|, and (from
+# project_record only) the active rows as 0.0 / 1.0 (3).
 R_U, R_UP, R_SLACK, R_H, R_B = 0, 3, 6, 9, 12
 R_CORRECTION = R_B + N_OUTB
-N_RES = R_CORRECTION + 1
+R_ACTIVE = R_CORRECTION + 1
+N_RES = R_ACTIVE + 3
 BAD_STATE, BAD_ACTION, BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
 than the parameters' station bound (nothing is solved)."""
@@ -1594,3 +1598,15 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
     res[R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     return status, mode, (u[0] != up[0]) or (u[1] != up[1]) or (u[2] != up[2])
+
+
+@njit(cache=True)
+def project_record(state, port, u_p, tv, sp, memory, res):
+    """:func:`project_packed` with the active rows written into ``res`` as well (``R_ACTIVE``, 0.0 / 1.0), so that
+    a projection is one buffer (:class:`shields.ShieldResult` reads its fields from it). Returns ``(status, mode)``."""
+    active = np.empty(3, dtype=np.bool_)
+    status, mode, _ = project_packed(state, port, u_p, tv, sp, memory, res, active)
+    if status >= 0:
+        for j in range(3):
+            res[R_ACTIVE + j] = 1.0 if active[j] else 0.0
+    return status, mode

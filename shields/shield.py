@@ -28,9 +28,13 @@ from slider_gym.config import SliderConfig
 BACKENDS = ("fast", "cvxpy")
 
 
-@dataclass(frozen=True)
+_FIELDS = ("u", "u_policy", "status", "h", "active", "slack", "in_capture", "theta_v", "mode", "b", "lock_certified",
+           "memory")
+
+
 class ShieldResult:
-    """One projection. Arrays are float64 copies; nothing here refers to solver state.
+    """One projection, read-only. Arrays are float64, in a buffer of the result's own (nothing here refers to
+    solver state or to the caller's arrays).
 
     Attributes
     ----------
@@ -50,20 +54,70 @@ class ShieldResult:
     lock_certified : whether the estimate certifies that the true ``h2, h3, B2, B3``
         are all >= 0 at the config's ``theta_v`` (the visual-lock guarantee's envelope).
     memory : the certificate memory to pass to the next period's :meth:`Shield.project`.
+
+    The fields are views of one float buffer (``shields.qp``'s ``R_*`` layout, the one
+    :func:`shields.qp.project_record` fills), so that :meth:`Shield.project` builds a
+    result without copying: ``ShieldResult(u=..., ...)`` packs the fields given into
+    such a buffer, :meth:`replace` returns a copy with some of them changed.
     """
 
-    u: np.ndarray
-    u_policy: np.ndarray
-    status: str
-    h: np.ndarray
-    active: np.ndarray
-    slack: np.ndarray
-    in_capture: bool
-    theta_v: float
-    mode: str
-    b: np.ndarray
-    lock_certified: bool
-    memory: int
+    __slots__ = ("_res", "_status", "_mode")
+
+    def __init__(self, u, u_policy, status: str, h, active, slack, in_capture: bool, theta_v: float, mode: str, b,
+                 lock_certified: bool, memory: int):
+        if status not in qp.STATUS_NAMES:
+            raise ValueError(f"status must be one of {qp.STATUS_NAMES}, got {status!r}")
+        if mode not in qp.MODE_NAMES:
+            raise ValueError(f"mode must be one of {qp.MODE_NAMES}, got {mode!r}")
+        if bool(in_capture) != (mode == qp.MODE_NAMES[qp.CAPTURE]):
+            raise ValueError(f"in_capture ({in_capture!r}) must say whether mode ({mode!r}) is the capture mode")
+        res = np.zeros(qp.N_RES)
+        for key, at, value in (("u", qp.R_U, u), ("u_policy", qp.R_UP, u_policy), ("h", qp.R_H, h),
+                               ("slack", qp.R_SLACK, slack), ("b", qp.R_B, b), ("active", qp.R_ACTIVE, active)):
+            arr = np.asarray(value, dtype=np.bool_ if key == "active" else np.float64)
+            if arr.shape != (3,):
+                raise ValueError(f"{key} must have shape (3,), got {arr.shape}")
+            res[at:at + 3] = arr
+        res[qp.R_B + qp.OB_TV] = theta_v
+        res[qp.R_B + qp.OB_LOCK_CERT] = 1.0 if lock_certified else 0.0
+        res[qp.R_B + qp.OB_MEMORY] = _memory(memory)
+        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()
+        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        self._res, self._status, self._mode = res, qp.STATUS_NAMES.index(status), qp.MODE_NAMES.index(mode)
+
+    @classmethod
+    def _of(cls, res: np.ndarray, status: int, mode: int) -> "ShieldResult":
+        """The result in ``res`` (``qp.N_RES``, filled by :func:`shields.qp.project_record`), which it keeps."""
+        r = _new(cls)
+        r._res, r._status, r._mode = res, status, mode
+        return r
+
+    u = property(lambda self: self._res[qp.R_U:qp.R_U + 3], doc="(3,) the safe action.")
+    u_policy = property(lambda self: self._res[qp.R_UP:qp.R_UP + 3], doc="(3,) the proposed action.")
+    h = property(lambda self: self._res[qp.R_H:qp.R_H + 3], doc="(3,) the barrier values.")
+    slack = property(lambda self: self._res[qp.R_SLACK:qp.R_SLACK + 3], doc="(3,) each row's violation by u.")
+    b = property(lambda self: self._res[qp.R_B:qp.R_B + 3], doc="(3,) the second-order barriers.")
+    active = property(lambda self: self._res[qp.R_ACTIVE:qp.R_ACTIVE + 3] != 0.0, doc="(3,) bool, the active rows.")
+    status = property(lambda self: qp.STATUS_NAMES[self._status], doc="optimal, relaxed or fallback.")
+    mode = property(lambda self: qp.MODE_NAMES[self._mode], doc="keepout or capture.")
+    in_capture = property(lambda self: self._mode == qp.CAPTURE, doc="whether the capture rule was in force.")
+    theta_v = property(lambda self: float(self._res[qp.R_B + qp.OB_TV]), doc="the half-angle used [rad].")
+    lock_certified = property(lambda self: bool(self._res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
+                              doc="whether the estimate certifies the lock.")
+    memory = property(lambda self: int(self._res[qp.R_B + qp.OB_MEMORY]), doc="the certificate memory.")
+
+    def replace(self, **changes) -> "ShieldResult":
+        """A new result with the fields named in ``changes`` replaced (as ``dataclasses.replace``)."""
+        bad = sorted(set(changes) - set(_FIELDS))
+        if bad:
+            raise TypeError(f"ShieldResult has no fields {bad}; its fields are {list(_FIELDS)}")
+        return ShieldResult(**{k: changes[k] if k in changes else getattr(self, k) for k in _FIELDS})
+
+    def __repr__(self) -> str:
+        return "ShieldResult(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in _FIELDS) + ")"
+
+    def __reduce__(self):
+        return ShieldResult._of, (self._res.copy(), self._status, self._mode)
 
     @property
     def correction(self) -> float:
@@ -74,6 +128,9 @@ class ShieldResult:
     def intervened(self) -> bool:
         """Whether the shield changed the action at all."""
         return not np.array_equal(self.u, self.u_policy)
+
+
+_new = object.__new__
 
 
 @dataclass(frozen=True)
@@ -119,6 +176,19 @@ _FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
 PARALLEL_MIN_STATES = 256
 """:meth:`Shield.project_batch` runs in parallel from this many states on (below, a parallel region costs more
 than it saves)."""
+
+
+_NDARRAY, _F64, _F32, _SHAPE6, _SHAPE3 = np.ndarray, np.dtype(np.float64), np.dtype(np.float32), (6,), (3,)
+_clock = time.perf_counter
+
+
+def _memory(memory) -> int:
+    """A certificate memory (:attr:`ShieldResult.memory`) as an int, or a ``ValueError`` naming the bad value."""
+    if isinstance(memory, (bool, np.bool_)) or not isinstance(memory, (int, np.integer)) \
+            or not 0 <= memory <= qp.MEM_ALL:
+        raise ValueError(f"memory must be a certificate memory (an integer in [0, {qp.MEM_ALL}], a "
+                         f"ShieldResult.memory), got {memory!r}")
+    return int(memory)
 
 
 def _is_vector(value, n: int) -> bool:
@@ -185,6 +255,7 @@ class Shield:
             raise ValueError("solver_options apply only to the 'cvxpy' backend")
         certify(config)  # a config whose derived margin leaves no feasible action is rejected here
         self.config = config
+        self._theta_v = config.theta_v
         self.backend = backend
         self.params = margins.shield_params(config)
         self._cvx = _CvxpyQP(config, self.params, solver_options or {}) if backend == "cvxpy" else None
@@ -222,37 +293,47 @@ class Shield:
             If the state, the action or the port has the wrong shape, is not real or
             not finite, or the port moves faster than the config declares.
         """
-        x = state if _is_vector(state, 6) and state.dtype == np.float64 else _check("state", state, (6,))
-        up = u_policy if _is_vector(u_policy, 3) else _check("u_policy", u_policy, (3,))
+        if type(state) is _NDARRAY and state.dtype is _F64 and state.shape == _SHAPE6:
+            x = state  # the compiled call takes it as it is (and checks that it is finite)
+        else:
+            x = _check("state", state, (6,))
+        if type(u_policy) is _NDARRAY and u_policy.shape == _SHAPE3 and (u_policy.dtype is _F64
+                                                                        or u_policy.dtype is _F32):
+            up = u_policy  # float32 is converted exactly in the compiled call
+        else:
+            up = _check("u_policy", u_policy, (3,))
         if port is None:
             pt = margins.NO_PORT
-        elif _is_vector(port, 4) and port.dtype == np.float64:
+        elif _is_vector(port, 4) and port.dtype is _F64:
             pt = port  # the compiled call checks it (qp.port_ok)
         else:
             pt = self._port(port)
-        tv = self._half_angle(theta_v)
-        t0 = time.perf_counter()
-        res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
+        tv = self._theta_v if theta_v is None else self._half_angle(theta_v)
+        mem = memory if type(memory) is int and 0 <= memory <= qp.MEM_ALL else _memory(memory)
+        res = np.empty(qp.N_RES)
+        t0 = _clock()
         if self._cvx is None:
-            status, mode, _ = qp.project_packed(x, pt, up, tv, self.params, int(memory), res, active)
+            status, mode = qp.project_record(x, pt, up, tv, self.params, mem, res)
+            self.solve_time += _clock() - t0
+            self.solve_count += 1
             if status < 0:  # a bad input: the checks name it
                 _check("state", state, (6,))
                 _check("u_policy", u_policy, (3,))
                 self._port(port)
-                raise AssertionError(f"project_packed refused the input (code {status}) that the checks accept")
-        else:
-            pt = self._port(port)
-            res[qp.R_UP:qp.R_UP + 3] = up
-            status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, int(memory), res[qp.R_U:qp.R_U + 3],
-                                             active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
-                                             res[qp.R_B:qp.R_B + qp.N_OUTB])
-        self.solve_time += time.perf_counter() - t0
+                raise AssertionError(f"project_record refused the input (code {status}) that the checks accept")
+            return ShieldResult._of(res, status, mode)
+        pt = self._port(port)
+        active = np.zeros(3, dtype=np.bool_)
+        res[qp.R_UP:qp.R_UP + 3] = up
+        status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, mem, res[qp.R_U:qp.R_U + 3],
+                                         active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
+                                         res[qp.R_B:qp.R_B + qp.N_OUTB])
+        self.solve_time += _clock() - t0
         self.solve_count += 1
-        b = res[qp.R_B:qp.R_B + qp.N_OUTB]
-        return ShieldResult(res[qp.R_U:qp.R_U + 3], res[qp.R_UP:qp.R_UP + 3], qp.STATUS_NAMES[status],
-                            res[qp.R_H:qp.R_H + 3], active, res[qp.R_SLACK:qp.R_SLACK + 3], mode == qp.CAPTURE,
-                            float(b[qp.OB_TV]), qp.MODE_NAMES[mode], b[:3], bool(b[qp.OB_LOCK_CERT] > 0.5),
-                            int(b[qp.OB_MEMORY]))
+        res[qp.R_ACTIVE:qp.R_ACTIVE + 3] = active
+        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()  # as project_packed: inf past 1e154
+        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        return ShieldResult._of(res, status, mode)
 
     def _port(self, port) -> np.ndarray:
         """The port as a checked (4,) float64 array; its speed within the config's bound."""

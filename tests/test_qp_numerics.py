@@ -28,7 +28,6 @@ directions ``d`` and ``s`` in SCALES, for margin = 0 (the paper's QP) and the de
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import itertools
 import math
@@ -566,7 +565,7 @@ def test_the_rounded_rhs_check_rejects_a_wrong_relaxed_answer():
     z1, _ = _exact_optimum(Ar, b, np.zeros(5))
     for wrong in (res.u + np.array([-1e-6, 0.0, 0.0]), res.u + np.array([0.0, 0.0, 1e-6]),
                   np.clip(z1[:3], -box, box)):
-        bad = dataclasses.replace(res, u=wrong)
+        bad = res.replace(u=wrong)
         assert not _answer_ok(dict(case, res=bad), ref), wrong
 
 

@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog, minimize, nnls
 
 from shields import margins, qp
-from shields.shield import Shield
+from shields.shield import Shield, ShieldResult
 from slider_gym.config import SliderConfig
 
 CFG = SliderConfig()  # default margin = 1
@@ -482,6 +482,55 @@ def test_result_arrays_are_copies_of_the_inputs():
     u[0] = 0.4
     assert res.u_policy[0] == -0.1
 
+
+
+def test_the_result_is_one_read_only_record_with_every_field_of_the_batch():
+    """Shield.project's result (fields read from the one buffer the compiled call fills) has, field by field, what
+    project_batch reports for the same state; it cannot be assigned to; replace, pickle and the explicit
+    constructor give the same fields; a bad status, mode, shape or memory is an error naming it."""
+    import pickle
+
+    shield = Shield(CFG)
+    rng = np.random.default_rng(7)
+    states = _random_states(rng, 300, vmax=1.0, wmax=1.0, outside=False)
+    states[:40, :2] = rng.uniform(-0.04, 0.04, (40, 2))  # some in the capture disk
+    ups = rng.uniform(-1.0, 1.0, (300, 3))
+    memories = rng.integers(0, qp.MEM_ALL + 1, 300)
+    batch = shield.project_batch(states, ups, theta_v="auto", memory=memories)
+    seen = set()
+    fields = ("u", "u_policy", "status", "h", "active", "slack", "in_capture", "theta_v", "mode", "b",
+              "lock_certified", "memory")
+    for i in range(300):
+        one = shield.project(states[i], ups[i], theta_v="auto", memory=int(memories[i]))
+        row = batch[i]
+        seen.add((one.status, one.mode, one.lock_certified, bool(one.active.any())))
+        for copy in (row, pickle.loads(pickle.dumps(one)), one.replace(), ShieldResult(
+                **{k: getattr(one, k) for k in fields})):
+            for k in fields:
+                a, b = getattr(one, k), getattr(copy, k)
+                assert type(a) is type(b) and np.array_equal(a, b), (i, k, a, b)
+        assert one.active.dtype == np.bool_ and one.memory == int(batch.b[i, qp.OB_MEMORY])
+        assert one.correction == float(np.linalg.norm(one.u - one.u_policy))
+    # every status and mode, certified or not, with and without active rows, was compared
+    assert {s for s, *_ in seen} == {"optimal", "relaxed", "fallback"} and {m for _, m, *_ in seen} == {
+        "keepout", "capture"}
+    assert {c for *_, c, _ in seen} == {True, False} and {a for *_, a in seen} == {True, False}
+    for k in fields:
+        with pytest.raises(AttributeError):
+            setattr(one, k, getattr(one, k))
+    moved = one.replace(u=one.u + 1.0, status="fallback")
+    assert np.array_equal(moved.u, one.u + 1.0) and moved.status == "fallback"
+    assert np.array_equal(moved.h, one.h) and moved.memory == one.memory
+    good = {k: getattr(one, k) for k in fields}
+    for bad, match in (({"status": "ok"}, "status"), ({"mode": "dock"}, "mode"), ({"u": np.zeros(2)}, "u must"),
+                       ({"in_capture": not one.in_capture}, "in_capture"), ({"memory": 0.5}, "memory")):
+        with pytest.raises(ValueError, match=match):
+            ShieldResult(**{**good, **bad})
+    with pytest.raises(TypeError, match="no fields"):
+        one.replace(U=1)
+    for bad in (-1, qp.MEM_ALL + 1, 1.0, True, "3"):
+        with pytest.raises(ValueError, match="memory"):
+            shield.project(states[0], ups[0], memory=bad)
 
 # ----------------------------------------------------------------- property tests
 def _scaled_row_norms(G):
