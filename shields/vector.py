@@ -200,16 +200,18 @@ class ShieldedVectorEnv(VectorWrapper):
              base.rng_rows, base.steps, base.max_steps, base.rewards, base.flags, base.outs, base.observations, base.codes, self.shield.params,
              self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
-        if stepped.any() or final.any():
+        any_stepped, any_final = bool(stepped.any()), bool(final.any())
+        if any_stepped or any_final:
             values = self.step_info()
-            if stepped.any():
+            if any_stepped:
                 self.lock_mode[stepped] = values["shield_lock_mode"][stepped]
-                add_info_arrays(infos, values if not final.any() else {k: v.copy() for k, v in values.items()},
+                add_info_arrays(infos, values if not any_final else {k: v.copy() for k, v in values.items()},
                                 stepped)
-            if final.any():
+            if any_final:
                 add_info_arrays(infos["final_info"], values, final)
-        for i in np.flatnonzero(reset):
-            self._reset_shield(int(i), infos)
+        if reset.any():
+            for i in np.flatnonzero(reset):
+                self._reset_shield(int(i), infos)
         return obs, rewards, terminated, truncated, infos
 
     def step_info(self) -> dict[str, np.ndarray]:

@@ -286,9 +286,8 @@ class SliderDockVectorEnv(VectorEnv):
                 raise ValueError(f"actions must be real numbers (not {a.dtype}), got {actions!r}")
             a = a.astype(np.float64)
         a = np.ascontiguousarray(a)
-        finite = np.isfinite(a).all(axis=1)
-        if not finite.all():
-            i = int(np.flatnonzero(~finite)[0])
+        if not np.isfinite(a).all():
+            i = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
             raise ValueError(f"actions must be finite; environment {i} got {a[i].tolist()}; nothing was changed")
         return a, ~self._ended
 
@@ -310,22 +309,27 @@ class SliderDockVectorEnv(VectorEnv):
         truncated = self.flags[:, 1] & run
         rewards = np.where(run, self.rewards, 0.0)
         ended = terminated | truncated
+        any_ended = bool(ended.any())  # each reduction once: on a few environments they cost as much as the step
         infos: dict[str, Any] = {}
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             reset = self._ended.copy()
             stepped, final = run, np.zeros(n, dtype=np.bool_)
+            any_final, any_reset = False, bool(reset.any())
             self._ended = ended
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             reset = ended
-            stepped, final = run & ~ended, ended
+            stepped, final = (run & ~ended if any_ended else run), ended
+            any_final = any_reset = any_ended
         else:  # DISABLED
             reset = np.zeros(n, dtype=np.bool_)
             stepped, final = run, np.zeros(n, dtype=np.bool_)
+            any_final = any_reset = False
             self._ended = self._ended | ended
-        values = self.step_info() if (stepped.any() or final.any()) else {}
-        if stepped.any():
-            add_info_arrays(infos, values if not final.any() else {k: v.copy() for k, v in values.items()}, stepped)
-        if final.any():
+        any_stepped = bool(stepped.any())
+        values = self.step_info() if (any_stepped or any_final) else {}
+        if any_stepped:
+            add_info_arrays(infos, values if not any_final else {k: v.copy() for k, v in values.items()}, stepped)
+        if any_final:
             obs_final = self.observations.copy()
             final_info: dict[str, Any] = {}
             add_info_arrays(final_info, values, final)
@@ -334,8 +338,9 @@ class SliderDockVectorEnv(VectorEnv):
                 fo[i] = obs_final[i]
             infos["final_obs"], infos["_final_obs"] = fo, final.copy()
             infos["final_info"], infos["_final_info"] = final_info, final.copy()
-        for i in np.flatnonzero(reset):
-            infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
+        if any_reset:
+            for i in np.flatnonzero(reset):
+                infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
         return self.observations.copy(), rewards, terminated, truncated, infos, stepped, final, reset
 
     def step_info(self) -> dict[str, np.ndarray]:
