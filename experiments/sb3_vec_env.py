@@ -30,21 +30,28 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 
 def _per_env(infos: dict[str, Any], n: int, skip=("final_obs", "final_info")) -> list[dict[str, Any]]:
-    """A Gymnasium vector info (arrays and ``"_"`` masks) as one dict per environment."""
-    out: list[dict[str, Any]] = [{} for _ in range(n)]
+    """A Gymnasium vector info (arrays and ``"_"`` masks) as one dict per environment, as N single environments
+    give them: a row of a 2-D array as that row (a view), an entry of a 1-D array as a Python scalar
+    (``tolist``: the single environment's ``bool``, ``float``, ``str``), a nested info as per-environment dicts."""
+    keys, columns, partial = [], [], []
     for key, value in infos.items():
-        if key.startswith("_") or key in skip:
+        if key[0] == "_" or key in skip:
             continue
+        rows = _per_env(value, n, ()) if isinstance(value, dict) else (
+            value.tolist() if value.ndim == 1 else list(value))
         mask = infos.get("_" + key)
-        if isinstance(value, dict):
-            sub = _per_env(value, n, ())
-            for i in range(n):
-                if mask is None or mask[i]:
-                    out[i][key] = sub[i]
-            continue
-        for i in range(n):
-            if mask is None or mask[i]:
-                out[i][key] = value[i]
+        if mask is not None:
+            present = mask.tolist()
+            if not all(present):
+                partial.append((key, rows, present))
+                continue
+        keys.append(key)
+        columns.append(rows)
+    out = [dict(zip(keys, values)) for values in zip(*columns)] if columns else [{} for _ in range(n)]
+    for key, rows, present in partial:
+        for d, value, has in zip(out, rows, present):
+            if has:
+                d[key] = value
     return out
 
 

@@ -49,6 +49,8 @@ def test_adapter_steps_as_dummy_vec_env_with_terminal_observation_and_timelimit_
             assert set(infos[i]) == set(infos_d[i]), (t, i, set(infos[i]) ^ set(infos_d[i]))
             for k in infos[i]:
                 assert _equal(infos[i][k], infos_d[i][k]), (t, i, k, infos[i][k], infos_d[i][k])
+                # the single environment's types too: Python scalars, arrays (not NumPy scalars)
+                assert type(infos[i][k]) is type(infos_d[i][k]), (t, i, k, infos[i][k], infos_d[i][k])
             assert infos[i]["TimeLimit.truncated"] is infos_d[i]["TimeLimit.truncated"]
             if done[i]:
                 # the ended episode's last observation and info; the new one's in reset_infos
