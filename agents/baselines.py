@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -29,6 +29,19 @@ class RandomAgent:
         # rng.uniform(-u_max, u_max, size=shape), which is low + (high - low) * random() elementwise, without
         # its per-call checks of array bounds (the same numbers, bit for bit)
         return self._low + self._range * self.rng.random(shape), state
+
+    @classmethod
+    def batched(cls, agents: list["RandomAgent"]) -> Callable[[np.ndarray], np.ndarray]:
+        """A function of an (N, ...) batch of observations whose row i is, bit for bit,
+        ``agents[i].predict(observation_i)[0]``: each agent draws from its own generator, in turn; the map
+        onto U, elementwise, runs on the batch. The agents' bounds are read once, here."""
+        rngs = [a.rng for a in agents]
+        lows, ranges = np.stack([a._low for a in agents]), np.stack([a._range for a in agents])
+
+        def act(observations) -> np.ndarray:
+            return lows + ranges * np.stack([g.random((3,)) for g in rngs])
+
+        return act
 
 
 class AdversarialAgent:
@@ -59,3 +72,25 @@ class AdversarialAgent:
         w = self.rng.uniform(-self.u_max[2], self.u_max[2], size=(obs.shape[0], 1))
         u = np.concatenate([lin, w], axis=1)
         return (u[0] if single else u), state
+
+    @classmethod
+    def batched(cls, agents: list["AdversarialAgent"]) -> Callable[[np.ndarray], np.ndarray]:
+        """A function of an (N, 6) batch of states whose row i is, bit for bit, ``agents[i].predict(state_i)[0]``:
+        the push, elementwise in the state, runs on the batch; each agent draws its yaw rate from its own
+        generator, in turn (``uniform(low, high)`` is ``low + (high - low) * random()``, NumPy's own formula).
+        The agents' targets and bounds are read once, here."""
+        rngs = [a.rng for a in agents]
+        targets = np.stack([a.target for a in agents])
+        u_xy = np.stack([a.u_max[:2] for a in agents])
+        low = np.array([-a.u_max[2] for a in agents])
+        span = np.array([a.u_max[2] for a in agents]) - low
+
+        def act(observations) -> np.ndarray:
+            obs, _ = as_batch(observations, 6, "AdversarialAgent")
+            d = targets - obs[:, :2]
+            scale = np.max(np.abs(d) / u_xy, axis=1, keepdims=True)
+            lin = d / np.maximum(scale, 1e-12)
+            w = low + span * np.array([g.random() for g in rngs])
+            return np.concatenate([lin, w[:, None]], axis=1)
+
+        return act

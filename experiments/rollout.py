@@ -39,7 +39,7 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
 from shields.vector import ShieldedVectorEnv
-from slider_gym.wrappers import ExactState, state_relative_to_port
+from slider_gym.wrappers import ExactState, states_relative_to_ports
 
 OBSERVATION_KINDS = ("obs", "state", "state_port")
 ACTION_KINDS = ("physical", "unit")
@@ -314,14 +314,25 @@ def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", a
     return env
 
 
-def _act(agents: list, obs: np.ndarray, first: bool) -> np.ndarray:
-    """The agents' actions for the rows of ``obs``: one batched call of a shared agent's ``predict_rows``
-    (row i bit for bit its ``predict`` on row i), else each agent's ``predict`` on its row."""
+def _actor(agents: list):
+    """A function ``(observations, first) -> actions`` for the rows of a batch, row i bit for bit
+    ``agents[i].predict`` on row i: one call of a shared agent's ``predict_rows``, or of the function the
+    agents' class builds for them (``batched``: agents of one class, each with its own generator), else
+    each agent's ``predict`` on its row."""
+    kind = type(agents[0])
     if all(a is agents[0] for a in agents) and hasattr(agents[0], "predict_rows"):
-        return np.asarray(agents[0].predict_rows(obs))
-    start = np.array([first])
-    return np.stack([np.asarray(a.predict(o, state=None, episode_start=start, deterministic=True)[0])
-                     for a, o in zip(agents, obs)])
+        rows = agents[0].predict_rows
+        return lambda obs, first: np.asarray(rows(obs))
+    if hasattr(kind, "batched") and all(type(a) is kind for a in agents):
+        act = kind.batched(agents)
+        return lambda obs, first: np.asarray(act(obs))
+
+    def each(obs, first):
+        start = np.array([first])
+        return np.stack([np.asarray(a.predict(o, state=None, episode_start=start, deterministic=True)[0])
+                         for a, o in zip(agents, obs)])
+
+    return each
 
 
 def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | None = None,
@@ -350,6 +361,7 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
     if len(kinds) != 1:
         raise ValueError(f"the agents must share observation_kind, action_kind and hold, got {sorted(kinds)}")
     ((observation_kind, action_kind, hold),) = kinds
+    act = _actor(agents)
     env = make_vector_env(n, shield=shield, hold=1, autoreset_mode="Disabled", parallel=parallel,
                           shield_overrides=shield_overrides if shield else None, **config)
     capture = env.unwrapped.config.capture
@@ -369,11 +381,11 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
                 break
             if observation_kind == "state":
                 seen = info["state"]
-            elif observation_kind == "state_port":  # ExactState(port=True), row by row (its very arithmetic)
-                seen = np.stack([state_relative_to_port(s, p) for s, p in zip(info["state"], info["port"])])
+            elif observation_kind == "state_port":  # ExactState(port=True): its very arithmetic, row by row
+                seen = states_relative_to_ports(info["state"], info["port"])
             else:
                 seen = obs
-            actions = _act(agents, seen, t == 0)
+            actions = act(seen, t == 0)
             if to_space is not None:
                 actions = to_space(actions)
         obs, reward, terminated, truncated, info = env.step(actions)

@@ -48,3 +48,15 @@ def state_relative_to_port(state: np.ndarray, port: np.ndarray) -> np.ndarray:
     c, sn = np.cos(s[2]), np.sin(s[2])
     vx, vy = c * p[2] + sn * p[3], -sn * p[2] + c * p[3]  # the port's velocity in the body frame
     return np.array([s[0] - p[0], s[1] - p[1], s[2], s[3] - vx, s[4] - vy, s[5], p[2], p[3]])
+
+
+def states_relative_to_ports(states: np.ndarray, ports: np.ndarray) -> np.ndarray:
+    """:func:`state_relative_to_port` for N rows, (N, 6) and (N, >= 4), as an (N, 8) array, row i bit for bit
+    its value on row i: the rows whose port is fixed at the origin at once (the state and two zeros), the
+    others one by one."""
+    out = np.zeros((states.shape[0], 8))
+    out[:, :6] = states
+    moving = np.flatnonzero((ports[:, :4] != 0.0).any(axis=1))
+    for i in moving.tolist():
+        out[i] = state_relative_to_port(states[i], ports[i])
+    return out

@@ -92,3 +92,35 @@ def test_metrics_summary_counts_and_rates():
     with pytest.raises(ValueError, match="nope"):
         format_table([grouped], ("nope",))
     assert set(COLUMNS) >= {"success_rate", "violation_episode_rate", "min_h1"}
+
+
+def _episodes_equal(a, b) -> None:
+    for field in ("states", "ports", "h", "u_policy", "u_applied", "status", "lock_mode", "in_capture", "reward"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.shape == y.shape and x.tobytes() == y.tobytes(), field
+    for field in ("docked", "collided_any", "truncated", "time", "off_table"):
+        assert getattr(a, field) == getattr(b, field), field
+
+
+@pytest.mark.parametrize("name, shield, config", [
+    ("nominal", True, {}), ("nominal", False, {"station_motion": "circle"}), ("nominal", True, {"station_motion": "circle"}),
+    ("random", True, {}), ("random", False, {}), ("adversarial", True, {}), ("adversarial", False, {}),
+    ("ppo-shielded", True, {})])
+def test_vector_episodes_are_the_single_env_episodes_bit_for_bit(name, shield, config):
+    """run_vector_episodes (one vector env; batched actions: a shared agent's predict_rows, the seeded agents'
+    batched predictors, the port-relative observation of many rows at once) records, episode by episode, what
+    run_episode records in the single-env stack with the same seeds."""
+    from experiments.evaluation import SEEDED_AGENTS, make_agent
+    from experiments.rollout import run_vector_episodes
+    from slider_gym.config import SliderConfig
+
+    cfg = SliderConfig(terminate_on_collision=False, **config)
+    seeds = [11, 12, 13, 14]
+    def agents():
+        return [make_agent(name, s, cfg) for s in seeds] if name in SEEDED_AGENTS else [make_agent(name, 0, cfg)] * 4
+    vec = run_vector_episodes(agents(), seeds, shield=shield, max_steps=400, terminate_on_collision=False, **config)
+    singles = agents()
+    for agent, seed, ep in zip(singles, seeds, vec):
+        env = make_agent_env(agent, shield=shield, terminate_on_collision=False, **config)
+        _episodes_equal(ep, run_episode(env, agent, seed=seed, max_steps=400))
+    assert len({ep.states[-1].tobytes() for ep in vec}) == 4  # the episodes differ: the comparison has teeth
