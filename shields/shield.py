@@ -33,8 +33,9 @@ _FIELDS = ("u", "u_policy", "status", "h", "active", "slack", "in_capture", "the
 
 
 class ShieldResult:
-    """One projection, read-only. Arrays are float64, in a buffer of the result's own (nothing here refers to
-    solver state or to the caller's arrays).
+    """One projection. Arrays are float64, in a buffer of the result's own (nothing here refers to solver state
+    or to the caller's arrays); the fields cannot be reassigned (the arrays are views of that buffer, so writing
+    into one changes the result).
 
     Attributes
     ----------
