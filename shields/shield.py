@@ -192,6 +192,19 @@ def _memory(memory) -> int:
     return int(memory)
 
 
+def _memories(memory, n: int) -> np.ndarray:
+    """N certificate memories as an (N,) int64 array, or a ``ValueError`` naming the first bad one."""
+    raw = np.asarray(memory)
+    if raw.shape != (n,) or raw.dtype.kind not in "iu":
+        raise ValueError(f"memory must be an integer array of shape ({n},) of certificate memories, got "
+                         f"{raw.dtype} of shape {raw.shape}")
+    bad = np.flatnonzero((raw < 0) | (raw > qp.MEM_ALL))
+    if bad.size:
+        raise ValueError(f"memory must hold certificate memories (integers in [0, {qp.MEM_ALL}]); entry "
+                         f"{int(bad[0])} is {raw[bad[0]]!r}")
+    return raw.astype(np.int64)
+
+
 def _is_vector(value, n: int) -> bool:
     """Whether ``value`` is a float64 or float32 ndarray of shape (n,): the compiled call takes it as it is
     (and checks that it is finite)."""
@@ -395,7 +408,7 @@ class Shield:
         out_u, out_act = np.empty((n, 3)), np.zeros((n, 3), dtype=np.bool_)
         out_s, out_h, out_b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, qp.N_OUTB))
         out_st, out_md = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        mem = np.zeros(n, dtype=np.int64) if memory is None else np.asarray(memory, dtype=np.int64).reshape(n)
+        mem = np.zeros(n, dtype=np.int64) if memory is None else _memories(memory, n)
         t0 = time.perf_counter()
         if self._cvx is None:
             run = qp.project_batch_parallel if (n >= PARALLEL_MIN_STATES if parallel is None else parallel) \

@@ -531,6 +531,10 @@ def test_the_result_is_one_read_only_record_with_every_field_of_the_batch():
     for bad in (-1, qp.MEM_ALL + 1, 1.0, True, "3"):
         with pytest.raises(ValueError, match="memory"):
             shield.project(states[0], ups[0], memory=bad)
+    for bad, match in ((memories.astype(float), "integer array"), (memories[:-1], "shape"),
+                       (np.where(np.arange(300) == 7, qp.MEM_ALL + 1, memories), "entry 7")):
+        with pytest.raises(ValueError, match=match):
+            shield.project_batch(states, ups, memory=bad)
 
 # ----------------------------------------------------------------- property tests
 def _scaled_row_norms(G):
