@@ -23,8 +23,9 @@ in chunks spread over the worker processes (:func:`experiments.evaluation.run_jo
     python benchmarks/safety_montecarlo.py --episodes 100000 --unshielded-episodes 1000   # the README's study
     python benchmarks/safety_montecarlo.py --engine ray [--address auto]                  # on Ray
 
-Episode seeds are ``SeedSequence(--seed).spawn(N)`` (:func:`experiments.engine.spawn_seeds`),
-the same whichever engine and however they are sharded.
+Episode seeds are ``SeedSequence(--seed).spawn(...)`` (:func:`experiments.engine.spawn_seeds`),
+the same whichever engine and however they are sharded; episode ``i`` has child ``i``'s seed, and
+``--first F`` runs episodes ``F, F+1, ...``, so that a study can be extended by a later run.
 
 It writes ``montecarlo.json`` to the output folder and prints a table.
 """
@@ -34,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -48,12 +50,24 @@ DETAIL_LIMIT = 10_000
 """Per-episode rows are written to the JSON up to this many episodes (or with --details)."""
 
 
+def revision() -> str | None:
+    """The git commit this script runs from (None outside a git checkout), recorded in the JSON."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip()
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=1000, help="shielded episodes per policy")
     parser.add_argument("--unshielded-episodes", type=int, default=None,
                         help="unshielded episodes per policy (default: --episodes)")
     parser.add_argument("--seed", type=int, default=10_000, help="root of the episodes' SeedSequence")
+    parser.add_argument("--first", type=int, default=0,
+                        help="index of the first episode in the SeedSequence (to extend an earlier run)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--engine", choices=ENGINES, default="local", help="local process pool or Ray tasks")
     parser.add_argument("--address", default=None, help="a running Ray cluster (with --engine ray)")
@@ -72,13 +86,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     unshielded = args.episodes if args.unshielded_episodes is None else args.unshielded_episodes
     if unshielded < 0:
         parser.error(f"--unshielded-episodes must be >= 0, got {unshielded}")
+    if args.first < 0:
+        parser.error(f"--first must be >= 0, got {args.first}")
     try:
         engine = Engine(args.engine, args.workers, args.address)
     except ValueError as exc:
         parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
 
-    seeds = spawn_seeds(args.seed, max(args.episodes, unshielded))
+    seeds = spawn_seeds(args.seed, args.first + max(args.episodes, unshielded))[args.first:]
     jobs = [Job(p, s, part, env_kwargs=(("terminate_on_collision", False),),
                 shield_overrides=(("margin", args.margin),) if s else ())
             for p in policies for s in (True, False)
@@ -89,11 +105,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     wall = time.perf_counter() - t0
     print(format_table(table, COLUMNS))
     print(f"\n{len(rows)} episodes in {wall:.0f} s (margin={args.margin}, SeedSequence({args.seed}).spawn, "
+          f"episodes from {args.first}, "
           f"engine {args.engine})")
     detail = rows if (args.details or len(rows) <= DETAIL_LIMIT) else None
     (args.out / "montecarlo.json").write_text(json.dumps(
-        {"margin": args.margin, "seed_root": args.seed, "episodes": args.episodes, "unshielded_episodes": unshielded,
-         "engine": args.engine, "wall_s": wall, "table": table, "episodes_detail": detail}, indent=1))
+        {"margin": args.margin, "seed_root": args.seed, "first_episode": args.first, "episodes": args.episodes,
+         "unshielded_episodes": unshielded, "engine": args.engine, "revision": revision(), "wall_s": wall,
+         "table": table, "episodes_detail": detail}, indent=1))
     print(f"wrote {args.out / 'montecarlo.json'}")
     return table
 
