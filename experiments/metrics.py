@@ -175,6 +175,65 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+SUMMARY_FIELDS = ("episodes", "docked_episodes", "success_rate", "violating_episodes", "violation_episode_rate",
+                  "violation_ucb95", "violating_steps", "lock_lost_episodes", "lock_lost_episode_rate",
+                  "lock_lost_steps", "min_h1", "violation_time_fraction", "median_time_to_dock", "mean_correction",
+                  "relaxed_solves", "fallback_solves", "stalled_episodes", "stall_episode_rate", "off_table_episodes",
+                  "off_table_episode_rate", "steps")
+"""The fields of :func:`summary`, in its order."""
+
+
+MERGE_LEFT_OUT = ("median_time_to_dock",)
+"""Summary fields that are not a function of the parts' summaries (a median of medians is not the median)."""
+
+
+def merge_summaries(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The :func:`summary` of the union of disjoint sets of episodes, from their summaries ``parts``.
+
+    So that a study run in pieces (more episodes later, or on other machines) reports one
+    figure. Counts add; ``min_h1`` is the least; the rates and ``violation_ucb95`` are
+    recomputed from the summed counts; ``mean_correction`` (a mean over episodes) is the
+    episode-weighted mean. The fields :data:`MERGE_LEFT_OUT` cannot be recovered from
+    summaries and are left out of the result, not estimated. That the episode sets are
+    disjoint is the caller's to check (the summaries do not say which episodes they hold).
+    Each part must have :func:`summary`'s fields (those of :data:`MERGE_LEFT_OUT` may be
+    missing, as in a merged summary) and no others, else a ``ValueError`` naming them.
+    """
+    if not parts:
+        raise ValueError("merge_summaries needs at least one summary")
+    allowed, needed = set(SUMMARY_FIELDS), set(SUMMARY_FIELDS) - set(MERGE_LEFT_OUT)
+    for i, part in enumerate(parts):
+        if not needed <= set(part) <= allowed:
+            raise ValueError(f"part {i} is not a summary: missing {sorted(needed - set(part))}, "
+                             f"unknown {sorted(set(part) - allowed)}")
+    total = {k: sum(p[k] for p in parts) for k in (
+        "episodes", "docked_episodes", "violating_episodes", "violating_steps", "lock_lost_episodes",
+        "lock_lost_steps", "relaxed_solves", "fallback_solves", "stalled_episodes", "off_table_episodes", "steps")}
+    n = total["episodes"]
+    return {
+        "episodes": n,
+        "docked_episodes": total["docked_episodes"],
+        "success_rate": total["docked_episodes"] / n,
+        "violating_episodes": total["violating_episodes"],
+        "violation_episode_rate": total["violating_episodes"] / n,
+        "violation_ucb95": upper_bound(total["violating_episodes"], n),
+        "violating_steps": total["violating_steps"],
+        "lock_lost_episodes": total["lock_lost_episodes"],
+        "lock_lost_episode_rate": total["lock_lost_episodes"] / n,
+        "lock_lost_steps": total["lock_lost_steps"],
+        "min_h1": min(p["min_h1"] for p in parts),
+        "violation_time_fraction": total["violating_steps"] / max(total["steps"], 1),
+        "mean_correction": float(sum(p["episodes"] * p["mean_correction"] for p in parts) / n),
+        "relaxed_solves": total["relaxed_solves"],
+        "fallback_solves": total["fallback_solves"],
+        "stalled_episodes": total["stalled_episodes"],
+        "stall_episode_rate": total["stalled_episodes"] / n,
+        "off_table_episodes": total["off_table_episodes"],
+        "off_table_episode_rate": total["off_table_episodes"] / n,
+        "steps": total["steps"],
+    }
+
+
 def summarise(rows: list[dict[str, Any]], by: Iterable[str] = ("agent", "shield")) -> list[dict[str, Any]]:
     """One :func:`summary` per group of ``rows`` (grouped by the keys ``by``), in first-seen order."""
     by = tuple(by)

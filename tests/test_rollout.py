@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from agents import NominalController, RandomAgent
-from experiments.metrics import COLUMNS, episode_metrics, format_table, summarise, summary
+from experiments.metrics import (COLUMNS, MERGE_LEFT_OUT, SUMMARY_FIELDS, episode_metrics, format_table,
+                                 merge_summaries, summarise, summary)
 from experiments.rollout import PeriodRecorder, find_wrapper, make_agent_env, make_env, require, run_episode
 from shields import ShieldWrapper
 
@@ -92,6 +93,88 @@ def test_metrics_summary_counts_and_rates():
     with pytest.raises(ValueError, match="nope"):
         format_table([grouped], ("nope",))
     assert set(COLUMNS) >= {"success_rate", "violation_episode_rate", "min_h1"}
+
+
+def _synthetic_rows(rng, n, shielded):
+    rows = []
+    for _ in range(n):
+        docked = bool(rng.random() < 0.6)
+        violating = int(rng.integers(0, 5)) if rng.random() < 0.2 else 0
+        steps = int(rng.integers(10, 6000))
+        rows.append({"min_h1": float(rng.normal(0.5, 1.0)), "violating_steps": violating, "steps": steps,
+                     "lock_lost": bool(rng.random() < 0.1), "lock_lost_steps": int(rng.integers(0, 3)),
+                     "docked": docked, "time_to_dock": steps * 0.01 if docked else float("nan"),
+                     "mean_correction": float(rng.random()) if shielded else float("nan"),
+                     "relaxed": int(rng.integers(0, 4)), "fallback": int(rng.integers(0, 2)),
+                     "stalled": bool(rng.random() < 0.05), "longest_stall": float(rng.random()),
+                     "off_table": bool(rng.random() < 0.05)})
+    return rows
+
+
+@pytest.mark.parametrize("shielded", [True, False])
+def test_merged_summaries_are_the_summary_of_all_the_episodes(shielded):
+    """A study run in parts (safety_montecarlo.py --first) reports the figure of the whole: counts, least h1,
+    recomputed rates and bound, the episode-weighted mean correction; the median time to dock is left out."""
+    rng = np.random.default_rng(7)
+    rows = _synthetic_rows(rng, 400, shielded)
+    whole = summary(rows)
+    assert tuple(whole) == SUMMARY_FIELDS
+    for cuts in ([1], [37, 380], [100, 101, 250, 399]):  # unequal parts: an unweighted mean would differ
+        parts = [summary(p) for p in np.split(np.array(rows, dtype=object), cuts)]
+        merged = merge_summaries(parts)
+        assert set(merged) == set(SUMMARY_FIELDS) - set(MERGE_LEFT_OUT)
+        for key, value in merged.items():
+            if key == "mean_correction":
+                assert (np.isnan(value) and np.isnan(whole[key])) if not shielded else value == pytest.approx(
+                    whole[key], rel=1e-12), key
+            else:
+                assert value == whole[key], key
+        assert merge_summaries([merge_summaries(parts[:1]), merge_summaries(parts[1:])]) == pytest.approx(
+            merged, nan_ok=True)  # a merged summary merges again
+    with pytest.raises(ValueError, match="steps"):
+        merge_summaries([{k: v for k, v in whole.items() if k != "steps"}])
+    with pytest.raises(ValueError, match="nope"):
+        merge_summaries([{**whole, "nope": 1}])
+    with pytest.raises(ValueError, match="at least one"):
+        merge_summaries([])
+
+
+def test_the_montecarlo_merge_script_reports_the_whole_study_and_refuses_overlaps(tmp_path, monkeypatch, capsys):
+    """benchmarks/merge_montecarlo.py on runs of episodes [0, 150) and [150, 400): the study of all 400."""
+    import json
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    import merge_montecarlo
+
+    rng = np.random.default_rng(3)
+    rows = {s: _synthetic_rows(rng, 400, s) for s in (True, False)}
+
+    def run(name, first, n, unshielded, **extra):
+        table = [{"agent": "random", "shield": True, **summary(rows[True][first:first + n])}]
+        if unshielded:
+            table.append({"agent": "random", "shield": False, **summary(rows[False][first:first + unshielded])})
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"margin": 1.0, "seed_root": 10_000, "first_episode": first, "episodes": n,
+                                    "unshielded_episodes": unshielded, "revision": None, "wall_s": 1.0,
+                                    "table": table, **extra}))
+        return str(path)
+
+    a, b = run("a", 0, 150, 20), run("b", 150, 250, 0)
+    table = merge_montecarlo.main([a, b, "--out", str(tmp_path / "m")])
+    on, off = table
+    assert on["episode_ranges"] == [[0, 400]] and off["episode_ranges"] == [[0, 20]]
+    whole = summary(rows[True])
+    assert {k: on[k] for k in whole if k not in MERGE_LEFT_OUT} == pytest.approx(
+        {k: v for k, v in whole.items() if k not in MERGE_LEFT_OUT}, rel=1e-12)
+    assert off["episodes"] == 20 and off["violating_episodes"] == summary(rows[False][:20])["violating_episodes"]
+    assert json.loads((tmp_path / "m" / "montecarlo.json").read_text())["table"][0]["episodes"] == 400
+    capsys.readouterr()
+    for other, message in ((run("c", 100, 150, 0), "overlap"),  # episodes [100, 150) are in both runs
+                           (run("d", 150, 10, 0, margin=0.0), "differ in margin")):
+        with pytest.raises(SystemExit):
+            merge_montecarlo.main([a, other, "--out", str(tmp_path / "m")])
+        assert message in capsys.readouterr().err
 
 
 def _episodes_equal(a, b) -> None:
