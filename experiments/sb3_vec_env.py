@@ -21,7 +21,7 @@ would need a step of its own, which is logic, not translation.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Iterable
 
 import gymnasium as gym
 import numpy as np
@@ -29,15 +29,18 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 
-def _per_env(infos: dict[str, Any], n: int, skip=("final_obs", "final_info")) -> list[dict[str, Any]]:
+def _per_env(infos: dict[str, Any], n: int, keep: frozenset[str] | None = None,
+             skip=("final_obs", "final_info")) -> list[dict[str, Any]]:
     """A Gymnasium vector info (arrays and ``"_"`` masks) as one dict per environment, as N single environments
     give them: a row of a 2-D array as that row (a view), an entry of a 1-D array as a Python scalar
-    (``tolist``: the single environment's ``bool``, ``float``, ``str``), a nested info as per-environment dicts."""
+    (``tolist``: the single environment's ``bool``, ``float``, ``str``), a nested info as per-environment dicts.
+    With ``keep``, only those keys (and in a nested info too)."""
     keys, columns, partial = [], [], []
-    for key, value in infos.items():
+    for key in (infos if keep is None else [k for k in infos if k in keep]):
         if key[0] == "_" or key in skip:
             continue
-        rows = _per_env(value, n, ()) if isinstance(value, dict) else (
+        value = infos[key]
+        rows = _per_env(value, n, keep, ()) if isinstance(value, dict) else (
             value.tolist() if value.ndim == 1 else list(value))
         mask = infos.get("_" + key)
         if mask is not None:
@@ -63,14 +66,26 @@ class SB3VecEnv(VecEnv):
     venv : gymnasium.vector.VectorEnv
         E.g. ``experiments.rollout.make_vector_env(8, autoreset_mode="SameStep")``; its
         ``single_observation_space`` and ``single_action_space`` become the VecEnv's spaces.
+    info_keys : iterable of str, optional
+        The info keys to hand on (with SB3's own, ``terminal_observation`` and
+        ``TimeLimit.truncated``); default every key, as ``DummyVecEnv`` of single
+        environments gives them. One dict per environment per step costs about 0.4 us a key
+        (a tenth of a shielded training step with all 28 keys): a learner that reads a few
+        keys (SB3 reads ``is_success``) can ask for those. A key that no environment's info
+        has in a step is an error naming it (a misspelt key is not left out quietly).
     """
 
-    def __init__(self, venv: gym.vector.VectorEnv):
+    def __init__(self, venv: gym.vector.VectorEnv, info_keys: Iterable[str] | None = None):
         mode = venv.metadata.get("autoreset_mode")
         if mode != AutoresetMode.SAME_STEP:
             raise ValueError(f"SB3VecEnv needs a vector environment with autoreset_mode=SameStep (SB3 resets an "
                              f"environment in the step that ends its episode), got {mode!r}")
         self.venv = venv
+        if isinstance(info_keys, str):
+            raise ValueError(f"info_keys must be an iterable of keys, got the string {info_keys!r}")
+        self.info_keys = None if info_keys is None else frozenset(info_keys)
+        if self.info_keys is not None and not all(isinstance(k, str) for k in self.info_keys):
+            raise ValueError(f"info_keys must be strings, got {sorted(map(repr, self.info_keys))}")
         self._actions: np.ndarray | None = None
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
 
@@ -80,7 +95,7 @@ class SB3VecEnv(VecEnv):
         if any(o != self._options[0] for o in self._options):
             raise ValueError("SB3VecEnv passes one options dict to every environment; got different ones")
         obs, infos = self.venv.reset(seed=seeds, options=options)
-        self.reset_infos = _per_env(infos, self.num_envs)
+        self.reset_infos = _per_env(infos, self.num_envs, self.info_keys)
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -91,9 +106,15 @@ class SB3VecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
         dones = terminated | truncated
-        out = _per_env(infos, self.num_envs)
+        keep = self.info_keys
+        if keep is not None and not keep <= infos.keys():
+            missing = keep - infos.keys() - infos.get("final_info", {}).keys()
+            if missing:
+                raise KeyError(f"SB3VecEnv: info_keys {sorted(missing)} are in no environment's info; "
+                               f"the keys are {sorted(k for k in infos if k[0] != '_')}")
+        out = _per_env(infos, self.num_envs, keep)
         if dones.any():
-            final = _per_env(infos["final_info"], self.num_envs)
+            final = _per_env(infos["final_info"], self.num_envs, keep)
             for i in np.flatnonzero(dones):
                 self.reset_infos[i] = out[i]
                 out[i] = final[i]

@@ -36,15 +36,23 @@ def make_train_env(shield: bool, hold: int, backend: str = "fast", **config: Any
     return thunk
 
 
-def make_native_train_env(shield: bool, hold: int, n_envs: int, **config: Any):
+TRAIN_INFO_KEYS = ("is_success",)
+"""The info keys PPO's training reads (SB3 logs ``is_success`` as ``rollout/success_rate``); the
+evaluation (:class:`SafetyEvalCallback`) runs episodes of its own and reads every key there."""
+
+
+def make_native_train_env(shield: bool, hold: int, n_envs: int, info_keys: tuple[str, ...] | None = TRAIN_INFO_KEYS,
+                          **config: Any):
     """The training stack on the native vector environment, as an SB3 ``VecEnv``:
     ``make_vec("SliderDock-v0", hold) -> ShieldedVectorEnv -> [-1, 1]^3 onto U -> SB3VecEnv -> VecMonitor``,
     with ``SameStep`` autoreset (SB3's convention). ``VecMonitor`` records what SB3's ``Monitor`` does in
-    ``make_vec_env``'s stack (returns and lengths in policy steps)."""
+    ``make_vec_env``'s stack (returns and lengths in policy steps). The per-environment infos carry
+    ``info_keys`` (:data:`TRAIN_INFO_KEYS`, what training reads; ``None`` for every key of the single
+    environment's info, as ``DummyVecEnv`` gives them) and SB3's own keys."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     venv = make_vector_env(n_envs, shield=shield, action_kind="unit", hold=hold, autoreset_mode="SameStep", **config)
-    return VecMonitor(SB3VecEnv(venv))
+    return VecMonitor(SB3VecEnv(venv, info_keys=info_keys))
 
 
 def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, Any]:

@@ -63,6 +63,39 @@ def test_adapter_steps_as_dummy_vec_env_with_terminal_observation_and_timelimit_
     assert truncations == 2 * N  # 45 actions = 450 periods: two time limits per env
 
 
+def test_info_keys_hand_on_those_keys_of_every_info_and_refuse_a_misspelt_one():
+    """With ``info_keys`` each per-environment info (step, final and reset) is the full one restricted to
+    those keys and SB3's own; everything else the same step for step."""
+    make = lambda: make_vector_env(N, shield=True, action_kind="unit", hold=HOLD, autoreset_mode="SameStep",  # noqa: E731
+                                   max_episode_steps=LIMIT, terminate_on_collision=False)
+    keys = ("is_success", "shield_u", "state")
+    full, lean = SB3VecEnv(make()), SB3VecEnv(make(), info_keys=keys)
+    for venv in (full, lean):
+        venv.seed(7)
+    np.testing.assert_array_equal(full.reset(), lean.reset())
+    own = {"terminal_observation", "TimeLimit.truncated"}
+    assert all(set(i) == set(keys) - {"shield_u"} for i in lean.reset_infos)  # the reset info has no shield keys
+    rng = np.random.default_rng(1)
+    dones = 0
+    for t in range(45):
+        actions = rng.uniform(-1, 1, (N, 3)).astype(np.float32)
+        (obs, rew, done, infos), (obs_l, rew_l, done_l, infos_l) = full.step(actions), lean.step(actions)
+        np.testing.assert_array_equal(obs, obs_l)
+        assert np.array_equal(rew, rew_l) and np.array_equal(done, done_l)
+        for i in range(N):
+            assert set(infos_l[i]) == (set(keys) | own) & set(infos[i]), (t, i)
+            assert all(_equal(infos_l[i][k], infos[i][k]) for k in infos_l[i]), (t, i)
+            assert set(lean.reset_infos[i]) == set(keys) & set(full.reset_infos[i])
+        dones += int(done.sum())
+    assert dones == 2 * N
+    with pytest.raises(KeyError, match="is_sucess"):
+        bad = SB3VecEnv(make(), info_keys=("is_sucess",))
+        bad.reset()
+        bad.step(np.zeros((N, 3), np.float32))
+    with pytest.raises(ValueError, match="string"):
+        SB3VecEnv(make(), info_keys="is_success")
+
+
 def test_adapter_needs_same_step_autoreset():
     with pytest.raises(ValueError, match="SameStep"):
         SB3VecEnv(make_vector_env(2, autoreset_mode="NextStep"))
