@@ -177,6 +177,25 @@ def test_the_montecarlo_merge_script_reports_the_whole_study_and_refuses_overlap
         assert message in capsys.readouterr().err
 
 
+def test_a_montecarlo_run_from_episode_f_runs_the_same_episodes_as_a_run_from_0(tmp_path, monkeypatch):
+    """safety_montecarlo.py --first 1 --episodes 2: episodes 1 and 2 of the --episodes 3 run, row for row."""
+    import json
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    import safety_montecarlo
+
+    runs = {}
+    for first, n in ((0, 3), (1, 2)):
+        out = tmp_path / f"from{first}"
+        safety_montecarlo.main(["--policies", "nominal", "--episodes", str(n), "--first", str(first),
+                                "--unshielded-episodes", "0", "--workers", "1", "--details", "--out", str(out)])
+        runs[first] = json.loads((out / "montecarlo.json").read_text())
+    assert runs[1]["first_episode"] == 1 and runs[1]["episodes"] == 2
+    assert runs[1]["episodes_detail"] == runs[0]["episodes_detail"][1:]
+    assert len({r["seed"] for r in runs[0]["episodes_detail"]}) == 3
+
+
 def _episodes_equal(a, b) -> None:
     for field in ("states", "ports", "h", "u_policy", "u_applied", "status", "lock_mode", "in_capture", "reward"):
         x, y = getattr(a, field), getattr(b, field)
