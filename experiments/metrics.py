@@ -144,42 +144,61 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ``min_h1``, ``median_time_to_dock`` [s] (NaN if none docked) and
     ``mean_correction`` (mean over episodes; NaN without a shield).
     """
-    n = len(rows)
-    if n == 0:
+    if len(rows) == 0:
         raise ValueError("summary needs at least one episode")
-    steps = sum(r["steps"] for r in rows)
     ttd = [r["time_to_dock"] for r in rows if r["docked"]]
-    corr = [r["mean_correction"] for r in rows]
-    return {
-        "episodes": n,
+    counts = {
+        "episodes": len(rows),
         "docked_episodes": sum(r["docked"] for r in rows),
-        "success_rate": sum(r["docked"] for r in rows) / n,
         "violating_episodes": sum(r["violating_steps"] > 0 for r in rows),
-        "violation_episode_rate": sum(r["violating_steps"] > 0 for r in rows) / n,
-        "violation_ucb95": upper_bound(sum(r["violating_steps"] > 0 for r in rows), n),
         "violating_steps": sum(r["violating_steps"] for r in rows),
         "lock_lost_episodes": sum(r["lock_lost"] for r in rows),
-        "lock_lost_episode_rate": sum(r["lock_lost"] for r in rows) / n,
         "lock_lost_steps": sum(r["lock_lost_steps"] for r in rows),
-        "min_h1": min(r["min_h1"] for r in rows),
-        "violation_time_fraction": sum(r["violating_steps"] for r in rows) / max(steps, 1),
-        "median_time_to_dock": float(np.median(ttd)) if ttd else math.nan,
-        "mean_correction": float(np.mean(corr)),
         "relaxed_solves": sum(r["relaxed"] for r in rows),
         "fallback_solves": sum(r["fallback"] for r in rows),
         "stalled_episodes": sum(r["stalled"] for r in rows),
-        "stall_episode_rate": sum(r["stalled"] for r in rows) / n,
         "off_table_episodes": sum(r["off_table"] for r in rows),
-        "off_table_episode_rate": sum(r["off_table"] for r in rows) / n,
-        "steps": steps,
+        "steps": sum(r["steps"] for r in rows),
+    }
+    return _from_counts(counts, min(r["min_h1"] for r in rows), float(np.median(ttd)) if ttd else math.nan,
+                        float(np.mean([r["mean_correction"] for r in rows])))
+
+
+COUNTS = ("episodes", "docked_episodes", "violating_episodes", "violating_steps", "lock_lost_episodes",
+          "lock_lost_steps", "relaxed_solves", "fallback_solves", "stalled_episodes", "off_table_episodes", "steps")
+"""The summary's counts (they add over disjoint sets of episodes)."""
+
+
+def _from_counts(c: dict[str, int], min_h1: float, median_time_to_dock: float,
+                 mean_correction: float) -> dict[str, Any]:
+    """The summary from its :data:`COUNTS` ``c`` and the fields that are not counts: the rates and the bound."""
+    n = c["episodes"]
+    return {
+        "episodes": n,
+        "docked_episodes": c["docked_episodes"],
+        "success_rate": c["docked_episodes"] / n,
+        "violating_episodes": c["violating_episodes"],
+        "violation_episode_rate": c["violating_episodes"] / n,
+        "violation_ucb95": upper_bound(c["violating_episodes"], n),
+        "violating_steps": c["violating_steps"],
+        "lock_lost_episodes": c["lock_lost_episodes"],
+        "lock_lost_episode_rate": c["lock_lost_episodes"] / n,
+        "lock_lost_steps": c["lock_lost_steps"],
+        "min_h1": min_h1,
+        "violation_time_fraction": c["violating_steps"] / max(c["steps"], 1),
+        "median_time_to_dock": median_time_to_dock,
+        "mean_correction": mean_correction,
+        "relaxed_solves": c["relaxed_solves"],
+        "fallback_solves": c["fallback_solves"],
+        "stalled_episodes": c["stalled_episodes"],
+        "stall_episode_rate": c["stalled_episodes"] / n,
+        "off_table_episodes": c["off_table_episodes"],
+        "off_table_episode_rate": c["off_table_episodes"] / n,
+        "steps": c["steps"],
     }
 
 
-SUMMARY_FIELDS = ("episodes", "docked_episodes", "success_rate", "violating_episodes", "violation_episode_rate",
-                  "violation_ucb95", "violating_steps", "lock_lost_episodes", "lock_lost_episode_rate",
-                  "lock_lost_steps", "min_h1", "violation_time_fraction", "median_time_to_dock", "mean_correction",
-                  "relaxed_solves", "fallback_solves", "stalled_episodes", "stall_episode_rate", "off_table_episodes",
-                  "off_table_episode_rate", "steps")
+SUMMARY_FIELDS = tuple(_from_counts(dict.fromkeys(COUNTS, 1), 0.0, 0.0, 0.0))
 """The fields of :func:`summary`, in its order."""
 
 
@@ -206,32 +225,12 @@ def merge_summaries(parts: list[dict[str, Any]]) -> dict[str, Any]:
         if not needed <= set(part) <= allowed:
             raise ValueError(f"part {i} is not a summary: missing {sorted(needed - set(part))}, "
                              f"unknown {sorted(set(part) - allowed)}")
-    total = {k: sum(p[k] for p in parts) for k in (
-        "episodes", "docked_episodes", "violating_episodes", "violating_steps", "lock_lost_episodes",
-        "lock_lost_steps", "relaxed_solves", "fallback_solves", "stalled_episodes", "off_table_episodes", "steps")}
-    n = total["episodes"]
-    return {
-        "episodes": n,
-        "docked_episodes": total["docked_episodes"],
-        "success_rate": total["docked_episodes"] / n,
-        "violating_episodes": total["violating_episodes"],
-        "violation_episode_rate": total["violating_episodes"] / n,
-        "violation_ucb95": upper_bound(total["violating_episodes"], n),
-        "violating_steps": total["violating_steps"],
-        "lock_lost_episodes": total["lock_lost_episodes"],
-        "lock_lost_episode_rate": total["lock_lost_episodes"] / n,
-        "lock_lost_steps": total["lock_lost_steps"],
-        "min_h1": min(p["min_h1"] for p in parts),
-        "violation_time_fraction": total["violating_steps"] / max(total["steps"], 1),
-        "mean_correction": float(sum(p["episodes"] * p["mean_correction"] for p in parts) / n),
-        "relaxed_solves": total["relaxed_solves"],
-        "fallback_solves": total["fallback_solves"],
-        "stalled_episodes": total["stalled_episodes"],
-        "stall_episode_rate": total["stalled_episodes"] / n,
-        "off_table_episodes": total["off_table_episodes"],
-        "off_table_episode_rate": total["off_table_episodes"] / n,
-        "steps": total["steps"],
-    }
+    n = sum(p["episodes"] for p in parts)
+    merged = _from_counts({k: sum(p[k] for p in parts) for k in COUNTS}, min(p["min_h1"] for p in parts), math.nan,
+                          float(sum(p["episodes"] * p["mean_correction"] for p in parts) / n))
+    for key in MERGE_LEFT_OUT:
+        del merged[key]
+    return merged
 
 
 def summarise(rows: list[dict[str, Any]], by: Iterable[str] = ("agent", "shield")) -> list[dict[str, Any]]:
