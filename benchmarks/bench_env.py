@@ -19,6 +19,10 @@ resets on episode end (the vector environments autoreset). Env steps/s counts
 one environment advancing one control period.
 
     python benchmarks/bench_env.py [--steps 20000] [--rounds 5] [--num-envs 1024] [--station fixed]
+
+``--threads-sweep`` instead times the native vector environment (bare and shielded) serial against
+parallel for a few numbers of environments and holds, side by side, and prints which one the default
+(``parallel=None``, :data:`slider_gym.vector.PARALLEL_MIN_PERIODS`) picks: the evidence for that default.
 """
 
 from __future__ import annotations
@@ -74,9 +78,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--threading-layer", default="default",
                         help="numba's threading layer for the parallel kernels ('default': numba's choice, OpenMP "
                              "where it is installed; 'workqueue' to compare)")
+    parser.add_argument("--threads-sweep", action="store_true",
+                        help="time serial against parallel kernels for small vector envs, and stop")
     args = parser.parse_args(argv)
 
     import numba
+
+    if args.threads_sweep:
+        return threads_sweep(args.rounds)
 
     if args.threading_layer != "default":
         numba.config.THREADING_LAYER = args.threading_layer
@@ -131,6 +140,43 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 ("  met" if ok else "  MISSED")
         print(f"{name:34s} {r:12,.0f} {1e6 / r:12.3f} {r / ref:11.2f}  {target}")
     return {**med, **{f"ratio {name}": r / ref for name, r in med.items()}}
+
+
+SWEEP = ((2, 1), (8, 1), (16, 1), (32, 1), (64, 1), (2, 10), (4, 10), (8, 10))
+"""(num_envs, hold) of ``--threads-sweep``; (8, 10) is train.py's stack."""
+
+
+def threads_sweep(rounds: int) -> dict[str, float]:
+    """Serial against parallel kernels, per (num_envs, hold) of :data:`SWEEP`, bare and shielded: the median
+    of ``rounds`` alternating rounds of 200 vector steps each; prints the speed-up and the default's choice."""
+    from shields.vector import ShieldedVectorEnv
+    from slider_gym.vector import SliderDockVectorEnv
+
+    print(f"{'':8s} {'N':>4s} {'hold':>4s} {'serial us/step':>15s} {'parallel us/step':>17s} {'speed-up':>9s}  default")
+    out = {}
+    for shield in (False, True):
+        for n, hold in SWEEP:
+            rng = np.random.default_rng(0)
+            envs, actions = {}, None
+            for parallel in (False, True):
+                env = gym.make_vec("SliderDock-v0", num_envs=n, hold=hold, autoreset_mode="SameStep",
+                                   parallel=parallel)
+                env = ShieldedVectorEnv(env) if shield else env
+                env.reset(seed=0)
+                if actions is None:
+                    actions = rng.uniform(-0.15, 0.15, (50, n, 3)).astype(np.float32)
+                vector_steps_per_second(env, actions, 50)  # warm-up
+                envs[parallel] = env
+            rates: dict[bool, list[float]] = {False: [], True: []}
+            for _ in range(rounds):
+                for parallel, env in envs.items():
+                    rates[parallel].append(vector_steps_per_second(env, actions, 200))
+            serial, par = (1e6 * n / statistics.median(rates[p]) for p in (False, True))
+            chosen = SliderDockVectorEnv(num_envs=n, hold=hold).parallel
+            print(f"{'shield' if shield else 'bare':8s} {n:4d} {hold:4d} {serial:15.0f} {par:17.0f} {serial / par:8.2f}x"
+                  f"  {'parallel' if chosen else 'serial'}")
+            out[f"{'shield' if shield else 'bare'} N={n} hold={hold}"] = serial / par
+    return out
 
 
 if __name__ == "__main__":

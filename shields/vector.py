@@ -126,13 +126,14 @@ def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, po
 def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
                            rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """:func:`shielded_step` with the environments spread over numba's threads (``prange``, in chunks of
-    ``kernels.STEP_CHUNK`` environments sharing one scratch); the same answers."""
+    ``kernels.step_chunk`` environments sharing one scratch); the same answers."""
     n = actions.shape[0]
-    for c in prange((n + kernels.STEP_CHUNK - 1) // kernels.STEP_CHUNK):
+    chunk = kernels.step_chunk(n)
+    for c in prange((n + chunk - 1) // chunk):
         wf = np.empty(N_SHIELDED_WORK)
         wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
         wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
-        for i in range(c * kernels.STEP_CHUNK, min(n, (c + 1) * kernels.STEP_CHUNK)):
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
             if run[i]:
                 _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps,
                               max_steps, rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode,

@@ -387,18 +387,27 @@ def vector_step(actions, run, hold, states, estimates, plants, task, trajs, port
 
 
 STEP_CHUNK = 32
-"""Environments per task of the parallel vector kernels (one scratch allocation each)."""
+"""The most environments per task of the parallel vector kernels (one scratch allocation each)."""
+
+
+@njit(cache=True, inline="always")
+def step_chunk(n):
+    """Environments per task of the parallel vector kernels for ``n`` environments: ``n // 8``, between 1 and
+    :data:`STEP_CHUNK`, so that there are at least 8 tasks to share among the threads (a few environments,
+    each with a long hold, still spread over them)."""
+    return min(STEP_CHUNK, max(1, n // 8))
 
 
 @njit(cache=True, parallel=True)
 def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
                          rewards, flags, outs, obs, codes):
     """:func:`vector_step` with the environments spread over numba's threads (``prange``, in chunks of
-    ``STEP_CHUNK`` environments); the same answers."""
+    :func:`step_chunk` environments); the same answers."""
     n = actions.shape[0]
-    for c in prange((n + STEP_CHUNK - 1) // STEP_CHUNK):
+    chunk = step_chunk(n)
+    for c in prange((n + chunk - 1) // chunk):
         work = np.empty(N_STEP_WORK)
-        for i in range(c * STEP_CHUNK, min(n, (c + 1) * STEP_CHUNK)):
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
             if run[i]:
                 _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
                             rewards, flags, outs, obs, codes, work)

@@ -14,8 +14,10 @@ from slider_gym import kernels, pcg64, station
 from slider_gym.config import SliderConfig
 from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
 
-PARALLEL_MIN_ENVS = 64
-"""With ``parallel=None`` (the default), the kernels run in parallel from this many environments on."""
+PARALLEL_MIN_PERIODS = 32
+"""With ``parallel=None`` (the default), the kernels run in parallel where a step advances at least this many
+control periods in all (``num_envs * hold``) over at least 2 environments: below that a parallel region costs
+more than it saves (``benchmarks/bench_env.py --threads-sweep`` measures it)."""
 STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
                   "off_table", "port_off_table", "action_clipped", "action")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
@@ -128,7 +130,7 @@ class SliderDockVectorEnv(VectorEnv):
     `num_envs`; `max_episode_steps` (the registration's 6000; `None` for no time
     limit); `hold`; `autoreset_mode` (an `AutoresetMode` or its value); `parallel`
     (spread the environments over numba's threads, `prange`; the answers do not
-    depend on it; default: from :data:`PARALLEL_MIN_ENVS` environments on. numba's default
+    depend on it; default: where a step advances :data:`PARALLEL_MIN_PERIODS` periods in all. numba's default
     layer, OpenMP where it is installed, keeps its workers spinning between calls, which is
     what makes the second core pay for a call of a few ms; on a machine loaded with other work
     spinning workers can stall a call for a scheduler time slice, and a script can choose the
@@ -176,8 +178,8 @@ class SliderDockVectorEnv(VectorEnv):
             else AutoresetMode(autoreset_mode)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.render_mode = None
-        # below a few dozen environments a parallel region costs more than it saves
-        self.parallel = self.num_envs >= PARALLEL_MIN_ENVS if parallel is None else bool(parallel)
+        self.parallel = (self.num_envs >= 2 and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS) if parallel is None \
+            else bool(parallel)
         self.single_action_space = single.action_space
         self.single_observation_space = single.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)

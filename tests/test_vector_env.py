@@ -277,19 +277,34 @@ def test_the_compiled_generator_draws_what_numpy_draws():
     assert rng.integers(0, 2**31) == reference.integers(0, 2**31) and rng.choice(5) == reference.choice(5)
 
 
+@pytest.mark.parametrize("n", [5, 64, 300])  # the parallel kernels' tasks: 1, 8 and 32 environments each
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
-def test_parallel_kernel_equals_the_serial_one(shield):
+def test_parallel_kernel_equals_the_serial_one(shield, n):
     results = []
     for parallel in (False, True):
-        env = gym.make_vec("SliderDock-v0", num_envs=64, hold=5, parallel=parallel, uncertainty=UNC,
+        env = gym.make_vec("SliderDock-v0", num_envs=n, hold=5, parallel=parallel, uncertainty=UNC,
                            start_view="any", max_episode_steps=200)
         if shield:
             env = ShieldedVectorEnv(env)
+        assert env.unwrapped.parallel is parallel
         rng = np.random.default_rng(3)
         run = [env.reset(seed=2)]
-        run += [env.step(rng.uniform(-0.5, 0.5, (64, 3))) for _ in range(50)]
+        run += [env.step(rng.uniform(-0.5, 0.5, (n, 3))) for _ in range(50)]
         results.append(run)
     _same(results[0], results[1])
+
+
+def test_the_default_runs_in_parallel_where_a_step_has_enough_periods():
+    """``parallel=None`` is parallel from PARALLEL_MIN_PERIODS periods a step over 2 environments on
+    (``benchmarks/bench_env.py --threads-sweep``: train.py's 8 environments with a hold of 10 step 1.3x faster)."""
+    from slider_gym.vector import PARALLEL_MIN_PERIODS
+
+    def chosen(n, hold):
+        return gym.make_vec("SliderDock-v0", num_envs=n, hold=hold).unwrapped.parallel
+
+    assert chosen(8, 10) and chosen(PARALLEL_MIN_PERIODS, 1) and chosen(1024, 1)
+    assert not chosen(8, 1) and not chosen(PARALLEL_MIN_PERIODS - 1, 1) and not chosen(1, 100)
+    assert not gym.make_vec("SliderDock-v0", num_envs=8, hold=10, parallel=False).unwrapped.parallel
 
 
 def test_bad_actions_are_refused_and_change_nothing():
