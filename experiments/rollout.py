@@ -29,7 +29,7 @@ the same seed, bit for bit, so the metrics are computed by the same functions.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -38,7 +38,8 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
-from shields.vector import ShieldedVectorEnv
+from shields.vector import SHIELD_KEYS, ShieldedVectorEnv
+from slider_gym.vector import STEP_INFO_KEYS
 from slider_gym.wrappers import ExactState, states_relative_to_ports
 
 OBSERVATION_KINDS = ("obs", "state", "state_port")
@@ -281,7 +282,8 @@ def unit_actions(space: gym.spaces.Box) -> tuple[gym.spaces.Box, Any]:
 
 def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", action_kind: str = "physical",
                     hold: int = 1, autoreset_mode: str = "SameStep", parallel: bool | None = None,
-                    shield_overrides: dict[str, Any] | None = None, **config: Any) -> gym.vector.VectorEnv:
+                    shield_overrides: dict[str, Any] | None = None, info_keys: Sequence[str] | None = None,
+                    **config: Any) -> gym.vector.VectorEnv:
     """The stack of the module docstring on the native vector environment.
 
     Parameters
@@ -294,6 +296,9 @@ def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", a
         The compiled loop runs the fast backend only (``make_env`` has ``"cvxpy"``).
     action_kind : ``"physical"`` or ``"unit"``
         ``"unit"`` maps actions from ``[-1, 1]^3`` onto U as ``RescaleAction(-1, 1)`` does.
+    info_keys : sequence of str, optional
+        Only these info keys are built and reported, the environment's (:data:`slider_gym.vector.STEP_INFO_KEYS`)
+        and the shield's (:data:`shields.vector.SHIELD_KEYS`); ``None``, the default, is all of them.
     **config
         :class:`slider_gym.SliderConfig` fields.
     """
@@ -302,10 +307,21 @@ def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", a
                          f"(make_env builds single environments with any backend)")
     if action_kind not in ACTION_KINDS:
         raise ValueError(f"action_kind must be one of {ACTION_KINDS}, got {action_kind!r}")
+    env_keys = shield_keys = None
+    if info_keys is not None:
+        if isinstance(info_keys, str):
+            raise TypeError(f"info_keys must be a sequence of info keys, got the string {info_keys!r}")
+        known = STEP_INFO_KEYS + (SHIELD_KEYS if shield else ())
+        unknown = [k for k in info_keys if k not in known]
+        if unknown:
+            raise ValueError(f"info_keys {unknown} are not info keys of this stack (shield={shield}); "
+                             f"they are {list(known)}")
+        env_keys = [k for k in info_keys if k in STEP_INFO_KEYS]
+        shield_keys = [k for k in info_keys if k in SHIELD_KEYS]
     env = gym.make_vec("SliderDock-v0", num_envs=num_envs, hold=hold, autoreset_mode=autoreset_mode,
-                       parallel=parallel, **config)
+                       parallel=parallel, info_keys=env_keys, **config)
     if shield:
-        env = ShieldedVectorEnv(env, **(shield_overrides or {}))
+        env = ShieldedVectorEnv(env, info_keys=shield_keys, **(shield_overrides or {}))
     elif shield_overrides:
         raise ValueError(f"shield_overrides {shield_overrides} given without a shield")
     if action_kind == "unit":

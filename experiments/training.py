@@ -48,10 +48,12 @@ def make_native_train_env(shield: bool, hold: int, n_envs: int, info_keys: tuple
     with ``SameStep`` autoreset (SB3's convention). ``VecMonitor`` records what SB3's ``Monitor`` does in
     ``make_vec_env``'s stack (returns and lengths in policy steps). The per-environment infos carry
     ``info_keys`` (:data:`TRAIN_INFO_KEYS`, what training reads; ``None`` for every key of the single
-    environment's info, as ``DummyVecEnv`` gives them) and SB3's own keys."""
+    environment's info, as ``DummyVecEnv`` gives them) and SB3's own keys; the vector environment and its
+    shield build only those keys."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    venv = make_vector_env(n_envs, shield=shield, action_kind="unit", hold=hold, autoreset_mode="SameStep", **config)
+    venv = make_vector_env(n_envs, shield=shield, action_kind="unit", hold=hold, autoreset_mode="SameStep",
+                           info_keys=info_keys, **config)
     return VecMonitor(SB3VecEnv(venv, info_keys=info_keys))
 
 

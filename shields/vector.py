@@ -28,7 +28,7 @@ Only the ``"fast"`` backend runs in a compiled loop; for the ``"cvxpy"`` referen
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from gymnasium.vector import VectorWrapper
@@ -39,7 +39,7 @@ from shields.envelope import envelope
 from shields.shield import Shield
 from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS
 from slider_gym import kernels
-from slider_gym.vector import SliderDockVectorEnv, add_info_arrays
+from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 
 SHIELD_STEP_KEYS = ("shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h", "shield_b",
                     "shield_active", "shield_slack", "shield_status", "shield_mode", "shield_lock_mode",
@@ -47,6 +47,8 @@ SHIELD_STEP_KEYS = ("shield_u_policy", "shield_u", "shield_intervened", "shield_
 """The info keys :class:`shields.ShieldWrapper` adds to every step."""
 SHIELD_RESET_KEYS = ("shield_lock_mode", "shield_in_envelope", "shield_lock_in_envelope", "shield_envelope")
 """The info keys :class:`shields.ShieldWrapper` adds to every reset."""
+SHIELD_KEYS = tuple(dict.fromkeys(SHIELD_STEP_KEYS + SHIELD_RESET_KEYS))
+"""Every info key of the shield (at steps or resets)."""
 
 _STATUS = np.array(qp.STATUS_NAMES, dtype=object)
 _MODES = np.array(qp.MODE_NAMES, dtype=object)
@@ -160,12 +162,16 @@ class ShieldedVectorEnv(VectorWrapper):
     ----------
     env : SliderDockVectorEnv
         ``gymnasium.make_vec("SliderDock-v0", num_envs=N, ...)``.
+    info_keys : sequence of str, optional
+        Only these of the shield's info keys (:data:`SHIELD_STEP_KEYS`, :data:`SHIELD_RESET_KEYS`) are
+        built and reported (the environment's own keys are the environment's ``info_keys``); ``None``, the
+        default, is all of them.
     **overrides
         Shield-only fields of :class:`slider_gym.SliderConfig` (:data:`shields.wrapper.SHIELD_FIELDS`),
         as for :class:`shields.ShieldWrapper`.
     """
 
-    def __init__(self, env: SliderDockVectorEnv, **overrides: Any):
+    def __init__(self, env: SliderDockVectorEnv, info_keys: Sequence[str] | None = None, **overrides: Any):
         if not isinstance(env, SliderDockVectorEnv):
             raise TypeError(f"ShieldedVectorEnv must wrap a SliderDockVectorEnv directly (the shield runs in its "
                             f"compiled loop), got {type(env).__name__}; put other wrappers outside the shield")
@@ -175,6 +181,11 @@ class ShieldedVectorEnv(VectorWrapper):
         if owned:
             raise ValueError(f"ShieldedVectorEnv cannot override {owned}: the environment owns them; "
                              f"shield-only fields are {list(SHIELD_FIELDS)}")
+        self.info_keys = info_key_subset(info_keys, SHIELD_KEYS, "ShieldedVectorEnv")
+        self._step_keys = SHIELD_STEP_KEYS if self.info_keys is None else \
+            tuple(k for k in self.info_keys if k in SHIELD_STEP_KEYS)
+        self._reset_keys = SHIELD_RESET_KEYS if self.info_keys is None else \
+            tuple(k for k in self.info_keys if k in SHIELD_RESET_KEYS)
         self.shield = Shield(env.config.replace(**overrides) if overrides else env.config)
         n = env.num_envs
         self.memory = np.zeros(n, dtype=np.int64)
@@ -202,10 +213,11 @@ class ShieldedVectorEnv(VectorWrapper):
              self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
-        if any_stepped or any_final:
-            values = self.step_info()
+        if any_stepped:
+            self.lock_mode[stepped] = self._lock_modes()[stepped]
+        if (any_stepped or any_final) and self._step_keys:
+            values = self.step_info(self._step_keys)
             if any_stepped:
-                self.lock_mode[stepped] = values["shield_lock_mode"][stepped]
                 add_info_arrays(infos, values if not any_final else {k: v.copy() for k, v in values.items()},
                                 stepped)
             if any_final:
@@ -215,27 +227,15 @@ class ShieldedVectorEnv(VectorWrapper):
                 self._reset_shield(int(i), infos)
         return obs, rewards, terminated, truncated, infos
 
-    def step_info(self) -> dict[str, np.ndarray]:
-        """:class:`shields.ShieldWrapper`'s step keys for every environment, from the last period's outputs."""
-        r = self._res
-        theta_v = r[:, qp.R_B + qp.OB_TV].copy()
-        u, up = r[:, qp.R_U:qp.R_U + 3].copy(), r[:, qp.R_UP:qp.R_UP + 3].copy()
-        return {
-            "shield_u_policy": up,
-            "shield_u": u,
-            "shield_intervened": (u != up).any(axis=1),
-            "shield_correction": r[:, qp.R_CORRECTION].copy(),
-            "shield_h": r[:, qp.R_H:qp.R_H + 3].copy(),
-            "shield_b": r[:, qp.R_B:qp.R_B + 3].copy(),
-            "shield_active": self._active.copy(),
-            "shield_slack": r[:, qp.R_SLACK:qp.R_SLACK + 3].copy(),
-            "shield_status": _STATUS[self._status],
-            "shield_mode": _MODES[self._mode],
-            "shield_lock_mode": _LOCK_MODES[(theta_v != self.shield.config.theta_v).astype(np.int64)],
-            "shield_theta_v": theta_v,
-            "shield_lock_certified": r[:, qp.R_B + qp.OB_LOCK_CERT] > 0.5,
-            "shield_in_capture": self._mode == qp.CAPTURE,
-        }
+    def step_info(self, keys: Sequence[str] = SHIELD_STEP_KEYS) -> dict[str, np.ndarray]:
+        """:class:`shields.ShieldWrapper`'s step keys (or those of them in ``keys``) for every environment, from
+        the last period's outputs."""
+        return {key: _SHIELD_STEP_INFO[key](self) for key in keys}
+
+    def _lock_modes(self) -> np.ndarray:
+        """Every environment's lock mode in the last period, from the half-angle its rows used."""
+        theta_v = self._res[:, qp.R_B + qp.OB_TV]
+        return _LOCK_MODES[(theta_v != self.shield.config.theta_v).astype(np.int64)]
 
     def _reset_shield(self, i: int, infos: dict[str, Any]) -> None:
         """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
@@ -244,5 +244,31 @@ class ShieldedVectorEnv(VectorWrapper):
         cover = envelope(base.states[i], self.shield.config, base.ports[i, :4])
         self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING
         self.memory[i] = 0
-        base._add_info(infos, {"shield_lock_mode": self.lock_mode[i], "shield_in_envelope": cover.keepout,
-                               "shield_lock_in_envelope": cover.lock, "shield_envelope": cover.reason}, i)
+        if self._reset_keys:
+            values = {"shield_lock_mode": self.lock_mode[i], "shield_in_envelope": cover.keepout,
+                      "shield_lock_in_envelope": cover.lock, "shield_envelope": cover.reason}
+            base._add_info(infos, {k: values[k] for k in self._reset_keys}, i)
+
+
+def _res(start: int, stop: int):
+    return lambda env: env._res[:, start:stop].copy()
+
+
+_SHIELD_STEP_INFO = {
+    "shield_u_policy": _res(qp.R_UP, qp.R_UP + 3),
+    "shield_u": _res(qp.R_U, qp.R_U + 3),
+    "shield_intervened": lambda env: (env._res[:, qp.R_U:qp.R_U + 3] != env._res[:, qp.R_UP:qp.R_UP + 3]).any(axis=1),
+    "shield_correction": lambda env: env._res[:, qp.R_CORRECTION].copy(),
+    "shield_h": _res(qp.R_H, qp.R_H + 3),
+    "shield_b": _res(qp.R_B, qp.R_B + 3),
+    "shield_active": lambda env: env._active.copy(),
+    "shield_slack": _res(qp.R_SLACK, qp.R_SLACK + 3),
+    "shield_status": lambda env: _STATUS[env._status],
+    "shield_mode": lambda env: _MODES[env._mode],
+    "shield_lock_mode": lambda env: env._lock_modes(),
+    "shield_theta_v": lambda env: env._res[:, qp.R_B + qp.OB_TV].copy(),
+    "shield_lock_certified": lambda env: env._res[:, qp.R_B + qp.OB_LOCK_CERT] > 0.5,
+    "shield_in_capture": lambda env: env._mode == qp.CAPTURE,
+}
+"""How each of :data:`SHIELD_STEP_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays, in that order."""
+assert tuple(_SHIELD_STEP_INFO) == SHIELD_STEP_KEYS

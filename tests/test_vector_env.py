@@ -228,6 +228,62 @@ def test_infos_have_the_single_env_keys_as_batched_arrays(shield):
             assert v.dtype == {bool: np.bool_, float: np.float64, str: object}[type(s)], k
 
 
+def _only(info: dict, keys: list[str]) -> dict:
+    """``info`` restricted to ``keys`` and their masks (and the SameStep mode's final observation and info, the
+    latter restricted too)."""
+    out = {}
+    for k, v in info.items():
+        if k in ("final_info",):
+            out[k] = _only(v, keys)
+        elif k.lstrip("_") in keys or k.lstrip("_") in ("final_obs", "final_info"):
+            out[k] = v
+    return out
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+@pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
+def test_info_keys_build_only_those_keys_and_change_nothing_else(shield, mode):
+    """A stack asked for some info keys reports those (with their masks) at every reset, step and final
+    info, equal to the full stack's, and the same observations, rewards, flags and shield state; an unknown
+    key or a string is refused by each layer, naming the key."""
+    from experiments.rollout import make_vector_env
+
+    keys = ["h", "is_success", "time"] + (["shield_status", "shield_in_envelope"] if shield else [])
+    kw = dict(num_envs=4, shield=shield, autoreset_mode=mode, max_episode_steps=60, uncertainty=UNC)
+    full, lean = make_vector_env(**kw), make_vector_env(info_keys=keys, **kw)
+    tv = full.unwrapped.config.theta_v  # starts with the port just out of view: the shield acquires the lock
+    starts = np.array([[1.0, 0.0, math.pi + s * (tv + d), 0.0, 0.0, 0.0] for s, d in ((1, 0.05), (-1, 0.1), (1, 0.2),
+                                                                                       (-1, 0.02))])
+    rng = np.random.default_rng(1)
+    a, b = full.reset(seed=3, options={"state": starts}), lean.reset(seed=3, options={"state": starts})
+    _same(_only(a[1], keys), b[1])
+    at_reset = [k for k in keys if k in STEP_INFO_KEYS + SHIELD_RESET_KEYS]
+    assert set(b[1]) == set(at_reset) | {"_" + k for k in at_reset}
+    finals = acquired = 0
+    for t in range(130):  # two time limits, autoresets in both modes
+        actions = rng.uniform(-0.1, 0.1, (4, 3))
+        before = full.lock_mode.copy() if shield else None
+        a, b = full.step(actions), lean.step(actions)
+        _same(a[:4], b[:4])
+        _same(_only(a[4], keys), b[4])
+        finals += "final_info" in b[4]
+        if shield:  # the lock mode and the memory are the shield's state, not infos
+            _same(full.lock_mode, lean.lock_mode)
+            _same(full.memory, lean.memory)
+            acquired += int(((before != full.lock_mode) & ~(a[2] | a[3])).sum()) if t < 59 else 0
+    assert finals == (2 if mode == "SameStep" else 0)
+    assert acquired >= 2 or not shield  # the lock modes changed while stepping, not only at resets
+
+    for make, bad in ((lambda k: gym.make_vec("SliderDock-v0", num_envs=2, info_keys=k), "shield_u"),
+                      (lambda k: ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2), info_keys=k), "h"),
+                      (lambda k: make_vector_env(2, shield=False, info_keys=k), "shield_status"),
+                      (lambda k: make_vector_env(2, info_keys=k), "hh")):
+        with pytest.raises(ValueError, match=repr(bad).replace("[", "\\[")):
+            make(["is_success", bad])
+        with pytest.raises(TypeError, match="string"):
+            make("is_success")
+
+
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 def test_gymnasium_checkers(shield):
     """Gymnasium 1.4 has no checker for vector environments; its checks that apply to one (spaces,
