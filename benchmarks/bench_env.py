@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
 
 SWEEP = ((2, 1), (8, 1), (16, 1), (32, 1), (64, 1), (2, 10), (4, 10), (8, 10))
-"""(num_envs, hold) of ``--threads-sweep``; (8, 10) is train.py's stack."""
+"""(num_envs, hold) of ``--threads-sweep``; (8, 10) is train.py's size (its stack runs serial: in PPO's loop the
+parallel region gains nothing, ``experiments.training.make_native_train_env``)."""
 
 
 def threads_sweep(rounds: int) -> dict[str, float]:

@@ -378,14 +378,15 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
         raise ValueError(f"the agents must share observation_kind, action_kind and hold, got {sorted(kinds)}")
     ((observation_kind, action_kind, hold),) = kinds
     act = _actor(agents)
-    env = make_vector_env(n, shield=shield, hold=1, autoreset_mode="Disabled", parallel=parallel,
-                          shield_overrides=shield_overrides if shield else None, **config)
-    capture = env.unwrapped.config.capture
-    to_space = unit_actions(env.single_action_space)[1] if action_kind == "unit" else None
-    obs, info = env.reset(seed=seeds, options=options)
     keys = ["state", "port", "h", "action", "collided", "docked", "time", "off_table"]
     if shield:
         keys += ["shield_u_policy", "shield_status", "shield_lock_mode", "shield_in_capture"]
+    # the environment builds only the info keys recorded here
+    env = make_vector_env(n, shield=shield, hold=1, autoreset_mode="Disabled", parallel=parallel,
+                          shield_overrides=shield_overrides if shield else None, info_keys=keys, **config)
+    capture = env.unwrapped.config.capture
+    to_space = unit_actions(env.single_action_space)[1] if action_kind == "unit" else None
+    obs, info = env.reset(seed=seeds, options=options)
     first = {k: require(info, k) for k in ("state", "port", "h", "time")}
     rec: dict[str, list] = {k: [] for k in keys + ["stepped", "reward", "truncated", "u"]}
     active = np.ones(n, dtype=np.bool_)
