@@ -39,7 +39,7 @@ from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
 from shields.vector import SHIELD_KEYS, ShieldedVectorEnv
-from slider_gym.vector import STEP_INFO_KEYS
+from slider_gym.vector import STEP_INFO_KEYS, info_key_subset
 from slider_gym.wrappers import ExactState, states_relative_to_ports
 
 OBSERVATION_KINDS = ("obs", "state", "state_port")
@@ -307,17 +307,10 @@ def make_vector_env(num_envs: int, shield: bool = True, backend: str = "fast", a
                          f"(make_env builds single environments with any backend)")
     if action_kind not in ACTION_KINDS:
         raise ValueError(f"action_kind must be one of {ACTION_KINDS}, got {action_kind!r}")
-    env_keys = shield_keys = None
-    if info_keys is not None:
-        if isinstance(info_keys, str):
-            raise TypeError(f"info_keys must be a sequence of info keys, got the string {info_keys!r}")
-        known = STEP_INFO_KEYS + (SHIELD_KEYS if shield else ())
-        unknown = [k for k in info_keys if k not in known]
-        if unknown:
-            raise ValueError(f"info_keys {unknown} are not info keys of this stack (shield={shield}); "
-                             f"they are {list(known)}")
-        env_keys = [k for k in info_keys if k in STEP_INFO_KEYS]
-        shield_keys = [k for k in info_keys if k in SHIELD_KEYS]
+    keys = info_key_subset(info_keys, STEP_INFO_KEYS + (SHIELD_KEYS if shield else ()),
+                           f"make_vector_env (shield={shield})")
+    env_keys = None if keys is None else [k for k in keys if k in STEP_INFO_KEYS]
+    shield_keys = None if keys is None else [k for k in keys if k in SHIELD_KEYS]
     env = gym.make_vec("SliderDock-v0", num_envs=num_envs, hold=hold, autoreset_mode=autoreset_mode,
                        parallel=parallel, info_keys=env_keys, **config)
     if shield:

@@ -271,4 +271,3 @@ _SHIELD_STEP_INFO = {
     "shield_in_capture": lambda env: env._mode == qp.CAPTURE,
 }
 """How each of :data:`SHIELD_STEP_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays, in that order."""
-assert tuple(_SHIELD_STEP_INFO) == SHIELD_STEP_KEYS

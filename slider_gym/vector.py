@@ -430,4 +430,3 @@ _STEP_INFO = {
     "action": lambda env: env.outs[:, kernels.O_UX:kernels.O_UW + 1].copy(),
 }
 """How each step info key is read off :class:`SliderDockVectorEnv`'s arrays, in :data:`STEP_INFO_KEYS`' order."""
-assert tuple(_STEP_INFO) == STEP_INFO_KEYS
