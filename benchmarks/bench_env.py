@@ -12,7 +12,8 @@ reporting the median round of each:
 - ``native vector`` and ``native vector + shield``: ``gym.make_vec("SliderDock-v0",
   num_envs=N)`` (``slider_gym.vector.SliderDockVectorEnv``), bare and in
   ``shields.vector.ShieldedVectorEnv``, over numba's threads (target for the shielded
-  one at N = 1024 on 2 cores: >= 1,000,000 env steps/s and >= 12x Pendulum-v1).
+  one at N = 1024 on 2 cores: >= 1,000,000 env steps/s and >= 12x Pendulum-v1); and the shielded one
+  with ``info_keys=()`` (no infos built), for reference: what the compiled loop alone allows.
 
 Every entry steps through pre-sampled actions (uniform in the action box) and
 resets on episode end (the vector environments autoreset). Env steps/s counts
@@ -113,6 +114,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                           rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
         "native vector + shield": (ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=n, **kw)),
                                    rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
+        # the same with no info keys built (info_keys=()): how much of the step is the compiled loop
+        "native vector + shield, no infos": (
+            ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=n, info_keys=(), **kw), info_keys=()),
+            rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
     }
     for env, actions in single.values():  # warm-up: numba compilation, first-step checker
         steps_per_second(env, actions[:500])
