@@ -26,9 +26,10 @@ import json
 import zlib
 from pathlib import Path
 
-import numpy as np
 import gymnasium as gym
-import slider_gym
+import numpy as np
+
+import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from shields import Shield, margins, qp
 from shields.vector import ShieldedVectorEnv
 from slider_gym.config import SliderConfig, Uncertainty

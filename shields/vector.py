@@ -213,10 +213,11 @@ class ShieldedVectorEnv(VectorWrapper):
              self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
-        if any_stepped:
-            self.lock_mode[stepped] = self._lock_modes()[stepped]
-        if (any_stepped or any_final) and self._step_keys:
-            values = self.step_info(self._step_keys)
+        values = self.step_info(self._step_keys) if (any_stepped or any_final) and self._step_keys else {}
+        if any_stepped:  # the lock mode is the shield's state, whatever info keys are asked for
+            modes = values["shield_lock_mode"] if "shield_lock_mode" in values else self._lock_modes()
+            self.lock_mode[stepped] = modes[stepped]
+        if values:
             if any_stepped:
                 add_info_arrays(infos, values if not any_final else {k: v.copy() for k, v in values.items()},
                                 stepped)
