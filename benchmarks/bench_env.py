@@ -12,8 +12,10 @@ reporting the median round of each:
 - ``native vector`` and ``native vector + shield``: ``gym.make_vec("SliderDock-v0",
   num_envs=N)`` (``slider_gym.vector.SliderDockVectorEnv``), bare and in
   ``shields.vector.ShieldedVectorEnv``, over numba's threads (target for the shielded
-  one at N = 1024 on 2 cores: >= 1,000,000 env steps/s and >= 12x Pendulum-v1); and the shielded one
-  with ``info_keys=()`` (no infos built), for reference: what the compiled loop alone allows.
+  one at N = 1024 on 2 cores: >= 1,000,000 env steps/s and >= 12x Pendulum-v1); and, for reference,
+  with ``info_keys=()`` (no infos built): the shielded one (what the compiled loop alone allows), the same
+  with the paper's plain QP (``margin=0``) in place of the derived margin rows, and the bare one (the
+  plant alone, no shield): bounds on what the shielded target could reach on this plant.
 
 Every entry steps through pre-sampled actions (uniform in the action box) and
 resets on episode end (the vector environments autoreset). Env steps/s counts
@@ -118,6 +120,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "native vector + shield, no infos": (
             ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=n, info_keys=(), **kw), info_keys=()),
             rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
+        # bounds on what the shielded target can reach here: the paper's plain QP (margin 0) in place of the
+        # derived margin rows, and the plant alone (no shield), both with no infos
+        "native vector + margin-0 shield, no infos": (
+            ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=n, info_keys=(), margin=0.0, **kw),
+                              info_keys=()),
+            rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
+        "native vector, no infos (no shield)": (gym.make_vec("SliderDock-v0", num_envs=n, info_keys=(), **kw),
+                                                rng.uniform(-0.5, 0.5, (k, n, 3)).astype(np.float32), calls),
     }
     for env, actions in single.values():  # warm-up: numba compilation, first-step checker
         steps_per_second(env, actions[:500])
@@ -135,7 +145,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     layer = numba.threading_layer()  # set once a parallel kernel has run (the warm-up)
     print(f"station={args.station}, native N={n}, numba threads={numba.get_num_threads()} ({layer} layer), "
           f"{os.cpu_count()} cpus; medians of {args.rounds} alternating rounds")
-    print(f"{'entry':34s} {'env steps/s':>12s} {'us/env step':>12s} {'x Pendulum':>11s}  target")
+    print(f"{'entry':42s} {'env steps/s':>12s} {'us/env step':>12s} {'x Pendulum':>11s}  target")
     for name, r in med.items():
         target = ""
         if name in TARGETS:
@@ -143,7 +153,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             ok = r / ref >= least_ratio and (least_rate is None or r >= least_rate)
             target = f">= {least_ratio:g}x" + (f" and >= {least_rate:,.0f}/s" if least_rate else "") + \
                 ("  met" if ok else "  MISSED")
-        print(f"{name:34s} {r:12,.0f} {1e6 / r:12.3f} {r / ref:11.2f}  {target}")
+        print(f"{name:42s} {r:12,.0f} {1e6 / r:12.3f} {r / ref:11.2f}  {target}")
     return {**med, **{f"ratio {name}": r / ref for name, r in med.items()}}
 
 

@@ -11,6 +11,8 @@ Measures, in one run and on the same seeded states:
 - the ``fast`` backend through ``Shield.project`` per single call (input validation,
   the row construction, the modes and the result record included; target: >= 2x
   faster than daqp on the solve alone);
+- ``shields.qp.project_record`` alone on those states, for reference: the compiled call that
+  ``Shield.project`` makes (numba's dispatch included), without the Python around it;
 - ``Shield.project_batch`` for N = 1024 states at once, per state: serial, and over
   numba's threads (targets on 2 cores: <= 2 us per state, issue 9, and <= 0.3 us, issue 10);
 
@@ -125,6 +127,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         cvx = per_call_us(ref.project, list(zip(x[: args.cvxpy_solves], u[: args.cvxpy_solves])))
         single_same = per_call_us(fast.project, [(x[i], u[i]) for i in same_qp])
         single = per_call_us(fast.project, list(zip(x[:m], u[:m])))
+        # the compiled call alone (what Shield.project makes, without the Python around it), for reference
+        buf, sp, tv = np.empty(qp.N_RES), fast.params, cfg.theta_v
+        record = per_call_us(lambda xi, ui: qp.project_record(xi, margins.NO_PORT, ui, tv, sp, 0, buf),
+                             [(x[i], u[i]) for i in same_qp])
         xb, ub = x[: args.batch], u[: args.batch]
         serial, par = [], []
         for _ in range(args.batch_rounds):  # alternating
@@ -142,12 +148,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
               f"faster than daqp (target >= {PROJECT_VS_DAQP:g}x: {'met' if dq / single_same >= PROJECT_VS_DAQP else 'MISSED'})"
               f"   {cvx / single_same:5.0f}x faster than cvxpy")
         print(f"  fast, Shield.project, every state     {single:9.2f} us/solve")
+        print(f"  fast, qp.project_record alone         {record:9.2f} us/solve   {dq / record:6.2f}x "
+              f"(the compiled call of Shield.project, those states, for reference)")
         print(f"  fast, project_batch N={args.batch}, serial  {batch:9.3f} us/state")
         verdicts = ", ".join(f"<= {t:g} us: {'met' if batch_par <= t else 'MISSED'}" for t in BATCH_US)
         print(f"  fast, project_batch N={args.batch}, {numba.get_num_threads()} threads "
               f"{batch_par:9.3f} us/state   (targets {verdicts}; {numba.threading_layer()} layer, "
               f"{os.cpu_count()} cpus)")
         results[label] = {"cvxpy_us": cvx, "daqp_us": dq, "fast_us": single_same, "fast_all_us": single,
+                          "record_us": record,
                           "batch_us": batch, "batch_parallel_us": batch_par, "vs_daqp": dq / single_same}
     return results
 
