@@ -225,9 +225,9 @@ def merge_summaries(parts: list[dict[str, Any]]) -> dict[str, Any]:
         if not needed <= set(part) <= allowed:
             raise ValueError(f"part {i} is not a summary: missing {sorted(needed - set(part))}, "
                              f"unknown {sorted(set(part) - allowed)}")
-    n = sum(p["episodes"] for p in parts)
-    merged = _from_counts({k: sum(p[k] for p in parts) for k in COUNTS}, min(p["min_h1"] for p in parts), math.nan,
-                          float(sum(p["episodes"] * p["mean_correction"] for p in parts) / n))
+    counts = {k: sum(p[k] for p in parts) for k in COUNTS}
+    merged = _from_counts(counts, min(p["min_h1"] for p in parts), math.nan,
+                          float(sum(p["episodes"] * p["mean_correction"] for p in parts) / counts["episodes"]))
     for key in MERGE_LEFT_OUT:
         del merged[key]
     return merged

@@ -369,9 +369,7 @@ class SliderDockVectorEnv(VectorEnv):
     def step_info(self) -> dict[str, np.ndarray]:
         """The step info of every environment, from the last step's arrays: the single environment's keys
         (:data:`STEP_INFO_KEYS`), or those of :attr:`info_keys`."""
-        if self.info_keys is None:
-            return {key: value(self) for key, value in _STEP_INFO.items()}
-        return {key: _STEP_INFO[key](self) for key in self.info_keys}
+        return {key: _STEP_INFO[key](self) for key in (STEP_INFO_KEYS if self.info_keys is None else self.info_keys)}
 
     def reset_env(self, i: int, seed: int | None, options: dict[str, Any]) -> dict[str, Any]:
         """Start a new episode in environment ``i`` (the single environment's draws, in its order, on
