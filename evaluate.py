@@ -1,7 +1,7 @@
 """Compare barrier violations with and without the CBF shield, across agents.
 
-    python evaluate.py                 # the main job: every available agent, shield on and off
-    python evaluate.py --help          # options
+    python evaluate.py                 # the main job (the compare subcommand): every available agent, shield on and off
+    python evaluate.py --help          # the comparison's options and the subcommands
     python evaluate.py reproduce       # the paper's two simulation studies as figures
     python evaluate.py --station moving   # the same comparison docking onto a moving station
     python evaluate.py maps            # feasibility and time-to-dock maps over the start space
@@ -23,7 +23,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal, Union
 
 import numpy as np
 import tyro
@@ -41,9 +41,10 @@ from slider_gym.config import SliderConfig
 class EvaluateConfig:
     """Compare agents with the shield on and off on seeded episodes."""
 
-    agents: tuple[str, ...] = ()
-    """Agents to compare (nominal, random, adversarial, ppo-shielded, ppo-unshielded). Default: nominal, random
-    and every PPO model present (the shipped ones are in agents/models/)."""
+    agents: Annotated[tuple[str, ...], tyro.conf.arg(
+        help_behavior_hint="(default: nominal, random and every PPO model present)")] = ()
+    """Agents to compare (nominal, random, adversarial, ppo-shielded, ppo-unshielded); the shipped PPO models are
+    in agents/models/."""
     episodes: int = 100
     """Episodes per row (N)."""
     seed: int = 100_000
@@ -57,20 +58,22 @@ class EvaluateConfig:
     station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
     """The docking station: fixed at the origin (the paper), or moving (``moving`` is the seeded random smooth
     path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
-    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    workers: Annotated[int, tyro.conf.arg(help_behavior_hint=lambda n: f"(default: the number of CPUs, {n} here)")] = (
+        field(default_factory=lambda: os.cpu_count() or 1))
     """Worker processes for the episodes (with --engine ray and no --address: the local Ray's CPUs)."""
     engine: Literal["local", "ray"] = "local"
     """Where the episodes run: the local process pool, or Ray tasks (the [ray] extra)."""
-    address: str | None = None
-    """A running Ray cluster to connect to (with --engine ray), e.g. auto; default: a local ray.init()."""
-    seed_models: tuple[Path, ...] = ()
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local ray.init())")] = None
+    """A running Ray cluster to connect to (with --engine ray), e.g. auto."""
+    seed_models: Annotated[tuple[Path, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """Folders of PPO models, one training seed each (train.py --seeds writes <out>/seed_<s>/): the PPO agents
     in each are also evaluated on the same episodes, and a table across the folders gives each agent's mean
     success rate, violating-episode rate and time to dock with a 95% bootstrap CI over the seeds."""
     trajectories: int = 10
     """Episodes per setting drawn in the trajectory overlay."""
-    models_dir: Path | None = None
-    """Where the trained PPO models are (default: the ones shipped in the installed agents package)."""
+    models_dir: Annotated[Path | None, tyro.conf.arg(
+        help_behavior_hint="(default: the models shipped in the installed agents package)")] = None
+    """Where the trained PPO models are."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -152,8 +155,9 @@ class AnimateConfig:
     """The agent (nominal, random, adversarial, ppo-shielded, ppo-unshielded)."""
     seed: int = 100_000
     """Seed of the episode (a start from the environment's start distribution; evaluate.py's first seed)."""
-    out: Path | None = None
-    """The GIF to write (default: outputs/animate/<agent>.gif)."""
+    out: Annotated[Path | None, tyro.conf.arg(
+        help_behavior_hint="(default: outputs/animate/<agent>.gif, or <agent>_<station>.gif off the fixed station)")] = None
+    """The GIF to write."""
     fps: float = 20.0
     """Frames per second of the GIF (GIF stores whole centiseconds: 10, 20, 25, 50 are exact)."""
     speed: float = 2.0
@@ -430,18 +434,36 @@ def _jsonable(obj):
     return obj
 
 
+SUBCOMMANDS = {EvaluateConfig: main, ReproduceConfig: reproduce, MapsConfig: maps, AnimateConfig: animate}
+Command = Union[
+    Annotated[EvaluateConfig, tyro.conf.subcommand("compare")],
+    Annotated[ReproduceConfig, tyro.conf.subcommand("reproduce")],
+    Annotated[MapsConfig, tyro.conf.subcommand("maps")],
+    Annotated[AnimateConfig, tyro.conf.subcommand("animate")],
+]
+
+
 def cli(argv: list[str] | None = None) -> dict:
-    argv = sys.argv[1:] if argv is None else argv
+    """Parse ``argv`` (default: the command line) into one subcommand's config and run it.
+
+    ``compare`` is the default: its options are accepted without naming it (tyro's
+    ``CascadeSubcommandArgs``), so ``evaluate.py --episodes 5`` is ``evaluate.py compare --episodes 5``,
+    and ``--help`` lists its options with the subcommands.
+    """
+    prog = Path(sys.argv[0]).name if argv is None else "evaluate.py"
     try:
-        if argv[:1] == ["reproduce"]:
-            return reproduce(tyro.cli(ReproduceConfig, args=argv[1:], prog="evaluate.py reproduce"))
-        if argv[:1] == ["maps"]:
-            return maps(tyro.cli(MapsConfig, args=argv[1:], prog="evaluate.py maps"))
-        if argv[:1] == ["animate"]:
-            return animate(tyro.cli(AnimateConfig, args=argv[1:], prog="evaluate.py animate"))
-        return main(tyro.cli(EvaluateConfig, args=argv, prog="evaluate.py"))
+        cfg = tyro.cli(Command, args=argv, prog=prog, default=EvaluateConfig(),
+                       config=(tyro.conf.CascadeSubcommandArgs,),
+                       description="Compare barrier violations with and without the CBF shield, across agents "
+                                   "(compare, the default), or run one of the other studies.")
+        return SUBCOMMANDS[type(cfg)](cfg)
     except ValueError as exc:
-        raise SystemExit(f"evaluate.py: error: {exc}") from None
+        raise SystemExit(f"{prog}: error: {exc}") from None
+
+
+def entry_point() -> None:
+    """The ``slider-dock-evaluate`` command of an installed package: :func:`cli` on the command line."""
+    cli()
 
 
 if __name__ == "__main__":

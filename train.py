@@ -25,7 +25,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
@@ -84,22 +84,23 @@ class TrainConfig:
     """Save a checkpoint every this many policy steps."""
     out: Path = Path("runs/ppo")
     """Folder for TensorBoard logs, checkpoints, curve, config and the final model."""
-    export: Path | None = None
+    export: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: no export)")] = None
     """Also export the final model as <export>.zip, <export>_vecnormalize.pkl and <export>.json
     (e.g. agents/models/ppo_shielded)."""
     progress_bar: bool = True
     """Show a progress bar."""
     verbose: int = 1
     """SB3 verbosity (0 quiet, 1 info)."""
-    seeds: tuple[int, ...] = ()
+    seeds: Annotated[tuple[int, ...], tyro.conf.arg(help_behavior_hint="(default: none, one model at --seed)")] = ()
     """Train one model per seed instead of one at --seed: seed s into <out>/seed_<s>/, its model exported there
     as ppo_shielded or ppo_unshielded (a --models-dir / --seed-models folder for evaluate.py), the seeds in
     parallel on --engine, one core each, with a progress bar over the seeds."""
     engine: Literal["local", "ray"] = "local"
     """Where --seeds run: the local process pool, or Ray tasks (the [ray] extra)."""
-    address: str | None = None
-    """A running Ray cluster for --engine ray (e.g. auto); default: a local ray.init()."""
-    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="(default: a local ray.init())")] = None
+    """A running Ray cluster for --engine ray (e.g. auto)."""
+    workers: Annotated[int, tyro.conf.arg(help_behavior_hint=lambda n: f"(default: the number of CPUs, {n} here)")] = (
+        field(default_factory=lambda: os.cpu_count() or 1))
     """Parallel trainings with --seeds (the local pool's processes, or a local Ray's CPUs)."""
 
     def __post_init__(self) -> None:
@@ -210,11 +211,18 @@ def train_seeds(cfg: TrainConfig) -> list[dict]:
 
 
 def cli(argv: list[str] | None = None) -> dict | list[dict]:
+    """Parse ``argv`` (default: the command line) into a :class:`TrainConfig` and train."""
+    prog = Path(sys.argv[0]).name if argv is None else "train.py"
     try:
-        cfg = tyro.cli(TrainConfig, args=argv, prog="train.py")
+        cfg = tyro.cli(TrainConfig, args=argv, prog=prog)
         return train_seeds(cfg) if cfg.seeds else main(cfg)
     except ValueError as exc:
-        raise SystemExit(f"train.py: error: {exc}") from None
+        raise SystemExit(f"{prog}: error: {exc}") from None
+
+
+def entry_point() -> None:
+    """The ``slider-dock-train`` command of an installed package: :func:`cli` on the command line."""
+    cli()
 
 
 if __name__ == "__main__":
