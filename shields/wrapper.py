@@ -17,30 +17,64 @@ LOCKED, ACQUIRING = "locked", "acquiring"
 # Config fields that only the shield reads, and so may differ from the environment's. The declared
 # uncertainty may be overridden to study a shield that believes less (or more) than the plant does.
 SHIELD_FIELDS = ("k", "alpha", "margin", "port_speed_gain", "theta_v_bar", "slack_penalty", "uncertainty")
-# Wrappers that may sit between the shield and the plant: they pass every action through unchanged,
-# one period per step. Anything else that touches actions there is refused.
-_TRANSPARENT = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker", "Monitor", "RecordEpisodeStatistics")
+
+
+def transparent_wrappers() -> tuple[type, ...]:
+    """The wrapper types that may sit between the shield and the plant, subclasses included.
+
+    Each passes every action through unchanged and steps the plant once per step:
+    Gymnasium's ``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``,
+    ``RecordEpisodeStatistics``, the observation and reward wrappers
+    (``ObservationWrapper``, ``RewardWrapper``: ``TransformReward``, ``ClipReward``, ...),
+    ``FrameStackObservation``, ``NormalizeReward`` (a plain ``Wrapper`` that only scales
+    rewards), the rendering wrappers ``RecordVideo``, ``HumanRendering`` and
+    ``RenderCollection``, and SB3's ``Monitor`` (when SB3 is installed).
+    """
+    from gymnasium import wrappers as w
+
+    types: list[type] = [w.TimeLimit, w.OrderEnforcing, w.PassiveEnvChecker, w.RecordEpisodeStatistics,
+                         gym.ObservationWrapper, gym.RewardWrapper, w.FrameStackObservation, w.NormalizeReward,
+                         w.RecordVideo, w.HumanRendering, w.RenderCollection]
+    try:
+        from stable_baselines3.common.monitor import Monitor
+    except ImportError:  # SB3 is optional here: without it there is no Monitor to recognise
+        pass
+    else:
+        types.append(Monitor)
+    return tuple(types)
+
+
+def _transforms_actions(e: gym.Wrapper) -> bool:
+    """Whether ``e`` changes the action or applies it more than once (or is itself a shield)."""
+    from gymnasium.wrappers import RepeatAction, StickyAction
+
+    return isinstance(e, (gym.ActionWrapper, RepeatAction, StickyAction)) or getattr(e, "_shield_wrapper", False)
 
 
 def _check_action_path(env: gym.Env) -> None:
-    """Refuse an env whose actions reach the plant transformed or more than once per step."""
+    """Refuse an env whose actions reach the plant transformed or more than once per step.
+
+    A wrapper between the shield and the plant passes when it is one of :func:`transparent_wrappers`
+    (by type, subclasses included), declares ``passes_actions_unchanged = True``, or does not override
+    ``step`` (``gymnasium.Wrapper.step`` passes the action on once), and it keeps the plant's action space. Action wrappers, ``RepeatAction``, ``StickyAction`` and
+    another shield are refused, and so is any other wrapper that overrides ``step``.
+    """
     plant = env.unwrapped
+    transparent = transparent_wrappers()
     e = env
     while isinstance(e, gym.Wrapper):
         name = type(e).__name__
-        transforms = (isinstance(e, gym.ActionWrapper) or name in ("RepeatAction", "StickyAction")
-                      or getattr(e, "_shield_wrapper", False))
-        if transforms or (name not in _TRANSPARENT and e.action_space != plant.action_space):
+        known = isinstance(e, transparent)
+        if _transforms_actions(e) or e.action_space != plant.action_space:
             raise TypeError(
                 f"ShieldWrapper must sit directly on the plant's action path, but {name} is between it and "
                 f"{type(plant).__name__}: the shield would certify a command that is not the one applied. "
                 f"Put {name} outside the shield, e.g. {name}(ShieldWrapper(env), ...)")
-        if (name not in _TRANSPARENT and not isinstance(e, gym.ObservationWrapper)
-                and not getattr(e, "passes_actions_unchanged", False)):
+        if not (known or getattr(e, "passes_actions_unchanged", False) or type(e).step is gym.Wrapper.step):
             raise TypeError(
                 f"ShieldWrapper does not know whether {name} (between it and {type(plant).__name__}) passes actions "
-                f"through unchanged; put it outside the shield, or below it only if it is one of {_TRANSPARENT} "
-                f"or an ObservationWrapper")
+                f"through unchanged, once per step; put it outside the shield, or below it only if it is one of "
+                f"{[t.__name__ for t in transparent]} (or a subclass) or declares passes_actions_unchanged = True")
         e = e.env
     if env.action_space != plant.action_space:
         raise TypeError(f"ShieldWrapper needs the plant's action space U = {plant.action_space}, got {env.action_space}")
@@ -65,9 +99,11 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     It must sit directly on the plant's action path: an action wrapper (or
     ``RepeatAction``) between it and the plant would change the command after the
     shield certified it, so the constructor refuses one and says where it belongs
-    (outside). ``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``, SB3's
-    ``Monitor``, observation wrappers, and any wrapper that declares
-    ``passes_actions_unchanged = True`` may sit below it.
+    (outside). The wrappers of :func:`transparent_wrappers` (``TimeLimit``,
+    ``OrderEnforcing``, ``PassiveEnvChecker``, ``RecordEpisodeStatistics``, SB3's
+    ``Monitor``, observation, reward and frame-stack wrappers, ``NormalizeReward``, and
+    their subclasses), any wrapper that declares ``passes_actions_unchanged = True``,
+    and any wrapper that does not override ``step`` may sit below it.
 
     ``reset`` adds ``shield_in_envelope`` and ``shield_lock_in_envelope`` (whether the
     guarantees cover the start, :func:`shields.envelope`) and ``shield_envelope``

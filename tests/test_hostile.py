@@ -107,6 +107,67 @@ def test_shield_wrapper_accepts_transparent_wrappers_below_it():
         env.step(np.zeros(3))
 
 
+class _SubTimeLimit(gym.wrappers.TimeLimit):
+    """rl-zoo3's PatchedTimeLimit in kind: a TimeLimit subclass that overrides step."""
+
+    def step(self, action):
+        return super().step(action)
+
+
+class _Sub(gym.Wrapper):
+    """A wrapper the shield cannot know: it overrides step."""
+
+    def step(self, action):
+        return self.env.step(action)
+
+
+class _Plain(gym.Wrapper):
+    """A wrapper that does not override step (gymnasium.Wrapper.step passes the action on once)."""
+
+
+def _monitor_subclass(e):
+    from stable_baselines3.common.monitor import Monitor
+
+    return type("SubMonitor", (Monitor,), {})(e)
+
+
+@pytest.mark.parametrize("wrap", [
+    lambda e: _SubTimeLimit(e, 100),
+    lambda e: type("SubOrder", (gym.wrappers.OrderEnforcing,), {})(e),
+    lambda e: type("SubChecker", (gym.wrappers.PassiveEnvChecker,), {})(e),
+    lambda e: type("SubStats", (RecordEpisodeStatistics,), {})(e),
+    _monitor_subclass,
+    lambda e: gym.wrappers.FrameStackObservation(e, 4),
+    lambda e: gym.wrappers.TransformReward(e, lambda r: 2.0 * r),
+    lambda e: gym.wrappers.NormalizeReward(e),
+    lambda e: type("SubNormalizeReward", (gym.wrappers.NormalizeReward,), {})(e),
+    lambda e: gym.wrappers.NormalizeObservation(e),
+    lambda e: _Plain(e),
+], ids=["TimeLimit-subclass", "OrderEnforcing-subclass", "PassiveEnvChecker-subclass",
+        "RecordEpisodeStatistics-subclass", "Monitor-subclass", "FrameStackObservation", "TransformReward",
+        "NormalizeReward", "NormalizeReward-subclass", "NormalizeObservation", "no-step-override"])
+def test_shield_wrapper_accepts_wrappers_that_leave_actions_alone_by_type(wrap):
+    """Recognised by type (subclasses too), not by name: the plant gets exactly the shield's command."""
+    env = ShieldWrapper(wrap(gym.make("SliderDock-v0")))
+    env.reset(seed=0)
+    for a in np.random.default_rng(1).uniform(-1, 1, (5, 3)):
+        info = env.step(a)[-1]
+        assert info["shield_u"].tobytes() == info["action"].tobytes()
+
+
+@pytest.mark.parametrize("wrap, where", [
+    (lambda e: gym.wrappers.StickyAction(e, 0.5), "StickyAction"),
+    (lambda e: type("SubRepeat", (RepeatAction,), {})(e, 2), "SubRepeat"),
+    (lambda e: type("SubClip", (ClipAction,), {})(e), "SubClip"),
+    (lambda e: gym.wrappers.MaxAndSkipObservation(e, 2), "MaxAndSkipObservation"),
+    (lambda e: _Sub(e), "_Sub"),
+    (lambda e: gym.wrappers.TimeLimit(RepeatAction(e, 2), 10), "RepeatAction"),
+])
+def test_shield_wrapper_still_refuses_wrappers_that_change_or_repeat_actions(wrap, where):
+    with pytest.raises(TypeError, match=where):
+        ShieldWrapper(wrap(gym.make("SliderDock-v0")))
+
+
 def test_the_shield_certifies_the_command_the_plant_receives():
     """The review's misuse: ShieldWrapper(RescaleAction(env)) certified 0.5 while the plant got 0.25. Now the
     only accepted order, RescaleAction(ShieldWrapper(env)), applies exactly what the shield certified."""
