@@ -108,7 +108,7 @@ class Uncertainty:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> "Uncertainty":
-        """Build from a mapping and/or keywords; unknown keys raise ``ValueError``."""
+        """Build from a mapping and/or keywords; unknown keys raise :class:`UnknownFieldError` (a ``ValueError``)."""
         return cls(**{**(values or {}), **kwargs})
 
     def to_dict(self) -> dict[str, Any]:
@@ -320,7 +320,8 @@ class SliderConfig:
     # ------------------------------------------------------------------ helpers
     @classmethod
     def from_dict(cls, values: Mapping[str, Any] | None = None, /, **kwargs: Any) -> "SliderConfig":
-        """Build a config from a mapping and/or keywords; unknown keys raise ``ValueError``."""
+        """Build a config from a mapping and/or keywords; unknown keys raise :class:`UnknownFieldError`
+        (a ``TypeError`` that says "unexpected keyword argument", and a ``ValueError``)."""
         return cls(**{**(values or {}), **kwargs})
 
     def replace(self, **changes: Any) -> "SliderConfig":
@@ -375,8 +376,14 @@ class SliderConfig:
         return np.array([self.mass, self.inertia, *self.c], dtype=np.float64)
 
 
+class UnknownFieldError(TypeError, ValueError):
+    """An unknown configuration keyword: a ``TypeError`` that says "unexpected keyword argument", as
+    Python's own for a function (the error that wrappers such as TorchRL's ``GymEnv`` look for, to drop an
+    optional keyword like ``frameskip``), and a ``ValueError``, as every other bad configuration value."""
+
+
 def _reject_unknown_keys(cls):
-    """Make ``cls(**kw)`` raise ``ValueError`` naming any unknown key (not ``TypeError``)."""
+    """Make ``cls(**kw)`` raise :class:`UnknownFieldError` naming any unknown key."""
     init = cls.__init__
     names = tuple(f.name for f in dataclasses.fields(cls))
 
@@ -384,7 +391,8 @@ def _reject_unknown_keys(cls):
     def __init__(self, *args, **kwargs):
         unknown = sorted(set(kwargs) - set(names))
         if unknown:
-            raise ValueError(f"unknown {cls.__name__} field(s): {unknown}; known fields: {list(names)}")
+            raise UnknownFieldError(f"{cls.__name__} got an unexpected keyword argument {unknown[0]!r} (unknown "
+                                    f"{cls.__name__} field(s): {unknown}; known fields: {list(names)})")
         if len(args) > len(names):
             raise ValueError(f"{cls.__name__} takes at most {len(names)} positional values, got {len(args)}")
         init(self, *args, **kwargs)

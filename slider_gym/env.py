@@ -436,8 +436,9 @@ class SliderDockEnv(gym.Env):
     `render_mode` is `None`, `"rgb_array"` or `"human"`. Any field of
     `slider_gym.SliderConfig` may be passed as a keyword, or a whole config as
     `config=` (a `SliderConfig` or a mapping of its fields, so that
-    `gym.make(env.spec)` round-trips through the spec's JSON); unknown keywords raise
-    `ValueError`.
+    `gym.make(env.spec)` round-trips through the spec's JSON); an unknown keyword raises
+    `slider_gym.config.UnknownFieldError`, a `TypeError` that says "unexpected keyword
+    argument" (as Python's own; TorchRL's `GymEnv` drops `frameskip` on it) and a `ValueError`.
 
     ## Version History
 

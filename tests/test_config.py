@@ -6,9 +6,11 @@ import dataclasses
 import json
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from slider_gym.config import SliderConfig
 
 FIELDS = [f.name for f in dataclasses.fields(SliderConfig)]
@@ -128,3 +130,14 @@ def test_to_dict_round_trips(cfg):
     back = SliderConfig.from_dict(json.loads(json.dumps(d)))
     assert back == cfg
     assert back.c == cfg.c and isinstance(back.c, tuple)
+
+
+@pytest.mark.parametrize("make", [lambda: gym.make("SliderDock-v0", frameskip=4),
+                                  lambda: gym.make_vec("SliderDock-v0", num_envs=2, frameskip=4),
+                                  lambda: SliderConfig(frameskip=4), lambda: SliderConfig().replace(frameskip=4)])
+def test_an_unknown_keyword_is_a_type_error_that_says_unexpected_keyword_argument(make):
+    """As Python's own error for a function (TorchRL's GymEnv retries without ``frameskip`` on exactly this),
+    and still a ValueError, as every other bad configuration value."""
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'") as err:
+        make()
+    assert isinstance(err.value, ValueError)
