@@ -56,7 +56,7 @@ def test_rl_zoo3_trains_and_enjoys_with_env_kwargs_and_subproc(tmp_path):
     assert re.search(r"success_rate\s*\|\s*[0-9.]+", train.stdout), train.stdout[-3000:]
     run = tmp_path / "logs" / "ppo" / "SliderDock-v0_1"
     assert (run / "SliderDock-v0.zip").is_file() and (run / "SliderDock-v0" / "vecnormalize.pkl").is_file()
-    args = yaml.safe_load((run / "SliderDock-v0" / "args.yml").read_text())
+    args = yaml.load((run / "SliderDock-v0" / "args.yml").read_text(), Loader=yaml.UnsafeLoader)  # as rl-zoo3 reads it
     assert dict(args)["env_kwargs"] == {"margin": 2.0, "station_motion": "constant", "max_episode_steps": 200}
     monitors = sorted(run.glob("*.monitor.csv"))
     assert len(monitors) == 2  # one Monitor per subprocess env
