@@ -8,7 +8,7 @@ seconds):
 
 - the policy's command ``u_policy`` (``info["shield_u_policy"]``), blue;
 - the applied command ``u`` (``info["shield_u"]``, green; the recorder's ``Episode.u_applied`` is the
-  plant's ``info["action"]``, which is ``shield_u`` itself: the shield's action lies in U, so the
+  plant's ``info["applied_action"]``, which is ``shield_u`` itself: the shield's action lies in U, so the
   plant's clip leaves it unchanged);
 - the shield's correction ``u - u_policy``, red, from the command's tip to the
   applied command's tip.

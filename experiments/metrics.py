@@ -41,6 +41,7 @@ import numpy as np
 
 from experiments.stats import upper_bound
 from experiments.rollout import Episode
+from slider_gym.barriers import keepout_masks
 from slider_gym.config import SliderConfig
 
 EPISODE_METRICS = ("min_h1", "violating_steps", "steps", "lock_lost", "lock_lost_steps", "docked", "time_to_dock",
@@ -94,7 +95,9 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
     dict
         - ``min_h1`` [m^4]: the smallest h1 over states outside the capture radius
           (``inf`` if there are none); positions relative to the port;
-        - ``violating_steps``: such states with h1 < 0; ``steps``: control periods;
+        - ``violating_steps``: such states with h1 < 0 (:func:`slider_gym.barriers.keepout_violated`, the
+          environment's definition: the sum of its ``info["cost"]`` over the episode); ``steps``: control
+          periods;
         - ``lock_lost``, ``lock_lost_steps``: the lock was lost (h2 or h3 < 0) on a
           period without the capture rule, after having been held;
         - ``docked``; ``time_to_dock`` [s], periods x dt (NaN if not docked);
@@ -106,7 +109,8 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
         - ``off_table``: the episode ended with the Slider off the table.
     """
     after = ep.relative[1:]
-    outside = np.hypot(after[:, 0], after[:, 1]) > config.capture
+    # the environment's definition of a violation (its cost and collided flag): one definition
+    outside, violated = keepout_masks(ep.h[1:, 0], after[:, 0], after[:, 1], config.capture)
     h1 = ep.h[1:, 0][outside]
     lock = np.minimum(ep.h[:, 1], ep.h[:, 2])
     held_before = np.maximum.accumulate(lock >= 0.0)[:-1]
@@ -116,7 +120,7 @@ def episode_metrics(ep: Episode, config: SliderConfig) -> dict[str, Any]:
     stall = longest_stall(ep, config)
     return {
         "min_h1": float(h1.min()) if h1.size else math.inf,
-        "violating_steps": int((h1 < 0.0).sum()),
+        "violating_steps": int(violated.sum()),
         "steps": int(ep.steps),
         "lock_lost": bool(lost.any()),
         "lock_lost_steps": int(lost.sum()),

@@ -38,11 +38,16 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from gymnasium.vector.utils import batch_space
 from gymnasium.wrappers.utils import rescale_box
 from shields import ShieldWrapper
+from shields.infos import LockMode, Status
 from shields.vector import SHIELD_KEYS, ShieldedVectorEnv
 from slider_gym.vector import STEP_INFO_KEYS, info_key_subset
 from slider_gym.wrappers import ExactState, states_relative_to_ports
 
 OBSERVATION_KINDS = ("obs", "state", "state_port")
+STATUS_NAMES = np.array([s.name.lower() for s in Status])
+""":class:`Episode`'s status names, indexed by ``info["shield_status"]``."""
+LOCK_MODE_NAMES = np.array([m.name.lower() for m in LockMode])
+""":class:`Episode`'s lock-mode names, indexed by ``info["shield_lock_mode"]``."""
 ACTION_KINDS = ("physical", "unit")
 
 
@@ -115,11 +120,11 @@ class PeriodRecorder(gym.Wrapper):
         self.states.append(require(info, "state"))
         self.ports.append(require(info, "port"))
         self.h.append(require(info, "h"))
-        self.u_applied.append(require(info, "action"))
+        self.u_applied.append(require(info, "applied_action"))
         if self.shielded:
             self.u_policy.append(np.asarray(require(info, "shield_u_policy"), dtype=np.float64))
-            self.status.append(require(info, "shield_status"))
-            self.lock_mode.append(require(info, "shield_lock_mode"))
+            self.status.append(STATUS_NAMES[require(info, "shield_status")])
+            self.lock_mode.append(LOCK_MODE_NAMES[require(info, "shield_lock_mode")])
             self.in_capture.append(bool(require(info, "shield_in_capture")))
         else:
             self.u_policy.append(np.asarray(action, dtype=np.float64))
@@ -201,8 +206,10 @@ class Episode:
         (zeros for the paper's fixed port); :attr:`relative` is the position relative to it.
     h : (T + 1, 3) ``(h1, h2, h3)`` with the environment's ``theta_v``.
     u_policy : (T, 3) the agent's commands in U; ``u_applied`` (T, 3) what the plant got.
-    status : (T,) shield status per period ("none" without a shield).
-    lock_mode : (T,) the shield's lock mode per period ("none" without a shield).
+    status : (T,) shield status per period, by name (``"optimal"``, ``"relaxed"``, ``"fallback"``: the
+        :class:`shields.infos.Status` of ``info["shield_status"]``, lower case; "none" without a shield).
+    lock_mode : (T,) the shield's lock mode per period, by name (``"locked"``, ``"acquiring"``; "none"
+        without a shield).
     in_capture : (T,) whether the shield applied its capture rule in that period
         (the distance to the port was within the capture radius, without a shield).
     reward : (T,) the environment's reward per period.
@@ -371,7 +378,7 @@ def run_vector_episodes(agents, seeds, shield: bool = True, max_steps: int | Non
         raise ValueError(f"the agents must share observation_kind, action_kind and hold, got {sorted(kinds)}")
     ((observation_kind, action_kind, hold),) = kinds
     act = _actor(agents)
-    keys = ["state", "port", "h", "action", "collided", "docked", "time", "off_table"]
+    keys = ["state", "port", "h", "applied_action", "collided", "docked", "time", "off_table"]
     if shield:
         keys += ["shield_u_policy", "shield_status", "shield_lock_mode", "shield_in_capture"]
     # the environment builds only the info keys recorded here
@@ -429,8 +436,8 @@ def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[st
         h = np.concatenate([first["h"][i:i + 1], col["h"]]) if m else first["h"][i:i + 1].copy()
         if shield:
             u_policy = col["shield_u_policy"] if m else np.zeros((0, 3))
-            status = np.array(col["shield_status"].tolist()) if m else np.array([])
-            lock_mode = np.array(col["shield_lock_mode"].tolist()) if m else np.array([])
+            status = np.array(STATUS_NAMES[col["shield_status"]].tolist()) if m else np.array([])
+            lock_mode = np.array(LOCK_MODE_NAMES[col["shield_lock_mode"]].tolist()) if m else np.array([])
             in_capture = col["shield_in_capture"].astype(bool) if m else np.zeros(0, dtype=bool)
         else:
             u_policy = col["u"] if m else np.zeros((0, 3))
@@ -439,7 +446,7 @@ def _episodes(rec: dict[str, list], shield: bool, capture: float, first: dict[st
             rel = states[:-1, :2] - ports[:-1, :2]  # relative to the port, as PeriodRecorder
             in_capture = np.hypot(rel[:, 0], rel[:, 1]) <= capture
         episodes.append(Episode(
-            states, ports, h, u_policy.reshape(m, 3), (col["action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
+            states, ports, h, u_policy.reshape(m, 3), (col["applied_action"] if m else np.zeros((0, 3))).reshape(m, 3), status,
             lock_mode, in_capture, col["reward"].astype(np.float64) if m else np.array([]),
             bool(col["docked"][-1]) if m else False, bool(col["collided"].any()) if m else False,
             bool(col["truncated"][-1]) if m else False, float(col["time"][-1]) if m else float(first["time"][i]),

@@ -30,17 +30,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from shields import margins
+from shields.infos import EnvelopeFlag
 from slider_gym.config import SliderConfig
 
 
 @dataclass(frozen=True)
 class Envelope:
     """Where a state stands: ``keepout`` (the keep-out guarantee covers it), ``lock`` (the
-    visual-lock guarantee does too), and ``reason``, why not (empty when covered)."""
+    visual-lock guarantee does too), ``reason``, why not (empty when covered), and ``flags``, the same
+    reasons as :class:`shields.infos.EnvelopeFlag` bits (``NONE`` when covered; ``shield_envelope`` in the
+    shields' infos)."""
 
     keepout: bool
     lock: bool
     reason: str
+    flags: EnvelopeFlag = EnvelopeFlag.NONE
 
 
 def _certified(kind: int, state: np.ndarray, port: np.ndarray, config: SliderConfig,
@@ -66,11 +70,12 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
     if pt.shape != (4,) or not np.all(np.isfinite(pt)):
         raise ValueError(f"port must be 4 finite numbers (p_x, p_y, v_x, v_y), got {port!r}")
     if config.margin == 0.0:
-        return Envelope(False, False, "margin=0 is the paper's plain QP, which certifies nothing on the sampled plant")
+        return Envelope(False, False, "margin=0 is the paper's plain QP, which certifies nothing on the sampled plant",
+                        EnvelopeFlag.PLAIN_QP)
     sp = margins.shield_params(config)
     if math.hypot(pt[2], pt[3]) > sp[margins.P_PORT_V] * (1.0 + 1e-9):
         return Envelope(False, False, f"the port moves at {math.hypot(pt[2], pt[3]):.3g} m/s, faster than the config "
-                                      f"declares ({sp[margins.P_PORT_V]:.3g} m/s)")
+                                      f"declares ({sp[margins.P_PORT_V]:.3g} m/s)", EnvelopeFlag.PORT_TOO_FAST)
     dist = math.hypot(x[0] - pt[0], x[1] - pt[1])
     inside = dist <= config.capture
     h1, b1, keep_region = _certified(margins.CARDIOID, x, pt, config, sp)
@@ -79,23 +84,27 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
     c, s = math.cos(x[2]), math.sin(x[2])
     rd = (c * x[3] - s * x[4] - pt[2], s * x[3] + c * x[4] - pt[3])  # relative to the port
     ad = (c * x[3] - s * x[4], s * x[3] + c * x[4])
-    reasons = []
+    reasons, flags = [], EnvelopeFlag.NONE
     if not (keep_region or capture_region):
+        flags |= EnvelopeFlag.KEEPOUT_SET
         reasons.append(f"h1 = {h1:.3g}, B1 = {b1:.3g}" + (f", h_d = {hd:.3g}, B_d = {bd:.3g}" if inside else "")
                        + ": outside the keep-out's safe set (with the estimate's error), or moving into it faster "
                          "than the lag allows")
     lim = config.port_speed_gain * (config.capture if capture_region else dist)
     for j, name in ((0, "vbar_x"), (1, "vbar_y")):
         if abs(ad[j]) > config.u_max[j]:
+            flags |= EnvelopeFlag.SPEED
             reasons.append(f"|{name}| = {abs(ad[j]):.3g} m/s exceeds u_max ({config.u_max[j]:.3g} m/s)")
         if abs(rd[j]) > lim:
+            flags |= EnvelopeFlag.PORT_SPEED
             reasons.append(f"|{name}| relative to the port = {abs(rd[j]):.3g} m/s exceeds the port speed limit "
                            f"there ({lim:.3g} m/s)")
     if abs(x[5]) > config.u_max[2]:
+        flags |= EnvelopeFlag.YAW_RATE
         reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds u_max ({config.u_max[2]:.3g})")
     keepout = not reasons
     lock = keepout and all(_certified(k, x, pt, config, sp)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
-    return Envelope(keepout, lock, "; ".join(reasons))
+    return Envelope(keepout, lock, "; ".join(reasons), flags)
 
 
 def in_envelope(state, config: SliderConfig, port=None) -> bool:

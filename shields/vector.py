@@ -36,23 +36,13 @@ from numba import njit, prange
 
 from shields import qp
 from shields.envelope import envelope
+from shields.infos import INFO_ENUMS
 from shields.shield import Shield
-from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS
+from shields.wrapper import (ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, SHIELD_START_KEYS, SHIELD_STEP_KEYS,  # noqa: F401
+                             start_info)
 from slider_gym import kernels
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 
-SHIELD_STEP_KEYS = ("shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h", "shield_b",
-                    "shield_active", "shield_slack", "shield_status", "shield_mode", "shield_lock_mode",
-                    "shield_theta_v", "shield_lock_certified", "shield_in_capture")
-"""The info keys :class:`shields.ShieldWrapper` adds to every step."""
-SHIELD_RESET_KEYS = ("shield_lock_mode", "shield_in_envelope", "shield_lock_in_envelope", "shield_envelope")
-"""The info keys :class:`shields.ShieldWrapper` adds to every reset."""
-SHIELD_KEYS = tuple(dict.fromkeys(SHIELD_STEP_KEYS + SHIELD_RESET_KEYS))
-"""Every info key of the shield (at steps or resets)."""
-
-_STATUS = np.array(qp.STATUS_NAMES, dtype=object)
-_MODES = np.array(qp.MODE_NAMES, dtype=object)
-_LOCK_MODES = np.array((LOCKED, ACQUIRING), dtype=object)
 
 
 N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
@@ -62,7 +52,7 @@ N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
 
 @njit(cache=True, _nrt=False)
 def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
+                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
     """Environment ``i`` of :func:`shielded_step`; ``wf``, ``wi``, ``wb`` are scratch (``N_SHIELDED_WORK``
     floats, ``qp.N_PROJ_IWORK`` integers, ``qp.N_PROJ_BWORK`` bools)."""
     scratch = wf[:12 + kernels.N_DRAWS]
@@ -72,7 +62,7 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
     u = r[qp.R_U:qp.R_U + 3]
     for j in range(3):
         up[j] = actions[i, j]
-    total = 0.0
+    total = cost = 0.0
     terminated = truncated = False
     code = kernels.OK
     for _ in range(hold):
@@ -88,6 +78,7 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
             break
         steps[i] += 1
         total += outs[i, kernels.O_REWARD]
+        cost += outs[i, kernels.O_COST]
         terminated, truncated = kernels.period_end(outs[i], task, steps[i], max_steps)
         if terminated or truncated:
             break
@@ -95,6 +86,7 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
     r[qp.R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     codes[i] = code
     rewards[i] = total
+    costs[i] = cost
     flags[i, 0] = terminated
     flags[i, 1] = truncated
     kernels.observe32_port(estimates[i], ports[i], obs[i])
@@ -102,7 +94,7 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
 
 @njit(cache=True)
 def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
+                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """:func:`slider_gym.kernels.vector_step` with the shield: each period, each environment's action is
     projected at its estimate (``qp.project_one``, ``AUTO_LOCK``, its certificate memory ``memory[i]``) and
     the projection is applied.
@@ -121,12 +113,13 @@ def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, po
     for i in range(actions.shape[0]):
         if run[i]:
             _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                          rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb)
+                          rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi,
+                          wb)
 
 
 @njit(cache=True, parallel=True)
 def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                           rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
+                           rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
     """:func:`shielded_step` with the environments spread over numba's threads (``prange``, in chunks of
     ``kernels.step_chunk`` environments sharing one scratch); the same answers."""
     n = actions.shape[0]
@@ -138,8 +131,8 @@ def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, 
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             if run[i]:
                 _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps,
-                              max_steps, rewards, flags, outs, obs, codes, sp, memory, res, active, status, mode,
-                              counts, wf, wi, wb)
+                              max_steps, rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status,
+                              mode, counts, wf, wi, wb)
 
 
 class ShieldedVectorEnv(VectorWrapper):
@@ -149,22 +142,25 @@ class ShieldedVectorEnv(VectorWrapper):
     the shield, the lock mode and the info keys): the same projection, at each
     environment's state estimate (never the observation), with the finite-time lock
     mode and a certificate memory per environment, and the same info keys
-    (:data:`SHIELD_STEP_KEYS` every step, :data:`SHIELD_RESET_KEYS` every reset), as
-    arrays with the batch first and ``"_" + key`` masks. With the environment's
+    (:data:`SHIELD_KEYS`, every reset and every step, as small ints where categorical,
+    ``metadata["info_enums"]``), as arrays with the batch first and ``"_" + key`` masks. With the environment's
     ``hold``, the shield re-projects the held action every period. See the module
     docstring for why this is a wrapper that runs its own compiled loop.
 
     It must wrap the vector environment itself (nothing between them may change the
     actions). Per-environment shield state: :attr:`memory` (N,), :attr:`lock_mode` (N,)
-    and :attr:`status_counts` (N, 3) periods per status (``qp.STATUS_NAMES``).
+    int64 (:class:`shields.infos.LockMode`) and :attr:`status_counts` (N, 3) periods per
+    status (:class:`shields.infos.Status`). The vector environment's attributes
+    (``num_envs``, the spaces, ``metadata`` with ``autoreset_mode``, ``render_mode``,
+    ``spec``, ``np_random``, ``autoreset_mode``, ``hold``, ``config``) are the wrapped
+    environment's, and ``render()`` is its frames.
 
     Parameters
     ----------
     env : SliderDockVectorEnv
         ``gymnasium.make_vec("SliderDock-v0", num_envs=N, ...)``.
     info_keys : sequence of str, optional
-        Only these of the shield's info keys (:data:`SHIELD_STEP_KEYS`, :data:`SHIELD_RESET_KEYS`) are
-        built and reported (the environment's own keys are the environment's ``info_keys``); ``None``, the
+        Only these of the shield's info keys (:data:`SHIELD_KEYS`) are built and reported (the environment's own keys are the environment's ``info_keys``); ``None``, the
         default, is all of them.
     **overrides
         Shield-only fields of :class:`slider_gym.SliderConfig` (:data:`shields.wrapper.SHIELD_FIELDS`),
@@ -182,14 +178,16 @@ class ShieldedVectorEnv(VectorWrapper):
             raise ValueError(f"ShieldedVectorEnv cannot override {owned}: the environment owns them; "
                              f"shield-only fields are {list(SHIELD_FIELDS)}")
         self.info_keys = info_key_subset(info_keys, SHIELD_KEYS, "ShieldedVectorEnv")
-        self._step_keys = SHIELD_STEP_KEYS if self.info_keys is None else \
-            tuple(k for k in self.info_keys if k in SHIELD_STEP_KEYS)
-        self._reset_keys = SHIELD_RESET_KEYS if self.info_keys is None else \
-            tuple(k for k in self.info_keys if k in SHIELD_RESET_KEYS)
+        self._keys = SHIELD_KEYS if self.info_keys is None else self.info_keys
         self.shield = Shield(env.config.replace(**overrides) if overrides else env.config)
+        self.metadata = {**env.metadata, "info_enums": INFO_ENUMS}
         n = env.num_envs
         self.memory = np.zeros(n, dtype=np.int64)
-        self.lock_mode = np.full(n, LOCKED, dtype=object)
+        self.lock_mode = np.full(n, int(LOCKED), dtype=np.int64)
+        # the episodes' starts (SHIELD_START_KEYS), set at each reset
+        self._in_envelope = np.zeros(n, dtype=np.bool_)
+        self._lock_in_envelope = np.zeros(n, dtype=np.bool_)
+        self._envelope = np.zeros(n, dtype=np.int64)
         self.status_counts = np.zeros((n, 3), dtype=np.int64)
         self._res = np.zeros((n, qp.N_RES))
         self._active = np.zeros((n, 3), dtype=np.bool_)
@@ -209,11 +207,12 @@ class ShieldedVectorEnv(VectorWrapper):
         u, run = base.prepare_step(actions)
         step = shielded_step_parallel if base.parallel else shielded_step
         step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.trajectories, base.ports,
-             base.rng_rows, base.steps, base.max_steps, base.rewards, base.flags, base.outs, base.observations, base.codes, self.shield.params,
+             base.rng_rows, base.steps, base.max_steps, base.rewards, base.costs, base.flags, base.outs, base.observations,
+             base.codes, self.shield.params,
              self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
-        values = self.step_info(self._step_keys) if (any_stepped or any_final) and self._step_keys else {}
+        values = self.step_info(self._keys) if (any_stepped or any_final) and self._keys else {}
         if any_stepped:  # the lock mode is the shield's state, whatever info keys are asked for
             modes = values["shield_lock_mode"] if "shield_lock_mode" in values else self._lock_modes()
             self.lock_mode[stepped] = modes[stepped]
@@ -228,15 +227,31 @@ class ShieldedVectorEnv(VectorWrapper):
                 self._reset_shield(int(i), infos)
         return obs, rewards, terminated, truncated, infos
 
-    def step_info(self, keys: Sequence[str] = SHIELD_STEP_KEYS) -> dict[str, np.ndarray]:
+    @property
+    def autoreset_mode(self):
+        """The wrapped environment's ``autoreset_mode`` (also ``metadata["autoreset_mode"]``)."""
+        return self.env.autoreset_mode
+
+    @property
+    def hold(self) -> int:
+        """The wrapped environment's ``hold``: control periods per step, each projected."""
+        return self.env.hold
+
+    @property
+    def config(self):
+        """The environment's :class:`slider_gym.SliderConfig` (the shield's is ``shield.config``)."""
+        return self.env.config
+
+    def step_info(self, keys: Sequence[str] = SHIELD_KEYS) -> dict[str, np.ndarray]:
         """:class:`shields.ShieldWrapper`'s step keys (or those of them in ``keys``) for every environment, from
-        the last period's outputs."""
+        the last period's outputs and the episodes' starts."""
         return {key: _SHIELD_STEP_INFO[key](self) for key in keys}
 
     def _lock_modes(self) -> np.ndarray:
-        """Every environment's lock mode in the last period, from the half-angle its rows used."""
+        """Every environment's lock mode in the last period (int64, ``LockMode``), from the half-angle its rows
+        used."""
         theta_v = self._res[:, qp.R_B + qp.OB_TV]
-        return _LOCK_MODES[(theta_v != self.shield.config.theta_v).astype(np.int64)]
+        return (theta_v != self.shield.config.theta_v).astype(np.int64)
 
     def _reset_shield(self, i: int, infos: dict[str, Any]) -> None:
         """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
@@ -245,10 +260,11 @@ class ShieldedVectorEnv(VectorWrapper):
         cover = envelope(base.states[i], self.shield.config, base.ports[i, :4])
         self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING
         self.memory[i] = 0
-        if self._reset_keys:
-            values = {"shield_lock_mode": self.lock_mode[i], "shield_in_envelope": cover.keepout,
-                      "shield_lock_in_envelope": cover.lock, "shield_envelope": cover.reason}
-            base._add_info(infos, {k: values[k] for k in self._reset_keys}, i)
+        self._in_envelope[i], self._lock_in_envelope[i], self._envelope[i] = cover.keepout, cover.lock, int(cover.flags)
+        if self._keys:
+            cfg = self.shield.config
+            values = start_info(cover, LOCKED if cover.lock else ACQUIRING, cfg.theta_v if cover.lock else cfg.theta_v_bar)
+            base._add_info(infos, {k: values[k] for k in self._keys}, i)
 
 
 def _res(start: int, stop: int):
@@ -264,11 +280,14 @@ _SHIELD_STEP_INFO = {
     "shield_b": _res(qp.R_B, qp.R_B + 3),
     "shield_active": lambda env: env._active.copy(),
     "shield_slack": _res(qp.R_SLACK, qp.R_SLACK + 3),
-    "shield_status": lambda env: _STATUS[env._status],
-    "shield_mode": lambda env: _MODES[env._mode],
+    "shield_status": lambda env: env._status.copy(),
+    "shield_mode": lambda env: env._mode.copy(),
     "shield_lock_mode": lambda env: env._lock_modes(),
     "shield_theta_v": lambda env: env._res[:, qp.R_B + qp.OB_TV].copy(),
     "shield_lock_certified": lambda env: env._res[:, qp.R_B + qp.OB_LOCK_CERT] > 0.5,
     "shield_in_capture": lambda env: env._mode == qp.CAPTURE,
+    "shield_in_envelope": lambda env: env._in_envelope.copy(),
+    "shield_lock_in_envelope": lambda env: env._lock_in_envelope.copy(),
+    "shield_envelope": lambda env: env._envelope.copy(),
 }
-"""How each of :data:`SHIELD_STEP_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays, in that order."""
+"""How each of :data:`SHIELD_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays, in that order."""

@@ -9,14 +9,46 @@ import gymnasium as gym
 import numpy as np
 
 from shields import qp
-from shields.envelope import envelope
+from shields.envelope import Envelope, envelope
+from shields.infos import INFO_ENUMS, LockMode, Mode, Status
 from shields.shield import BACKENDS, Shield, _check, _is_vector
 from slider_gym.config import SliderConfig
 
-LOCKED, ACQUIRING = "locked", "acquiring"
+LOCKED, ACQUIRING = LockMode.LOCKED, LockMode.ACQUIRING
 # Config fields that only the shield reads, and so may differ from the environment's. The declared
 # uncertainty may be overridden to study a shield that believes less (or more) than the plant does.
 SHIELD_FIELDS = ("k", "alpha", "margin", "port_speed_gain", "theta_v_bar", "slack_penalty", "uncertainty")
+
+
+SHIELD_STEP_KEYS = ("shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h", "shield_b",
+                    "shield_active", "shield_slack", "shield_status", "shield_mode", "shield_lock_mode",
+                    "shield_theta_v", "shield_lock_certified", "shield_in_capture")
+"""The shield's info keys that each step's projection sets (at a reset: :func:`start_info`'s neutral values)."""
+SHIELD_START_KEYS = ("shield_in_envelope", "shield_lock_in_envelope", "shield_envelope")
+"""The shield's info keys about the episode's start (:func:`shields.envelope`), the same at every step of it."""
+SHIELD_KEYS = SHIELD_STEP_KEYS + SHIELD_START_KEYS
+"""Every info key of the shield: each reset and each step has them all."""
+
+
+def start_info(cover: Envelope, lock_mode: LockMode, theta_v: float) -> dict[str, Any]:
+    """The shield's info at a reset to a start classified as ``cover``, in lock mode ``lock_mode`` with
+    half-angle ``theta_v`` [rad]: :data:`SHIELD_START_KEYS` from ``cover``, and :data:`SHIELD_STEP_KEYS`
+    with the values of a step that applied nothing (zero commands, barriers, forms and slacks,
+    ``False`` flags, ``Status.OPTIMAL``, ``Mode.KEEPOUT``), but for ``shield_lock_mode`` and
+    ``shield_theta_v``: the start's lock mode (``LOCKED`` where the envelope covers the lock) and its
+    half-angle."""
+    return {"shield_u_policy": np.zeros(3), "shield_u": np.zeros(3), "shield_intervened": False,
+            "shield_correction": 0.0, "shield_h": np.zeros(3), "shield_b": np.zeros(3),
+            "shield_active": np.zeros(3, dtype=np.bool_), "shield_slack": np.zeros(3),
+            "shield_status": int(Status.OPTIMAL), "shield_mode": int(Mode.KEEPOUT), "shield_lock_mode": int(lock_mode),
+            "shield_theta_v": float(theta_v), "shield_lock_certified": False, "shield_in_capture": False,
+            **envelope_info(cover)}
+
+
+def envelope_info(cover: Envelope) -> dict[str, Any]:
+    """:data:`SHIELD_START_KEYS` of a start classified as ``cover``."""
+    return {"shield_in_envelope": cover.keepout, "shield_lock_in_envelope": cover.lock,
+            "shield_envelope": int(cover.flags)}
 
 
 def transparent_wrappers() -> tuple[type, ...]:
@@ -92,8 +124,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     declared uncertainty of ``env.unwrapped.config``.
 
     It runs the finite-time visual-lock mode (paper section "Visual lock in finite
-    time"): where the estimate certifies the lock (``"locked"``) the lock rows use
-    ``theta_v``; elsewhere (``"acquiring"``) they use the narrower ``theta_v_bar``,
+    time"): where the estimate certifies the lock (``LOCKED``) the lock rows use
+    ``theta_v``; elsewhere (``ACQUIRING``) they use the narrower ``theta_v_bar``,
     which drives the port towards the centre of the view.
 
     It must sit directly on the plant's action path: an action wrapper (or
@@ -105,10 +137,19 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     their subclasses), any wrapper that declares ``passes_actions_unchanged = True``,
     and any wrapper that does not override ``step`` may sit below it.
 
-    ``reset`` adds ``shield_in_envelope`` and ``shield_lock_in_envelope`` (whether the
-    guarantees cover the start, :func:`shields.envelope`) and ``shield_envelope``
-    (why not, or ``""``) to ``info``, and ``shield_lock_mode``. Every step adds these
-    keys (the same keys every step):
+    Every ``reset`` and every step adds the same keys (:data:`SHIELD_KEYS`) to ``info``;
+    each value is a number, a bool or a float64/bool array, so that tensor libraries
+    take them as they are (the categorical ones are small ints, members of the enums
+    of :mod:`shields.infos`, which ``metadata["info_enums"]`` maps them to). About the
+    episode's start, the same at every step of it:
+
+    - ``shield_in_envelope`` and ``shield_lock_in_envelope``: whether the guarantees
+      cover the start (:func:`shields.envelope`); ``shield_envelope``: why not, as
+      :class:`shields.infos.EnvelopeFlag` bits (0 when covered; ``envelope(...).reason``
+      says it in words).
+
+    Set by each step's projection (at a reset, the neutral values of :func:`start_info`:
+    zeros, ``False``, ``OPTIMAL``, ``KEEPOUT``, and the start's lock mode):
 
     - ``shield_u_policy``, ``shield_u``: the proposed and the applied action (3,);
     - ``shield_intervened`` (bool), ``shield_correction`` (``|u - u_policy|``);
@@ -116,11 +157,14 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``shield_b``: their second-order forms;
     - ``shield_active`` (3,) bool: the barrier rows holding with equality;
     - ``shield_slack`` (3,): each row's violation by the applied action (0 if none);
-    - ``shield_status``: ``"optimal"``, ``"relaxed"`` or ``"fallback"``;
-    - ``shield_mode``: ``"keepout"`` or ``"capture"``; ``shield_in_capture``: the latter;
-    - ``shield_lock_mode``: ``"locked"`` or ``"acquiring"``, the mode used for this
-      step; ``shield_theta_v``: its half-angle; ``shield_lock_certified``: whether
-      the estimate certified the lock at ``theta_v``.
+    - ``shield_status``: :class:`shields.infos.Status`, ``OPTIMAL`` (0), ``RELAXED`` (1)
+      or ``FALLBACK`` (2);
+    - ``shield_mode``: :class:`shields.infos.Mode`, ``KEEPOUT`` (0) or ``CAPTURE`` (1);
+      ``shield_in_capture``: the latter;
+    - ``shield_lock_mode``: :class:`shields.infos.LockMode`, ``LOCKED`` (0) or
+      ``ACQUIRING`` (1), the mode used for this step; ``shield_theta_v``: its
+      half-angle; ``shield_lock_certified``: whether the estimate certified the lock
+      at ``theta_v``.
 
     ``info`` holds no wall-clock times, so runs stay deterministic; the solve
     count and time are in :attr:`timing`.
@@ -171,6 +215,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._theta_v = self.shield.config.theta_v
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
+        self._start: dict[str, Any] = {}  # the episode's SHIELD_START_KEYS
+        self.metadata = {**env.metadata, "info_enums": INFO_ENUMS}
         self.status_counts = {"optimal": 0, "relaxed": 0, "fallback": 0}
 
     @property
@@ -184,10 +230,9 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4])
         self.lock_mode = LOCKED if cover.lock else ACQUIRING
         self.memory = 0
-        info["shield_lock_mode"] = self.lock_mode
-        info["shield_in_envelope"] = cover.keepout
-        info["shield_lock_in_envelope"] = cover.lock
-        info["shield_envelope"] = cover.reason
+        self._start = envelope_info(cover)
+        info.update(start_info(cover, self.lock_mode,
+                               self._theta_v if cover.lock else self.shield.config.theta_v_bar))
         return obs, info
 
     def step(self, action):
@@ -211,7 +256,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 raise AssertionError(f"project_packed refused the input (code {code}) that the checks accept")
             u = res[qp.R_U:qp.R_U + 3]
             theta_v = float(res[qp.R_B + qp.OB_TV])
-            status, mode = qp.STATUS_NAMES[code], qp.MODE_NAMES[mode_code]
+            status = qp.STATUS_NAMES[code]
             memory = int(res[qp.R_B + qp.OB_MEMORY])
             lock_mode = LOCKED if theta_v == self._theta_v else ACQUIRING
             shield_info = {
@@ -223,9 +268,9 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "shield_b": res[qp.R_B:qp.R_B + 3],
                 "shield_active": active,
                 "shield_slack": res[qp.R_SLACK:qp.R_SLACK + 3],
-                "shield_status": status,
-                "shield_mode": mode,
-                "shield_lock_mode": lock_mode,
+                "shield_status": code,
+                "shield_mode": mode_code,
+                "shield_lock_mode": int(lock_mode),
                 "shield_theta_v": theta_v,
                 "shield_lock_certified": bool(res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
                 "shield_in_capture": mode_code == qp.CAPTURE,
@@ -237,8 +282,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             shield_info = {
                 "shield_u_policy": r.u_policy, "shield_u": r.u, "shield_intervened": r.intervened,
                 "shield_correction": r.correction, "shield_h": r.h, "shield_b": r.b, "shield_active": r.active,
-                "shield_slack": r.slack, "shield_status": r.status, "shield_mode": r.mode,
-                "shield_lock_mode": lock_mode, "shield_theta_v": r.theta_v, "shield_lock_certified": r.lock_certified,
+                "shield_slack": r.slack, "shield_status": qp.STATUS_NAMES.index(r.status),
+                "shield_mode": qp.MODE_NAMES.index(r.mode), "shield_lock_mode": int(lock_mode), "shield_theta_v": r.theta_v, "shield_lock_certified": r.lock_certified,
                 "shield_in_capture": r.in_capture,
             }
         self.lock_mode = lock_mode
@@ -247,4 +292,5 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(u)
         self.status_counts[status] += 1
         info.update(shield_info)
+        info.update(self._start)
         return obs, reward, terminated, truncated, info

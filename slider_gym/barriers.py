@@ -68,16 +68,50 @@ def barrier_kernel(rx, ry, th, a, theta_v):
 
 
 @njit(cache=True, inline="always")
+def outside_capture(rx, ry, capture):
+    """Whether ``(rx, ry)`` [m], relative to the port, is outside the capture radius ``capture`` [m]."""
+    return rx * rx + ry * ry > capture * capture
+
+
+@njit(cache=True, inline="always")
 def keepout_violated(h1, rx, ry, capture):
     """Whether ``h1`` [m^4] at ``(rx, ry)`` [m] is a violation of the keep-out: ``h1 < 0``
     outside the capture radius ``capture`` [m].
 
-    This is the one definition of a collision: the environment's ``collided`` flag
-    and its penalty, and the violation count of :mod:`experiments.metrics`, use it.
+    This is the one definition of a violation: the environment's ``collided`` flag
+    and its penalty, its ``info["cost"]``, and the violation count of
+    :mod:`experiments.metrics` (through :func:`keepout_masks`) use it.
     Inside the capture radius the port is being reached (the docking zone), and the
     keep-out does not count. A NaN ``h1`` counts as a violation.
     """
-    return not (h1 >= 0.0) and rx * rx + ry * ry > capture * capture
+    return not (h1 >= 0.0) and outside_capture(rx, ry, capture)
+
+
+@njit(cache=True)
+def _keepout_loop(h1, rx, ry, capture, outside, violated):
+    for i in range(h1.shape[0]):
+        outside[i] = outside_capture(rx[i], ry[i], capture)
+        violated[i] = keepout_violated(h1[i], rx[i], ry[i], capture)
+
+
+def keepout_masks(h1, rx, ry, capture: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`outside_capture` and :func:`keepout_violated` over arrays: ``(outside, violated)``, (N,) bool each.
+
+    Parameters
+    ----------
+    h1 : (N,) float
+        The cardioid barrier [m^4] at each state.
+    rx, ry : (N,) float
+        The positions relative to the port [m].
+    capture : float
+        The capture radius [m].
+    """
+    h1, rx, ry = (np.ascontiguousarray(v, dtype=np.float64) for v in (h1, rx, ry))
+    if not h1.shape == rx.shape == ry.shape or h1.ndim != 1:
+        raise ValueError(f"h1, rx, ry must be 1-D of one length, got shapes {h1.shape}, {rx.shape}, {ry.shape}")
+    outside, violated = np.empty(h1.shape, dtype=np.bool_), np.empty(h1.shape, dtype=np.bool_)
+    _keepout_loop(h1, rx, ry, float(capture), outside, violated)
+    return outside, violated
 
 
 @njit(cache=True)

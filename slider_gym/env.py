@@ -251,7 +251,7 @@ def reset_info(config: SliderConfig, state: np.ndarray, estimate: np.ndarray, po
     return {"state": state.copy(), "estimate": estimate.copy(), "port": port.copy(), "time": 0.0,
             "is_success": False, "h": h, "violation": h < 0.0, "locked": bool(h2 >= 0.0 and h3 >= 0.0),
             "docked": False, "collided": False, "off_table": False, "port_off_table": False, "action_clipped": False,
-            "action": np.zeros(3)}
+            "applied_action": np.zeros(3), "cost": 0.0}
 
 
 class SliderDockEnv(gym.Env):
@@ -421,9 +421,25 @@ class SliderDockEnv(gym.Env):
     (the same as `docked`, under the name SB3's and rl-zoo3's success rates read at
     the end of an episode), `collided`, `off_table` (the new state is off the table;
     False at `reset`), `port_off_table` (the port is off the table; False at `reset`
-    and always for the fixed port), `action_clipped`, `action` (the float64 command actually
-    applied, after clipping), and `port` (float64 (6,), the port's position,
-    velocity and acceleration; zeros for the fixed port).
+    and always for the fixed port), `action_clipped`, `applied_action` (the float64 command actually
+    applied, after clipping; zeros at `reset`), `port` (float64 (6,), the port's position,
+    velocity and acceleration; zeros for the fixed port), and `cost` (float, the control
+    periods since the last step whose new state violates the keep-out: `h1 < 0` outside the
+    capture radius, `slider_gym.barriers.keepout_violated`, the violation `evaluate.py` counts;
+    0.0 or 1.0 for this environment's one-period step, 0.0 at `reset`). Every value is a
+    number, a bool or a float64 array, so tensor libraries take the infos as they are.
+
+    ## Cost (constrained RL)
+
+    `info["cost"]` is the cost signal of Safety-Gymnasium and OmniSafe. Under a policy-rate
+    hold it must be summed over the held periods: the vector environment's `hold` does
+    that, and so does `slider_gym.wrappers.RepeatActionCost` (Gymnasium's `RepeatAction`
+    keeps the last period's info only, so under it the cost of the earlier periods is
+    lost). `slider_gym.wrappers.SafetyGymnasiumStep` returns Safety-Gymnasium's 6-tuple
+    `(obs, reward, cost, terminated, truncated, info)`. `SliderDockCMDP-v0` is the
+    constrained-RL preset: this environment with `terminate_on_collision=False` and
+    `reward_collision=0`, so that a violation is charged in the cost only and the episode
+    goes on.
 
     ## Arguments
 
@@ -433,7 +449,9 @@ class SliderDockEnv(gym.Env):
     env = gym.make("SliderDock-v0", render_mode="rgb_array", start_view="any")
     ```
 
-    `render_mode` is `None`, `"rgb_array"` or `"human"`. Any field of
+    `render_mode` is `None`, `"rgb_array"` or `"human"`; a frame is drawn per step (one
+    control period), so `metadata["render_fps"]` is `1 / dt` (100 at the default `dt`;
+    `slider_gym.wrappers.RepeatActionCost` divides it by its hold). Any field of
     `slider_gym.SliderConfig` may be passed as a keyword, or a whole config as
     `config=` (a `SliderConfig` or a mapping of its fields, so that
     `gym.make(env.spec)` round-trips through the spec's JSON); an unknown keyword raises
@@ -446,7 +464,7 @@ class SliderDockEnv(gym.Env):
       and `info["off_table"]`) and finite observation bounds were added under the same id.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
     def __init__(self, render_mode: str | None = None, config: SliderConfig | Mapping[str, Any] | None = None,
                  **kwargs: Any):
@@ -463,6 +481,8 @@ class SliderDockEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = config
         self.render_mode = render_mode
+        # one frame per step, one control period: a video of the frames plays in real time
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / config.dt}
         high = np.array(config.u_max, dtype=np.float32)
         self.action_space = spaces.Box(-high, high, dtype=np.float32)
         obs_high = observation_high(config)
@@ -542,7 +562,8 @@ class SliderDockEnv(gym.Env):
             "off_table": off_table,
             "port_off_table": port_off_table,
             "action_clipped": bool(res[kernels.O_CLIPPED] > 0.5),
-            "action": res[kernels.O_UX:kernels.O_UW + 1],
+            "applied_action": res[kernels.O_UX:kernels.O_UW + 1],
+            "cost": float(res[kernels.O_COST]),
         }
         if self.render_mode == "human":
             self.render()

@@ -29,7 +29,9 @@ new state, then ``locked``, ``docked``, ``collided`` and ``clipped`` as 0.0 / 1.
 the reward, the command applied ``(vbar_x, vbar_y, w_z)``, and ``off_table`` (0.0 / 1.0:
 the new absolute position is outside the table ``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``;
 the table is fixed in the inertial frame, the only output not relative to the port), and
-``port_off_table`` (0.0 / 1.0: the port's own position at the period's end is off the table).
+``port_off_table`` (0.0 / 1.0: the port's own position at the period's end is off the table), and
+``cost`` (0.0 / 1.0: the new state violates the keep-out, :func:`slider_gym.barriers.keepout_violated`,
+the violation the metrics count; ``collided`` is that unless docked).
 New indices are appended, so the existing ones keep their meaning.
 """
 
@@ -50,8 +52,8 @@ from slider_gym.dynamics import inertial_to_body3, propagate_body6
  T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W, T_TABLE_X, T_TABLE_Y) = range(25)
 N_TASK = 25
 (O_H1, O_H2, O_H3, O_BEARING, O_LOCKED, O_DOCKED, O_COLLIDED, O_CLIPPED, O_REWARD,
- O_UX, O_UY, O_UW, O_OFF_TABLE, O_PORT_OFF_TABLE) = range(14)
-N_OUT = 14
+ O_UX, O_UY, O_UW, O_OFF_TABLE, O_PORT_OFF_TABLE, O_COST) = range(15)
+N_OUT = 15
 OK, NONFINITE, BAD_ACTION = 0, 1, 2
 N_DRAWS = 6
 """Uniform draws on [0, 1) per state estimate (:func:`estimate_error`)."""
@@ -156,7 +158,8 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     heading_err = abs(wrap(new[2] - math.pi))
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
-    collided = (not docked) and keepout_violated(h1, rx, ry, task[T_CAPTURE])
+    violated = keepout_violated(h1, rx, ry, task[T_CAPTURE])
+    collided = (not docked) and violated
     # the Slider's centre has left the air-bearing table (the edges themselves are on it); the table is
     # fixed in the inertial frame, so this is the absolute position, not the one relative to the port
     off_table = abs(new[0]) > task[T_TABLE_X] or abs(new[1]) > task[T_TABLE_Y]
@@ -177,6 +180,7 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     out[O_UX], out[O_UY], out[O_UW] = u[0], u[1], u[2]
     out[O_OFF_TABLE] = 1.0 if off_table else 0.0
     out[O_PORT_OFF_TABLE] = 1.0 if (abs(port1[0]) > task[T_TABLE_X] or abs(port1[1]) > task[T_TABLE_Y]) else 0.0
+    out[O_COST] = 1.0 if violated else 0.0
     return OK
 
 
@@ -342,13 +346,13 @@ N_STEP_WORK = 12 + N_DRAWS + 3
 
 @njit(cache=True, _nrt=False)
 def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                flags, outs, obs, codes, work):
+                costs, flags, outs, obs, codes, work):
     """Environment ``i`` of :func:`vector_step`; ``work`` (``N_STEP_WORK``,) is scratch."""
     scratch = work[:12 + N_DRAWS]
     u = work[12 + N_DRAWS:N_STEP_WORK]
     for j in range(3):
         u[j] = actions[i, j]
-    total = 0.0
+    total = cost = 0.0
     terminated = truncated = False
     code = OK
     for _ in range(hold):
@@ -357,11 +361,13 @@ def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports,
             break
         steps[i] += 1
         total += outs[i, O_REWARD]
+        cost += outs[i, O_COST]
         terminated, truncated = period_end(outs[i], task, steps[i], max_steps)
         if terminated or truncated:
             break
     codes[i] = code
     rewards[i] = total
+    costs[i] = cost
     flags[i, 0] = terminated
     flags[i, 1] = truncated
     observe32_port(estimates[i], ports[i], obs[i])
@@ -369,13 +375,14 @@ def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports,
 
 @njit(cache=True)
 def vector_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                flags, outs, obs, codes):
+                costs, flags, outs, obs, codes):
     """Advance every environment ``i`` with ``run[i]`` by ``hold`` periods of ``actions[i]`` (finite), stopping
-    at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards are summed.
+    at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards and the costs
+    (the periods in violation, ``O_COST``) are summed.
 
     Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``trajs`` (N, station.N_TRAJ)
     the stations' trajectories, ``ports`` (N, 6) the ports now (updated), ``rngs`` (N, 4) uint64,
-    ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``flags`` (N, 2) bool
+    ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``costs`` (N,), ``flags`` (N, 2) bool
     (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
     (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
     """
@@ -383,7 +390,7 @@ def vector_step(actions, run, hold, states, estimates, plants, task, trajs, port
     for i in range(actions.shape[0]):
         if run[i]:
             _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                        rewards, flags, outs, obs, codes, work)
+                        rewards, costs, flags, outs, obs, codes, work)
 
 
 STEP_CHUNK = 32
@@ -400,7 +407,7 @@ def step_chunk(n):
 
 @njit(cache=True, parallel=True)
 def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                         rewards, flags, outs, obs, codes):
+                         rewards, costs, flags, outs, obs, codes):
     """:func:`vector_step` with the environments spread over numba's threads (``prange``, in chunks of
     :func:`step_chunk` environments); the same answers."""
     n = actions.shape[0]
@@ -410,4 +417,4 @@ def vector_step_parallel(actions, run, hold, states, estimates, plants, task, tr
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             if run[i]:
                 _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                            rewards, flags, outs, obs, codes, work)
+                            rewards, costs, flags, outs, obs, codes, work)

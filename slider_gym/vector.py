@@ -19,7 +19,7 @@ PARALLEL_MIN_PERIODS = 32
 control periods in all (``num_envs * hold``) over at least 2 environments: below that a parallel region costs
 more than it saves (``benchmarks/bench_env.py --threads-sweep`` measures it)."""
 STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
-                  "off_table", "port_off_table", "action_clipped", "action")
+                  "off_table", "port_off_table", "action_clipped", "applied_action", "cost")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
 
 
@@ -102,7 +102,9 @@ class SliderDockVectorEnv(VectorEnv):
     `hold` (default 1): each action is held for `hold` control periods inside the
     compiled call, the rewards summed, stopping at the first period that terminates
     or truncates: Gymnasium's `RepeatAction(hold)` around each environment, at the
-    cost of one call. The infos are those of the last period.
+    cost of one call. The infos are those of the last period, but for `cost`, which is
+    summed over the held periods (the periods in violation since the last step; as
+    `slider_gym.wrappers.RepeatActionCost` around each environment).
 
     ## Autoreset
 
@@ -158,22 +160,31 @@ class SliderDockVectorEnv(VectorEnv):
     parallel call, as `benchmarks/bench_env.py --threading-layer workqueue` does); and, as for the
     single environment, `config=` or any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
     every environment, or (num_envs, 6)), `plant` (a mapping, for every environment)
-    and `reset_mask`. Rendering is not supported (`render_mode` must be None).
+    and `reset_mask`. `render_mode`: `None` or `"rgb_array"` (below).
+
+    ## Rendering
+
+    With `render_mode="rgb_array"`, `render()` returns a tuple of `num_envs` frames, as
+    `SyncVectorEnv` does: environment `i`'s frame is the single environment's
+    (`slider_gym.render.FrameRenderer`, in the port's frame), with its trail sampled once
+    per step (every `hold` periods). `metadata["render_fps"]` is `1 / (dt * hold)`, the
+    simulated rate of the frames (one per step), so that a video of them plays in real
+    time; the single environment's is `1 / dt`.
 
     ## Stepping protocol for wrappers
 
     A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
     :meth:`prepare_step` (the checked actions and the mask of environments that
     step), runs its own compiled loop over the arrays (`states`, `estimates`,
-    `plants`, `task`, `trajectories`, `ports`, `rng_rows`, `steps`, `max_steps`, `rewards`, `flags`, `outs`,
-    `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
+    `plants`, `task`, `trajectories`, `ports`, `rng_rows`, `steps`, `max_steps`, `rewards`, `costs`, `flags`,
+    `outs`, `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
 
     ## Version History
 
     - v0: initial version.
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, hold: int = 1,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, parallel: bool | None = None,
@@ -185,8 +196,9 @@ class SliderDockVectorEnv(VectorEnv):
             raise ValueError(f"hold must be a positive integer, got {hold!r}")
         if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or int(max_episode_steps) < 1):
             raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
-        if render_mode is not None:
-            raise ValueError(f"SliderDockVectorEnv does not render; render_mode must be None, got {render_mode!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"SliderDockVectorEnv's render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
         # the single environment validates the config and the keywords, and defines the spaces
         single = SliderDockEnv(config=config, **kwargs)
         self.config: SliderConfig = single.config
@@ -196,8 +208,9 @@ class SliderDockVectorEnv(VectorEnv):
         self.max_steps = 0 if max_episode_steps is None else int(max_episode_steps)  # the kernel's: 0 = none
         self.autoreset_mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) \
             else AutoresetMode(autoreset_mode)
-        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self.render_mode = None
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode,
+                         "render_fps": 1.0 / (self.config.dt * self.hold)}
+        self.render_mode = render_mode
         self.info_keys = info_key_subset(info_keys, STEP_INFO_KEYS, "SliderDockVectorEnv")
         self.parallel = (self.num_envs >= 2 and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS) if parallel is None \
             else bool(parallel)
@@ -221,6 +234,7 @@ class SliderDockVectorEnv(VectorEnv):
         self.rng_rows = np.zeros((n, 4), dtype=np.uint64)
         self.steps = np.zeros(n, dtype=np.int64)
         self.rewards = np.zeros(n)
+        self.costs = np.zeros(n)  # the periods in violation over the last step's hold
         self.flags = np.zeros((n, 2), dtype=np.bool_)  # terminated, truncated of the last step
         self.outs = np.zeros((n, kernels.N_OUT))
         self.observations = np.zeros((n, 8), dtype=np.float32)
@@ -229,6 +243,8 @@ class SliderDockVectorEnv(VectorEnv):
         self._generators: list[np.random.Generator | None] = [None] * n
         self._seeds: list[int | None] = [None] * n
         self._has_reset = False
+        self._trails: list[list[tuple[float, float]]] = [[] for _ in range(n)]  # kept only when rendering
+        self._renderer = None
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -271,14 +287,33 @@ class SliderDockVectorEnv(VectorEnv):
         u, run = self.prepare_step(actions)
         step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
         step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
-             self.rng_rows, self.steps, self.max_steps, self.rewards, self.flags, self.outs, self.observations,
-             self.codes)
+             self.rng_rows, self.steps, self.max_steps, self.rewards, self.costs, self.flags, self.outs,
+             self.observations, self.codes)
         obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
         return obs, rewards, terminated, truncated, infos
 
-    def render(self):
-        logger.warn("SliderDockVectorEnv does not render; use SliderDock-v0 (gym.make) with a render_mode")
-        return None
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """A tuple of ``num_envs`` RGB frames (uint8 (H, W, 3)), one per environment, as ``SyncVectorEnv``'s."""
+        if self.render_mode is None:
+            logger.warn("render() called without a render_mode; use gym.make_vec(..., render_mode='rgb_array')")
+            return None
+        if not self._has_reset:
+            raise error.ResetNeeded("SliderDockVectorEnv: call reset() before render()")
+        if self._renderer is None:
+            from slider_gym.render import FrameRenderer
+
+            self._renderer = FrameRenderer(self.config)
+        frames = []
+        for i in range(self.num_envs):
+            rel = self.states[i].copy()
+            rel[:2] -= self.ports[i, :2]
+            frames.append(self._renderer.rgb_array(rel, np.asarray(self._trails[i])))
+        return tuple(frames)
+
+    def close_extras(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     @property
     def np_random(self) -> tuple[np.random.Generator, ...]:
@@ -334,6 +369,9 @@ class SliderDockVectorEnv(VectorEnv):
         ended = terminated | truncated
         any_ended = bool(ended.any())  # each reduction once: on a few environments they cost as much as the step
         infos: dict[str, Any] = {}
+        if self.render_mode is not None:
+            for i in np.flatnonzero(run):
+                self._trails[i].append((self.states[i, 0] - self.ports[i, 0], self.states[i, 1] - self.ports[i, 1]))
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             reset = self._ended.copy()
             stepped, final = run, np.zeros(n, dtype=np.bool_)
@@ -389,6 +427,8 @@ class SliderDockVectorEnv(VectorEnv):
         self.flags[i] = False
         self._ended[i] = False
         kernels.observe32_port(estimate, self.ports[i], self.observations[i])
+        if self.render_mode is not None:
+            self._trails[i] = [(state[0] - self.ports[i, 0], state[1] - self.ports[i, 1])]
         info = reset_info(self.config, state, estimate, self.ports[i])
         return info if self.info_keys is None else {key: info[key] for key in self.info_keys}
 
@@ -425,6 +465,7 @@ _STEP_INFO = {
     "off_table": _flag(kernels.O_OFF_TABLE),
     "port_off_table": _flag(kernels.O_PORT_OFF_TABLE),
     "action_clipped": _flag(kernels.O_CLIPPED),
-    "action": lambda env: env.outs[:, kernels.O_UX:kernels.O_UW + 1].copy(),
+    "applied_action": lambda env: env.outs[:, kernels.O_UX:kernels.O_UW + 1].copy(),
+    "cost": lambda env: env.costs.copy(),
 }
 """How each step info key is read off :class:`SliderDockVectorEnv`'s arrays, in :data:`STEP_INFO_KEYS`' order."""

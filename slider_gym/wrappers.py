@@ -1,6 +1,8 @@
 """Small Gymnasium wrappers for SliderDock-v0 that are not about safety.
 
-The policy-rate hold is Gymnasium's own ``gymnasium.wrappers.RepeatAction``.
+The policy-rate hold is Gymnasium's own ``gymnasium.wrappers.RepeatAction``, or, where the cost
+signal matters (constrained RL), :class:`RepeatActionCost`, which also sums ``info["cost"]`` over
+the held periods. :class:`SafetyGymnasiumStep` gives Safety-Gymnasium's 6-tuple step.
 """
 
 from __future__ import annotations
@@ -9,6 +11,61 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+
+class RepeatActionCost(gym.wrappers.RepeatAction):
+    """Gymnasium's ``RepeatAction`` (the policy-rate hold) that also sums ``info["cost"]`` over the held periods.
+
+    ``RepeatAction`` returns the last period's info, so its ``cost`` would count the last
+    period only; here ``info["cost"]`` is the number of control periods in violation since
+    the last step, as the vector environment's ``hold`` reports it. Everything else is
+    ``RepeatAction``'s: the rewards summed (in the same order, so the same float), the loop
+    stopped at the first period that terminates or truncates, the last period's info.
+    ``metadata["render_fps"]`` is the environment's divided by ``num_repeats``: a frame is
+    drawn per step, every ``num_repeats`` periods.
+    """
+
+    def __init__(self, env: gym.Env, num_repeats: int):
+        super().__init__(env, num_repeats)
+        if "render_fps" in env.metadata:
+            self.metadata = {**env.metadata, "render_fps": env.metadata["render_fps"] / self.num_repeats}
+
+    def step(self, action):
+        total_reward = total_cost = 0.0
+        terminated = truncated = False
+        for _ in range(self.num_repeats):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total_reward += float(reward)
+            total_cost += _cost(info)
+            if terminated or truncated:
+                break
+        info["cost"] = total_cost
+        return obs, total_reward, terminated, truncated, info
+
+
+class SafetyGymnasiumStep(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Safety-Gymnasium's step: ``(obs, reward, cost, terminated, truncated, info)``, the cost ``info["cost"]``.
+
+    The outermost wrapper of a stack for a constrained-RL library that expects the 6-tuple
+    (Safety-Gymnasium's ``step``, OmniSafe's environments); ``reset`` is unchanged. Gymnasium's
+    own wrappers and checkers expect the 5-tuple, so none may sit above this one.
+    """
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, _cost(info), terminated, truncated, info
+
+
+def _cost(info: dict[str, Any]) -> float:
+    """``info["cost"]`` as a float, or a ``KeyError`` that says where the cost comes from."""
+    try:
+        return float(info["cost"])
+    except KeyError:
+        raise KeyError(f"info has no 'cost' key (keys: {sorted(info)}); SliderDock-v0 reports it every step") from None
 
 
 class ExactState(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):

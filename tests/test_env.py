@@ -31,7 +31,7 @@ CFG = SliderConfig()
 ZERO = np.zeros(3, dtype=np.float32)
 FAR_STATE = np.array([3.5, 0.0, math.pi, 0.0, 0.0, 0.0])  # on the +x axis, facing the port
 INFO_KEYS = {"h", "violation", "locked", "docked", "collided", "off_table", "time", "state", "action_clipped",
-             "action"}
+             "applied_action", "cost"}
 
 
 def _raw(**kwargs) -> SliderDockEnv:
@@ -116,15 +116,15 @@ def test_out_of_box_action_is_clipped_and_reported():
     _start(env, FAR_STATE)
     _, _, _, _, info = env.step(np.array([2.0, -0.7, 0.1]))
     assert info["action_clipped"] is True
-    assert info["action"].dtype == np.float64
-    np.testing.assert_array_equal(info["action"], [0.5, -0.5, 0.1])
+    assert info["applied_action"].dtype == np.float64
+    np.testing.assert_array_equal(info["applied_action"], [0.5, -0.5, 0.1])
     # The clipped command is what the plant got: same next state as the in-box command.
     twin = _raw()
     _start(twin, FAR_STATE)
     _, _, _, _, info_in = twin.step(np.array([0.5, -0.5, 0.1]))
     assert info_in["action_clipped"] is False
     np.testing.assert_array_equal(info["state"], info_in["state"])
-    np.testing.assert_array_equal(info_in["action"], [0.5, -0.5, 0.1])
+    np.testing.assert_array_equal(info_in["applied_action"], [0.5, -0.5, 0.1])
 
 
 def test_in_box_float32_action_is_not_clipped():
@@ -133,8 +133,8 @@ def test_in_box_float32_action_is_not_clipped():
     a = np.array([0.5, -0.5, 0.25], dtype=np.float32)
     _, _, _, _, info = env.step(a)
     assert info["action_clipped"] is False
-    assert info["action"].dtype == np.float64
-    np.testing.assert_array_equal(info["action"], a.astype(np.float64))
+    assert info["applied_action"].dtype == np.float64
+    np.testing.assert_array_equal(info["applied_action"], a.astype(np.float64))
 
 
 BAD_ACTIONS = [
@@ -350,7 +350,7 @@ def test_info_keys_and_values_every_step():
         seen_unlocked |= not info["locked"]
         assert info["collided"] == bool(h[0] < 0)
         assert info["time"] == pytest.approx(t * cfg.dt)
-        assert info["action"].shape == (3,)
+        assert info["applied_action"].shape == (3,)
         info = env.step(rng.uniform(-0.8, 0.8, 3).astype(np.float32))[4]
     assert seen_unlocked  # violation[1:] was exercised with True values
 

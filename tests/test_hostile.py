@@ -152,7 +152,7 @@ def test_shield_wrapper_accepts_wrappers_that_leave_actions_alone_by_type(wrap):
     env.reset(seed=0)
     for a in np.random.default_rng(1).uniform(-1, 1, (5, 3)):
         info = env.step(a)[-1]
-        assert info["shield_u"].tobytes() == info["action"].tobytes()
+        assert info["shield_u"].tobytes() == info["applied_action"].tobytes()
 
 
 @pytest.mark.parametrize("wrap, where", [
@@ -175,7 +175,7 @@ def test_the_shield_certifies_the_command_the_plant_receives():
     env.reset(seed=0)
     for a in np.random.default_rng(0).uniform(-1, 1, (50, 3)):
         _, _, term, trunc, info = env.step(a.astype(np.float32))
-        assert info["shield_u"].tobytes() == info["action"].tobytes()
+        assert info["shield_u"].tobytes() == info["applied_action"].tobytes()
         if term or trunc:
             env.reset()
 

@@ -74,7 +74,7 @@ def test_info_keys_hand_on_those_keys_of_every_info_and_refuse_a_misspelt_one():
         venv.seed(7)
     np.testing.assert_array_equal(full.reset(), lean.reset())
     own = {"terminal_observation", "TimeLimit.truncated"}
-    assert all(set(i) == set(keys) - {"shield_u"} for i in lean.reset_infos)  # the reset info has no shield keys
+    assert all(set(i) == set(keys) for i in lean.reset_infos)  # the reset info has every key a step has
     rng = np.random.default_rng(1)
     dones = 0
     for t in range(45):

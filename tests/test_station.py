@@ -17,6 +17,7 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents.nominal import NominalController
 from shields import Shield, ShieldWrapper
 from shields.certify import certify
+from shields.infos import Status
 from slider_gym import station
 from slider_gym.config import SliderConfig
 from slider_gym.wrappers import ExactState
@@ -158,7 +159,7 @@ def test_on_a_moving_port_the_shielded_nominal_docks_without_violations(motion):
     for seed in range(3):
         r = _run(motion, seed, "tracked")
         assert r["docked"] and r["violations"] == 0 and r["min_h1"] >= 0.0, (motion, seed, r)
-        assert r["statuses"] == {"optimal"} and r["moved"] > 0.2, r  # the port went places
+        assert r["statuses"] == {Status.OPTIMAL} and r["moved"] > 0.2, r  # the port went places
 
 
 def test_a_fixed_port_shield_on_a_moving_port_violates():

@@ -27,9 +27,10 @@ from gymnasium.vector.utils import batch_space, iterate
 
 import slider_gym
 from shields import ShieldWrapper
-from shields.vector import SHIELD_RESET_KEYS, SHIELD_STEP_KEYS, ShieldedVectorEnv
+from shields.vector import SHIELD_KEYS, ShieldedVectorEnv
 from slider_gym import pcg64
 from slider_gym.vector import STEP_INFO_KEYS, SliderDockVectorEnv
+from slider_gym.wrappers import RepeatActionCost
 
 N = 3
 STEPS = 150  # time limit of the comparisons: several truncations and autoresets in a run
@@ -69,7 +70,8 @@ def _pair(shield: bool, hold: int, mode: str, **config):
                           **config)
     if shield:
         native = ShieldedVectorEnv(native)
-    wrappers = ([ShieldWrapper] if shield else []) + ([lambda e: gym.wrappers.RepeatAction(e, hold)] if hold > 1 else [])
+    # RepeatActionCost: RepeatAction that sums the cost over the hold, as the native hold does
+    wrappers = ([ShieldWrapper] if shield else []) + ([lambda e: RepeatActionCost(e, hold)] if hold > 1 else [])
     sync = gym.make_vec("SliderDock-v0", num_envs=N, vectorization_mode="sync", max_episode_steps=STEPS,
                         vector_kwargs={"autoreset_mode": mode}, wrappers=wrappers, **config)
     return native, sync
@@ -177,7 +179,8 @@ def test_same_step_autoreset_returns_the_new_episode_and_the_final_one_in_info()
     assert np.all(np.hypot(*np.stack(info["final_obs"].tolist())[:, :2].T) <= 0.05)  # the final observation
     # the returned observation, state and shield keys are the new episode's (its reset info)
     assert np.all(info["time"] == 0.0) and np.all(np.hypot(info["state"][:, 0], info["state"][:, 1]) >= 1.5)
-    assert info["_shield_in_envelope"].all() and "shield_u" not in info  # every env ended: no step keys left
+    # every env ended: the step keys are the new episodes' reset values (nothing applied)
+    assert info["_shield_in_envelope"].all() and info["_shield_u"].all() and not info["shield_u"].any()
     np.testing.assert_allclose(obs[:, :2], info["estimate"][:, :2].astype(np.float32))
 
 
@@ -210,8 +213,7 @@ def test_infos_have_the_single_env_keys_as_batched_arrays(shield):
         single = ShieldWrapper(single)
     obs, info = env.reset(seed=0)
     _, single_info = single.reset(seed=0)
-    step_keys = set(STEP_INFO_KEYS) | (set(SHIELD_STEP_KEYS) if shield else set())
-    reset_keys = set(STEP_INFO_KEYS) | (set(SHIELD_RESET_KEYS) if shield else set())
+    step_keys = reset_keys = set(STEP_INFO_KEYS) | (set(SHIELD_KEYS) if shield else set())
     assert set(single_info) == reset_keys
     assert set(info) == reset_keys | {"_" + k for k in reset_keys}
     _, _, _, _, info = env.step(np.zeros((5, 3)))
@@ -225,7 +227,7 @@ def test_infos_have_the_single_env_keys_as_batched_arrays(shield):
         if isinstance(s, np.ndarray):
             assert v.dtype == s.dtype, k
         else:
-            assert v.dtype == {bool: np.bool_, float: np.float64, str: object}[type(s)], k
+            assert v.dtype == {bool: np.bool_, float: np.float64, int: np.int64}[type(s)], k
 
 
 def _only(info: dict, keys: list[str]) -> dict:
@@ -257,7 +259,7 @@ def test_info_keys_build_only_those_keys_and_change_nothing_else(shield, mode):
     rng = np.random.default_rng(1)
     a, b = full.reset(seed=3, options={"state": starts}), lean.reset(seed=3, options={"state": starts})
     _same(_only(a[1], keys), b[1])
-    at_reset = [k for k in keys if k in STEP_INFO_KEYS + SHIELD_RESET_KEYS]
+    at_reset = keys  # a reset has every key a step has
     assert set(b[1]) == set(at_reset) | {"_" + k for k in at_reset}
     finals = acquired = 0
     for t in range(130):  # two time limits, autoresets in both modes
@@ -412,3 +414,46 @@ def test_the_table_ends_episodes_as_in_the_single_env(shield):
         if seen["port_off_table"]:
             break
     assert seen["off_table"] >= 2 and seen["port_off_table"] >= 1
+
+
+@pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
+def test_the_vector_env_renders_a_tuple_of_frames_as_sync_vector_env(shield):
+    """``render_mode="rgb_array"``: one frame per environment, each the single environment's frame bit for bit
+    (hold 1: the same trail), and ``render_fps`` the simulated rate of the frames, ``1 / (dt * hold)``."""
+    native = gym.make_vec("SliderDock-v0", num_envs=2, render_mode="rgb_array")
+    sync = gym.make_vec("SliderDock-v0", num_envs=2, vectorization_mode="sync", render_mode="rgb_array",
+                        wrappers=[ShieldWrapper] if shield else None)
+    if shield:
+        native = ShieldedVectorEnv(native)
+    assert native.render_mode == "rgb_array" and native.metadata["render_fps"] == 100.0
+    native.reset(seed=4)
+    sync.reset(seed=4)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        a = rng.uniform(-0.5, 0.5, (2, 3))
+        native.step(a)
+        sync.step(a)
+    frames, want = native.render(), sync.render()
+    assert type(frames) is tuple and len(frames) == 2
+    for f, w in zip(frames, want):
+        assert f.dtype == np.uint8 and f.ndim == 3 and f.tobytes() == w.tobytes()
+    assert frames[0].tobytes() != frames[1].tobytes()
+    held = gym.make_vec("SliderDock-v0", num_envs=2, hold=10)
+    assert held.metadata["render_fps"] == pytest.approx(10.0)
+    assert RepeatActionCost(gym.make("SliderDock-v0"), 10).metadata["render_fps"] == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="render_mode"):
+        gym.make_vec("SliderDock-v0", num_envs=2, render_mode="human")
+
+
+def test_the_shielded_vector_env_forwards_the_vector_attributes():
+    base = gym.make_vec("SliderDock-v0", num_envs=3, hold=5, autoreset_mode="SameStep")
+    env = ShieldedVectorEnv(base)
+    assert env.autoreset_mode is AutoresetMode.SAME_STEP and env.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert env.num_envs == 3 and env.hold == 5 and env.config is base.config
+    assert env.single_observation_space == base.single_observation_space
+    assert env.single_action_space == base.single_action_space
+    assert env.action_space == base.action_space and env.observation_space == base.observation_space
+    assert env.render_mode is None and env.spec is base.spec
+    assert env.metadata["info_enums"]["shield_status"](2).name == "FALLBACK"
+    env.reset(seed=1)
+    assert len(env.np_random) == 3 and env.np_random_seed == (1, 2, 3)

@@ -22,6 +22,9 @@ from gymnasium.wrappers import RepeatAction
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents import AdversarialAgent, NominalController, nominal_command
 from shields import Shield, ShieldWrapper, qp
+from shields.envelope import envelope
+from shields.infos import INFO_ENUMS, EnvelopeFlag, LockMode, Mode, Status
+from shields.wrapper import SHIELD_START_KEYS
 from slider_gym.barriers import barrier_values
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import propagate
@@ -57,7 +60,7 @@ def test_info_keys_and_the_env_applies_exactly_the_shield_output():
     env = ShieldWrapper(_make(start_view="any"))
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=1)
-    assert info["shield_lock_mode"] in ("locked", "acquiring")
+    assert info["shield_lock_mode"] in (LockMode.LOCKED, LockMode.ACQUIRING)
     keys, statuses, n, n_intervened = None, set(), 0, 0
     params = env.unwrapped.config.plant_params
     while True:
@@ -71,8 +74,8 @@ def test_info_keys_and_the_env_applies_exactly_the_shield_output():
         assert set(info) == keys
         u = info["shield_u"]
         assert u.dtype == np.float64 and u.shape == (3,)
-        assert info["action"].dtype == np.float64
-        assert info["action"].tobytes() == u.tobytes()  # no float32 rounding, no clipping
+        assert info["applied_action"].dtype == np.float64
+        assert info["applied_action"].tobytes() == u.tobytes()  # no float32 rounding, no clipping
         assert not info["action_clipped"]
         assert np.all(np.abs(u) <= np.array(CFG.u_max))
         # the env integrated exactly u from the previous state
@@ -83,15 +86,16 @@ def test_info_keys_and_the_env_applies_exactly_the_shield_output():
         assert info["shield_correction"] == pytest.approx(np.linalg.norm(u - action), abs=1e-15)
         assert info["shield_active"].dtype == np.bool_ and info["shield_active"].shape == (3,)
         assert info["shield_slack"].shape == (3,) and info["shield_h"].shape == (3,)
-        assert info["shield_lock_mode"] in ("locked", "acquiring")
-        assert info["shield_theta_v"] == (CFG.theta_v if info["shield_lock_mode"] == "locked" else CFG.theta_v_bar)
+        assert info["shield_lock_mode"] in (LockMode.LOCKED, LockMode.ACQUIRING)
+        assert info["shield_theta_v"] == (CFG.theta_v if info["shield_lock_mode"] == LockMode.LOCKED else CFG.theta_v_bar)
         assert isinstance(info["shield_in_capture"], bool)
         statuses.add(info["shield_status"])
         n_intervened += info["shield_intervened"]
         if terminated or truncated:
             break
     assert truncated and n == 6000  # 60 s of random actions, never a collision
-    assert statuses <= {"optimal", "relaxed", "fallback"} and "fallback" not in statuses
+    assert statuses <= {Status.OPTIMAL, Status.RELAXED, Status.FALLBACK} and Status.FALLBACK not in statuses
+    assert all(type(v) is int for v in statuses)  # plain ints: what tensor libraries take
     assert n_intervened > n // 4
     assert env.status_counts["optimal"] + env.status_counts["relaxed"] == n
 
@@ -167,7 +171,7 @@ def test_plant_overrides_cannot_void_the_certificate():
         return  # refusing the override is a fix too
     env.reset(seed=0)
     info = env.step([0.9, 0.9, 0.9])[-1]
-    assert info["action"].tobytes() == info["shield_u"].tobytes()
+    assert info["applied_action"].tobytes() == info["shield_u"].tobytes()
 
 
 # ----------------------------------------------------------------- composition
@@ -244,8 +248,8 @@ def test_finite_time_lock_from_out_of_view(seed):
     shield_env = env.env
     ctrl = NominalController()
     obs, info = env.reset(seed=seed)
-    assert info["shield_lock_mode"] == "acquiring" and not info["locked"]
-    assert shield_env.lock_mode == "acquiring"
+    assert info["shield_lock_mode"] == LockMode.ACQUIRING and not info["locked"]
+    assert shield_env.lock_mode == LockMode.ACQUIRING
     prev_locked = info["locked"]
     first_lock = None
     step = 0
@@ -255,17 +259,17 @@ def test_finite_time_lock_from_out_of_view(seed):
         obs, _, terminated, truncated, info = env.step(a)
         step += 1
         # the mode used for this step is set by how the previous step ended
-        assert info["shield_lock_mode"] == ("locked" if prev_locked else "acquiring")
+        assert info["shield_lock_mode"] == (LockMode.LOCKED if prev_locked else LockMode.ACQUIRING)
         assert info["shield_theta_v"] == (CFG.theta_v if prev_locked else CFG.theta_v_bar)
         if first_lock is None:
-            assert info["shield_lock_mode"] == "acquiring"
+            assert info["shield_lock_mode"] == LockMode.ACQUIRING
             if info["locked"]:
                 first_lock = step
         else:
             # once regained, the lock holds (outside the capture radius) until docking or the end
             if math.hypot(*info["state"][:2]) > CFG.capture:
                 assert info["locked"], (step, info["state"])
-                assert info["shield_lock_mode"] == "locked"
+                assert info["shield_lock_mode"] == LockMode.LOCKED
         prev_locked = info["locked"]
         if terminated or truncated:
             break
@@ -276,27 +280,27 @@ def test_finite_time_lock_from_out_of_view(seed):
     r, phi = 2.5, 0.4
     s = [r * math.cos(phi), r * math.sin(phi), math.atan2(-math.sin(phi), -math.cos(phi)), 0.0, 0.0, 0.0]
     obs, info = env.reset(options={"state": s})
-    assert info["shield_lock_mode"] == "locked" and shield_env.lock_mode == "locked"
+    assert info["shield_lock_mode"] == LockMode.LOCKED and shield_env.lock_mode == LockMode.LOCKED
     info = env.step(nominal_command(obs))[-1]
-    assert info["shield_lock_mode"] == "locked" and info["shield_theta_v"] == CFG.theta_v
+    assert info["shield_lock_mode"] == LockMode.LOCKED and info["shield_theta_v"] == CFG.theta_v
 
 
 def test_acquiring_from_an_explicit_state_and_back_after_reset():
     env = ShieldWrapper(_make())
     _, info = env.reset(seed=0)  # default start_view="in_view"
-    assert info["shield_lock_mode"] == "locked"
+    assert info["shield_lock_mode"] == LockMode.LOCKED
     assert env.step([0.0, 0.0, 0.0])[-1]["shield_theta_v"] == CFG.theta_v
     s_out = [2.0, 0.5, math.atan2(-0.5, -2.0) + 2.0, 0.0, 0.0, 0.0]
     assert barrier_values(s_out, CFG.a, CFG.theta_v)[1] < 0
     _, info = env.reset(options={"state": s_out})
-    assert info["shield_lock_mode"] == "acquiring"
+    assert info["shield_lock_mode"] == LockMode.ACQUIRING
     for _ in range(3):
         info = env.step(nominal_command(env.unwrapped.state))[-1]
-        assert info["shield_lock_mode"] == "acquiring" and info["shield_theta_v"] == CFG.theta_v_bar
+        assert info["shield_lock_mode"] == LockMode.ACQUIRING and info["shield_theta_v"] == CFG.theta_v_bar
         assert np.isclose(info["shield_h"][1], CFG.theta_v_bar + (info["shield_h"][1] - info["shield_h"][2]) / 2)
     _, info = env.reset(seed=0)
-    assert info["shield_lock_mode"] == "locked"
-    assert env.step([0.0, 0.0, 0.0])[-1]["shield_lock_mode"] == "locked"
+    assert info["shield_lock_mode"] == LockMode.LOCKED
+    assert env.step([0.0, 0.0, 0.0])[-1]["shield_lock_mode"] == LockMode.LOCKED
 
 
 # ----------------------------------------------------------------- determinism, timing
@@ -393,16 +397,49 @@ def test_cvxpy_backend_in_the_wrapper_matches_fast(tight):
 def test_reset_reports_the_envelope_of_the_start():
     env = ShieldWrapper(_make())
     _, info = env.reset(options={"state": [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]})
-    assert info["shield_in_envelope"] and info["shield_lock_in_envelope"] and info["shield_envelope"] == ""
-    assert info["shield_lock_mode"] == "locked"
+    assert info["shield_in_envelope"] and info["shield_lock_in_envelope"]
+    assert info["shield_envelope"] == EnvelopeFlag.NONE
+    assert info["shield_lock_mode"] == LockMode.LOCKED
     _, info = env.reset(options={"state": [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]})  # port behind
     assert info["shield_in_envelope"] and not info["shield_lock_in_envelope"]
-    assert info["shield_lock_mode"] == "acquiring"
+    assert info["shield_lock_mode"] == LockMode.ACQUIRING
     _, info = env.reset(options={"state": [0.0, 1.5, -math.pi / 2, 0.5, 0.0, 0.0]})  # on the boundary, moving in
-    assert not info["shield_in_envelope"] and "B1" in info["shield_envelope"]
+    assert not info["shield_in_envelope"] and info["shield_envelope"] & EnvelopeFlag.KEEPOUT_SET
     paper = ShieldWrapper(_make(), margin=0.0)
     _, info = paper.reset(options={"state": [2.0, 0.0, math.pi, 0.0, 0.0, 0.0]})
-    assert not info["shield_in_envelope"] and "margin=0" in info["shield_envelope"]
+    assert not info["shield_in_envelope"] and info["shield_envelope"] == EnvelopeFlag.PLAIN_QP
+
+
+def test_infos_are_numeric_with_the_same_keys_at_reset_and_at_step():
+    """Tensor libraries take them as they are: numbers, bools and numeric arrays only, the categorical ones
+    small ints named by the enums in ``metadata["info_enums"]``, and a reset has every key a step has."""
+    env = ShieldWrapper(_make(start_view="any"))
+    assert env.metadata["info_enums"] == INFO_ENUMS and env.metadata["render_fps"] == 100.0
+    _, first = env.reset(seed=3)
+    infos = [first] + [env.step(a)[-1] for a in np.random.default_rng(3).uniform(-0.6, 0.6, (40, 3))]
+    for info in infos:
+        assert set(info) == set(first)
+        for key, value in info.items():
+            assert isinstance(value, (bool, int, float, np.ndarray)), (key, value)
+            assert not isinstance(value, np.ndarray) or value.dtype.kind in "bf", (key, value.dtype)
+        for key, enum in INFO_ENUMS.items():
+            assert type(info[key]) is int and enum(info[key]) == info[key]
+        # the start's envelope is repeated at every step of the episode
+        assert [info[k] for k in SHIELD_START_KEYS] == [first[k] for k in SHIELD_START_KEYS]
+    assert "action" not in first and "applied_action" in first
+    # the neutral values of a reset: nothing applied
+    assert not first["applied_action"].any() and not first["shield_u"].any() and first["cost"] == 0.0
+    assert first["shield_status"] == Status.OPTIMAL and not first["shield_intervened"]
+
+
+def test_the_envelope_flags_say_what_the_reason_says():
+    cfg = SliderConfig()
+    for state, flag in (([2.0, 0.0, math.pi, 0.0, 0.0, 0.0], EnvelopeFlag.NONE),
+                        ([0.0, 1.5, -math.pi / 2, 0.5, 0.0, 0.0], EnvelopeFlag.KEEPOUT_SET),
+                        ([2.0, 0.0, math.pi, 0.0, 0.0, 0.6], EnvelopeFlag.YAW_RATE)):
+        cover = envelope(np.array(state), cfg)
+        assert cover.flags & flag == flag and bool(cover.flags) == bool(cover.reason) == (not cover.keepout)
+    assert envelope(np.array([2.0, 0.0, math.pi, 0.0, 0.0, 0.0]), cfg.replace(margin=0.0)).flags == EnvelopeFlag.PLAIN_QP
 
 
 def test_the_wrapper_keeps_the_certificate_memory_between_steps():
@@ -411,7 +448,7 @@ def test_the_wrapper_keeps_the_certificate_memory_between_steps():
     assert env.memory == 0
     _, _, _, _, info = env.step(np.zeros(3))
     assert env.memory & qp.MEM_KEEPOUT and env.memory & qp.MEM_LOCK
-    assert info["shield_mode"] == "keepout" and info["shield_lock_certified"]
+    assert info["shield_mode"] == Mode.KEEPOUT and info["shield_lock_certified"]
     env.reset(seed=1)
     assert env.memory == 0
 
