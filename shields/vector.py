@@ -232,6 +232,10 @@ class ShieldedVectorEnv(VectorWrapper):
         """The wrapped environment's ``autoreset_mode`` (also ``metadata["autoreset_mode"]``)."""
         return self.env.autoreset_mode
 
+    def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        """The wrapped environment's ``call`` (:meth:`slider_gym.vector.SliderDockVectorEnv.call`: ``render``)."""
+        return self.env.call(name, *args, **kwargs)
+
     @property
     def hold(self) -> int:
         """The wrapped environment's ``hold``: control periods per step, each projected."""

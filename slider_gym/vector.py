@@ -310,6 +310,16 @@ class SliderDockVectorEnv(VectorEnv):
             frames.append(self._renderer.rgb_array(rel, np.asarray(self._trails[i])))
         return tuple(frames)
 
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...] | None:
+        """``SyncVectorEnv.call("render")``: :meth:`render`'s tuple of frames. Libraries written for
+        ``SyncVectorEnv`` render through ``call`` (skrl's Gymnasium wrapper does). The environments here are
+        rows of arrays, not objects, so ``render`` is the only name this calls; any other raises
+        ``AttributeError``."""
+        if name == "render":
+            return self.render(*args, **kwargs)
+        raise AttributeError(f"SliderDockVectorEnv.call({name!r}): only 'render' can be called per environment "
+                             f"(the environments are rows of arrays, not objects)")
+
     def close_extras(self, **kwargs):
         if self._renderer is not None:
             self._renderer.close()
