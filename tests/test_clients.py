@@ -145,9 +145,11 @@ def test_cleanrl_style_example_rejects_a_bad_budget():
 
 # --- skrl ---------------------------------------------------------------------------------------------------
 
-def test_skrl_ppo_with_rendering_on(tmp_path, monkeypatch):
-    """skrl's stock gymnasium PPO example, on the vector env with render_mode="rgb_array" and the trainer not
-    headless: it renders every step."""
+@pytest.mark.parametrize("kind", ["sync", "shielded native"])
+def test_skrl_ppo_with_rendering_on(kind, tmp_path, monkeypatch):
+    """skrl's stock gymnasium PPO example with render_mode="rgb_array" and the trainer not headless: skrl
+    renders every step through ``env.call("render")``, on the example's ``vectorization_mode="sync"`` and on
+    the native vector env under the shield."""
     pytest.importorskip("skrl")
     import torch
     import torch.nn as nn
@@ -179,16 +181,23 @@ def test_skrl_ppo_with_rendering_on(tmp_path, monkeypatch):
         def compute(self, inputs, role):
             return self.net(inputs["observations"]), {}
 
-    venv = gym.make_vec("SliderDock-v0", num_envs=2, hold=10, render_mode="rgb_array")
-    frames = []
-    render = venv.render
+    if kind == "sync":
+        venv = gym.make_vec("SliderDock-v0", num_envs=2, vectorization_mode="sync", render_mode="rgb_array",
+                            wrappers=[lambda e: gym.wrappers.RepeatAction(e, 10)])
+    else:
+        from shields.vector import ShieldedVectorEnv
 
-    def recording_render(*a, **k):
-        out = render(*a, **k)
-        frames.append(out)
+        venv = ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2, hold=10, render_mode="rgb_array"))
+    frames = []
+    call = venv.call
+
+    def recording_call(name, *a, **k):
+        out = call(name, *a, **k)
+        if name == "render":
+            frames.append(out)
         return out
 
-    monkeypatch.setattr(venv, "render", recording_render)
+    monkeypatch.setattr(venv, "call", recording_call)
     env = wrap_env(venv)
     assert env.num_envs == 2
     memory = RandomMemory(memory_size=32, num_envs=env.num_envs, device=env.device)
@@ -208,9 +217,10 @@ def test_skrl_ppo_with_rendering_on(tmp_path, monkeypatch):
                                 agents=agent)
     trainer.train()
     env.close()
-    assert len(frames) == 64
-    shapes = {np.shape(f) for frame in frames for f in (frame if isinstance(frame, (tuple, list)) else [frame])}
+    assert len(frames) == 64 and all(len(frame) == 2 for frame in frames)  # every step, a frame per env
+    shapes = {np.shape(f) for frame in frames for f in frame}
     assert len(shapes) == 1 and next(iter(shapes))[-1] == 3, shapes  # RGB frames
+    assert frames[0][0].dtype == np.uint8 and frames[-1][0].std() > 0
     assert any(not torch.equal(a, b) for a, b in zip(models["policy"].parameters(), before))  # it updated
 
 
