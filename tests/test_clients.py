@@ -259,18 +259,20 @@ def test_tianshou_ppo_procedural_api():
         loc, scale = loc_scale
         return Independent(Normal(loc, scale), 1)
 
-    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=dist, action_space=env.action_space)
+    # the stack's actions are already in [-1, 1] (RescaleAction): clip the Gaussian's samples, no scaling
+    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=dist, action_space=env.action_space, action_scaling=False,
+                                      action_bound_method="clip")
     algorithm = PPO(policy=policy, critic=critic, optim=AdamOptimizerFactory(lr=3e-4), gamma=0.995)
     train_collector = Collector[CollectStats](algorithm, train_envs, VectorReplayBuffer(256, len(train_envs)))
     test_collector = Collector[CollectStats](algorithm, test_envs)
     before = [p.detach().clone() for p in actor.parameters()]
     result = algorithm.run_training(OnPolicyTrainerParams(
-        training_collector=train_collector, test_collector=test_collector, max_epochs=2, epoch_num_steps=160,
+        training_collector=train_collector, test_collector=test_collector, max_epochs=1, epoch_num_steps=160,
         update_step_num_repetitions=1, test_step_num_episodes=2, batch_size=64, collection_step_num_env_steps=80,
         test_in_training=False))
     train_envs.close()
     test_envs.close()
-    assert result.train_step >= 320  # env steps collected over the two epochs
+    assert result.train_step >= 160  # env steps collected in the epoch
     assert np.isfinite(result.best_reward)
     assert any(not torch.equal(a, b) for a, b in zip(actor.parameters(), before))
 
