@@ -6,7 +6,7 @@ The stack, innermost first::
     ShieldWrapper                            (shield=True) projects every period
     PeriodRecorder                           (record=True) keeps every period's info
     ExactState                               (observation_kind="state")
-    RepeatAction(hold)                       (hold > 1) the policy acts every hold periods
+    RepeatActionCost(hold)                   (hold > 1) the policy acts every hold periods (the cost summed)
     RescaleAction(-1, 1)                     (action_kind="unit") a network's [-1, 1]^3 onto U
 
 Training (``experiments.training``) and evaluation use the same builder, so a
@@ -41,7 +41,7 @@ from shields import ShieldWrapper
 from shields.infos import LockMode, Status
 from shields.vector import SHIELD_KEYS, ShieldedVectorEnv
 from slider_gym.vector import STEP_INFO_KEYS, info_key_subset
-from slider_gym.wrappers import ExactState, states_relative_to_ports
+from slider_gym.wrappers import ExactState, RepeatActionCost, states_relative_to_ports
 
 OBSERVATION_KINDS = ("obs", "state", "state_port")
 STATUS_NAMES = np.array([s.name.lower() for s in Status])
@@ -157,7 +157,8 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
     action_kind : ``"physical"`` or ``"unit"``
         ``"unit"`` adds ``RescaleAction(-1, 1)`` outermost, as in training.
     hold : int
-        Control periods per agent action; above 1 adds ``RepeatAction(hold)``.
+        Control periods per agent action; above 1 adds ``RepeatActionCost(hold)`` (Gymnasium's
+        ``RepeatAction`` that also sums ``info["cost"]`` over the hold, as the vector environment's hold).
     record : bool
         Add a :class:`PeriodRecorder` (needed by :func:`run_episode`).
     shield_overrides : dict, optional
@@ -181,7 +182,7 @@ def make_env(shield: bool = True, backend: str = "fast", observation_kind: str =
     if observation_kind in ("state", "state_port"):
         env = ExactState(env, port=observation_kind == "state_port")
     if hold > 1:
-        env = gym.wrappers.RepeatAction(env, int(hold))
+        env = RepeatActionCost(env, int(hold))
     if action_kind == "unit":
         ones = np.ones(env.action_space.shape, dtype=np.float32)
         env = gym.wrappers.RescaleAction(env, -ones, ones)

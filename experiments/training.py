@@ -25,7 +25,7 @@ EVAL_METRICS = ("success_rate", "violation_episode_rate", "violating_steps", "lo
 
 def make_train_env(shield: bool, hold: int, backend: str = "fast", **config: Any) -> Callable[[], gym.Env]:
     """A thunk building the training stack, innermost first:
-    ``SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold) -> RescaleAction(-1, 1)``.
+    ``SliderDock-v0 -> ShieldWrapper -> RepeatActionCost(hold) -> RescaleAction(-1, 1)``.
 
     Without ``shield`` the ShieldWrapper is left out. ``config`` goes to the environment.
     """

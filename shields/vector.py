@@ -38,8 +38,8 @@ from shields import qp
 from shields.envelope import envelope
 from shields.infos import INFO_ENUMS
 from shields.shield import Shield
-from shields.wrapper import (ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, SHIELD_START_KEYS, SHIELD_STEP_KEYS,  # noqa: F401
-                             start_info)
+from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, start_info
+from shields.wrapper import SHIELD_START_KEYS, SHIELD_STEP_KEYS  # noqa: F401  (re-exported: the vector env's keys)
 from slider_gym import kernels
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 

@@ -51,7 +51,7 @@ def test_stack_order_innermost_first():
     while isinstance(e, gym.Wrapper):
         chain.append(type(e).__name__)
         e = e.env
-    assert chain[:5] == ["RescaleAction", "RepeatAction", "ExactState", "PeriodRecorder", "ShieldWrapper"]
+    assert chain[:5] == ["RescaleAction", "RepeatActionCost", "ExactState", "PeriodRecorder", "ShieldWrapper"]
     assert find_wrapper(make_agent_env(agent), PeriodRecorder) is not None
     with pytest.raises(ValueError, match="shield_overrides"):
         make_env(shield=False, shield_overrides={"margin": 0.0})
