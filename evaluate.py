@@ -3,7 +3,10 @@
     python evaluate.py                 # the main job: every available agent, shield on and off
     python evaluate.py --help          # options
     python evaluate.py reproduce       # the paper's two simulation studies as figures
-    python evaluate.py --station moving   # the same comparison docking onto a moving station
+    python evaluate.py --station moving --ignore-model-config station_motion
+                                       # the same comparison docking onto a moving station (the shipped
+                                       # PPO models, trained at the fixed port, allowed to differ)
+    python evaluate.py --model logs/ppo/SliderDock-v0_1   # also an rl-zoo3 run (or --model m.zip --hold 10)
     python evaluate.py maps            # feasibility and time-to-dock maps over the start space
     python evaluate.py animate         # a GIF of one shielded docking episode (--station moving too)
 
@@ -28,8 +31,9 @@ from typing import Literal
 import numpy as np
 import tyro
 
-from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, chunks,
-                                    ppo_model_path, run_jobs)
+from agents.ppo import IGNORABLE, LoadOptions
+from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, check_jobs,
+                                    chunks, model_agent_name, ppo_model_path, run_jobs)
 from experiments.engine import Engine
 from experiments.metrics import format_table, summarise, summary
 from experiments.stats import bootstrap_ci
@@ -39,7 +43,12 @@ from slider_gym.config import SliderConfig
 
 @dataclass(frozen=True)
 class EvaluateConfig:
-    """Compare agents with the shield on and off on seeded episodes."""
+    """Compare agents with the shield on and off on seeded episodes.
+
+    Loading a PPO model runs no code from its files: the SB3 zip's JSON data and weights (torch.load with
+    weights_only=True) and the JSON VecNormalize statistics are read as data. Pickled files (a VecNormalize
+    .pkl, e.g. rl-zoo3's) are refused unless --allow-pickle, which runs their code; convert a trusted one
+    once with python -m agents.convert_model PATH."""
 
     agents: tuple[str, ...] = ()
     """Agents to compare (nominal, random, adversarial, ppo-shielded, ppo-unshielded). Default: nominal, random
@@ -71,12 +80,47 @@ class EvaluateConfig:
     """Episodes per setting drawn in the trajectory overlay."""
     models_dir: Path | None = None
     """Where the trained PPO models are (default: the ones shipped in the installed agents package)."""
+    model: tuple[Path, ...] = ()
+    """Further PPO models to compare, each named in the table by its file's stem or its run folder's name:
+    a model saved by train.py (<stem>.zip with <stem>.json and <stem>_vecnormalize.json beside it), a plain
+    SB3 zip (with --hold, and --vecnormalize if it was trained under VecNormalize), or an rl-zoo3 log folder
+    (logs/ppo/SliderDock-v0_1; the hold is read from its config.yml)."""
+    hold: int | None = None
+    """Control periods per policy action of a plain SB3 --model zip (which does not record it). A model that
+    records its hold is evaluated at that hold: a different --hold is an error."""
+    vecnormalize: Path | None = None
+    """The VecNormalize statistics of a plain SB3 --model zip: JSON (python -m agents.convert_model writes
+    it from a .pkl), or a .pkl with --allow-pickle."""
+    allow_pickle: bool = False
+    """Also load pickled model files (a VecNormalize .pkl, such as rl-zoo3's vecnormalize.pkl; the SB3 zip's
+    cloudpickled entries) with SB3's own loaders. Unpickling runs code from the file: use it only for files
+    you trust. Without it, nothing in a model's files is executed: the zip's JSON data and its weights
+    (torch.load with weights_only=True) and JSON statistics are read as data, and a pickle is refused."""
+    ignore_model_config: tuple[str, ...] = ()
+    """Evaluate PPO models although this evaluation differs from their training on these fields (hold, dt,
+    mass, inertia, c, u_max, a, theta_v, station_motion, station_speed, station_turn_rate, station_course),
+    with a warning; e.g. station_motion to run the fixed-port models with --station moving. Without it, such
+    a difference is an error that names the fields."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
         bad = [a for a in self.agents if a not in known]
         if bad:
             raise ValueError(f"unknown agent(s) {bad}; choose from {known}")
+        bad = [f for f in self.ignore_model_config if f not in IGNORABLE]
+        if bad:
+            raise ValueError(f"--ignore-model-config: unknown field(s) {bad}; choose from {list(IGNORABLE)}")
+        if self.hold is not None and self.hold < 1:
+            raise ValueError(f"hold must be >= 1, got {self.hold}")
+        for p in self.model:
+            if not p.exists():
+                raise ValueError(f"--model {str(p)!r} does not exist")
+        names = [model_agent_name(p) for p in self.model]
+        clash = [n for n in names if n in known or names.count(n) > 1]
+        if clash:
+            raise ValueError(f"--model names {clash} repeat or clash with the agents {known}: rename the files")
+        if self.vecnormalize is not None and not self.vecnormalize.is_file():
+            raise ValueError(f"--vecnormalize {str(self.vecnormalize)!r} does not exist")
         if self.episodes <= 0:
             raise ValueError(f"episodes must be > 0, got {self.episodes}")
         if self.workers <= 0:
@@ -127,6 +171,9 @@ class MapsConfig:
     random path is drawn per start from the episode's seed, 0). The feasibility map is at a fixed port."""
     workers: int = 2
     """Worker processes for the time-to-dock episodes."""
+    ignore_model_config: tuple[str, ...] = ()
+    """Run the PPO agents although the map's environment differs from their training on these fields, with a
+    warning (e.g. station_motion with --station circle); without it, such a difference is an error."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -169,6 +216,9 @@ class AnimateConfig:
     station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
     """The docking station, as in the comparison (``moving``: the seeded random smooth path); the GIF draws the
     port where it is in each frame, with its path."""
+    ignore_model_config: tuple[str, ...] = ()
+    """Run a PPO agent although this episode's environment differs from its training on these fields, with a
+    warning (e.g. station_motion with --station moving); without it, such a difference is an error."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -241,13 +291,18 @@ def main(cfg: EvaluateConfig) -> dict:
     # each job runs its seeds together in one vector environment: one job per worker and row (the 8 rows balance
     # the load; halving the chunks for balance cost more in per-step overhead than it won: 50.4 s against 42.7 s)
     size = -(-cfg.episodes // cfg.workers)
+    load = LoadOptions(allow_pickle=cfg.allow_pickle, ignore_config=cfg.ignore_model_config, hold=cfg.hold,
+                       vecnormalize=None if cfg.vecnormalize is None else str(cfg.vecnormalize))
+    named = {model_agent_name(p): str(p) for p in cfg.model}
+    agents += list(named)
     jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
-                keep_trajectories=tuple(seeds[:cfg.trajectories]))
+                keep_trajectories=tuple(seeds[:cfg.trajectories]), model=named.get(agent), load=load)
             for agent in agents for shield in (True, False) for part in chunks(seeds, size)]
-    seed_jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs, models_dir=str(d))
+    seed_jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs, models_dir=str(d), load=load)
                  for d in cfg.seed_models for agent in PPO_AGENTS if ppo_model_path(agent, d).is_file()
                  for shield in (True, False) for part in chunks(seeds, size)]
+    check_jobs(jobs + seed_jobs)
     engine = Engine(cfg.engine, cfg.workers, cfg.address)
     t0 = time.perf_counter()
     everything = run_jobs(jobs + seed_jobs, engine, f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
@@ -356,7 +411,7 @@ def maps(cfg: MapsConfig) -> dict:
     moving = cfg.station != "fixed"
     env_kwargs = {"station_motion": station.CHOICES[cfg.station]} if moving else None
     dmaps = dock_time_map(cfg.agents, config, extent=cfg.extent, resolution=cfg.resolution, workers=cfg.workers,
-                          env_kwargs=env_kwargs)
+                          env_kwargs=env_kwargs, ignore_model_config=cfg.ignore_model_config)
     t_dock = time.perf_counter() - t0
     dock_name = f"dock_time_{cfg.station}.png" if moving else "dock_time.png"
     dock_time_figure(dmaps, config, out / dock_name, label=f", {cfg.station} port" if moving else "")
@@ -394,7 +449,7 @@ def animate(cfg: AnimateConfig) -> dict:
     prepare_output(path.parent)
     env_kwargs = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station]}
     env_config = SliderConfig(**env_kwargs)
-    agent = make_agent(cfg.agent, cfg.seed, env_config)
+    agent = make_agent(cfg.agent, cfg.seed, env_config, options=LoadOptions(ignore_config=cfg.ignore_model_config))
     env = make_agent_env(agent, shield=cfg.shield, **env_kwargs)
     try:
         ep = run_episode(env, agent, seed=cfg.seed)

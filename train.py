@@ -85,7 +85,7 @@ class TrainConfig:
     out: Path = Path("runs/ppo")
     """Folder for TensorBoard logs, checkpoints, curve, config and the final model."""
     export: Path | None = None
-    """Also export the final model as <export>.zip, <export>_vecnormalize.pkl and <export>.json
+    """Also export the final model as <export>.zip, <export>_vecnormalize.json and <export>.json
     (e.g. agents/models/ppo_shielded)."""
     progress_bar: bool = True
     """Show a progress bar."""

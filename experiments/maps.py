@@ -24,6 +24,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from experiments.engine import Engine, run_tasks
+from agents.ppo import LoadOptions
 from experiments.evaluation import make_agent
 from experiments.metrics import episode_metrics
 from experiments.rollout import make_agent_env, run_episode
@@ -222,14 +223,17 @@ class DockTimeMap:
 _CACHE: dict[tuple, Any] = {}
 
 
-def dock_episode(job: tuple[str, tuple[float, ...], tuple[tuple[str, Any], ...]]) -> dict[str, Any]:
-    """Run one dock-time episode ``(agent name, start state, env kwargs)`` under the shield (a top-level
-    function for the worker processes; the agent and its environment are built once per process)."""
-    name, start, env_kwargs = job
-    key = (name, env_kwargs)
+def dock_episode(job: tuple) -> dict[str, Any]:
+    """Run one dock-time episode ``(agent name, start state, env kwargs[, ignore_model_config])`` under the
+    shield (a top-level function for the worker processes; the agent and its environment are built once per
+    process). ``ignore_model_config``: the fields on which a PPO model may differ from this environment
+    (:class:`agents.ppo.LoadOptions`)."""
+    name, start, env_kwargs, *rest = job
+    ignore = tuple(rest[0]) if rest else ()
+    key = (name, env_kwargs, ignore)
     if key not in _CACHE:
         config = SliderConfig.from_dict(dict(env_kwargs))
-        agent = make_agent(name, 0, config)
+        agent = make_agent(name, 0, config, options=LoadOptions(ignore_config=ignore), warn=False)
         _CACHE[key] = (agent, make_agent_env(agent, shield=True, **dict(env_kwargs)))
     agent, env = _CACHE[key]
     # seed 0: reproducible, and for a random station the same path from every start (the start itself
@@ -243,7 +247,8 @@ def dock_episode(job: tuple[str, tuple[float, ...], tuple[tuple[str, Any], ...]]
 
 def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, extent: float = 4.0,
                   resolution: int = 12, workers: int = 2, progress: bool = True,
-                  env_kwargs: dict[str, Any] | None = None) -> dict[str, DockTimeMap]:
+                  env_kwargs: dict[str, Any] | None = None,
+                  ignore_model_config: tuple[str, ...] = ()) -> dict[str, DockTimeMap]:
     """Time to dock from the grid of :func:`dock_starts`, for each named agent under the shield.
 
     Parameters
@@ -262,6 +267,9 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
         :class:`SliderConfig` fields for the environment (default: none, the registered task with
         collision termination on and the 60 s limit), e.g. ``station_motion``: the starts are then
         relative to the port, which is at the origin at t = 0, and the metrics are relative to it.
+    ignore_model_config : tuple of str
+        Fields on which a PPO agent's training environment may differ from this one (with a warning);
+        any other difference is a ValueError, raised here before the episodes run.
 
     Returns
     -------
@@ -275,7 +283,10 @@ def dock_time_map(agents: Iterable[str], config: SliderConfig | None = None, ext
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     x, y, starts = dock_starts(config, extent, resolution)
     kw = tuple(sorted((env_kwargs or {}).items()))
-    jobs = [(name, tuple(map(float, s)), kw) for name in agents for s in starts]
+    options = LoadOptions(ignore_config=tuple(ignore_model_config))
+    for name in agents:  # a model trained for another environment is an error before any episode
+        make_agent(name, 0, SliderConfig.from_dict(dict(kw)), options=options)
+    jobs = [(name, tuple(map(float, s)), kw, options.ignore_config) for name in agents for s in starts]
     desc = f"time to dock: {len(agents)} agents x {len(starts)} starts"
     rows = run_tasks(dock_episode, jobs, Engine("local", workers=int(workers)), desc, progress=progress)
     out = {}

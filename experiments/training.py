@@ -12,6 +12,7 @@ from typing import Any, Callable
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
+from agents.model_io import save_vecnormalize
 from agents.ppo import PPOAgent, model_files
 from experiments.metrics import episode_metrics, summary
 from experiments.rollout import make_env, make_vector_env, run_vector_episodes
@@ -139,16 +140,19 @@ def code_revision(repo: Path) -> str:
 
 
 def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> dict[str, Path]:
-    """Write ``<stem>.zip`` (SB3), ``<stem>_vecnormalize.pkl`` (SB3's VecNormalize, set for evaluation:
-    ``training=False``, ``norm_reward=False``) and ``<stem>.json`` (``meta``). Returns the paths by kind."""
+    """Write ``<stem>.zip`` (SB3), ``<stem>_vecnormalize.json`` (SB3's VecNormalize statistics as JSON,
+    :func:`agents.model_io.save_vecnormalize`, set for evaluation: ``training=False``, ``norm_reward=False``)
+    and ``<stem>.json`` (``meta``): the form :func:`agents.load_policy` reads without running code from the
+    files. Returns the paths by kind."""
     files = model_files(stem)
+    del files["vecnormalize_pkl"]
     files["zip"].parent.mkdir(parents=True, exist_ok=True)
     model.save(files["zip"])
     if vec_normalize is not None:
         training, norm_reward = vec_normalize.training, vec_normalize.norm_reward
         vec_normalize.training, vec_normalize.norm_reward = False, False
         try:
-            vec_normalize.save(str(files["vecnormalize"]))
+            save_vecnormalize(vec_normalize, files["vecnormalize"])
         finally:
             vec_normalize.training, vec_normalize.norm_reward = training, norm_reward
     else:

@@ -143,7 +143,7 @@ def test_train_seeds_on_ray_is_the_local_pool(tmp_path, local_ray):
     for where in ("local", "ray"):
         for s in (0, 1):
             stem = tmp_path / where / f"seed_{s}" / "ppo_shielded"
-            for suffix in (".zip", ".json", "_vecnormalize.pkl"):
+            for suffix in (".zip", ".json", "_vecnormalize.json"):
                 assert stem.with_name(stem.name + suffix).stat().st_size > 0
             params[where, s] = _policy_params(stem.with_name("ppo_shielded.zip"))
     for s in (0, 1):

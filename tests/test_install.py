@@ -18,7 +18,7 @@ def test_non_editable_install_lists_the_ppo_rows(tmp_path):
                                                              "__pycache__", "*.egg-info", ".pytest_cache"))
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
                     "--target", str(site), str(src)], check=True)
-    for name in ("ppo_shielded.zip", "ppo_shielded_vecnormalize.pkl", "ppo_unshielded.json"):
+    for name in ("ppo_shielded.zip", "ppo_shielded_vecnormalize.json", "ppo_unshielded.json"):
         assert (site / "agents" / "models" / name).is_file(), name
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()

@@ -29,9 +29,10 @@ def smoke_run(tmp_path_factory):
 
 def test_smoke_training_writes_everything(smoke_run):
     out, summary = smoke_run
-    for name in ("final_model.zip", "final_model.json", "final_model_vecnormalize.pkl", "config.json", "curve.json",
-                 "learning_curve.png", "exported.zip", "exported.json", "exported_vecnormalize.pkl"):
+    for name in ("final_model.zip", "final_model.json", "final_model_vecnormalize.json", "config.json", "curve.json",
+                 "learning_curve.png", "exported.zip", "exported.json", "exported_vecnormalize.json"):
         assert (out / name).stat().st_size > 0, name
+    assert not list(out.glob("*_vecnormalize.pkl"))  # the exported model is in the form that loads without pickle
     assert any((out / "checkpoints").iterdir())
     assert any((out / "tb").rglob("events.out.tfevents.*"))
     meta = json.loads((out / "exported.json").read_text())
@@ -48,14 +49,14 @@ def test_metadata_records_the_config_actually_used(smoke_run):
 
 
 def _vecnormalize_stack(files, seed):
-    """The training stack as an SB3 vector env, with the saved VecNormalize (as a user of plain SB3 would)."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    """The training stack as an SB3 vector env, under SB3's VecNormalize with the saved statistics."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from agents.model_io import load_vecnormalize
     from experiments.training import make_train_env
 
-    venv = VecNormalize.load(str(files["vecnormalize"]), DummyVecEnv([make_train_env(True, 10)]))
-    venv.training = False
-    venv.norm_reward = False
+    venv = load_vecnormalize(files["vecnormalize"], DummyVecEnv([make_train_env(True, 10)]))
+    assert venv.training is False and venv.norm_reward is False
     venv.seed(seed)
     return venv
 
@@ -106,6 +107,7 @@ def test_shipped_model_runs_shielded_without_violation(name):
     meta = json.loads(files["json"].read_text())
     assert meta["command"].startswith("train.py") and meta["revision"] and "seed" in meta["config"]
     assert files["vecnormalize"].is_file() and meta["config"]["normalize"] is True
+    assert not files["vecnormalize_pkl"].exists()
 
 
 def test_shielded_model_docks():
@@ -119,13 +121,14 @@ def test_plain_sb3_evaluate_policy_reads_is_success():
     end with info["is_success"], which is what SB3's and rl-zoo3's success rates read."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from agents.model_io import load_vecnormalize
     from experiments.training import make_train_env
 
     files = model_files(models_dir() / SHIPPED_MODELS["ppo-shielded"])
-    model = PPO.load(files["zip"], device="cpu")
-    venv = VecNormalize.load(str(files["vecnormalize"]), DummyVecEnv([make_train_env(True, 10)]))
+    model = PPO.load(files["zip"], device="cpu")  # SB3's own loader reads the shipped zip as it is
+    venv = load_vecnormalize(files["vecnormalize"], DummyVecEnv([make_train_env(True, 10)]))
     assert venv.training is False and venv.norm_reward is False
     venv.seed(778_000)
     successes = []
@@ -147,7 +150,7 @@ def test_missing_vecnormalize_file_is_an_error_not_unnormalised(tmp_path, smoke_
     out, _ = smoke_run
     for suffix in (".zip", ".json"):
         (tmp_path / f"m{suffix}").write_bytes((out / f"exported{suffix}").read_bytes())
-    with pytest.raises(FileNotFoundError, match="m_vecnormalize.pkl"):
+    with pytest.raises(FileNotFoundError, match="m_vecnormalize.json"):
         load_policy(tmp_path / "m.zip")
 
 
@@ -156,13 +159,14 @@ def test_corrupt_model_files_name_the_path(tmp_path, smoke_run):
     bad = tmp_path / "bad.zip"
     bad.write_bytes(b"this is not a zip file")
     (tmp_path / "bad.json").write_text((out / "exported.json").read_text())
-    (tmp_path / "bad_vecnormalize.pkl").write_bytes((out / "exported_vecnormalize.pkl").read_bytes())
+    (tmp_path / "bad_vecnormalize.json").write_bytes((out / "exported_vecnormalize.json").read_bytes())
     with pytest.raises(ValueError, match="bad.zip"):
         load_policy(bad)
     (tmp_path / "bad.zip").write_bytes((out / "exported.zip").read_bytes())
-    (tmp_path / "bad_vecnormalize.pkl").write_bytes(b"not a pickle")
-    with pytest.raises(ValueError, match="bad_vecnormalize.pkl"):
+    (tmp_path / "bad_vecnormalize.json").write_text("{not json")
+    with pytest.raises(ValueError, match="bad_vecnormalize.json"):
         load_policy(bad)
+    (tmp_path / "bad_vecnormalize.json").write_bytes((out / "exported_vecnormalize.json").read_bytes())
     meta = json.loads((out / "exported.json").read_text())
     del meta["config"]["normalize"]
     (tmp_path / "bad.json").write_text(json.dumps(meta))
