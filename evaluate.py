@@ -24,14 +24,14 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import tyro
 
-from agents.ppo import IGNORABLE, LoadOptions
+from agents.ppo import IGNORABLE, LoadOptions, model_layout
 from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, check_jobs,
                                     chunks, model_agent_name, ppo_model_path, run_jobs)
 from experiments.engine import Engine
@@ -86,8 +86,9 @@ class EvaluateConfig:
     SB3 zip (with --hold, and --vecnormalize if it was trained under VecNormalize), or an rl-zoo3 log folder
     (logs/ppo/SliderDock-v0_1; the hold is read from its config.yml)."""
     hold: int | None = None
-    """Control periods per policy action of a plain SB3 --model zip (which does not record it). A model that
-    records its hold is evaluated at that hold: a different --hold is an error."""
+    """Control periods per policy action of a plain SB3 --model zip (which does not record it). A --model that
+    records its hold is evaluated at that hold: a different --hold is an error (the shipped and --models-dir
+    models are not affected)."""
     vecnormalize: Path | None = None
     """The VecNormalize statistics of a plain SB3 --model zip: JSON (python -m agents.convert_model writes
     it from a .pkl), or a .pkl with --allow-pickle."""
@@ -121,6 +122,9 @@ class EvaluateConfig:
             raise ValueError(f"--model names {clash} repeat or clash with the agents {known}: rename the files")
         if self.vecnormalize is not None and not self.vecnormalize.is_file():
             raise ValueError(f"--vecnormalize {str(self.vecnormalize)!r} does not exist")
+        if self.vecnormalize is not None and not any(model_layout(p) == "sb3" for p in self.model):
+            raise ValueError("--vecnormalize gives the statistics of a plain SB3 --model zip, and there is none "
+                             "(train.py's models and rl-zoo3's runs carry their own)")
         if self.episodes <= 0:
             raise ValueError(f"episodes must be > 0, got {self.episodes}")
         if self.workers <= 0:
@@ -291,13 +295,17 @@ def main(cfg: EvaluateConfig) -> dict:
     # each job runs its seeds together in one vector environment: one job per worker and row (the 8 rows balance
     # the load; halving the chunks for balance cost more in per-step overhead than it won: 50.4 s against 42.7 s)
     size = -(-cfg.episodes // cfg.workers)
-    load = LoadOptions(allow_pickle=cfg.allow_pickle, ignore_config=cfg.ignore_model_config, hold=cfg.hold,
-                       vecnormalize=None if cfg.vecnormalize is None else str(cfg.vecnormalize))
+    load = LoadOptions(allow_pickle=cfg.allow_pickle, ignore_config=cfg.ignore_model_config)
     named = {model_agent_name(p): str(p) for p in cfg.model}
+    # --hold is checked against (or, for a plain SB3 zip, gives) the hold of the --model entries; --vecnormalize
+    # is a plain zip's statistics
+    loads = {name: replace(load, hold=cfg.hold, vecnormalize=None if cfg.vecnormalize is None or
+                           model_layout(p) != "sb3" else str(cfg.vecnormalize)) for name, p in named.items()}
     agents += list(named)
     jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),
-                keep_trajectories=tuple(seeds[:cfg.trajectories]), model=named.get(agent), load=load)
+                keep_trajectories=tuple(seeds[:cfg.trajectories]), model=named.get(agent),
+                load=loads.get(agent, load))
             for agent in agents for shield in (True, False) for part in chunks(seeds, size)]
     seed_jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs, models_dir=str(d), load=load)
                  for d in cfg.seed_models for agent in PPO_AGENTS if ppo_model_path(agent, d).is_file()
@@ -337,7 +345,7 @@ def main(cfg: EvaluateConfig) -> dict:
         writer.writeheader()
         writer.writerows(table)
     episodes = [{k: v for k, v in r.items() if k != "xy"} for r in rows]
-    config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k == "seed_models" else v)
+    config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k in ("seed_models", "model") else v)
               for k, v in asdict(cfg).items()}
     env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,

@@ -292,6 +292,8 @@ def load_vecnormalize(path: str | Path, venv, allow_pickle: bool = False):
                 raise ValueError(f"clip_obs, clip_reward, gamma and epsilon must be > 0, got {settings}")
             vec_normalize = VecNormalize(venv, training=False, norm_obs=d["norm_obs"], norm_reward=False, **settings)
             for name, shape in (("obs_rms", venv.observation_space.shape), ("ret_rms", ())):
+                if name == "obs_rms" and not d["norm_obs"]:
+                    continue  # (VecNormalize keeps no observation statistics then)
                 rms = getattr(vec_normalize, name)
                 mean = np.asarray(d[name]["mean"], dtype=np.float64)
                 var = np.asarray(d[name]["var"], dtype=np.float64)

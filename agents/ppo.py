@@ -319,6 +319,15 @@ def _action_kind(what: str, model, config: SliderConfig) -> str:
     raise ValueError(f"{what} acts in {space}, neither [-1, 1]^3 nor U")
 
 
+def model_layout(path: str | Path) -> str:
+    """Which layout :func:`load_policy` reads at ``path``: ``"rl-zoo3"`` (a log folder, or the ``<env>.zip``
+    in one), ``"train.py"`` (a zip with its ``.json`` metadata beside it) or ``"sb3"`` (a plain SB3 zip)."""
+    p = Path(path)
+    if p.is_dir() or (p.suffix == ".zip" and _zoo_params(p) is not None):
+        return "rl-zoo3"
+    return "train.py" if model_files(p)["json"].is_file() else "sb3"
+
+
 def load_policy(path: str | Path, name: str | None = None, config: SliderConfig | None = None,
                 options: LoadOptions | None = None) -> PPOAgent:
     """Load a PPO model as a :class:`PPOAgent`, running no code from its files (unless ``allow_pickle``).
@@ -352,7 +361,7 @@ def load_policy(path: str | Path, name: str | None = None, config: SliderConfig 
     """
     options = options or LoadOptions()
     p = Path(path)
-    if p.is_dir() or (p.suffix == ".zip" and _zoo_params(p) is not None):
+    if model_layout(p) == "rl-zoo3":
         return _load_zoo(p, name, config, options)
     files = model_files(p)
     if not files["zip"].is_file():
