@@ -176,10 +176,13 @@ def test_a_python_tag_in_an_rl_zoo3_yaml_is_refused(tmp_path, tiny):
 def test_normalize_false_with_statistics_present_is_an_error(tmp_path, tiny):
     meta = {**tiny["meta"], "config": {"hold": HOLD, "normalize": False}}
     files = _project(tmp_path, tiny, meta)
-    with pytest.raises(ValueError, match="normalize=false"):
+    # a zip without SB3's record of VecNormalize: the statistics file alone contradicts normalize=false
+    _rewrite_zip(tiny["dir"] / "m.zip", files["zip"], lambda data: data.pop("_last_original_obs"))
+    with pytest.raises(ValueError, match="normalize=false, but normalisation statistics .*m_vecnormalize.json"):
         load_policy(files["zip"])
-    files["vecnormalize"].unlink()  # no statistics: the zip itself records VecNormalize
-    with pytest.raises(ValueError, match="trained with VecNormalize"):
+    files["zip"].write_bytes((tiny["dir"] / "m.zip").read_bytes())
+    files["vecnormalize"].unlink()  # no statistics: the zip itself records that it was trained under VecNormalize
+    with pytest.raises(ValueError, match="normalize=false, but its zip records that it was trained with VecNorm"):
         load_policy(files["zip"])
 
 
