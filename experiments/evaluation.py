@@ -156,15 +156,18 @@ def job_agent(job: Job, seed: int, config: SliderConfig, warn: bool = True):
 
 def check_jobs(jobs: list[Job]) -> None:
     """Load every PPO model of ``jobs`` once, here, with its job's environment: a model that cannot be
-    loaded, or that was trained with other settings, is an error before any episode runs (and the warning
-    of an allowed difference is shown once, here)."""
+    loaded, or that was trained with other settings, is a ValueError before any episode runs (and the
+    warning of an allowed difference is shown once, here)."""
     seen = set()
     for job in jobs:
         key = (job.agent, job.models_dir, job.model, job.load, job.env_kwargs)
         if key in seen or (job.model is None and job.agent not in PPO_AGENTS):
             continue
         seen.add(key)
-        job_agent(job, job.seeds[0] if job.seeds else 0, job_config(job)[1])
+        try:
+            job_agent(job, job.seeds[0] if job.seeds else 0, job_config(job)[1])
+        except FileNotFoundError as exc:  # a missing model file is bad input, reported as such
+            raise ValueError(str(exc)) from exc
 
 
 def chunks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
