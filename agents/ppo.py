@@ -285,15 +285,17 @@ def _stats(what: str, normalized: bool | None, candidates: list[Path], data: dic
     the first of ``candidates`` (JSON before pickle) that exists, or None for a model trained without."""
     found = [p for p in candidates if p.is_file()]
     in_zip = trained_with_vecnormalize(data)
+    source = "its metadata says"
     if normalized is None:
         normalized = in_zip if in_zip is not None else bool(found)
+        source = "its zip records"
     if in_zip is not None and in_zip != normalized:
         raise ValueError(f"{what}: its metadata says normalize={str(normalized).lower()}, but its zip records that "
                          f"it was trained {'with' if in_zip else 'without'} VecNormalize")
     if not normalized:
         if found:
-            raise ValueError(f"{what}: its metadata says normalize=false, but normalisation statistics "
-                             f"{str(found[0])!r} exist; the model would see unnormalised observations")
+            raise ValueError(f"{what}: {source} normalize=false, but normalisation statistics {str(found[0])!r} "
+                             f"exist; they contradict each other (which one is the model's?)")
         return None
     if not found:
         if not candidates:
@@ -480,6 +482,9 @@ def _load_zoo(p: Path, name: str | None, config: SliderConfig | None, options: L
                              f"SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold) -> RescaleAction")
         if wname.endswith("RepeatAction"):
             hold *= int((wkwargs or {})["num_repeats"])
+        if wname.endswith("RescaleAction") and (float((wkwargs or {}).get("min_action", 0)) != -1.0
+                                                or float((wkwargs or {}).get("max_action", 0)) != 1.0):
+            raise ValueError(f"{what} was trained with RescaleAction({wkwargs}); evaluation rescales [-1, 1]^3")
     try:
         trained = SliderConfig.from_dict(env_kwargs)
     except (TypeError, ValueError) as exc:
