@@ -345,8 +345,8 @@ def main(cfg: EvaluateConfig) -> dict:
         writer.writeheader()
         writer.writerows(table)
     episodes = [{k: v for k, v in r.items() if k != "xy"} for r in rows]
-    config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k in ("seed_models", "model") else v)
-              for k, v in asdict(cfg).items()}
+    config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k in ("seed_models", "model")
+                  else v) for k, v in asdict(cfg).items()}
     env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,
               "env_config": env_config.to_dict(), "across_seeds": across}

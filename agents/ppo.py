@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.model_io import PICKLE_HELP, UnsafeModelFileError, load_ppo_zip, load_vecnormalize, trained_with_vecnormalize
+from agents.model_io import (PICKLE_HELP, UnsafeModelFileError, load_ppo_zip, load_vecnormalize,
+                             trained_with_vecnormalize)
 from slider_gym.config import SliderConfig
 
 SHIPPED_MODELS = {"ppo-shielded": "ppo_shielded", "ppo-unshielded": "ppo_unshielded"}
