@@ -309,3 +309,19 @@ def test_evaluate_compares_an_rl_zoo3_run_and_a_plain_zip(tmp_path, tiny):
     zoo = [r for r in res["episodes"] if r["agent"] == "SliderDock-v0_1"]
     plain = [r for r in res["episodes"] if r["agent"] == "plain"]
     assert zoo == [{**r, "agent": "SliderDock-v0_1"} for r in plain]  # one model, two layouts: the same episodes
+
+
+def test_evaluate_reports_a_model_that_cannot_load_before_any_episode(tmp_path, tiny, capsys):
+    from evaluate import cli
+
+    files = _project(tmp_path, tiny, stats=None)  # trained with VecNormalize, its statistics missing
+    with pytest.raises(SystemExit, match="m_vecnormalize.json"):
+        cli(["--agents", "nominal", "--model", str(files["zip"]), "--episodes", "1", "--out", str(tmp_path / "o")])
+    files["vecnormalize_pkl"].write_bytes((tiny["dir"] / "m_vecnormalize.pkl").read_bytes())
+    with pytest.raises(SystemExit, match="allow-pickle"):
+        cli(["--agents", "nominal", "--model", str(files["zip"]), "--episodes", "1", "--out", str(tmp_path / "o")])
+    with pytest.raises(SystemExit):  # tyro's usage error
+        cli(["--model", str(files["zip"]), "--vecnormalize", str(tiny["dir"] / "stats.json")])
+    err = " ".join(capsys.readouterr().err.replace("│", " ").split())
+    assert "--vecnormalize gives the statistics of a plain SB3" in err
+    assert not (tmp_path / "o" / "summary.csv").exists()
