@@ -127,12 +127,12 @@ def main(cfg: TrainConfig) -> dict:
     """Train; return a summary (paths, wall time, last evaluation)."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    from experiments.training import (SafetyEvalCallback, code_revision, export_model, learning_curve_figure,
-                                      make_native_train_env, make_train_env)
+    from experiments.training import (SafetyEvalCallback, StatsCheckpointCallback, code_revision, export_model,
+                                      learning_curve_figure, make_native_train_env, make_train_env)
     from slider_gym import station
     from slider_gym.config import SliderConfig
 
@@ -166,8 +166,8 @@ def main(cfg: TrainConfig) -> dict:
 
     evaluator = SafetyEvalCallback(cfg.eval_freq, [900_000 + i for i in range(cfg.eval_episodes)], cfg.shield,
                                    cfg.hold, out, env_overrides, verbose=cfg.verbose)
-    checkpoints = CheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
-                                     name_prefix="ppo", save_vecnormalize=cfg.normalize)
+    checkpoints = StatsCheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
+                                          name_prefix="ppo", save_vecnormalize=cfg.normalize)
     t0 = time.perf_counter()
     model.learn(cfg.total_timesteps, callback=CallbackList([checkpoints, evaluator]),
                 progress_bar=cfg.progress_bar, tb_log_name="shielded" if cfg.shield else "unshielded")

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from agents.model_io import save_vecnormalize
 from agents.ppo import PPOAgent, model_files
@@ -127,6 +127,20 @@ class SafetyEvalCallback(BaseCallback):
         if self.verbose:
             print(f"[eval @ {self.num_timesteps}] " + ", ".join(f"{k}={v:.3g}" for k, v in res.items()))
         return res
+
+
+class StatsCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that also writes each checkpoint's VecNormalize statistics as JSON
+    (``<prefix>_vecnormalize_<n>_steps.json``, :func:`agents.model_io.save_vecnormalize`), so that a
+    checkpoint loads without unpickling (``evaluate.py --model <zip> --hold H --vecnormalize <json>``).
+    With ``save_vecnormalize`` it keeps SB3's pickle too, which SB3's own resume reads."""
+
+    def _on_step(self) -> bool:
+        result = super()._on_step()
+        vec_normalize = self.model.get_vec_normalize_env()
+        if self.n_calls % self.save_freq == 0 and vec_normalize is not None:
+            save_vecnormalize(vec_normalize, self._checkpoint_path("vecnormalize_", extension="json"))
+        return result
 
 
 def code_revision(repo: Path) -> str:

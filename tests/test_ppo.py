@@ -34,6 +34,8 @@ def test_smoke_training_writes_everything(smoke_run):
         assert (out / name).stat().st_size > 0, name
     assert not list(out.glob("*_vecnormalize.pkl"))  # the exported model is in the form that loads without pickle
     assert any((out / "checkpoints").iterdir())
+    stats = sorted((out / "checkpoints").glob("ppo_vecnormalize_*_steps.json"))  # each checkpoint's, pickle-free
+    assert stats and all(p.with_suffix(".pkl").is_file() for p in stats)
     assert any((out / "tb").rglob("events.out.tfevents.*"))
     meta = json.loads((out / "exported.json").read_text())
     assert meta["config"]["seed"] == 0 and meta["config"]["shield"] is True and meta["revision"]
