@@ -4,7 +4,8 @@
 - :class:`RandomAgent`: uniform random actions in U.
 - :class:`AdversarialAgent`: pushes into the station with random turning (needs the exact state).
 - :class:`PPOAgent`: a trained SB3 PPO policy with its VecNormalize statistics
-  (:func:`load_policy`, :func:`load_shipped` for the models in ``agents/models/``).
+  (:func:`load_policy`, which runs no code from the model's files unless
+  :class:`LoadOptions` allows pickles; :func:`load_shipped` for the models in ``agents/models/``).
 
 This package holds policies only; running them in environments and measuring
 them is :mod:`experiments`.
@@ -13,7 +14,7 @@ them is :mod:`experiments`.
 from agents.base import Agent
 from agents.baselines import AdversarialAgent, RandomAgent
 from agents.nominal import NominalController, nominal_command
-from agents.ppo import SHIPPED_MODELS, PPOAgent, load_policy, load_shipped
+from agents.ppo import SHIPPED_MODELS, LoadOptions, PPOAgent, load_policy, load_shipped
 
-__all__ = ["Agent", "AdversarialAgent", "NominalController", "PPOAgent", "RandomAgent", "SHIPPED_MODELS", "load_policy",
-           "load_shipped", "nominal_command"]
+__all__ = ["Agent", "AdversarialAgent", "LoadOptions", "NominalController", "PPOAgent", "RandomAgent", "SHIPPED_MODELS",
+           "load_policy", "load_shipped", "nominal_command"]

@@ -325,3 +325,13 @@ def test_evaluate_reports_a_model_that_cannot_load_before_any_episode(tmp_path, 
     err = " ".join(capsys.readouterr().err.replace("│", " ").split())
     assert "--vecnormalize gives the statistics of a plain SB3" in err
     assert not (tmp_path / "o" / "summary.csv").exists()
+
+
+def test_the_dock_time_map_refuses_a_model_trained_for_another_station_before_any_episode(monkeypatch):
+    import experiments.maps
+    from experiments.maps import dock_time_map
+
+    monkeypatch.setattr(experiments.maps, "run_tasks", lambda *a, **k: pytest.fail("episodes ran"))
+    with pytest.raises(ValueError, match="station_motion: trained 'fixed', evaluated 'circle'"):
+        dock_time_map(["nominal", "ppo-shielded"], resolution=2, workers=1, progress=False,
+                      env_kwargs={"station_motion": "circle"})
