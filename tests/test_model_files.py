@@ -221,11 +221,14 @@ def test_a_changed_hold_is_refused_unless_ignored(tmp_path, tiny):
         LoadOptions(ignore_config=("margin",))
 
 
-def test_evaluate_refuses_the_fixed_port_models_on_a_moving_station(capsys):
+def test_evaluate_refuses_the_fixed_port_models_on_a_moving_station(tmp_path, monkeypatch):
+    import evaluate
     from evaluate import EvaluateConfig, cli
 
+    monkeypatch.setattr(evaluate, "run_jobs", lambda *a, **k: pytest.fail("episodes ran"))
+
     with pytest.raises(SystemExit, match="station_motion: trained 'fixed', evaluated 'random'"):
-        cli(["--agents", "ppo-shielded", "--station", "moving", "--episodes", "1", "--out", "/nonexistent/x"])
+        cli(["--agents", "ppo-shielded", "--station", "moving", "--episodes", "1", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="unknown field"):
         EvaluateConfig(ignore_model_config=("nonsense",))
 
@@ -311,8 +314,11 @@ def test_evaluate_compares_an_rl_zoo3_run_and_a_plain_zip(tmp_path, tiny):
     assert zoo == [{**r, "agent": "SliderDock-v0_1"} for r in plain]  # one model, two layouts: the same episodes
 
 
-def test_evaluate_reports_a_model_that_cannot_load_before_any_episode(tmp_path, tiny, capsys):
+def test_evaluate_reports_a_model_that_cannot_load_before_any_episode(tmp_path, tiny, capsys, monkeypatch):
+    import evaluate
     from evaluate import cli
+
+    monkeypatch.setattr(evaluate, "run_jobs", lambda *a, **k: pytest.fail("episodes ran"))
 
     files = _project(tmp_path, tiny, stats=None)  # trained with VecNormalize, its statistics missing
     with pytest.raises(SystemExit, match="m_vecnormalize.json"):
