@@ -341,3 +341,23 @@ def test_the_dock_time_map_refuses_a_model_trained_for_another_station_before_an
     with pytest.raises(ValueError, match="station_motion: trained 'fixed', evaluated 'circle'"):
         dock_time_map(["nominal", "ppo-shielded"], resolution=2, workers=1, progress=False,
                       env_kwargs={"station_motion": "circle"})
+
+
+def test_a_pickled_schedule_function_is_not_run_and_training_on_says_so(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import LinearSchedule
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from experiments.training import make_train_env
+
+    model = PPO("MlpPolicy", DummyVecEnv([make_train_env(True, HOLD)]), n_steps=64, batch_size=64, device="cpu",
+                learning_rate=LinearSchedule(3e-4, 0.0, 1.0), clip_range=LinearSchedule(0.2, 0.1, 1.0),
+                policy_kwargs=dict(net_arch=[8]))
+    model.save(tmp_path / "s.zip")
+    loaded, data = load_ppo_zip(tmp_path / "s.zip")
+    assert ":serialized:" in data["learning_rate"] and ":serialized:" in data["clip_range"]
+    obs = np.zeros((1, 8), dtype=np.float32)
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    for key in ("lr_schedule", "clip_range"):
+        with pytest.raises(RuntimeError, match=f"{key} .* allow_pickle=True"):
+            getattr(loaded, key)(0.5)
