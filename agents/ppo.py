@@ -281,6 +281,18 @@ def _meta_config(meta: dict, where: str) -> tuple[int, bool, SliderConfig]:
     return hold, normalized, env_config
 
 
+SHARED_HYPERPARAMETERS = ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef")
+"""PPO settings that both the metadata's ``config`` and the SB3 zip's data record."""
+
+
+def _check_meta_matches_zip(meta: dict, data: dict, json_path: str, zip_path: str) -> None:
+    """Refuse metadata that describes another model than the zip (a sidecar copied from another run)."""
+    diffs = [f"{k}: metadata {meta['config'][k]!r}, zip {data[k]!r}" for k in SHARED_HYPERPARAMETERS
+             if k in meta["config"] and k in data and meta["config"][k] != data[k]]
+    if diffs:
+        raise ValueError(f"model metadata {json_path!r} does not describe {zip_path!r} ({'; '.join(diffs)})")
+
+
 def _stats(what: str, normalized: bool | None, candidates: list[Path], data: dict, options: LoadOptions):
     """The VecNormalize statistics of a model, checked against what its files say about normalisation:
     the first of ``candidates`` (JSON before pickle) that exists, or None for a model trained without."""
@@ -386,6 +398,8 @@ def load_policy(path: str | Path, name: str | None = None, config: SliderConfig 
             raise FileNotFoundError(f"VecNormalize file {options.vecnormalize!r} does not exist")
     hold = _check_config(what, trained, hold, config, options)
     model, data = load_ppo_zip(files["zip"], allow_pickle=options.allow_pickle)
+    if files["json"].is_file():
+        _check_meta_matches_zip(meta, data, str(files["json"]), str(files["zip"]))
     stats = _stats(what, normalized, candidates, data, options)
     kind = _action_kind(what, model, trained or config or SliderConfig())
     return PPOAgent(model, stats, hold=hold, name=name or files["zip"].stem, action_kind=kind)

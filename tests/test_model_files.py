@@ -361,3 +361,12 @@ def test_a_pickled_schedule_function_is_not_run_and_training_on_says_so(tmp_path
     for key in ("lr_schedule", "clip_range"):
         with pytest.raises(RuntimeError, match=f"{key} .* allow_pickle=True"):
             getattr(loaded, key)(0.5)
+
+
+def test_metadata_of_another_model_is_refused(tmp_path, tiny):
+    meta = {**tiny["meta"], "config": {"hold": HOLD, "normalize": True, "n_steps": 64, "gamma": 0.99}}
+    files = _project(tmp_path, tiny, meta)
+    assert load_policy(files["zip"]).hold == HOLD
+    files["json"].write_text(json.dumps({**meta, "config": {**meta["config"], "n_steps": 256}}))
+    with pytest.raises(ValueError, match="does not describe .*n_steps: metadata 256, zip 64"):
+        load_policy(files["zip"])
