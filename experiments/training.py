@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
+from agents.model_io import save_vecnormalize
 from agents.ppo import PPOAgent, model_files
 from experiments.metrics import episode_metrics, summary
 from experiments.rollout import make_env, make_vector_env, run_vector_episodes
@@ -128,6 +129,20 @@ class SafetyEvalCallback(BaseCallback):
         return res
 
 
+class StatsCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that also writes each checkpoint's VecNormalize statistics as JSON
+    (``<prefix>_vecnormalize_<n>_steps.json``, :func:`agents.model_io.save_vecnormalize`), so that a
+    checkpoint loads without unpickling (``evaluate.py --model <zip> --hold H --vecnormalize <json>``).
+    With ``save_vecnormalize`` it keeps SB3's pickle too, which SB3's own resume reads."""
+
+    def _on_step(self) -> bool:
+        result = super()._on_step()
+        vec_normalize = self.model.get_vec_normalize_env()
+        if self.n_calls % self.save_freq == 0 and vec_normalize is not None:
+            save_vecnormalize(vec_normalize, self._checkpoint_path("vecnormalize_", extension="json"))
+        return result
+
+
 def code_revision(repo: Path) -> str:
     """``git describe --always --dirty`` of ``repo``, or ``"unknown"``."""
     try:
@@ -139,16 +154,19 @@ def code_revision(repo: Path) -> str:
 
 
 def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> dict[str, Path]:
-    """Write ``<stem>.zip`` (SB3), ``<stem>_vecnormalize.pkl`` (SB3's VecNormalize, set for evaluation:
-    ``training=False``, ``norm_reward=False``) and ``<stem>.json`` (``meta``). Returns the paths by kind."""
+    """Write ``<stem>.zip`` (SB3), ``<stem>_vecnormalize.json`` (SB3's VecNormalize statistics as JSON,
+    :func:`agents.model_io.save_vecnormalize`, set for evaluation: ``training=False``, ``norm_reward=False``)
+    and ``<stem>.json`` (``meta``): the form :func:`agents.load_policy` reads without running code from the
+    files. Returns the paths by kind."""
     files = model_files(stem)
+    del files["vecnormalize_pkl"]
     files["zip"].parent.mkdir(parents=True, exist_ok=True)
     model.save(files["zip"])
     if vec_normalize is not None:
         training, norm_reward = vec_normalize.training, vec_normalize.norm_reward
         vec_normalize.training, vec_normalize.norm_reward = False, False
         try:
-            vec_normalize.save(str(files["vecnormalize"]))
+            save_vecnormalize(vec_normalize, files["vecnormalize"])
         finally:
             vec_normalize.training, vec_normalize.norm_reward = training, norm_reward
     else:
