@@ -83,16 +83,16 @@ class EvaluateConfig:
     models_dir: Annotated[Path | None, tyro.conf.arg(
         help_behavior_hint="(default: the models shipped in the installed agents package)")] = None
     """Where the trained PPO models are."""
-    model: tuple[Path, ...] = ()
+    model: Annotated[tuple[Path, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """Further PPO models to compare, each named in the table by its file's stem or its run folder's name:
     a model saved by train.py (<stem>.zip with <stem>.json and <stem>_vecnormalize.json beside it), a plain
     SB3 zip (with --hold, and --vecnormalize if it was trained under VecNormalize), or an rl-zoo3 log folder
     (logs/ppo/SliderDock-v0_1; the hold is read from its config.yml)."""
-    hold: int | None = None
+    hold: Annotated[int | None, tyro.conf.arg(help_behavior_hint="(default: the hold the model records)")] = None
     """Control periods per policy action of a plain SB3 --model zip (which does not record it). A --model that
     records its hold is evaluated at that hold: a different --hold is an error (the shipped and --models-dir
     models are not affected)."""
-    vecnormalize: Path | None = None
+    vecnormalize: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="(default: none)")] = None
     """The VecNormalize statistics of a plain SB3 --model zip: JSON (python -m agents.convert_model writes
     it from a .pkl), or a .pkl with --allow-pickle."""
     allow_pickle: bool = False
@@ -100,7 +100,7 @@ class EvaluateConfig:
     cloudpickled entries) with SB3's own loaders. Unpickling runs code from the file: use it only for files
     you trust. Without it, nothing in a model's files is executed: the zip's JSON data and its weights
     (torch.load with weights_only=True) and JSON statistics are read as data, and a pickle is refused."""
-    ignore_model_config: tuple[str, ...] = ()
+    ignore_model_config: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """Evaluate PPO models although this evaluation differs from their training on these fields (hold, dt,
     mass, inertia, c, u_max, a, theta_v, station_motion, station_speed, station_turn_rate, station_course),
     with a warning; e.g. station_motion to run the fixed-port models with --station moving. Without it, such
@@ -178,7 +178,7 @@ class MapsConfig:
     random path is drawn per start from the episode's seed, 0). The feasibility map is at a fixed port."""
     workers: int = 2
     """Worker processes for the time-to-dock episodes."""
-    ignore_model_config: tuple[str, ...] = ()
+    ignore_model_config: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """Run the PPO agents although the map's environment differs from their training on these fields, with a
     warning (e.g. station_motion with --station circle); without it, such a difference is an error."""
 
@@ -224,7 +224,7 @@ class AnimateConfig:
     station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
     """The docking station, as in the comparison (``moving``: the seeded random smooth path); the GIF draws the
     port where it is in each frame, with its path."""
-    ignore_model_config: tuple[str, ...] = ()
+    ignore_model_config: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
     """Run a PPO agent although this episode's environment differs from its training on these fields, with a
     warning (e.g. station_motion with --station moving); without it, such a difference is an error."""
 
