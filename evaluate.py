@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 import tyro
 
+from experiments.checkpoint import ChunkLog, file_digests, guard, resume_command, tyro_args
 from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS, Job, available_agents, chunks,
                                     ppo_model_path, run_jobs)
 from experiments.engine import Engine
@@ -71,6 +72,12 @@ class EvaluateConfig:
     """Episodes per setting drawn in the trajectory overlay."""
     models_dir: Path | None = None
     """Where the trained PPO models are (default: the ones shipped in the installed agents package)."""
+    resume: bool = False
+    """Continue the run in --out from its chunk log (evaluate.chunks.jsonl: each finished job, written as it
+    finishes), running only the jobs it lacks; refused if the log's settings differ. The outputs are those of
+    an uninterrupted run. Without it a run starts a new log."""
+    retries: int = 2
+    """Times a job whose worker process died is run again before the run stops (it can then be resumed)."""
 
     def __post_init__(self) -> None:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
@@ -89,6 +96,8 @@ class EvaluateConfig:
                                  f"({', '.join(str(ppo_model_path(n, d).name) for n in PPO_AGENTS)})")
         if self.trajectories < 0:
             raise ValueError(f"trajectories must be >= 0, got {self.trajectories}")
+        if self.retries < 0:
+            raise ValueError(f"retries must be >= 0, got {self.retries}")
         for name in self.agents:
             if name in PPO_AGENTS and not ppo_model_path(name, self.models_dir).is_file():
                 raise ValueError(f"agent {name!r} needs the model file {ppo_model_path(name, self.models_dir)}, "
@@ -248,10 +257,20 @@ def main(cfg: EvaluateConfig) -> dict:
     seed_jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs, models_dir=str(d))
                  for d in cfg.seed_models for agent in PPO_AGENTS if ppo_model_path(agent, d).is_file()
                  for shield in (True, False) for part in chunks(seeds, size)]
-    engine = Engine(cfg.engine, cfg.workers, cfg.address)
+    engine = Engine(cfg.engine, cfg.workers, cfg.address, retries=cfg.retries)
+    # the log's settings: what defines the jobs (and the model files they read), not where they run
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("out", "resume", "retries", "engine", "address")}
+    stems = [ppo_model_path(a, cfg.models_dir) for a in agents if a in PPO_AGENTS]
+    stems += [ppo_model_path(a, d) for d in cfg.seed_models for a in PPO_AGENTS]
+    settings["model_files"] = file_digests(sorted(p for z in stems for p in z.parent.glob(z.stem + "*")))
+    log = ChunkLog.open(out / "evaluate.chunks.jsonl", "evaluate", settings, jobs + seed_jobs, cfg.resume)
+    if cfg.resume:
+        print(f"resuming: {log.resumed} of {len(jobs + seed_jobs)} jobs read from {log.path}")
     t0 = time.perf_counter()
-    everything = run_jobs(jobs + seed_jobs, engine, f"{len(agents)} agents x shield on/off x {cfg.episodes} episodes"
-                          + (f" + {len(cfg.seed_models)} seed folders" if cfg.seed_models else ""))
+    with guard(log, resume_command("evaluate.py", tyro_args(cfg)), "evaluate.py"):
+        everything = run_jobs(jobs + seed_jobs, engine, f"{len(agents)} agents x shield on/off x {cfg.episodes} "
+                              f"episodes" + (f" + {len(cfg.seed_models)} seed folders" if cfg.seed_models else ""),
+                              log=log)
     wall = time.perf_counter() - t0
     rows = everything[:sum(len(j.seeds) for j in jobs)]
     table = summarise(rows)
@@ -283,7 +302,7 @@ def main(cfg: EvaluateConfig) -> dict:
         writer.writerows(table)
     episodes = [{k: v for k, v in r.items() if k != "xy"} for r in rows]
     config = {k: (str(v) if isinstance(v, Path) else [str(p) for p in v] if k == "seed_models" else v)
-              for k, v in asdict(cfg).items()}
+              for k, v in asdict(cfg).items() if k != "resume"}
     env_config = SliderConfig.from_dict(dict(env_kwargs))
     result = {"config": config, "agents": agents, "wall_s": wall, "table": table, "episodes": episodes,
               "env_config": env_config.to_dict(), "across_seeds": across}
@@ -298,7 +317,7 @@ def main(cfg: EvaluateConfig) -> dict:
              for s in (True, False)}
     trajectories_figure(paths, env_config, out / "trajectories.png",
                         title=f"{focus}: {cfg.trajectories} seeded episodes with and without the shield")
-    print(f"wrote {out}/: summary.csv, summary.json, rates.png, trajectories.png")
+    print(f"wrote {out}/: summary.csv, summary.json, rates.png, trajectories.png, {log.path.name}")
     return result
 
 

@@ -101,6 +101,11 @@ class TrainConfig:
     """A running Ray cluster for --engine ray (e.g. auto); default: a local ray.init()."""
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     """Parallel trainings with --seeds (the local pool's processes, or a local Ray's CPUs)."""
+    resume: bool = False
+    """Continue a --seeds run in --out from its chunk log (seeds.chunks.jsonl: each seed recorded as its training
+    finishes), training only the seeds it lacks; refused if the log's settings differ."""
+    retries: int = 2
+    """Times a --seeds training whose worker process died is run again before the run stops."""
 
     def __post_init__(self) -> None:
         for name in ("total_timesteps", "hold", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_freq",
@@ -121,6 +126,11 @@ class TrainConfig:
             raise ValueError("--export exports one model; with --seeds each seed's model is exported in its folder")
         if not self.net_arch or min(self.net_arch) <= 0:
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch}")
+        if self.resume and not self.seeds:
+            raise ValueError("--resume continues a --seeds run (each finished seed is a chunk); a single training "
+                             "has none (its checkpoints are in <out>/checkpoints)")
+        if self.retries < 0:
+            raise ValueError(f"retries must be >= 0, got {self.retries}")
 
 
 def main(cfg: TrainConfig) -> dict:
@@ -194,16 +204,30 @@ def seed_config(cfg: TrainConfig, seed: int) -> TrainConfig:
     """The config of seed ``seed`` of a ``--seeds`` run: its own folder, its model exported there, quiet."""
     out = Path(cfg.out) / f"seed_{seed}"
     return replace(cfg, seed=seed, seeds=(), out=out, export=out / ("ppo_shielded" if cfg.shield else "ppo_unshielded"),
-                   progress_bar=False, verbose=0)
+                   progress_bar=False, verbose=0, resume=False)
 
 
 def train_seeds(cfg: TrainConfig) -> list[dict]:
     """Train every seed of ``cfg.seeds`` (:func:`seed_config`) on ``cfg.engine``; their summaries, in order."""
+    from experiments.checkpoint import ChunkLog, guard, resume_command, tyro_args
     from experiments.engine import Engine, run_tasks
 
-    engine = Engine(cfg.engine, cfg.workers, cfg.address)
-    results = run_tasks(main, [seed_config(cfg, s) for s in cfg.seeds], engine, f"PPO, {len(cfg.seeds)} seeds",
-                        unit="seed")
+    engine = Engine(cfg.engine, cfg.workers, cfg.address, retries=cfg.retries)
+    tasks = [seed_config(cfg, s) for s in cfg.seeds]
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    # the log's settings: what defines the trainings, not where they run nor how they report
+    settings = {k: v for k, v in asdict(cfg).items()
+                if k not in ("out", "resume", "retries", "engine", "address", "workers", "progress_bar", "verbose")}
+    log = ChunkLog.open(Path(cfg.out) / "seeds.chunks.jsonl", "train_seeds", settings, tasks, cfg.resume)
+    missing = [f for r in log.done.values() for f in r["exported"] if not Path(f).is_file()]
+    if missing:
+        raise ValueError(f"--resume: the chunk log {str(log.path)!r} records seeds whose model files are gone: "
+                         f"{missing} (run without --resume to train every seed anew)")
+    if cfg.resume:
+        print(f"resuming: {log.resumed} of {len(tasks)} seeds read from {log.path}")
+    with guard(log, resume_command("train.py", tyro_args(cfg)), "train.py"):
+        results = run_tasks(main, tasks, engine, f"PPO, {len(cfg.seeds)} seeds", unit="seed", done=log.done,
+                            on_result=log.record, label=lambda c: f"seed {c.seed} into {c.out}")
     for s, r in zip(cfg.seeds, results):
         print(f"seed {s}: {r['wall_s'] / 60:.1f} min, last eval {r['last_eval']}, model {r['exported'][0]}")
     return results

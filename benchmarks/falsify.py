@@ -40,7 +40,9 @@ Violations count for in-envelope starts (the envelope is
     python benchmarks/falsify.py --merge outputs/falsify/falsify.json outputs/falsify_s1/falsify.json \
         --out outputs/falsify_merged                 # sweeps of different --seed as one table
 
-It prints the table and writes ``falsify.json`` (every case) to ``--out``.
+It prints the table and writes ``falsify.json`` (every case) to ``--out``. Each finished case is recorded as
+it finishes in ``falsify.chunks.jsonl`` there (:mod:`experiments.checkpoint`); ``--resume`` (with the same
+``--scale`` and ``--seed``) continues an interrupted sweep from it, running only the missing cases.
 """
 
 from __future__ import annotations
@@ -50,9 +52,11 @@ import dataclasses
 import itertools
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
+from experiments.checkpoint import ChunkLog, guard, resume_command
 from experiments.engine import ENGINES, Engine, run_tasks
 from experiments.falsification import Case, run_case
 from slider_gym.config import SliderConfig, Uncertainty
@@ -222,20 +226,38 @@ def main(argv: list[str] | None = None) -> dict:
                              "different --seed into one table (written to --out)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="CPUs of a local Ray instance (the local engine uses every core within a case)")
-    args = parser.parse_args(argv)
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the sweep in --out from its falsify.chunks.jsonl (refused if its --scale or "
+                             "--seed differ): only the missing cases run")
+    parser.add_argument("--retries", type=int, default=2,
+                        help="times a case whose Ray worker died is run again before the sweep stops")
+    args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     if not args.scale > 0:
         parser.error(f"--scale must be > 0, got {args.scale}")
     try:
-        engine = Engine(args.engine, 1 if args.engine == "local" else args.workers, args.address)
+        engine = Engine(args.engine, 1 if args.engine == "local" else args.workers, args.address,
+                        retries=args.retries)
     except ValueError as exc:
         parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
     if args.merge:
+        if args.resume:
+            parser.error("--resume continues a sweep; --merge runs none")
         return merge(args.merge, args.out)
     t0 = time.perf_counter()
     cases, rejected = build_cases(args.scale, args.seed)
-    results = run_tasks(run_case, [case for _, case in cases], engine, "falsification cases",
-                        weight=lambda case: case.episodes, unit="ep")
+    tasks = [case for _, case in cases]
+    try:
+        log = ChunkLog.open(args.out / "falsify.chunks.jsonl", "falsify", {"scale": args.scale, "seed": args.seed},
+                            tasks, args.resume)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.resume:
+        print(f"resuming: {log.resumed} of {len(tasks)} cases read from {log.path}")
+    with guard(log, resume_command("benchmarks/falsify.py", argv if argv is not None else sys.argv[1:]),
+               "falsify.py"):
+        results = run_tasks(run_case, tasks, engine, "falsification cases", weight=lambda case: case.episodes,
+                            unit="ep", done=log.done, on_result=log.record, label=lambda case: f"{case.name}: {case.adversary}, {case.objective}")
     for (group, _), r in zip(cases, results):
         r["group"] = group
     wall = time.perf_counter() - t0

@@ -27,7 +27,12 @@ Episode seeds are ``SeedSequence(--seed).spawn(...)`` (:func:`experiments.engine
 the same whichever engine and however they are sharded; episode ``i`` has child ``i``'s seed, and
 ``--first F`` runs episodes ``F, F+1, ...``, so that a study can be extended by a later run.
 
-It writes ``montecarlo.json`` to the output folder and prints a table.
+It writes ``montecarlo.json`` to the output folder and prints a table. Each finished job (``--chunk``
+episodes of one policy and shield setting) is recorded as it finishes in ``montecarlo.chunks.jsonl`` there
+(:mod:`experiments.checkpoint`); ``--resume`` continues an interrupted run from it, with the same result as an
+uninterrupted run:
+
+    python benchmarks/safety_montecarlo.py --episodes 100000 --resume    # the same options, and --resume
 """
 
 from __future__ import annotations
@@ -36,9 +41,11 @@ import argparse
 import json
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
+from experiments.checkpoint import ChunkLog, guard, resume_command
 from experiments.engine import ENGINES, Engine, spawn_seeds
 from experiments.evaluation import Job, chunks, run_jobs
 from experiments.metrics import format_table, summarise
@@ -76,7 +83,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--margin", type=float, default=1.0, help="the shield's margin (0 = the paper's QP)")
     parser.add_argument("--policies", default=",".join(POLICIES))
     parser.add_argument("--out", type=Path, default=Path("outputs/montecarlo"))
-    args = parser.parse_args(argv)
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its montecarlo.chunks.jsonl (refused if its settings "
+                             "differ): only the missing jobs run")
+    parser.add_argument("--retries", type=int, default=2,
+                        help="times a job whose worker process died is run again before the run stops")
+    args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     if args.episodes <= 0:
         parser.error(f"--episodes must be > 0, got {args.episodes}")
     policies = args.policies.split(",")
@@ -89,7 +101,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.first < 0:
         parser.error(f"--first must be >= 0, got {args.first}")
     try:
-        engine = Engine(args.engine, args.workers, args.address)
+        engine = Engine(args.engine, args.workers, args.address, retries=args.retries)
     except ValueError as exc:
         parser.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -99,8 +111,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 shield_overrides=(("margin", args.margin),) if s else ())
             for p in policies for s in (True, False)
             for part in chunks(seeds[:args.episodes if s else unshielded], args.chunk)]
+    settings = {"episodes": args.episodes, "unshielded_episodes": unshielded, "seed": args.seed, "first": args.first,
+                "chunk": args.chunk, "margin": args.margin, "policies": policies}
+    try:
+        log = ChunkLog.open(args.out / "montecarlo.chunks.jsonl", "safety_montecarlo", settings, jobs, args.resume)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.resume:
+        print(f"resuming: {log.resumed} of {len(jobs)} jobs read from {log.path}")
     t0 = time.perf_counter()
-    rows = run_jobs(jobs, engine, "episodes")
+    with guard(log, resume_command("benchmarks/safety_montecarlo.py", argv if argv is not None else sys.argv[1:]),
+               "safety_montecarlo.py"):
+        rows = run_jobs(jobs, engine, "episodes", log=log)
     table = summarise(rows)
     wall = time.perf_counter() - t0
     print(format_table(table, COLUMNS))

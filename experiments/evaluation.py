@@ -17,6 +17,7 @@ from typing import Any
 
 from agents import SHIPPED_MODELS, AdversarialAgent, NominalController, RandomAgent, load_policy
 from agents.ppo import model_files, models_dir
+from experiments.checkpoint import ChunkLog
 from experiments.engine import Engine, run_tasks
 from experiments.metrics import episode_metrics
 from experiments.rollout import make_agent_env, run_episode, run_vector_episodes
@@ -124,11 +125,23 @@ def chunks(seeds: list[int], size: int) -> list[tuple[int, ...]]:
     return [tuple(seeds[i:i + size]) for i in range(0, len(seeds), size)]
 
 
-def run_jobs(jobs: list[Job], engine: Engine | int, desc: str) -> list[dict[str, Any]]:
+def run_jobs(jobs: list[Job], engine: Engine | int, desc: str, log: ChunkLog | None = None) -> list[dict[str, Any]]:
     """Every job's rows, in the order of the jobs (and of their seeds), on ``engine`` (the local pool or
     Ray, :mod:`experiments.engine`; an int is a local pool of that many processes), with a progress bar
-    over the episodes. The rows depend only on the jobs, not on the engine."""
+    over the episodes. The rows depend only on the jobs, not on the engine.
+
+    With a ``log`` (:class:`experiments.checkpoint.ChunkLog`) each job's rows are recorded as it finishes,
+    and the jobs the log holds (a resumed run) are read from it, not run."""
     if not isinstance(engine, Engine):
         engine = Engine("local", workers=engine)
-    results = run_tasks(run_job, jobs, engine, desc, weight=lambda job: len(job.seeds))
+    results = run_tasks(run_job, jobs, engine, desc, weight=lambda job: len(job.seeds),
+                        done=None if log is None else log.done, on_result=None if log is None else log.record,
+                        label=job_label)
     return [row for rows in results for row in rows]
+
+
+def job_label(job: Job) -> str:
+    """A job in a few words (for a message that names it): agent, shield, seeds."""
+    seeds = f"seed {job.seeds[0]}" if len(job.seeds) == 1 else f"{len(job.seeds)} seeds from {job.seeds[0]}"
+    return f"{job.agent}, shield {'on' if job.shield else 'off'}, {seeds}" + (
+        f", models {job.models_dir}" if job.models_dir is not None else "")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -13,6 +12,7 @@ import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.ppo import PPOAgent, model_files
+from experiments.checkpoint import code_revision  # noqa: F401 (train.py records the revision)
 from experiments.metrics import episode_metrics, summary
 from experiments.rollout import make_env, make_vector_env, run_vector_episodes
 from experiments.sb3_vec_env import SB3VecEnv
@@ -126,16 +126,6 @@ class SafetyEvalCallback(BaseCallback):
         if self.verbose:
             print(f"[eval @ {self.num_timesteps}] " + ", ".join(f"{k}={v:.3g}" for k, v in res.items()))
         return res
-
-
-def code_revision(repo: Path) -> str:
-    """``git describe --always --dirty`` of ``repo``, or ``"unknown"``."""
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=repo, capture_output=True, text=True,
-                             check=True, timeout=10)
-        return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> dict[str, Path]:
