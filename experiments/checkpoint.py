@@ -253,17 +253,13 @@ def resume_command(script: str, args: Sequence[str]) -> str:
 
 def tyro_args(cfg: Any) -> list[str]:
     """The command-line arguments that give the tyro config ``cfg`` (a dataclass): one flag per field that
-    differs from its default (``--no-<field>`` for a false boolean, a tuple's items after its flag)."""
+    differs from its default, and one for each field whose default is computed (e.g. the machine's core count,
+    which may differ where the run is resumed); ``--no-<field>`` for a false boolean, a tuple's items after its
+    flag."""
     out: list[str] = []
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
-        if f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = dataclasses.MISSING
-        if value == default:
+        if f.default is not dataclasses.MISSING and value == f.default:
             continue
         flag = "--" + f.name.replace("_", "-")
         if isinstance(value, bool):

@@ -236,3 +236,91 @@ def test_the_montecarlo_study_resumed_after_a_kill_writes_the_json_of_an_uninter
         safety_montecarlo.main(["--policies", "nominal", "--episodes", "8", "--chunk", "2", "--workers", "2",
                                 "--seed", "3", "--out", str(out), "--resume"])
     assert "episodes: 6 in the log, 8 now" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- the falsification sweep
+def test_the_falsification_sweep_resumed_runs_only_the_missing_cases_and_writes_the_same_json(tmp_path, monkeypatch,
+                                                                                             capsys):
+    from benchmarks import falsify
+    from experiments.falsification import Case, run_case
+    from slider_gym.config import SliderConfig
+
+    base = SliderConfig(terminate_on_collision=False)
+    cases = [(f"group {i % 2}", Case(f"case {i}", base, "greedy", "keepout", "boundary", 3, 15, seed=i))
+             for i in range(3)]
+    monkeypatch.setattr(falsify, "build_cases", lambda scale, seed: (list(cases), []))
+    ran = []
+
+    def counted(case):
+        ran.append(case.name)
+        return run_case(case)
+
+    monkeypatch.setattr(falsify, "run_case", counted)
+    falsify.main(["--out", str(tmp_path / "ref")])
+    strip = lambda p: re.sub(rb'"wall_s": [0-9.e+-]+', b"", p.read_bytes())  # noqa: E731
+    reference = strip(tmp_path / "ref" / "falsify.json")
+    record = ChunkLog.record
+
+    def interrupted(self, k, task, result):  # Ctrl-C once the first case is recorded
+        record(self, k, task, result)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ChunkLog, "record", interrupted)
+    ran.clear()
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        falsify.main(["--out", str(out)])
+    assert stop.value.code == 130 and ran == ["case 0"]
+    assert "resume with: python benchmarks/falsify.py --out" in capsys.readouterr().err
+    monkeypatch.setattr(ChunkLog, "record", record)
+    ran.clear()
+    falsify.main(["--out", str(out), "--resume"])
+    assert ran == ["case 1", "case 2"] and strip(out / "falsify.json") == reference
+    with pytest.raises(SystemExit):
+        falsify.main(["--out", str(out), "--resume", "--scale", "0.5"])
+    assert "scale: 1.0 in the log, 0.5 now" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- train.py --seeds
+@pytest.mark.slow
+def test_train_seeds_resumed_trains_only_the_missing_seed_and_gives_the_uninterrupted_models(tmp_path, monkeypatch,
+                                                                                           capsys):
+    import tyro
+    from stable_baselines3 import PPO
+
+    from train import TrainConfig, train_seeds
+
+    base = dict(total_timesteps=512, n_envs=2, n_steps=128, batch_size=128, n_epochs=1, net_arch=(8,),
+                eval_freq=512, eval_episodes=1, checkpoint_freq=512, seeds=(0, 1), workers=2)
+    reference = train_seeds(TrainConfig(**base, out=tmp_path / "ref"))
+    record = ChunkLog.record
+
+    def interrupted(self, k, task, result):  # Ctrl-C once the first seed is recorded
+        record(self, k, task, result)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ChunkLog, "record", interrupted)
+    out = tmp_path / "run"
+    cfg = TrainConfig(**base, out=out)
+    with pytest.raises(SystemExit) as stop:
+        train_seeds(cfg)
+    assert stop.value.code == 130
+    command = capsys.readouterr().err.split("resume with: ")[1].strip()
+    assert tyro.cli(TrainConfig, args=shlex.split(command)[2:]) == TrainConfig(**base, out=out, resume=True)
+    monkeypatch.setattr(ChunkLog, "record", record)
+    (first,) = [decode(json.loads(line)["result"]) for line in (out / "seeds.chunks.jsonl").read_text().splitlines()[1:]]
+    kept = Path(first["model"]).read_bytes()
+    resumed = train_seeds(TrainConfig(**base, out=out, resume=True))
+    assert "resuming: 1 of 2 seeds read from" in capsys.readouterr().out
+    k = [str(out / f"seed_{s}") for s in (0, 1)].index(first["out"])
+    assert Path(first["model"]).read_bytes() == kept and json.dumps(resumed[k]) == json.dumps(first)
+    for s in (0, 1):
+        a = PPO.load(tmp_path / "ref" / f"seed_{s}" / "ppo_shielded.zip", device="cpu").policy.state_dict()
+        b = PPO.load(out / f"seed_{s}" / "ppo_shielded.zip", device="cpu").policy.state_dict()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    def evals(results):  # the last evaluation's figures, but its wall time
+        return json.dumps([{m: v for m, v in r["last_eval"].items() if m != "wall_s"} for r in results])
+
+    assert evals(resumed) == evals(reference)
+    with pytest.raises(ValueError, match="--resume continues a --seeds run"):
+        TrainConfig(resume=True)

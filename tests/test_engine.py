@@ -152,3 +152,38 @@ def test_train_seeds_on_ray_is_the_local_pool(tmp_path, local_ray):
     assert len(on_ray) == 2
     with pytest.raises(ValueError, match="distinct"):
         TrainConfig(seeds=(1, 1))
+
+
+# ----------------------------------------------------------------- worker deaths on Ray
+def _kill_first(task):
+    """``2 * value``; the first attempt of a task with a marker path kills its Ray worker (SIGKILL)."""
+    import os
+    import signal
+    from pathlib import Path
+
+    value, marker = task
+    if marker is not None and not os.path.exists(marker):
+        Path(marker).write_text("killed")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return 2 * value
+
+
+def test_ray_runs_a_task_again_when_its_worker_is_killed_and_stops_naming_it_after_the_retries(tmp_path, local_ray):
+    import sys
+
+    from ray import cloudpickle  # Ray's own copy, which serialises the tasks
+
+    from experiments.engine import TaskFailed
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the Ray workers do not import the tests
+    try:
+        marker = tmp_path / "killed"
+        seen = []
+        out = run_tasks(_kill_first, [(1, None), (2, str(marker))], local_ray, "ray kill", progress=False,
+                        on_result=lambda k, task, r: seen.append(k))
+        assert marker.exists() and out == [2, 4] and sorted(seen) == [0, 1]
+        no_retry = Engine("ray", workers=2, retries=0)
+        with pytest.raises(TaskFailed, match=r"task 0 \(.*\) lost its worker"):
+            run_tasks(_kill_first, [(3, str(tmp_path / "again"))], no_retry, "ray kill", progress=False)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
