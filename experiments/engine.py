@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
@@ -184,6 +185,7 @@ def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], engine: Engine, de
 def _run_pool(fn, tasks, todo, engine: Engine, finish, label) -> None:
     """The local pool: each task in a pebble worker; a task whose worker died is scheduled again."""
     from pebble import ProcessExpired, ProcessPool
+    from tqdm import tqdm
 
     attempts = dict.fromkeys(todo, 0)
     pool = ProcessPool(max_workers=min(engine.workers, len(todo)), initializer=_worker_init)
@@ -199,6 +201,8 @@ def _run_pool(fn, tasks, todo, engine: Engine, finish, label) -> None:
                     attempts[k] += 1
                     if attempts[k] > engine.retries:
                         raise TaskFailed(k, label(tasks[k]), attempts[k], f"last exit code {exc.exitcode}") from None
+                    tqdm.write(f"task {k} ({label(tasks[k])}): its worker died (exit code {exc.exitcode}); running "
+                               f"it again (attempt {attempts[k] + 1} of {engine.retries + 1})", file=sys.stderr)
                     futures[pool.schedule(fn, args=(tasks[k],))] = k
                     continue
                 finish(k, result)
