@@ -4,17 +4,17 @@ experiments.engine)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shlex
 import signal
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from experiments import checkpoint, evaluation
+from experiments import evaluation
 from experiments.checkpoint import ChunkLog, decode, encode
 from experiments.engine import Engine, TaskFailed, run_tasks
 
@@ -74,9 +74,6 @@ def test_the_codec_gives_back_the_same_types_and_values_and_refuses_what_it_cann
     for bad in (object(), 1j, {1: 2}, {"__np__": 1}, np.array(["s"]), Path("x")):
         with pytest.raises(TypeError, match="cannot store"):
             encode(bad)
-
-
-import math  # noqa: E402 (used above, in a test)
 
 
 def test_a_log_resumes_its_chunks_drops_a_torn_last_line_and_refuses_other_settings(tmp_path):
