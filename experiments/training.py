@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -14,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from agents.model_io import save_vecnormalize
 from agents.ppo import PPOAgent, model_files
+from experiments.checkpoint import code_revision  # noqa: F401 (train.py records the revision)
 from experiments.metrics import episode_metrics, summary
 from experiments.rollout import make_env, make_vector_env, run_vector_episodes
 from experiments.sb3_vec_env import SB3VecEnv
@@ -141,16 +141,6 @@ class StatsCheckpointCallback(CheckpointCallback):
         if self.n_calls % self.save_freq == 0 and vec_normalize is not None:
             save_vecnormalize(vec_normalize, self._checkpoint_path("vecnormalize_", extension="json"))
         return result
-
-
-def code_revision(repo: Path) -> str:
-    """``git describe --always --dirty`` of ``repo``, or ``"unknown"``."""
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=repo, capture_output=True, text=True,
-                             check=True, timeout=10)
-        return out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def export_model(model, vec_normalize, stem: Path, meta: dict[str, Any]) -> dict[str, Path]:
