@@ -98,9 +98,9 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     base = SliderConfig(terminate_on_collision=False)
     cases, rejected = [], []
     for i, kw in enumerate(config_grid()):
-        cfg = base.replace(**kw)
         name = f"k={kw['k']:g} c={kw['c']:g} dt={kw['dt']:g} {kw['alpha']} u_max={kw['u_max']:g}"
         try:
+            cfg = base.replace(**kw)  # SliderConfig rejects a config its integrator cannot follow
             certify(cfg)
         except ValueError as exc:
             rejected.append({"config": name, "reason": str(exc)})

@@ -49,6 +49,103 @@ def _interval(name: str, value: Any) -> tuple[float, float]:
     return lo, hi
 
 
+INTEGRATOR_RTOL = 1e-6
+"""How closely the simulated inner loop must follow the model: over one control period, RK4's decay of a
+velocity error, ``R(kappa h)^substeps`` (``h = dt / substeps``), must be within this relative tolerance of
+the model's ``exp(-kappa dt)``, for every inner-loop rate ``kappa`` the config admits (:func:`check_integrator`)."""
+
+
+def rk4_decay_error(rate: float, dt: float, substeps: int) -> float:
+    """The relative error ``|R(z)^n / exp(-rate dt) - 1|`` [-] of RK4's decay of ``dv/dt = -rate v``.
+
+    Parameters
+    ----------
+    rate : float
+        The decay rate [1/s], > 0.
+    dt : float
+        The control period [s].
+    substeps : int
+        ``n``, the RK4 steps of ``h = dt / n`` per period; ``z = rate h`` and
+        ``R(z) = 1 - z + z^2/2 - z^3/6 + z^4/24`` (positive for every real ``z``).
+
+    Returns
+    -------
+    float
+        The error, ``inf`` when it overflows (RK4 is unstable beyond ``z = 2.785``).
+    """
+    z = rate * dt / substeps
+    r1 = z * (-1.0 + z * (0.5 + z * (-1.0 / 6.0 + z / 24.0)))  # R(z) - 1
+    log_ratio = substeps * (math.log1p(r1) + z)
+    return math.inf if log_ratio > 700.0 else abs(math.expm1(log_ratio))
+
+
+def inner_loop_rates(config: "SliderConfig") -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The slowest and fastest decay rates [1/s] of the simulated inner loop, per axis (x, y, yaw).
+
+    The true gains are ``gain_ratio * c_i``; the inner loop computes its forces with the model's mass and
+    inertia, so the body's velocity errors decay at ``gain_ratio * c_i * m / m_true`` (linear) and
+    ``gain_ratio * c3 * I_zz / I_true`` (yaw), over the declared intervals.
+    """
+    un = config.uncertainty
+    (g_lo, g_hi), (m_lo, m_hi), (i_lo, i_hi) = un.gain_ratio, un.mass_ratio, un.inertia_ratio
+    c1, c2, c3 = config.c
+    return ((g_lo * c1 / m_hi, g_lo * c2 / m_hi, g_lo * c3 / i_hi),
+            (g_hi * c1 / m_lo, g_hi * c2 / m_lo, g_hi * c3 / i_lo))
+
+
+def check_integrator(config: "SliderConfig") -> None:
+    """Raise ``ValueError`` unless RK4 with ``config.substeps`` substeps simulates every inner-loop rate within
+    :data:`INTEGRATOR_RTOL` (:func:`rk4_decay_error`, :func:`inner_loop_rates`).
+
+    The message names the fields (``c``, ``substeps``, ``dt``, and ``uncertainty`` when a declared ratio
+    raises the rate) and the limits: the largest gain that passes at this ``substeps`` and ``dt``, and the
+    smallest ``substeps`` that passes at this ``c``. This is the one place the integrator is tied to the
+    inner loop.
+    """
+    dt, n = config.dt, config.substeps
+    lo, hi = inner_loop_rates(config)
+    rates = lo + hi
+    errors = [rk4_decay_error(r, dt, n) for r in rates]
+    worst = max(range(6), key=lambda i: errors[i])
+    if errors[worst] <= INTEGRATOR_RTOL:
+        return
+    rate = rates[worst]
+    axis = worst % 3
+    scale = rate / config.c[axis]  # the declared ratios' factor on c_i
+    # the largest rate that passes at this dt and substeps (the error grows with the rate)
+    ok, bad = 0.0, rate
+    for _ in range(200):
+        mid = 0.5 * (ok + bad)
+        if rk4_decay_error(mid, dt, n) <= INTEGRATOR_RTOL:
+            ok = mid
+        else:
+            bad = mid
+        if bad - ok <= 1e-12 * bad:
+            break
+    # the smallest substeps that passes at these rates (the error falls as substeps grows)
+    good = n
+    while max(rk4_decay_error(r, dt, good) for r in rates) > INTEGRATOR_RTOL:
+        good *= 2
+    low = good // 2
+    while good - low > 1:
+        mid = (good + low) // 2
+        if max(rk4_decay_error(r, dt, mid) for r in rates) <= INTEGRATOR_RTOL:
+            good = mid
+        else:
+            low = mid
+    c_lim = ok / scale
+    shown = float(f"{c_lim:.6g}")
+    if shown > c_lim:  # state a limit that passes
+        shown = float(f"{c_lim * (1.0 - 5e-6):.6g}")
+    by = f" (c{axis + 1} x {scale:.6g} from the declared uncertainty's gain/mass/inertia ratios)" if scale != 1.0 \
+        else ""
+    raise ValueError(
+        f"c = {config.c} with substeps = {n} and dt = {dt} is not simulated faithfully: the inner loop's fastest "
+        f"rate {rate:.6g} 1/s{by} decays in RK4 over one period {errors[worst]:.3g} (relative) away from "
+        f"exp(-rate dt), beyond the tolerance {INTEGRATOR_RTOL:g} (RK4 is unstable at rate dt / substeps > 2.785); "
+        f"it needs c{axis + 1} <= {shown:g} 1/s at substeps = {n}, or substeps >= {good} (or a smaller dt)")
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """Declared bounds on how the real plant and its state estimate differ from the model.
@@ -282,8 +379,9 @@ class SliderConfig:
                 f"margin must be 0 (the paper's plain QP) or >= 1 (the derived margin, times a safety factor); "
                 f"a value in (0, 1) would certify nothing, got {self.margin!r}"
             )
-        if self.capture_radius is not None and self.capture_radius < 0:
-            raise ValueError(f"capture_radius must be >= 0 or None, got {self.capture_radius!r}")
+        if self.capture_radius is not None and not self.capture_radius > 0:
+            # the shield's capture disk and its certification divide by it
+            raise ValueError(f"capture_radius must be > 0 or None (dock_radius), got {self.capture_radius!r}")
         if self.start_r_max <= self.start_r_min:
             raise ValueError(f"start_r_max must be > start_r_min={self.start_r_min}, got {self.start_r_max!r}")
         if self.start_margin < 0:
@@ -316,6 +414,7 @@ class SliderConfig:
                      "reward_dock", "reward_collision"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        check_integrator(self)
 
     # ------------------------------------------------------------------ helpers
     @classmethod

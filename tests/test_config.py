@@ -128,3 +128,79 @@ def test_to_dict_round_trips(cfg):
     back = SliderConfig.from_dict(json.loads(json.dumps(d)))
     assert back == cfg
     assert back.c == cfg.c and isinstance(back.c, tuple)
+
+
+# ------------------------------------------------------------------ the integrator against the inner loop
+def _simulated_decay(cfg: SliderConfig, axis: int, gain_ratio: float = 1.0, mass_ratio: float = 1.0,
+                     inertia_ratio: float = 1.0) -> float:
+    """The velocity error's decay over one period through the real plant (propagate_body, zero command)."""
+    from slider_gym.dynamics import propagate_body
+    from slider_gym.kernels import plant_vector
+
+    plant = plant_vector(cfg, gain_ratio, mass_ratio, inertia_ratio)
+    s0 = np.zeros(6)
+    s0[3 + axis] = 1.0
+    return propagate_body(s0, np.zeros(3), cfg.dt, cfg.substeps, plant)[3 + axis]
+
+
+def _limits(message: str) -> tuple[float, int]:
+    import re
+
+    c_max = float(re.search(r"needs c\d <= ([0-9.e+-]+) 1/s", message).group(1))
+    n_min = int(re.search(r"substeps >= (\d+)", message).group(1))
+    return c_max, n_min
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.05])
+def test_every_accepted_gain_is_simulated_within_the_stated_tolerance(dt):
+    """A sweep of c up to 1e6 and of substeps: each config is rejected (naming c, substeps, dt and the limits,
+    which pass) or its simulated decay per period is within INTEGRATOR_RTOL of exp(-c dt) on every axis."""
+    from slider_gym.config import INTEGRATOR_RTOL
+
+    accepted = rejected = 0
+    for n in (1, 2, 5, 10, 50, 1000):
+        for c in np.geomspace(1.0, 1e6, 19):
+            try:
+                cfg = SliderConfig(c=float(c), substeps=n, dt=dt)
+            except ValueError as exc:
+                msg = str(exc)
+                assert "c = " in msg and "substeps" in msg and "dt" in msg and "tolerance" in msg, msg
+                c_max, n_min = _limits(msg)
+                assert c_max < c and n_min > n
+                SliderConfig(c=c_max, substeps=n, dt=dt)  # the limits stated pass
+                SliderConfig(c=float(c), substeps=n_min, dt=dt)
+                with pytest.raises(ValueError):
+                    SliderConfig(c=float(c), substeps=n_min - 1, dt=dt)
+                rejected += 1
+                continue
+            accepted += 1
+            for axis in range(3):
+                decay = _simulated_decay(cfg, axis)
+                assert abs(decay / math.exp(-c * dt) - 1.0) <= INTEGRATOR_RTOL, (c, n, dt, axis, decay)
+    assert accepted >= 20 and rejected >= 40
+    with pytest.raises(ValueError, match="substeps"):
+        SliderConfig(c=1e6)  # at construction, not at the first step
+
+
+def test_the_integrator_check_uses_the_declared_gain_and_mass_ratios():
+    """The fastest declared plant (gain ratio hi, mass and inertia ratios lo) is what must be simulated."""
+    from slider_gym.config import INTEGRATOR_RTOL
+
+    ok = SliderConfig(c=60.0)
+    assert abs(_simulated_decay(ok, 0) / math.exp(-0.6) - 1.0) <= INTEGRATOR_RTOL
+    with pytest.raises(ValueError, match="uncertainty.*substeps >= "):
+        SliderConfig(c=60.0, uncertainty={"gain_ratio": (1.0, 2.0)})
+    with pytest.raises(ValueError, match="uncertainty"):
+        SliderConfig(c=60.0, uncertainty={"mass_ratio": (0.5, 1.0)})
+    cfg = SliderConfig(c=40.0, uncertainty={"gain_ratio": (0.8, 1.25), "mass_ratio": (0.9, 1.1),
+                                            "inertia_ratio": (0.9, 1.1)})
+    for axis, ratio in ((0, "mass_ratio"), (2, "inertia_ratio")):
+        kw = {"gain_ratio": 1.25, ratio: 0.9}
+        rate = 40.0 * 1.25 / 0.9
+        assert abs(_simulated_decay(cfg, axis, **kw) / math.exp(-rate * cfg.dt) - 1.0) <= INTEGRATOR_RTOL
+
+
+@pytest.mark.parametrize("value", [0.0, -0.01])
+def test_a_capture_radius_that_would_divide_by_zero_is_rejected(value):
+    with pytest.raises(ValueError, match="capture_radius must be > 0"):
+        SliderConfig(capture_radius=value)
