@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import as_batch
-from slider_gym.barriers import wrap_angle
+from slider_gym.barriers import WRAP_DIRECT, wrap_angle
 
 
 def nominal_command(state, p=(0.15, 0.15, 0.15), port_velocity=None) -> np.ndarray:
@@ -37,7 +37,9 @@ def nominal_command(state, p=(0.15, 0.15, 0.15), port_velocity=None) -> np.ndarr
     """
     s = np.asarray(state, dtype=np.float64)
     p = np.asarray(p, dtype=np.float64)
-    u = np.stack([-p[0] * s[..., 0], -p[1] * s[..., 1], -p[2] * wrap_angle(s[..., 2] - math.pi)], axis=-1)
+    th = s[..., 2]
+    th = np.where(np.abs(th) <= WRAP_DIRECT, th, wrap_angle(th))  # a huge heading minus pi would round
+    u = np.stack([-p[0] * s[..., 0], -p[1] * s[..., 1], -p[2] * wrap_angle(th - math.pi)], axis=-1)
     if port_velocity is not None:
         pv = np.asarray(port_velocity, dtype=np.float64)
         moving = np.any(pv != 0.0, axis=-1)

@@ -19,7 +19,7 @@ With a moving station everything is relative to the port (position and velocity,
 For the visual lock, additionally h2, h3, B2, B3 >= 0 at ``theta_v`` (with the same
 allowance for the estimate error).
 
-The conditions are on the true state.
+The conditions are on the true state; a heading of any finite size is reduced exactly first.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shields import margins
+from slider_gym.barriers import WRAP_DIRECT, wrap_heading
 from slider_gym.config import SliderConfig
 
 
@@ -62,6 +63,9 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
     x = np.asarray(state, dtype=np.float64)
     if x.shape != (6,) or not np.all(np.isfinite(x)):
         raise ValueError(f"state must be 6 finite numbers, got {state!r}")
+    if abs(x[2]) > WRAP_DIRECT:  # the same pose, with a heading the rows can advance within the period
+        x = x.copy()
+        x[2] = wrap_heading(x[2])
     pt = margins.NO_PORT if port is None else np.asarray(port, dtype=np.float64)
     if pt.shape != (4,) or not np.all(np.isfinite(pt)):
         raise ValueError(f"port must be 4 finite numbers (p_x, p_y, v_x, v_y), got {port!r}")

@@ -67,7 +67,7 @@ import numpy as np
 from numba import njit, prange
 
 from shields import margins
-from slider_gym.barriers import barrier_kernel
+from slider_gym.barriers import WRAP_DIRECT, barrier_kernel, wrap_heading
 
 OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
@@ -1334,7 +1334,7 @@ def lock_certified(hv, bv, dh, db, ok, shift):
     return cert
 
 
-N_PROJ_WORK = 118 + N_ROW_WORK + N_QP_WORK
+N_PROJ_WORK = 118 + N_ROW_WORK + N_QP_WORK + 6  # the last 6: the state with a huge heading reduced
 N_PROJ_IWORK = N_QP_IWORK
 N_PROJ_BWORK = 9 + N_QP_BWORK + 3
 """The sizes of :func:`project_one_ws`'s float, integer and bool scratch."""
@@ -1407,6 +1407,13 @@ def project_one_ws(state, port, u_p, tv, sp, memory, out_u, out_active, out_slac
     wins. Only if none is feasible does the shield relax the lock rows (where the
     keep-out's set is certified), then fall back.
     """
+    if not -WRAP_DIRECT <= state[2] <= WRAP_DIRECT:
+        # a heading beyond WRAP_DIRECT is reduced exactly (the same pose): the rows advance it within the period
+        x = wf[N_PROJ_WORK - 6:N_PROJ_WORK]
+        for j in range(6):
+            x[j] = state[j]
+        x[2] = wrap_heading(state[2])
+        state = x
     # one scratch block for the two modes' rows, boxes and values, zeroed as a fresh one would be
     for j in range(118 + N_ROW_WORK):
         wf[j] = 0.0

@@ -15,6 +15,11 @@ ignored) and broadcast over any leading axes.
   ``wrap`` onto ``[-pi, pi)`` (NOTES.md points 4 and 5). Both are >= 0 exactly when
   the port is within ``theta_v`` of the heading.
 
+Any finite heading is reduced exactly (:func:`wrap_heading`): up to
+:data:`WRAP_DIRECT` rad by the plain formula ``x - 2 pi floor((x + pi) / 2 pi)``,
+beyond it modulo the true 2 pi, as the plant's ``cos`` and ``sin`` reduce it (a
+float ``2 pi`` is off by 2.4e-16, which at 1e17 rad is off by radians).
+
 Gradients are taken over ``(r_x, r_y, theta)`` (NOTES.md point 2 gives the
 corrected cardioid gradient):
 
@@ -36,11 +41,42 @@ import numpy as np
 from numba import njit
 
 TWO_PI = 2.0 * math.pi
+WRAP_DIRECT = 64.0
+"""Headings [rad] up to this size are wrapped by ``x - 2 pi floor((x + pi) / 2 pi)`` (within 1e-14 rad of the
+exact reduction; the arithmetic of every heading an episode reaches); larger ones are reduced modulo the true
+2 pi (:func:`wrap_heading`)."""
 
 
 @njit(cache=True, inline="always")
 def _wrap(x):
-    return x - TWO_PI * math.floor((x + math.pi) / TWO_PI)
+    if -WRAP_DIRECT <= x <= WRAP_DIRECT:
+        return x - TWO_PI * math.floor((x + math.pi) / TWO_PI)
+    return _reduce(x)
+
+
+@njit(cache=True, inline="always")
+def _reduce(x):
+    # atan2 of libm's sin and cos, which reduce their argument modulo the true 2 pi for any finite x
+    r = math.atan2(math.sin(x), math.cos(x))
+    return -math.pi if r >= math.pi else r
+
+
+@njit(cache=True, inline="always")
+def wrap_heading(x):
+    """A finite heading ``x`` [rad] wrapped onto ``[-pi, pi)``, exactly for any size (module docstring); NaN for
+    a non-finite one."""
+    return _wrap(x)
+
+
+@njit(cache=True, inline="always")
+def angle_diff(a, b):
+    """``wrap(a - b)`` [rad] for any finite angles ``a``, ``b``: one larger than :data:`WRAP_DIRECT` is reduced
+    first (:func:`wrap_heading`), since ``a - b`` would round the other away."""
+    if not -WRAP_DIRECT <= a <= WRAP_DIRECT:
+        a = _reduce(a)
+    if not -WRAP_DIRECT <= b <= WRAP_DIRECT:
+        b = _reduce(b)
+    return _wrap(a - b)
 
 
 @njit(cache=True, inline="always")
@@ -63,7 +99,7 @@ def barrier_kernel(rx, ry, th, a, theta_v):
         psi = 0.0
         px = 0.0
         py = 0.0
-    e = _wrap(psi - th)
+    e = angle_diff(psi, th)
     return h1, theta_v + e, theta_v - e, g1x, g1y, px, py, e
 
 
@@ -113,9 +149,16 @@ def _as_states(states) -> tuple[np.ndarray, tuple[int, ...]]:
 
 
 def wrap_angle(x):
-    """Wrap angles [rad] onto ``[-pi, pi)``."""
+    """Wrap angles [rad] onto ``[-pi, pi)``, exactly for any finite size (:func:`wrap_heading`)."""
     x = np.asarray(x, dtype=np.float64)
-    return x - TWO_PI * np.floor((x + np.pi) / TWO_PI)
+    out = x - TWO_PI * np.floor((x + np.pi) / TWO_PI)
+    big = ~(np.abs(x) <= WRAP_DIRECT) & np.isfinite(x)
+    if np.any(big):
+        out = np.array(out)
+        r = np.arctan2(np.sin(x[big]), np.cos(x[big]))
+        out[big] = np.where(r >= np.pi, -np.pi, r)
+        return out[()] if out.ndim == 0 else out
+    return out
 
 
 def barrier_values(states, a: float, theta_v: float) -> np.ndarray:

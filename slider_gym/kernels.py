@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit, prange
 
 from slider_gym import pcg64, station
-from slider_gym.barriers import barrier_kernel, keepout_violated
+from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wrap_heading
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body3, propagate_body6
 
@@ -83,9 +83,8 @@ def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: floa
                      inertia_ratio * c.inertia, float(force[0]), float(force[1]), float(torque)], dtype=np.float64)
 
 
-@njit(cache=True, inline="always")
-def wrap(x):
-    return x - 2.0 * math.pi * math.floor((x + math.pi) / (2.0 * math.pi))
+wrap = wrap_heading
+"""Onto ``[-pi, pi)``, exactly for any finite angle (:func:`slider_gym.barriers.wrap_heading`)."""
 
 
 NO_PORT = np.zeros(6)
@@ -153,7 +152,7 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     else:
         c, s = math.cos(new[2]), math.sin(new[2])
         speed = math.hypot(c * new[3] - s * new[4] - port1[2], s * new[3] + c * new[4] - port1[3])
-    heading_err = abs(wrap(new[2] - math.pi))
+    heading_err = abs(angle_diff(new[2], math.pi))
     locked = h2 >= 0.0 and h3 >= 0.0
     docked = dist <= task[T_DOCK_R] and heading_err <= task[T_DOCK_HEADING] and speed <= task[T_DOCK_SPEED]
     collided = (not docked) and keepout_violated(h1, rx, ry, task[T_CAPTURE])
@@ -161,7 +160,7 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     # fixed in the inertial frame, so this is the absolute position, not the one relative to the port
     off_table = abs(new[0]) > task[T_TABLE_X] or abs(new[1]) > task[T_TABLE_Y]
     prev_dist = math.hypot(state[0] - port0[0], state[1] - port0[1])
-    prev_heading = abs(wrap(state[2] - math.pi))
+    prev_heading = abs(angle_diff(state[2], math.pi))
     reward = (task[T_W_PROGRESS] * (prev_dist - dist) + task[T_W_HEADING] * (prev_heading - heading_err)
               - task[T_W_TIME] - (0.0 if locked else task[T_W_LOCK]))
     if docked:
@@ -199,7 +198,7 @@ def observe_port(state, port, out):
     out[4] = c * state[3] - s * state[4] - port[2]
     out[5] = s * state[3] + c * state[4] - port[3]
     out[6] = state[5]
-    out[7] = wrap(psi - state[2])
+    out[7] = angle_diff(psi, state[2])
 
 
 @njit(cache=True, _nrt=False)

@@ -297,3 +297,59 @@ def test_no_nan_at_or_near_the_port():
     np.testing.assert_array_equal(j0[0], 0.0)
     # h2, h3 there are still a consistent pair (h2 + h3 = 2 theta_v).
     assert v0[1] + v0[2] == pytest.approx(2 * TV)
+
+
+# ------------------------------------------------------------------ headings of any size
+def _reduce_exact(theta: float) -> float:
+    """``theta`` modulo the true 2 pi onto [-pi, pi), with 80 digits of pi (enough below 1e40 rad; the float is exact in decimal)."""
+    import decimal
+
+    ctx = decimal.Context(prec=400)
+    pi = decimal.Decimal("3.14159265358979323846264338327950288419716939937510582097494459230781640628620899")
+    two_pi = ctx.multiply(2, pi)
+    x = decimal.Decimal(theta)
+    r = ctx.subtract(x, ctx.multiply(two_pi, ctx.divide_int(ctx.add(x, pi), two_pi)))
+    if r < -pi:
+        r = ctx.add(r, two_pi)
+    return float(r)
+
+
+HUGE = [1e6, 1e12, 1e17, -1e17, 123456789.123, 7.7e25]
+
+
+@pytest.mark.parametrize("theta", HUGE)
+def test_a_huge_heading_is_wrapped_exactly(theta):
+    from slider_gym.barriers import wrap_heading
+
+    ref = _reduce_exact(theta)
+    assert -math.pi <= ref < math.pi
+    assert abs(wrap_heading(theta) - ref) <= 4e-16
+    assert abs(float(wrap_angle(theta)) - ref) <= 4e-16
+    assert abs(wrap_angle(np.array([theta, 0.5]))[0] - ref) <= 4e-16
+    # the plant's cos and sin agree with the reduced heading
+    assert abs(math.cos(theta) - math.cos(ref)) <= 1e-15 and abs(math.sin(theta) - math.sin(ref)) <= 1e-15
+
+
+@pytest.mark.parametrize("theta", HUGE)
+def test_barriers_at_a_huge_heading_are_those_at_the_heading_mod_2pi(theta):
+    ref = _reduce_exact(theta)
+    rng = np.random.default_rng(3)
+    pos = np.concatenate([[[2.0, 0.5], [2.0, 0.0], [-3.0, 1.0]], rng.uniform(-4, 4, (20, 2))])
+    big = np.column_stack([pos, np.full(len(pos), theta)])
+    small = np.column_stack([pos, np.full(len(pos), ref)])
+    np.testing.assert_allclose(barrier_values(big, A, TV), barrier_values(small, A, TV), rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(barrier_jacobian(big, A, TV), barrier_jacobian(small, A, TV))
+    # the lock is that of the reduced heading (at [2, 0, 1e17] the float wrap used to report h2 = h3 = theta_v)
+    lock_big = np.all(visual_lock(big, TV) >= 0, axis=-1)
+    lock_small = np.all(visual_lock(small, TV) >= 0, axis=-1)
+    np.testing.assert_array_equal(lock_big, lock_small)
+
+
+def test_headings_within_the_direct_range_wrap_as_the_plain_formula():
+    """Up to WRAP_DIRECT the wrap is the plain formula, bit for bit (the arithmetic of every episode)."""
+    from slider_gym.barriers import WRAP_DIRECT, wrap_heading
+
+    x = np.linspace(-WRAP_DIRECT, WRAP_DIRECT, 10001)
+    plain = x - 2 * np.pi * np.floor((x + np.pi) / (2 * np.pi))
+    assert wrap_angle(x).tobytes() == plain.tobytes()
+    assert all(wrap_heading(v) == p for v, p in zip(x[::97], plain[::97]))
