@@ -15,7 +15,10 @@ ENV_ID = "SliderDock-v0"
 MAX_EPISODE_STEPS = 6000  # 60 s of simulated time at the default dt = 0.01 s
 
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="slider_gym.env:SliderDockEnv",
-             vector_entry_point="slider_gym.vector:SliderDockVectorEnv", max_episode_steps=MAX_EPISODE_STEPS)
+    # Gymnasium's own env checker is replaced by slider_gym.wrappers.EnvChecker (at the same place in the stack),
+    # which stays usable after a refused first reset
+    register(id=ENV_ID, entry_point="slider_gym.wrappers:make_env",
+             vector_entry_point="slider_gym.vector:SliderDockVectorEnv", max_episode_steps=MAX_EPISODE_STEPS,
+             disable_env_checker=True)
 
 __all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "SliderConfig", "SliderDockEnv", "SliderDockVectorEnv", "validate_state"]

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from slider_gym import kernels, station
-from slider_gym.barriers import barrier_kernel
+from slider_gym.barriers import WRAP_DIRECT, barrier_kernel, keepout_violated, wrap_heading
 from slider_gym.config import SliderConfig, Uncertainty
 from slider_gym.dynamics import propagate_body
 
@@ -117,11 +117,16 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
     A state must be 6 real numbers (not bools, complex numbers, strings or objects),
     finite, with finite barriers and gradients (positions beyond about 1e77 m
     overflow h1), and outside the keep-out (h1 >= 0). Given the whole ``config``
-    (not only the cardioid size ``a`` [m]), it must also be on the table
+    (not only the cardioid size ``a`` [m]), h1 < 0 is accepted inside the capture radius,
+    where the keep-out does not count (:func:`slider_gym.barriers.keepout_violated`, the
+    episode's own definition; the shield's envelope covers such states), and the state must
+    also be on the table
     (``|r_x| <= table_half_x``, ``|r_y| <= table_half_y``), no faster than the plant's
     invariant bounds (linear speed ``hypot(v_x, v_y) <= config.max_speed``, ``|w_z| <=
     config.max_yaw_rate``, within a relative 1e-9), and one control period from it must
-    stay finite.
+    stay finite. A heading larger than :data:`slider_gym.barriers.WRAP_DIRECT` (64 rad) is
+    reduced exactly onto ``[-pi, pi)`` in the copy (the same pose; at such a size a yaw rate
+    would no longer change the float heading).
     """
     a = config.a if isinstance(config, SliderConfig) else float(config)
     s = _real_array(state, "state", "6 numbers (r_x, r_y, theta, v_x, v_y, w_z)")
@@ -129,12 +134,16 @@ def validate_state(state, config: SliderConfig | float) -> np.ndarray:
         raise ValueError(f"state must have shape (6,) = (r_x, r_y, theta, v_x, v_y, w_z), got shape {s.shape}")
     if not np.all(np.isfinite(s)):
         raise ValueError(f"state must be finite, got {s.tolist()}")
+    if abs(s[2]) > WRAP_DIRECT:
+        s[2] = wrap_heading(s[2])
     h1, h2, _, g1x, g1y, _, _, _ = barrier_kernel(s[0], s[1], s[2], a, 0.1)
     if not all(math.isfinite(v) for v in (h1, h2, g1x, g1y, g1x * s[3], g1y * s[4])):
         raise ValueError(f"state {s.tolist()} is out of range: its barriers overflow (h1 = {h1!r})")
-    if h1 < 0.0:
+    # with the whole config, h1 < 0 inside the capture radius is no violation (keepout_violated), as in an episode
+    if h1 < 0.0 and (not isinstance(config, SliderConfig) or keepout_violated(h1, s[0], s[1], config.capture)):
         raise ValueError(
             f"state {s.tolist()} is inside the cardioid keep-out zone (h1 = {h1:.6g} < 0, a = {a})"
+            + (f", outside the capture radius {config.capture} m" if isinstance(config, SliderConfig) else "")
         )
     if isinstance(config, SliderConfig):
         if abs(s[0]) > config.table_half_x or abs(s[1]) > config.table_half_y:
@@ -376,7 +385,7 @@ class SliderDockEnv(gym.Env):
     - `"any"`: `theta` uniform on the circle.
 
     `reset(options={"state": s})` starts from an exact 6-state instead. A state
-    inside the keep-out, off the table, faster than `max_speed` (linear) or
+    inside the keep-out (outside the capture radius, where it counts), off the table, faster than `max_speed` (linear) or
     `max_yaw_rate`, not finite, not of shape (6,), not made of real numbers, or out
     of range (barriers that overflow, a period from it that is not finite) raises
     `ValueError` (`validate_state`; the port is at the origin at `reset`). The
@@ -412,6 +421,12 @@ class SliderDockEnv(gym.Env):
 
     A lost visual lock does not end the episode; it is reported in `info`.
 
+    Once the episode has ended (terminated, or truncated because the port left the
+    table), `step` raises `gymnasium.error.ResetNeeded` until the next `reset`: the
+    docking reward is paid once, and no state past the end (off the table, say) is
+    ever observed, so every observation lies in the observation space. Truncation by
+    the time limit is the `TimeLimit` wrapper's and does not stop the environment.
+
     ## Info
 
     Every `reset` and `step` returns the same keys: `state` (float64 (6,)), `estimate`
@@ -442,7 +457,9 @@ class SliderDockEnv(gym.Env):
     ## Version History
 
     - v0: initial version. Before the first release, the table's edges (termination
-      and `info["off_table"]`) and finite observation bounds were added under the same id.
+      and `info["off_table"]`) and finite observation bounds were added under the same id,
+      as were: `step` after the episode's end raises `ResetNeeded`; headings of any size
+      are reduced exactly (a start heading beyond 64 rad is stored reduced).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
@@ -477,6 +494,7 @@ class SliderDockEnv(gym.Env):
         self._params: np.ndarray | None = None
         self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
+        self._ended = False  # the episode has terminated, or truncated by the port leaving the table
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
 
@@ -495,6 +513,7 @@ class SliderDockEnv(gym.Env):
         self.port = np.zeros(6)
         station.port_state(self.trajectory, 0.0, self.port)
         self.steps = 0
+        self._ended = False
         self._trail = [(self.state[0] - self.port[0], self.state[1] - self.port[1])]
         info = reset_info(self.config, self.state, self.estimate, self.port)
         if self.render_mode == "human":
@@ -504,6 +523,9 @@ class SliderDockEnv(gym.Env):
     def step(self, action):
         if self.state is None:
             raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
+        if self._ended:
+            raise gym.error.ResetNeeded("SliderDock-v0: the episode has ended (it terminated, or the port left the "
+                                        "table); call reset() before step()")
         if not (type(action) is np.ndarray and action.shape == (3,) and action.dtype in _FLOAT_DTYPES):
             action = self._check_action(action)
         # one compiled call: the port's motion, the period, the new estimate, the observation and the info's arrays
@@ -546,8 +568,9 @@ class SliderDockEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         # the station moves on the same table: the episode cannot go on once the port has left it (truncated)
-        return (obs, float(res[kernels.O_REWARD]), docked or off_table or (collided and self.config.terminate_on_collision),
-                port_off_table, info)
+        terminated = docked or off_table or (collided and self.config.terminate_on_collision)
+        self._ended = terminated or port_off_table
+        return obs, float(res[kernels.O_REWARD]), terminated, port_off_table, info
 
     def render(self):
         if self.render_mode is None:
@@ -591,5 +614,5 @@ class SliderDockEnv(gym.Env):
 
 
 def _wrap(x: float) -> float:
-    """Scalar wrap onto [-pi, pi) (``slider_gym.barriers.wrap_angle`` for arrays)."""
-    return x - 2.0 * math.pi * math.floor((x + math.pi) / (2.0 * math.pi))
+    """Scalar wrap onto [-pi, pi), exact for any finite heading (``slider_gym.barriers.wrap_angle`` for arrays)."""
+    return float(wrap_heading(x))

@@ -10,6 +10,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from slider_gym.env import SliderDockEnv
+
 
 class ExactState(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Observe the exact float64 state, for controllers that need the true state.
@@ -60,3 +62,39 @@ def states_relative_to_ports(states: np.ndarray, ports: np.ndarray) -> np.ndarra
     for i in moving.tolist():
         out[i] = state_relative_to_port(states[i], ports[i])
     return out
+
+
+class EnvChecker(gym.wrappers.PassiveEnvChecker):
+    """Gymnasium's ``PassiveEnvChecker`` that stays usable after a refused first reset.
+
+    Gymnasium 1.4's checker marks its reset check done before the reset returns: when the
+    first ``reset`` raises (SliderDock-v0 refuses a start inside the keep-out, an unknown
+    option, ...), it keeps no reset data, and every later ``step`` fails inside the
+    checker (``TypeError: cannot unpack non-iterable NoneType object``). This one runs
+    the same checks and, when the first reset raises, checks the next one instead.
+
+    ``gym.make("SliderDock-v0")`` puts it where Gymnasium puts its own checker (the
+    registration disables Gymnasium's, :func:`make_env` adds this one); its spec is the
+    environment's, so ``gym.make(env.spec)`` builds the same stack.
+    """
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        try:
+            return super().reset(seed=seed, options=options)
+        except Exception:
+            if self._previous_data is None and not self.checked_step:
+                self.checked_reset = False  # the check did not complete: run it on the next reset
+            raise
+
+    @property
+    def spec(self):
+        return self.env.spec
+
+
+def make_env(**kwargs: Any) -> gym.Env:
+    """SliderDock-v0's registered entry point: :class:`slider_gym.env.SliderDockEnv` (``kwargs`` are its
+    arguments) inside :class:`EnvChecker`."""
+    return EnvChecker(SliderDockEnv(**kwargs))
+
+
+make_env.metadata = SliderDockEnv.metadata  # what gym.make reads of an entry point (the render modes)

@@ -722,3 +722,127 @@ def test_reset_plant_option_is_validated(plant, match):
     env = gym.make("SliderDock-v0", uncertainty=UNC)
     with pytest.raises(ValueError, match=match):
         env.reset(seed=0, options={"plant": plant})
+
+
+# ------------------------------------------------------------------ hardened edges: headings, refusals, the end
+def _reduced(theta: float) -> float:
+    from tests.test_barriers import _reduce_exact
+
+    return _reduce_exact(theta)
+
+
+@pytest.mark.parametrize("theta", [1e6, 1e12, 1e17])
+def test_a_huge_start_heading_is_the_same_pose_as_the_heading_mod_2pi(theta):
+    """reset stores the heading reduced exactly; the barriers, the lock and the observation are those of the
+    same state at theta mod 2 pi, and the heading then turns (at 1e17 rad a float heading could not)."""
+    ref = _reduced(theta)
+    env = gym.make("SliderDock-v0")
+    obs_big, info_big = env.reset(seed=0, options={"state": [2.0, 0.5, theta, 0, 0, 0]})
+    obs_ref, info_ref = env.reset(seed=0, options={"state": [2.0, 0.5, ref, 0, 0, 0]})
+    assert -math.pi <= info_big["state"][2] < math.pi and abs(info_big["state"][2] - ref) <= 4e-16
+    np.testing.assert_allclose(info_big["h"], info_ref["h"], rtol=0, atol=1e-13)
+    assert info_big["locked"] == info_ref["locked"]
+    np.testing.assert_allclose(obs_big, obs_ref, rtol=0, atol=1e-6)
+    # the issue's case: at [2, 0, 1e17] the float wrap reported h2 = h3 = theta_v and a lock
+    _, info = env.reset(seed=0, options={"state": [2.0, 0.0, theta, 0, 0, 0]})
+    bearing = abs(wrap_angle(math.pi - ref))
+    assert info["locked"] == (bearing <= CFG.theta_v)
+    np.testing.assert_allclose(info["h"][1:], CFG.theta_v + np.array([1, -1]) * wrap_angle(math.pi - ref),
+                               atol=1e-13)
+    th0 = info["state"][2]
+    env.step(np.array([0.0, 0.0, 0.5], dtype=np.float32))
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.5], dtype=np.float32))
+    assert info["state"][2] != th0
+
+
+@pytest.mark.parametrize("theta", [math.inf, -math.inf, math.nan])
+def test_a_non_finite_heading_is_refused(theta):
+    env = gym.make("SliderDock-v0")
+    with pytest.raises(ValueError, match="finite"):
+        env.reset(options={"state": [2.0, 0.5, theta, 0, 0, 0]})
+
+
+def test_after_a_refused_first_reset_gym_make_resets_and_steps_normally():
+    """Gymnasium 1.4's PassiveEnvChecker marks its reset check done before the reset succeeds; the env's
+    registration puts slider_gym.wrappers.EnvChecker in its place. The refusal itself stays."""
+    env = gym.make("SliderDock-v0")
+    with pytest.raises(ValueError, match="keep-out"):
+        env.reset(options={"state": [-0.5, 0, 0, 0, 0, 0]})
+    obs, info = env.reset(seed=0)
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = env.step(np.zeros(3))
+    assert env.observation_space.contains(obs) and math.isfinite(reward)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"bogus": 1})
+    env.step(np.zeros(3))  # a refused later reset leaves the episode running
+    # the checker still checks: a wrong observation after a refused first reset is reported
+    from slider_gym.wrappers import EnvChecker
+
+    chain, e = [], env
+    while hasattr(e, "env"):
+        chain.append(type(e))
+        e = e.env
+    assert EnvChecker in chain and gym.wrappers.PassiveEnvChecker in [c.__mro__[1] for c in chain]
+    remade = gym.make(env.spec)
+    with pytest.raises(ValueError):
+        remade.reset(options={"state": [-0.5, 0, 0, 0, 0, 0]})
+    remade.reset(seed=1)
+    remade.step(np.zeros(3))
+
+
+def test_the_stock_checker_after_a_refused_first_reset_is_broken():
+    """The control: Gymnasium's own checker around the same env fails as the issue says (if Gymnasium fixes it,
+    EnvChecker can go)."""
+    env = gym.wrappers.PassiveEnvChecker(SliderDockEnv())
+    with pytest.raises(ValueError):
+        env.reset(options={"state": [-0.5, 0, 0, 0, 0, 0]})
+    env.reset(seed=0)
+    with pytest.raises(TypeError):
+        env.step(np.zeros(3))
+
+
+def test_docking_ends_the_episode_and_pays_once():
+    env = gym.make("SliderDock-v0")
+    env.reset(seed=0, options={"state": [0.02, 0.0, math.pi, 0, 0, 0]})
+    _, reward, terminated, truncated, info = env.step(ZERO)
+    assert info["docked"] and terminated and not truncated and reward > 0.5 * CFG.reward_dock
+    with pytest.raises(gym.error.ResetNeeded, match="ended"):
+        env.step(ZERO)
+    env.reset(seed=0, options={"state": [0.02, 0.0, math.pi, 0, 0, 0]})
+    assert env.step(ZERO)[1] == reward  # a reset starts a new episode
+
+
+def test_observations_stay_in_the_space_up_to_the_end_off_the_table():
+    for kw in ({}, {"uncertainty": {"force": 0.3, "velocity_error": 0.01, "position_error": 0.01,
+                                    "gain_ratio": (0.8, 1.2)}}):
+        env = gym.make("SliderDock-v0", **kw)
+        env.reset(seed=0, options={"state": [4.9, 4.9, 0.0, 0.4, 0.4, 0.4]})
+        for _ in range(100):
+            obs, _, terminated, truncated, info = env.step(np.array([0.5, 0.5, 0.5], dtype=np.float32))
+            assert env.observation_space.contains(obs), obs
+            if terminated:
+                break
+        assert info["off_table"]
+        with pytest.raises(gym.error.ResetNeeded):
+            env.step(ZERO)
+
+
+def test_reset_and_the_envelope_agree_on_capture_disk_starts():
+    """Inside the capture radius h1 < 0 is no violation (keepout_violated): reset accepts such a start when the
+    shield's envelope covers it, and refuses h1 < 0 just outside the radius."""
+    from shields.envelope import envelope
+
+    env = gym.make("SliderDock-v0")
+    covered = 0
+    for r in (0.01, 0.02, 0.04):
+        for ph in np.linspace(0.3, 2 * math.pi - 0.3, 9):
+            s = [r * math.cos(ph), r * math.sin(ph), math.atan2(-math.sin(ph), -math.cos(ph)), 0, 0, 0]
+            assert barrier_values(s, CFG.a, CFG.theta_v)[0] < 0
+            if envelope(s, CFG).keepout:
+                covered += 1
+                _, info = env.reset(options={"state": s})
+                assert not info["collided"]
+    assert covered > 10
+    with pytest.raises(ValueError, match="keep-out"):
+        env.reset(options={"state": [-0.06, 0.001, 0.0, 0, 0, 0]})
+    assert not envelope([-0.06, 0.001, 0.0, 0, 0, 0], CFG).keepout
