@@ -221,6 +221,14 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     return worst
 
 
+def _changed_fields(config: SliderConfig) -> str:
+    """The fields of ``config`` that differ from the paper's defaults, as a sentence for a rejection."""
+    default = SliderConfig().to_dict()
+    changed = [f"{k} = {v!r}" for k, v in config.to_dict().items() if v != default[k]]
+    return ("Fields changed from the defaults: " + ", ".join(changed) + "." if changed
+            else "The config is the default.")
+
+
 @functools.lru_cache(maxsize=256)
 def certify(config: SliderConfig, n_phi: int = 360) -> float:
     """Check that the derived margin leaves a feasible action at the envelope's boundary.
@@ -246,9 +254,10 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
             + f" the row needs "
             f"{out[6]:.4g} m/s along its normal but the box delivers {out[7]:.4g} m/s. The margin grows with dt "
             f"(now {config.dt}), with k*dt (k = {config.k}), with the box u_max (now {config.u_max}), the "
-            f"port_speed_gain (now {config.port_speed_gain}), the station's speed and acceleration and the declared "
-            f"uncertainty; reduce them "
-            f"(limit: need <= reach)"
+            f"port_speed_gain (now {config.port_speed_gain}), the safety factor margin (now {config.margin}), the "
+            f"station's speed and acceleration and the declared uncertainty, and the slack near the port shrinks "
+            f"with the capture_radius (now {config.capture}); reduce them, or enlarge capture_radius "
+            f"(limit: need <= reach). {_changed_fields(config)}"
             + (". With alpha='cubic' the class-K term vanishes near the port (h1 ~ 4 a x^3 in the funnel, alpha ~ "
                "x^9) and absorbs nothing there; alpha='linear' keeps k h1 of slack" if config.alpha == "cubic" else ""))
     return -worst

@@ -296,7 +296,8 @@ class Shield:
             is known to be in); 0, the default, for a stateless call.
         port : (4,) array_like, optional
             The docking port now, ``(p_x [m], p_y [m], v_x [m/s], v_y [m/s])``
-            (``env.unwrapped.port[:4]``); default the paper's port, fixed at the origin.
+            (``env.unwrapped.port[:4]``); default the paper's port, fixed at the origin, which
+            only a ``station_motion="fixed"`` config may use (a moving one requires ``port``).
             Its speed must be within the config's station bound (0 for
             ``station_motion="fixed"``): the rows bound the port's motion within the
             period by it.
@@ -305,7 +306,8 @@ class Shield:
         ------
         ValueError
             If the state, the action or the port has the wrong shape, is not real or
-            not finite, or the port moves faster than the config declares.
+            not finite, the port moves faster than the config declares, or the config's
+            station moves and no ``port`` is given.
         """
         if type(state) is _NDARRAY and state.dtype is _F64 and state.shape == _SHAPE6:
             x = state  # the compiled call takes it as it is (and checks that it is finite)
@@ -317,6 +319,7 @@ class Shield:
         else:
             up = _check("u_policy", u_policy, (3,))
         if port is None:
+            self._need_port("port")
             pt = margins.NO_PORT
         elif _is_vector(port, 4) and port.dtype is _F64:
             pt = port  # the compiled call checks it (qp.port_ok)
@@ -348,6 +351,13 @@ class Shield:
         d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()  # as project_packed: inf past 1e154
         res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         return ShieldResult._of(res, status, mode)
+
+    def _need_port(self, name: str) -> None:
+        """Refuse a call without the port on a moving-station config (the origin would be a guess)."""
+        if self.config.station_motion != "fixed":
+            raise ValueError(f"{name} is required: the config's station moves (station_motion="
+                             f"{self.config.station_motion!r}), so the shield needs the port's position and velocity "
+                             f"(env.unwrapped.port[:4]); it does not assume a fixed port at the origin")
 
     def _port(self, port) -> np.ndarray:
         """The port as a checked (4,) float64 array; its speed within the config's bound."""
@@ -394,6 +404,7 @@ class Shield:
         x = _check("states", raw, (n, 6))
         up = _check("u_policies", u_policies, (n, 3))
         if ports is None:
+            self._need_port("ports")
             pts = np.zeros((n, 4))
         else:
             pts = _check("ports", ports, (n, 4))

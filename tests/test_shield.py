@@ -913,3 +913,53 @@ def test_project_batch_cvxpy_backend_matches_fast():
 def test_project_batch_shape_errors(states, ups, tv):
     with pytest.raises(ValueError):
         Shield(CFG).project_batch(states, ups, theta_v=tv)
+
+
+# ------------------------------------------------------------------ huge headings, the port of a moving station
+@pytest.mark.parametrize("theta", [1e6, 1e12, 1e17])
+def test_project_and_the_envelope_at_a_huge_heading_match_the_heading_mod_2pi(theta):
+    from shields.envelope import envelope
+    from tests.test_barriers import _reduce_exact
+
+    ref = _reduce_exact(theta)
+    shield = Shield(CFG)
+    rng = np.random.default_rng(11)
+    agree = 0
+    for _ in range(40):
+        r, ph = rng.uniform(0.3, 3.5), rng.uniform(-math.pi, math.pi)
+        pos = [r * math.cos(ph), r * math.sin(ph)]
+        if barrier_values_at(pos) < 0:
+            continue
+        big, small = theta, ref
+        vel = rng.uniform(-0.1, 0.1, 3).tolist()
+        up = rng.uniform(-0.5, 0.5, 3)
+        a = shield.project([*pos, big, *vel], up, theta_v="auto")
+        b = shield.project([*pos, small, *vel], up, theta_v="auto")
+        assert a.status == b.status and a.mode == b.mode
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-12)
+        ea, eb = envelope([*pos, big, *vel], CFG), envelope([*pos, small, *vel], CFG)
+        assert (ea.keepout, ea.lock) == (eb.keepout, eb.lock)
+        agree += 1
+    assert agree >= 20
+    # the lock at [2, 0, theta] is the reduced heading's: the float wrap used to certify it at 1e17 rad
+    e = envelope([2.0, 0.0, theta, 0, 0, 0], CFG)
+    assert e.lock == (abs(((math.pi - ref) + math.pi) % (2 * math.pi) - math.pi) <= TV)
+
+
+def barrier_values_at(pos):
+    from slider_gym.barriers import cardioid
+
+    return float(cardioid([*pos, 0.0], A))
+
+
+def test_project_on_a_moving_station_needs_the_port():
+    cfg = CFG.replace(station_motion="circle")
+    shield = Shield(cfg)
+    with pytest.raises(ValueError, match="port is required"):
+        shield.project([2.0, 0.0, math.pi, 0, 0, 0], [-0.1, 0, 0])
+    with pytest.raises(ValueError, match="ports is required"):
+        shield.project_batch(np.array([[2.0, 0.0, math.pi, 0, 0, 0]]), np.array([[-0.1, 0, 0]]))
+    ok = shield.project([2.0, 0.0, math.pi, 0, 0, 0], [-0.1, 0, 0], port=[0.0, 0.0, 0.0, 0.0])
+    assert ok.status == "optimal"
+    Shield(CFG).project([2.0, 0.0, math.pi, 0, 0, 0], [-0.1, 0, 0])  # the fixed port may be left out
