@@ -32,6 +32,7 @@ from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS
                                     ppo_model_path, run_jobs)
 from experiments.engine import Engine
 from experiments.metrics import format_table, summarise, summary
+from experiments.outputs import check_out
 from experiments.stats import bootstrap_ci
 from slider_gym import station
 from slider_gym.config import SliderConfig
@@ -49,7 +50,8 @@ class EvaluateConfig:
     seed: int = 100_000
     """Seed of the first episode; episode i uses seed + i in every row. Away from the training seeds."""
     out: Path = Path("outputs/evaluate")
-    """Output folder for the table (CSV, JSON) and the figures."""
+    """Output folder for the table (CSV, JSON) and the figures (created if missing; an existing file is
+    refused)."""
     start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
     """Start distribution: the port in the camera's view, out of it, or any heading."""
     backend: Literal["fast", "cvxpy"] = "fast"
@@ -79,6 +81,9 @@ class EvaluateConfig:
             raise ValueError(f"unknown agent(s) {bad}; choose from {known}")
         if self.episodes <= 0:
             raise ValueError(f"episodes must be > 0, got {self.episodes}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        check_out("--out", self.out, "folder")
         if self.workers <= 0:
             raise ValueError(f"workers must be > 0, got {self.workers}")
         if self.address is not None and self.engine != "ray":
@@ -103,6 +108,9 @@ class ReproduceConfig:
     """Output folder for case1.png, case2.png and cases.json."""
     backend: Literal["fast", "cvxpy"] = "fast"
     """The shield's QP backend."""
+
+    def __post_init__(self) -> None:
+        check_out("--out", self.out, "folder")
 
 
 @dataclass(frozen=True)
@@ -133,6 +141,7 @@ class MapsConfig:
         bad = [a for a in self.agents if a not in known]
         if bad or not self.agents:
             raise ValueError(f"unknown or no agent(s) {bad}; choose from {known}")
+        check_out("--out", self.out, "folder")
         for name in ("resolution", "feasibility_resolution", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -153,7 +162,7 @@ class AnimateConfig:
     seed: int = 100_000
     """Seed of the episode (a start from the environment's start distribution; evaluate.py's first seed)."""
     out: Path | None = None
-    """The GIF to write (default: outputs/animate/<agent>.gif)."""
+    """The GIF file to write, ending in .gif (default: outputs/animate/<agent>.gif); a folder is refused."""
     fps: float = 20.0
     """Frames per second of the GIF (GIF stores whole centiseconds: 10, 20, 25, 50 are exact)."""
     speed: float = 2.0
@@ -174,6 +183,10 @@ class AnimateConfig:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
         if self.agent not in known:
             raise ValueError(f"unknown agent {self.agent!r}; choose from {known}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.out is not None:
+            check_out("--out", self.out, "file", suffix=".gif")
         if not (self.fps > 0 and self.speed > 0):
             raise ValueError(f"fps and speed must be > 0, got {self.fps}, {self.speed}")
         if self.max_frames < 2 or self.size < 64:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -67,8 +68,56 @@ def test_bad_input_names_the_value(argv, message, capsys):
     assert message in captured.err + captured.out
 
 
-def test_unwritable_output_folder(tmp_path):
+def _usage_text(capsys) -> str:
+    """What was printed, with tyro's box and line breaks taken out."""
+    captured = capsys.readouterr()
+    return " ".join((captured.err + captured.out).replace("\u2502", " ").split())
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    with pytest.raises(SystemExit, match="not writable"):
-        cli(["--out", str(blocker / "sub"), "--episodes", "1"])
+    for sub in ("evaluate", "maps", "reproduce"):
+        with pytest.raises(SystemExit):
+            cli(([] if sub == "evaluate" else [sub]) + ["--out", str(blocker / "sub")])
+        assert "not writable" in _usage_text(capsys)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seed", "-1"], "seed must be >= 0"),
+    (["--out", ""], "names no folder"),
+    (["--out", "."], "names no folder"),
+    (["maps", "--out", ""], "names no folder"),
+    (["reproduce", "--out", ""], "names no folder"),
+    (["animate", "--seed", "-1"], "seed must be >= 0"),
+    (["animate", "--out", ""], "names no file"),
+    (["animate", "--out", "{tmp}"], "is a folder"),
+    (["animate", "--out", "{tmp}/a.png"], "must end in .gif"),
+    (["animate", "--out", "{tmp}/a"], "must end in .gif"),
+])
+def test_bad_paths_and_seeds_are_refused_before_any_work(argv, message, tmp_path, capsys, monkeypatch):
+    """Each is a usage error at parsing: no episode runs, nothing is written."""
+    import experiments.rollout
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("work started before the input was checked")
+
+    monkeypatch.setattr(experiments.rollout, "run_episode", no_work)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        cli([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    assert exc.value.code == 2  # tyro's usage error
+    assert message in _usage_text(capsys)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_out_options_are_checked_in_the_configs(tmp_path):
+    from evaluate import AnimateConfig, MapsConfig, ReproduceConfig
+
+    for cls in (EvaluateConfig, MapsConfig, ReproduceConfig):
+        cls(out=tmp_path / "new")  # a folder to create is fine
+        with pytest.raises(ValueError, match="--out '.' names no folder"):
+            cls(out=Path(""))
+    AnimateConfig(agent="nominal", out=tmp_path / "a.gif")
+    with pytest.raises(ValueError, match="is a folder"):
+        AnimateConfig(agent="nominal", out=tmp_path)
