@@ -78,6 +78,8 @@ class EnvChecker(gym.wrappers.PassiveEnvChecker):
     environment's, so ``gym.make(env.spec)`` builds the same stack.
     """
 
+    passes_actions_unchanged = True  # it only checks: a shield may sit above it (shields.wrapper)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         try:
             return super().reset(seed=seed, options=options)
