@@ -37,6 +37,7 @@ from experiments.evaluation import (BUILTIN_AGENTS, EVALUATE_COLUMNS, PPO_AGENTS
                                     chunks, model_agent_name, ppo_model_path, run_jobs)
 from experiments.engine import Engine
 from experiments.metrics import format_table, summarise, summary
+from experiments.outputs import check_out
 from experiments.stats import bootstrap_ci
 from slider_gym import station
 from slider_gym.config import SliderConfig
@@ -60,7 +61,8 @@ class EvaluateConfig:
     seed: int = 100_000
     """Seed of the first episode; episode i uses seed + i in every row. Away from the training seeds."""
     out: Path = Path("outputs/evaluate")
-    """Output folder for the table (CSV, JSON) and the figures."""
+    """Output folder for the table (CSV, JSON) and the figures (created if missing; an existing file is
+    refused)."""
     start_view: Literal["in_view", "out_of_view", "any"] = "in_view"
     """Start distribution: the port in the camera's view, out of it, or any heading."""
     backend: Literal["fast", "cvxpy"] = "fast"
@@ -137,6 +139,9 @@ class EvaluateConfig:
                              "(train.py's models and rl-zoo3's runs carry their own)")
         if self.episodes <= 0:
             raise ValueError(f"episodes must be > 0, got {self.episodes}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        check_out("--out", self.out, "folder")
         if self.workers <= 0:
             raise ValueError(f"workers must be > 0, got {self.workers}")
         if self.address is not None and self.engine != "ray":
@@ -163,6 +168,9 @@ class ReproduceConfig:
     """Output folder for case1.png, case2.png and cases.json."""
     backend: Literal["fast", "cvxpy"] = "fast"
     """The shield's QP backend."""
+
+    def __post_init__(self) -> None:
+        check_out("--out", self.out, "folder")
 
 
 @dataclass(frozen=True)
@@ -196,6 +204,7 @@ class MapsConfig:
         bad = [a for a in self.agents if a not in known]
         if bad or not self.agents:
             raise ValueError(f"unknown or no agent(s) {bad}; choose from {known}")
+        check_out("--out", self.out, "folder")
         for name in ("resolution", "feasibility_resolution", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -217,7 +226,7 @@ class AnimateConfig:
     """Seed of the episode (a start from the environment's start distribution; evaluate.py's first seed)."""
     out: Annotated[Path | None, tyro.conf.arg(
         help_behavior_hint="(default: outputs/animate/<agent>.gif, or <agent>_<station>.gif off the fixed station)")] = None
-    """The GIF to write."""
+    """The GIF file to write, ending in .gif; a folder is refused."""
     fps: float = 20.0
     """Frames per second of the GIF (GIF stores whole centiseconds: 10, 20, 25, 50 are exact)."""
     speed: float = 2.0
@@ -241,6 +250,10 @@ class AnimateConfig:
         known = list(BUILTIN_AGENTS) + list(PPO_AGENTS)
         if self.agent not in known:
             raise ValueError(f"unknown agent {self.agent!r}; choose from {known}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.out is not None:
+            check_out("--out", self.out, "file", suffix=".gif")
         if not (self.fps > 0 and self.speed > 0):
             raise ValueError(f"fps and speed must be > 0, got {self.fps}, {self.speed}")
         if self.max_frames < 2 or self.size < 64:

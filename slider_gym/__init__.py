@@ -20,10 +20,12 @@ MAX_EPISODE_STEPS = 6000  # 60 s of simulated time at the default dt = 0.01 s
 CMDP_KWARGS = {"terminate_on_collision": False, "reward_collision": 0.0}
 """The constrained-RL preset's config: no collision termination, the collision penalty out of the reward."""
 
+# Gymnasium's own env checker is replaced by slider_gym.wrappers.EnvChecker (at the same place in the stack),
+# which stays usable after a refused first reset
 for _id, _kwargs in ((ENV_ID, {}), (CMDP_ENV_ID, CMDP_KWARGS)):
     if _id not in registry:
-        register(id=_id, entry_point="slider_gym.env:SliderDockEnv",
+        register(id=_id, entry_point="slider_gym.wrappers:make_env",
                  vector_entry_point="slider_gym.vector:SliderDockVectorEnv", max_episode_steps=MAX_EPISODE_STEPS,
-                 kwargs=dict(_kwargs))
+                 disable_env_checker=True, kwargs=dict(_kwargs))
 
 __all__ = ["CMDP_ENV_ID", "CMDP_KWARGS", "ENV_ID", "MAX_EPISODE_STEPS", "SliderConfig", "SliderDockEnv", "SliderDockVectorEnv", "validate_state"]
