@@ -239,7 +239,7 @@ def main(cfg: EvaluateConfig) -> dict:
                   ("station_motion", station.CHOICES[cfg.station]))
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     # each job runs its seeds together in one vector environment: one job per worker and row (the 8 rows balance
-    # the load; halving the chunks for balance cost more in per-step overhead than it won: 50.4 s against 42.7 s)
+    # the load; smaller chunks for balance cost more in per-step overhead than they win)
     size = -(-cfg.episodes // cfg.workers)
     jobs = [Job(agent, shield, part, backend=cfg.backend, env_kwargs=env_kwargs,
                 models_dir=None if cfg.models_dir is None else str(cfg.models_dir),

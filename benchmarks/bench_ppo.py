@@ -5,9 +5,9 @@ defaults: MlpPolicy 64x64, 8 environments, n_steps 256, batch 256, 10 epochs,
 VecNormalize, one torch thread, CPU), on:
 
 - ``Pendulum-v1``: ``make_vec_env("Pendulum-v1", n_envs=8)`` (SB3's DummyVecEnv of
-  single Gymnasium environments), the reference of issue 10 (there PPO under the
-  shield ran at 0.31x this, 1,922 policy steps/s; the target is 3x that, about
-  0.93x Pendulum-v1's rate);
+  single Gymnasium environments), the reference: the target is :data:`TARGET` times
+  :data:`TODAY_RATIO`, the ratio of the first release's training stack (the
+  performance page of the documentation has the figures);
 - ``SliderDock-v0 + shield``: the training stack ``train.py`` uses by default,
   the native vector environment with the shield and the hold of 10 periods in one
   compiled call (``experiments.training.make_native_train_env``); each policy step
@@ -31,10 +31,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 TODAY_RATIO = 0.31
-"""Issue 10's figure at d1e2feb: PPO under the shield ran at 0.31x SB3 PPO on Pendulum-v1 (1,922 policy steps/s)."""
+"""The baseline ratio: PPO under the shield against SB3 PPO on Pendulum-v1 with the training stack of version
+0.1.0 (docs/performance.md)."""
 TARGET = 3.0
-"""Issue 10's target: 3x that day's rate; side by side, 3 x 0.31 = 0.93x Pendulum-v1's (absolute rates move with
-the machine's load, the ratio less)."""
+"""The target: this many times the baseline ratio, side by side with Pendulum-v1 (absolute rates move with the
+machine's load, the ratio less)."""
 
 
 def _learner(env_name: str, cfg):
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         if name != "Pendulum-v1":
             ratio = med[name] / ref
             target = (f">= {TARGET:g} x {TODAY_RATIO:g}x = {TARGET * TODAY_RATIO:.2f}x Pendulum-v1 "
-                      f"({ratio / TODAY_RATIO:.2f}x issue 10's ratio): "
+                      f"({ratio / TODAY_RATIO:.2f}x the baseline ratio): "
                       + ("met" if ratio >= TARGET * TODAY_RATIO else "MISSED"))
         print(f"{name:<26} {med[name]:>15,.0f} {med[name] / ref:>14.2f}  {target}")
     return med

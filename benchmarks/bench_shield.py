@@ -14,7 +14,7 @@ Measures, in one run and on the same seeded states:
 - ``shields.qp.project_record`` alone on those states, for reference: the compiled call that
   ``Shield.project`` makes (numba's dispatch included), without the Python around it;
 - ``Shield.project_batch`` for N = 1024 states at once, per state: serial, and over
-  numba's threads (targets on 2 cores: <= 2 us per state, issue 9, and <= 0.3 us, issue 10);
+  numba's threads (targets on 2 cores: <= 2 us per state, and the stretch target <= 0.3 us);
 
 and prints the ratios. Also checks that daqp's answers agree with the shield's.
 
@@ -39,7 +39,7 @@ from slider_gym.barriers import barrier_values, bearing_error
 from slider_gym.config import SliderConfig
 
 PROJECT_VS_DAQP = 2.0
-BATCH_US = (2.0, 0.3)  # issue 9 ("the batch <= 2 us per state"), issue 10
+BATCH_US = (2.0, 0.3)  # the batch's targets per state [us]: the required one and the stretch one
 
 
 def sample(n: int, cfg: SliderConfig, in_view: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:

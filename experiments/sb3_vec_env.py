@@ -69,10 +69,9 @@ class SB3VecEnv(VecEnv):
     info_keys : iterable of str, optional
         The info keys to hand on (with SB3's own, ``terminal_observation`` and
         ``TimeLimit.truncated``); default every key, as ``DummyVecEnv`` of single
-        environments gives them. The dicts cost about 0.5 us per key and environment each
-        step (107 us for 8 environments and all 28 keys, a fifth of the shielded training
-        environment's step; 13 us with ``is_success`` only): a learner that reads a few keys
-        (SB3 reads ``is_success``) can ask for those. A key that no environment's info
+        environments gives them. The dicts cost time per key and environment every step
+        (a sizeable share of the shielded training environment's step with every key): a
+        learner that reads a few keys (SB3 reads ``is_success``) can ask for those. A key that no environment's info
         has in a step is an error naming it (a misspelt key is not left out quietly).
     """
 

@@ -52,9 +52,8 @@ def make_native_train_env(shield: bool, hold: int, n_envs: int, info_keys: tuple
     shield build only those keys."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    # serial: in PPO's loop the kernel's parallel region gains nothing (bench_ppo.py: 0.98x, 0.98x, 0.99x
-    # Pendulum-v1 with it, 0.98x, 0.98x, 1.03x without; numba's workers sleep through the policy's update and
-    # wake late), and it would keep the second core spinning
+    # serial: in PPO's loop the kernel's parallel region gains nothing (benchmarks/bench_ppo.py; numba's
+    # workers sleep through the policy's update and wake late), and it would keep the second core spinning
     venv = make_vector_env(n_envs, shield=shield, action_kind="unit", hold=hold, autoreset_mode="SameStep",
                            parallel=False, info_keys=info_keys, **config)
     return VecMonitor(SB3VecEnv(venv, info_keys=info_keys))

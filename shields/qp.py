@@ -46,8 +46,8 @@ Modes and ladder, decided in :func:`project_one` (``docs/safety.md``, "The captu
   each mode whose set certainly holds the true state is a candidate, and the
   answer closest to ``u_p`` wins;
 - ``optimal``: a candidate's hard QP (rechecked: all rows hold);
-- ``relaxed``: no hard QP is feasible (the port is far out of view; NOTES.md point
-  8): the keep-out mode's lock rows are relaxed lexicographically, first their
+- ``relaxed``: no hard QP is feasible (the port is far out of view; docs/errata.md,
+  point 8): the keep-out mode's lock rows are relaxed lexicographically, first their
   least violation, then the closest ``u`` to ``u_p`` (:func:`_solve_mode`); the
   cardioid row and the box stay hard (rechecked);
 - ``fallback``: even the cardioid (or the capture disk's) row is infeasible in the
@@ -248,8 +248,9 @@ def _minor_exact(x, y, u, v, ex):
 
 # ----------------------------------------------------------------- one active set
 # _evaluate_set takes its data and work space packed into one float and one int
-# array: numba increments and decrements the reference count of every array argument
-# of a call (atomics, about 10 ns each), which dominated the cost of a candidate.
+# array, allocated by the entry point: compiled with _nrt=False it may allocate
+# nothing itself, and one array of each type keeps its argument list (and those of
+# the solvers that call it with the same layout) short and fixed.
 # Float layout, for m rows (offsets below): the rows a (m x 3), the scaled right
 # sides bs, the row norms, rho (> 0 marks a soft row), w, Q (3 x 3), R (3 x 3), the
 # candidate us, scratch (24) and the exact-arithmetic expansion (32).

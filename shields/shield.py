@@ -37,6 +37,11 @@ class ShieldResult:
     or to the caller's arrays); the fields cannot be reassigned (the arrays are views of that buffer, so writing
     into one changes the result).
 
+    The fields are views of one float buffer (``shields.qp``'s ``R_*`` layout, the one
+    :func:`shields.qp.project_record` fills), so that :meth:`Shield.project` builds a
+    result without copying: ``ShieldResult(u=..., ...)`` packs the fields given into
+    such a buffer, :meth:`replace` returns a copy with some of them changed.
+
     Attributes
     ----------
     u : (3,) the safe action ``(vbar_x [m/s], vbar_y [m/s], w_z [rad/s])``.
@@ -55,11 +60,6 @@ class ShieldResult:
     lock_certified : whether the estimate certifies that the true ``h2, h3, B2, B3``
         are all >= 0 at the config's ``theta_v`` (the visual-lock guarantee's envelope).
     memory : the certificate memory to pass to the next period's :meth:`Shield.project`.
-
-    The fields are views of one float buffer (``shields.qp``'s ``R_*`` layout, the one
-    :func:`shields.qp.project_record` fills), so that :meth:`Shield.project` builds a
-    result without copying: ``ShieldResult(u=..., ...)`` packs the fields given into
-    such a buffer, :meth:`replace` returns a copy with some of them changed.
     """
 
     __slots__ = ("_res", "_status", "_mode")

@@ -12,10 +12,10 @@ ignored) and broadcast over any leading axes.
 - ``h2``, ``h3`` (equations ``barrier_2``, ``barrier_3``), the visual lock, in [rad]:
   ``h2 = theta_v + wrap(psi - theta)``, ``h3 = theta_v - wrap(psi - theta)`` with
   ``psi = atan2(-r_y, -r_x)`` the bearing from the Slider to the port and
-  ``wrap`` onto ``[-pi, pi)`` (NOTES.md points 4 and 5). Both are >= 0 exactly when
+  ``wrap`` onto ``[-pi, pi)`` (docs/errata.md, points 4 and 5). Both are >= 0 exactly when
   the port is within ``theta_v`` of the heading.
 
-Gradients are taken over ``(r_x, r_y, theta)`` (NOTES.md point 2 gives the
+Gradients are taken over ``(r_x, r_y, theta)`` (docs/errata.md, point 2 gives the
 corrected cardioid gradient):
 
 - ``dh1 = (4 r^2 r_x + 4 a r^2 + 8 a r_x^2, 4 r^2 r_y + 8 a r_x r_y - 8 a^2 r_y, 0)``

@@ -2,7 +2,7 @@
 
 The defaults are the paper's values (Saradagi et al., arXiv 2209.06618, section
 "Simulation results"), or, where the paper is silent, the documented choices of
-this project (see ``../shared/paper/NOTES.md`` point 7 and the README).
+this project (docs/errata.md, point 7).
 
 The environment, the shield, the agents, the tests and the figures all read the
 same :class:`SliderConfig`, so there is one model of the plant and one set of

@@ -22,7 +22,7 @@ The outer loop (a policy, the shield) commands the inertial velocity
 It is a 100 Hz zero-order hold: at the start of each control period the command
 is rotated into the body frame once, ``v^d = R(theta_k)^T (vbar_x, vbar_y)``,
 ``w^d = w_z``, and held, so ``dv^d/dt = 0`` inside the period. The inner loop
-(equation ``outer-loop`` with the sign corrected, NOTES.md point 1) runs in
+(equation ``outer-loop`` with the sign corrected, docs/errata.md, point 1) runs in
 continuous time inside the integrator.
 
 All functions are compiled with numba (``cache=True``); they are pure and may be
@@ -44,7 +44,7 @@ def _rigid_body(c, s, vx, vy, w, fx, fy, tz, m, izz):
 
 @njit(cache=True, inline="always")
 def _tracking(vx, vy, w, vxd, vyd, wd, m, izz, c1, c2, c3):
-    # Equation outer-loop with the sign corrected (NOTES.md point 1), dv^d/dt = 0.
+    # Equation outer-loop with the sign corrected (docs/errata.md, point 1), dv^d/dt = 0.
     return (m * (-vy * w - c1 * (vx - vxd)),
             m * (vx * w - c2 * (vy - vyd)),
             izz * (-c3 * (w - wd)))

@@ -441,8 +441,12 @@ class SliderDockEnv(gym.Env):
 
     ## Version History
 
-    - v0: initial version. Before the first release, the table's edges (termination
-      and `info["off_table"]`) and finite observation bounds were added under the same id.
+    - v0, slider-dock 0.2.0: under the same id, the table's edges end an episode
+      (`info["off_table"]`), the observation bounds are finite, and the options
+      `uncertainty` (a declared plant and estimate uncertainty) and `station_motion`
+      (a moving station, `info["port"]`, `info["port_off_table"]`) are new;
+      `info["is_success"]` is reported every step.
+    - v0, slider-dock 0.1.0: initial version.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}

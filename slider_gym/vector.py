@@ -140,10 +140,9 @@ class SliderDockVectorEnv(VectorEnv):
     Every `reset` and `step` returns the single environment's info keys
     (:data:`STEP_INFO_KEYS`) as arrays with the batch first, each with the
     `"_" + key` mask, laid out as `SyncVectorEnv` lays out N single environments'
-    infos. `info_keys=(...)` asks for only those of them (the others are not built:
-    asking for `is_success` alone saved 56 us of a 206 us step of 8 environments with a hold
-    of 10, and with the shield's keys left out too, 128 us of 389 us); the default, `None`,
-    is every key.
+    infos. `info_keys=(...)` asks for only those of them (the others are not built, which
+    makes a step of a few environments markedly cheaper; the performance page has the
+    figures); the default, `None`, is every key.
 
     ## Arguments
 

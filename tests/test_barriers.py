@@ -1,7 +1,7 @@
 """Tests of the three barriers and their gradients (slider_gym.barriers).
 
 Reference values are computed here independently (numpy, from the paper's
-equations ``barrier_1`` to ``barrier_3`` and NOTES.md points 2, 4 and 5).
+equations ``barrier_1`` to ``barrier_3`` and docs/errata.md, points 2, 4 and 5).
 """
 
 from __future__ import annotations

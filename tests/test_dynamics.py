@@ -1,7 +1,7 @@
 """Tests of the Slider plant (slider_gym.dynamics).
 
 The expected formulas are written out here from the paper (equation
-``Slider_dynamics``) and from NOTES.md point 1 (the sign-corrected inner loop),
+``Slider_dynamics``) and from docs/errata.md, point 1 (the sign-corrected inner loop),
 not taken from the module under test.
 """
 

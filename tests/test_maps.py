@@ -96,7 +96,7 @@ def test_dock_time_map_in_two_workers_matches_direct_runs():
     # the same episode in this process gives the same time (deterministic policy, exact start)
     direct = dock_episode(("nominal", tuple(m.starts[1]), ()))
     assert direct["time"] == m.time[1] and direct["outcome"] == "docked"
-    # the shielded PPO docks from there too, and faster (README: median 13 s against 30 s)
+    # the shielded PPO docks from there too, and faster
     ppo = dock_episode(("ppo-shielded", tuple(m.starts[1]), ()))
     assert ppo["outcome"] == "docked" and np.isfinite(ppo["time"]) and ppo["time"] < direct["time"]
 

@@ -8,7 +8,7 @@ at the start of a period, then at every instant of the period, on the real plant
 
 so that B, and with it h, stays >= 0. Here the plant is simulated finely (200 RK4
 substeps per period, the project's one model of it), h is evaluated along the path
-with the formula of NOTES.md written in this file, dh/dt and d2h/dt2 come from finite
+with the formula of docs/errata.md (point 2) written in this file, dh/dt and d2h/dt2 come from finite
 differences in time, and psi is checked at every interior instant. Nothing of
 shields.margins enters but c_hat, whose definition docs/safety.md states.
 

@@ -56,7 +56,7 @@ def test_adversary_is_really_adversarial_without_the_shield():
 
 
 def test_paper_qp_alone_is_not_invariant_on_the_plant():
-    """With margin=0 (exactly the paper's QP) the adversary drives h1 below zero (NOTES.md):
+    """With margin=0 (exactly the paper's QP) the adversary drives h1 below zero (docs/errata.md, point 10):
     the lag compensation and the sampling tightening are what close the gap."""
     worst = np.inf
     for seed in range(5):

@@ -7,7 +7,7 @@ What is checked, and against what:
   states for margin = 0 (the paper's QP) and for the default margin, and on a few
   hundred states where the hard QP is infeasible (status "relaxed");
 - the fast backend at margin = 0 against an independent formulation written here:
-  the barriers and gradients from NOTES.md (not the project's code), feasibility
+  the barriers and gradients from docs/errata.md, points 2, 4 and 5 (not the project's code), feasibility
   by a scipy LP, the QP by scipy's SLSQP; with the derived margin, the same solver
   checks on the project's rows (the rows themselves are checked against simulated
   periods in tests/test_margins.py);
@@ -56,9 +56,9 @@ def _wrap(x):
 
 
 def _paper_rows(state, a=A, theta_v=TV, k=(1.0, 1.0, 1.0)):
-    """The paper's rows ``grad h_i . u >= -k_i h_i`` from NOTES.md, independently of shields.*.
+    """The paper's rows ``grad h_i . u >= -k_i h_i`` from docs/errata.md, independently of shields.*.
 
-    h1 = r^4 + 4 a r_x r^2 - 4 a^2 r_y^2, corrected gradient (NOTES.md point 2);
+    h1 = r^4 + 4 a r_x r^2 - 4 a^2 r_y^2, corrected gradient (docs/errata.md, point 2);
     h2 = theta_v + wrap(psi - theta), h3 = theta_v - wrap(psi - theta),
     psi = atan2(-r_y, -r_x), so d psi / d r = (-r_y, r_x) / r^2 and d/d theta = -1 (h2).
     Returns (G (3, 3), b (3,), h (3,)).
@@ -139,7 +139,7 @@ def test_fast_agrees_with_cvxpy_on_10000_feasible_states(cfg):
     n_want = 10_000
     fast = Shield(cfg, "fast")
     ref = Shield(cfg, "cvxpy", solver_options=TIGHTER_CLARABEL)
-    # About 30% of uniform states are hard-feasible (NOTES.md point 8): sample plenty.
+    # About 30% of uniform states are hard-feasible (docs/errata.md, point 8): sample plenty.
     states = _random_states(rng, 40_000)
     ups = rng.uniform(-0.6, 0.6, (len(states), 3))
     batch = fast.project_batch(states, ups)
@@ -247,7 +247,7 @@ def _kkt_residual(G, b, up, u, umax=UMAX, act_tol=1e-9):
 
 @pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
 def test_fast_matches_independent_scipy_formulation(cfg):
-    """margin = 0: the paper's QP with rows from NOTES.md, written here; default margin: the project's
+    """margin = 0: the paper's QP with rows from docs/errata.md, written here; default margin: the project's
     derived rows and its state-dependent box, solved here by scipy (the rows are checked against
     simulated periods in tests/test_margins.py)."""
     rng = np.random.default_rng(2209_06618 + int(cfg.margin))

@@ -1,6 +1,6 @@
 """A moving docking station: the trajectories, the task relative to the port, and the shield's guarantee.
 
-The two tests the issue asks for are
+The two tests that carry the moving station's claim are
 :func:`test_on_a_moving_port_the_shielded_nominal_docks_without_violations` and
 :func:`test_a_fixed_port_shield_on_a_moving_port_violates`.
 """

@@ -352,7 +352,7 @@ def test_parallel_kernel_equals_the_serial_one(shield, n):
 
 def test_the_default_runs_in_parallel_where_a_step_has_enough_periods():
     """``parallel=None`` is parallel from PARALLEL_MIN_PERIODS periods a step over 2 environments on
-    (``benchmarks/bench_env.py --threads-sweep``: 8 environments with a hold of 10 step 1.3x faster)."""
+    (``benchmarks/bench_env.py --threads-sweep`` measures where that pays)."""
     from slider_gym.vector import PARALLEL_MIN_PERIODS
 
     def chosen(n, hold):
