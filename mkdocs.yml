@@ -3,6 +3,8 @@ site_description: SliderDock-v0, a Gymnasium environment of the Slider floating 
 docs_dir: docs
 site_dir: site
 strict: true
+hooks:
+  - tools/mkdocs_hooks.py
 theme:
   name: material
   features:

@@ -169,7 +169,8 @@ class SliderDockVectorEnv(VectorEnv):
 
     ## Version History
 
-    - v0: initial version.
+    - v0, slider-dock 0.2.0: initial version (`info_keys` and the parallel default are
+      0.3.0's).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
