@@ -39,6 +39,7 @@ def test_frame_schedule():
     assert gif_frame_ms(20) == 50 and gif_frame_ms(15) == 70
 
 
+@pytest.mark.slow
 def test_tiny_gif_has_the_expected_frames_and_shows_the_arrows(tmp_path):
     ep = _episode()
     res = animate_episode(ep, CFG, tmp_path / "tiny.gif", fps=20, speed=1.0, size_px=200, title="tiny")
@@ -100,6 +101,7 @@ def test_a_port_pose_per_frame_moves_the_keep_out():
         EpisodeFrames(CFG, states, port_pose=pose[:2])
 
 
+@pytest.mark.slow
 def test_animate_command_writes_a_small_gif_of_a_docking(tmp_path, capsys):
     res = animate(AnimateConfig(agent="nominal", out=tmp_path / "a.gif", fps=10, speed=4.0, max_frames=30, size=160))
     assert res["docked"] and res["frames"] <= 30
@@ -109,6 +111,7 @@ def test_animate_command_writes_a_small_gif_of_a_docking(tmp_path, capsys):
     assert "docked in" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_animate_episode_draws_the_port_where_the_episode_had_it(tmp_path):
     """An Episode whose port moves 1 m along +y: animate_episode takes the poses from ep.ports (no port_pose
     given), so the keep-out moves with it and the port's dashed path appears; the fixed port has no path."""
@@ -144,6 +147,7 @@ def test_animate_episode_draws_the_port_where_the_episode_had_it(tmp_path):
     assert pink_rows(fixed.frame(0)) == pytest.approx(pink_rows(last_f), abs=0.5)
 
 
+@pytest.mark.slow
 def test_animate_command_on_a_moving_station(tmp_path, capsys):
     res = animate(AnimateConfig(agent="nominal", station="moving", out=tmp_path / "m.gif", fps=10, speed=4.0,
                                 max_frames=20, size=160))

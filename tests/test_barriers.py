@@ -75,6 +75,7 @@ def _fd_agrees(an, fd, rtol=1e-6):
 
 
 # ----------------------------------------------------------------- gradients
+@pytest.mark.slow
 def test_jacobian_matches_central_finite_differences():
     rng = np.random.default_rng(10)
     x = _random_states(rng, 3000)

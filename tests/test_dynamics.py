@@ -176,6 +176,7 @@ def _command(t: float) -> np.ndarray:
     ])
 
 
+@pytest.mark.slow
 def test_rk4_matches_scipy_over_10_seconds():
     dt, n = CFG.dt, 1000
     commands = np.array([_command(k * dt) for k in range(n)])

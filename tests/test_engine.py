@@ -106,6 +106,7 @@ def _same(a, b):
                 assert vx == vy, k
 
 
+@pytest.mark.slow
 def test_ray_gives_the_local_pool_results(local_ray):
     """The same seeds give identical rows on the local pool (in-process and 2 workers) and on Ray (num_cpus=2):
     evaluation episodes and falsification cases."""
@@ -129,6 +130,7 @@ def _policy_params(path):
     return {k: v.numpy() for k, v in PPO.load(path, device="cpu").policy.state_dict().items()}
 
 
+@pytest.mark.slow
 def test_train_seeds_on_ray_is_the_local_pool(tmp_path, local_ray):
     """train.py --seeds: one model per seed in <out>/seed_<s>/ (a --seed-models folder); the same models, bit for
     bit, from the local pool and from Ray, and different models for different seeds."""

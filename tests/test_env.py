@@ -486,6 +486,7 @@ def test_gymnasium_check_env_passes_with_no_warning():
         assert [str(w.message) for w in record] == []
 
 
+@pytest.mark.slow
 def test_sb3_check_env_only_warns_about_unnormalised_actions():
     from stable_baselines3.common.env_checker import check_env
 

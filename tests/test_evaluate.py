@@ -21,6 +21,7 @@ def row(data, agent, shield):
     return r
 
 
+@pytest.mark.slow
 def test_shield_removes_the_nominal_controllers_violations(result):
     _, data = result
     on, off = row(data, "nominal", True), row(data, "nominal", False)
@@ -29,6 +30,7 @@ def test_shield_removes_the_nominal_controllers_violations(result):
     assert on["success_rate"] == 1.0
 
 
+@pytest.mark.slow
 def test_same_seeds_in_every_row(result):
     _, data = result
     seeds = {}
@@ -38,6 +40,7 @@ def test_same_seeds_in_every_row(result):
     assert len(seeds) == 4
 
 
+@pytest.mark.slow
 def test_outputs_written(result):
     out, data = result
     for name in ("summary.csv", "summary.json", "rates.png", "trajectories.png"):
@@ -48,6 +51,7 @@ def test_outputs_written(result):
     assert keys <= set(data["table"][0])
 
 
+@pytest.mark.slow
 def test_no_stall_and_no_exit_for_the_shielded_nominal_controller(result):
     _, data = result
     on = row(data, "nominal", True)

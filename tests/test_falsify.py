@@ -38,7 +38,11 @@ SAFE_CASES = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(SAFE_CASES))
+FAST_CASES = ("default, CEM, keep-out", "dt=0.05 k=5, greedy")  # the rest take several seconds each
+
+
+@pytest.mark.parametrize("name", [n if n in FAST_CASES else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(SAFE_CASES)])
 def test_no_in_envelope_violation(name):
     r = run_case(SAFE_CASES[name])
     assert r["in_envelope"] == r["episodes"]  # the starts are in the envelope: the check covers them all
@@ -49,6 +53,7 @@ def test_no_in_envelope_violation(name):
     assert r["steps"] > 0.5 * r["episodes"] * SAFE_CASES[name].steps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [
     Case("paper's plain QP", BASE.replace(margin=0.0), "greedy", "keepout", "boundary", 12, 200, seed=11),
     Case("undeclared 0.3 N push", BASE.replace(uncertainty=Uncertainty(force=0.3)), "greedy", "keepout", "mixed", 30,
@@ -61,6 +66,7 @@ def test_the_same_adversary_breaks_the_unprotected_designs(case):
     assert r["violating_episodes_all"] > 0 and r["min_h1_all"] < 0.0, r
 
 
+@pytest.mark.slow
 def test_the_sweep_covers_what_it_says():
     cases, rejected = build_cases(scale=0.01)
     groups = {g for g, _ in cases}
@@ -76,6 +82,7 @@ def test_the_sweep_covers_what_it_says():
     assert all("needs" in r["reason"] for r in rejected)
 
 
+@pytest.mark.slow
 def test_sweeps_with_another_seed_merge_into_one_table(tmp_path):
     """``--seed`` gives the same cases other seeds; ``--merge`` of two sweeps sums their episodes and
     violations per group, counts each case once, and refuses sweeps of the same seed or other cases."""
