@@ -97,6 +97,7 @@ def test_shield_wrapper_refuses_an_action_path_that_transforms_and_says_where_it
         ShieldWrapper(inner)
 
 
+@pytest.mark.slow
 def test_shield_wrapper_accepts_transparent_wrappers_below_it():
     from stable_baselines3.common.monitor import Monitor
 

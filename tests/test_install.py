@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import os
 import pathlib
 import shutil
@@ -11,6 +12,7 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_non_editable_install_lists_the_ppo_rows(tmp_path):
     site = tmp_path / "site"
     src = tmp_path / "src"  # build from a copy, so the checkout gets no build/ folder
@@ -35,3 +37,17 @@ def test_non_editable_install_lists_the_ppo_rows(tmp_path):
     for agent in ("nominal", "random", "ppo-shielded", "ppo-unshielded"):
         assert [agent, "on"] in rows and [agent, "off"] in rows, run.stdout
     assert (elsewhere / "outputs" / "evaluate" / "summary.json").is_file()
+
+
+def test_the_package_data_covers_every_shipped_model_file():
+    """The fast half of the check above: every file in agents/models/ matches a package-data pattern."""
+    import fnmatch
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "agents.models" in setuptools["packages"]
+    patterns = setuptools["package-data"]["agents.models"]
+    files = [p.name for p in (ROOT / "agents" / "models").iterdir() if p.is_file() and p.suffix != ".py"]
+    assert any(f.endswith(".zip") for f in files) and any(f.endswith(".pkl") for f in files)
+    unpackaged = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
+    assert not unpackaged
