@@ -37,6 +37,7 @@ def test_grid_centres():
         grid_centres(4.0, 0)
 
 
+@pytest.mark.slow
 def test_feasibility_map_is_the_shields_answer_point_by_point(fmap):
     shield = Shield(CFG)
     assert fmap.status.shape == (5, 9, 9)
@@ -53,6 +54,7 @@ def test_feasibility_map_is_the_shields_answer_point_by_point(fmap):
                                 abs_tol=1e-12)
 
 
+@pytest.mark.slow
 def test_feasibility_statuses_where_the_paper_puts_them(fmap):
     outside = (fmap.h1 >= 0.0) & (np.hypot(*np.meshgrid(fmap.x, fmap.y)) > CFG.capture)
     facing, behind = fmap.status[0], fmap.status[-1]
@@ -63,6 +65,7 @@ def test_feasibility_statuses_where_the_paper_puts_them(fmap):
     assert {0, 1, 2} <= set(np.unique(fmap.status))
 
 
+@pytest.mark.slow
 def test_the_heading_cone_is_where_the_status_flips(fmap):
     shield = Shield(CFG)
     step = math.pi / 6
@@ -88,6 +91,7 @@ def test_dock_starts_lie_outside_the_cardioid_on_the_table():
     assert np.all(starts[:, 3:] == 0.0)
 
 
+@pytest.mark.slow
 def test_dock_time_map_in_two_workers_matches_direct_runs():
     (m,) = dock_time_map(["nominal"], CFG, resolution=2, workers=2, progress=False).values()
     assert len(m.starts) == 4 and np.all(m.outcome == "docked") and not m.stalled.any()
@@ -113,6 +117,7 @@ def test_dock_time_figure_marks_failures(tmp_path):
     assert (tmp_path / "d.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_maps_command_writes_the_figures_and_the_data(tmp_path, capsys):
     facts = maps(MapsConfig(out=tmp_path, resolution=2, feasibility_resolution=12, scan=3, agents=("nominal",),
                             workers=1))
@@ -127,6 +132,7 @@ def test_maps_command_writes_the_figures_and_the_data(tmp_path, capsys):
     assert "nominal: docked 4/4" in printed and "theta - psi = 3.142 rad: optimal   0.0%" in printed
 
 
+@pytest.mark.slow
 def test_dock_time_map_on_a_moving_station_measures_relative_to_the_port():
     """The circle station: the same starts (relative to the port, at the origin at t = 0) dock, and the episode's
     end is at the moving port, not at the origin; the maps command names the figure after the station."""

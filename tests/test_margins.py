@@ -124,6 +124,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_row_keeps_psi_nonnegative_through_the_period(name):
     """For the shield's answer to adversarial and random proposals (which satisfies the cardioid row),
@@ -187,6 +188,7 @@ def test_a_config_without_a_feasible_action_is_rejected_naming_the_limit(kw, wor
         assert w in str(err.value), (w, str(err.value))
 
 
+@pytest.mark.slow
 def test_the_box_corner_speed_near_the_port_is_certified():
     """The box lets the Slider move at up to sqrt(2) times the per-axis limit along a diagonal. The
     falsification sweep found, for dt = 0.05 (k = 1), an in-envelope state 5.5 cm from the port moving
@@ -273,6 +275,7 @@ MOVING = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(MOVING))
 def test_the_row_keeps_psi_nonnegative_relative_to_a_moving_port(name):
     """The same check relative to a port moving at up to its speed bound and accelerating at its bound

@@ -27,6 +27,7 @@ def smoke_run(tmp_path_factory):
     return out, main(cfg)
 
 
+@pytest.mark.slow
 def test_smoke_training_writes_everything(smoke_run):
     out, summary = smoke_run
     for name in ("final_model.zip", "final_model.json", "final_model_vecnormalize.pkl", "config.json", "curve.json",
@@ -39,6 +40,7 @@ def test_smoke_training_writes_everything(smoke_run):
     assert [h["timesteps"] for h in meta["curve"]][-1] == summary["last_eval"]["timesteps"]
 
 
+@pytest.mark.slow
 def test_metadata_records_the_config_actually_used(smoke_run):
     out, _ = smoke_run
     meta = json.loads((out / "exported.json").read_text())
@@ -60,6 +62,7 @@ def _vecnormalize_stack(files, seed):
     return venv
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["smoke", "shipped"])
 def test_agent_acts_exactly_like_model_predict_on_the_vecnormalize_env(source, smoke_run):
     """PPOAgent (VecNormalize.normalize_obs + model.predict in the rollout stack) takes, bit for bit, the actions
@@ -85,6 +88,7 @@ def test_agent_acts_exactly_like_model_predict_on_the_vecnormalize_env(source, s
     assert np.all(ep.u_policy.reshape(30, 10, 3) == ep.u_policy[::10][:, None, :])
 
 
+@pytest.mark.slow
 def test_normalisation_is_vecnormalize_not_identity(smoke_run):
     agent = load_policy(smoke_run[0] / "exported.zip")
     obs, _ = make_env().reset(seed=2)
@@ -95,6 +99,7 @@ def test_normalisation_is_vecnormalize_not_identity(smoke_run):
     assert not np.allclose(norm, obs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
 def test_shipped_model_runs_shielded_without_violation(name):
     agent = make_agent(name, seed=0, config=SliderConfig())
@@ -143,6 +148,7 @@ def test_missing_model_file_names_the_path(tmp_path):
         load_policy(tmp_path / "nothing.zip")
 
 
+@pytest.mark.slow
 def test_missing_vecnormalize_file_is_an_error_not_unnormalised(tmp_path, smoke_run):
     out, _ = smoke_run
     for suffix in (".zip", ".json"):
@@ -151,6 +157,7 @@ def test_missing_vecnormalize_file_is_an_error_not_unnormalised(tmp_path, smoke_
         load_policy(tmp_path / "m.zip")
 
 
+@pytest.mark.slow
 def test_corrupt_model_files_name_the_path(tmp_path, smoke_run):
     out, _ = smoke_run
     bad = tmp_path / "bad.zip"

@@ -295,6 +295,7 @@ def _answer_ok(case, ref):
 
 
 # ----------------------------------------------------------------- the requirement, case by case
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
 def test_never_nan_and_the_hard_rows_hold_exactly(cfg_name):
     """At every scale: u finite, in the box (exactly), and the rows its status claims hold (exact arithmetic)."""
@@ -335,6 +336,7 @@ def test_never_falls_back_where_the_qp_is_feasible(cfg_name):
     assert n_opt > 150 and n_rel > 50  # both rungs are exercised (the same states at every scale)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
 def test_answers_are_the_exact_optimum(cfg_name):
     """Against the exact rational optimum of the QP the status names: relative error <= RTOL at every scale."""
@@ -382,6 +384,7 @@ def _clarabel(case, relaxed):
     return _clarabel_qp(A3, Ar, _second_stage_rows(A3, b, u1), up, box, False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
 def test_agrees_with_clarabel_on_the_scaled_problem(cfg_name):
     worst, bad, n = 0.0, [], 0
@@ -499,6 +502,7 @@ def test_the_answer_converges_as_the_scale_grows(cfg_name):
     assert n_checked >= 2 * N_STATES * 0.9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg_name", sorted(CONFIGS))
 def test_cvxpy_backend_is_scaled_and_never_labels_a_wrong_answer(cfg_name):
     """The reference backend (scaled objective, recheck) on the same problems: finite, the rows its
@@ -577,6 +581,7 @@ _pos = st.floats(-3.0, 3.0, allow_nan=False)
 SHIELDS = {name: Shield(cfg) for name, cfg in CONFIGS.items()}
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(p=st.tuples(_pos, _pos), th=st.floats(-math.pi, math.pi), v=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
@@ -687,6 +692,7 @@ def _polish_case(rng, rows, n_fixed, sliver, scale, lam_sign):
     return A, b, b2, np.array([True, True, True]), up, box, inset, sides, ustar, dl
 
 
+@pytest.mark.slow
 def test_the_stage2_polish_returns_only_the_exact_optimum():
     """``qp._polish_stage2`` (one or two rows: a moved lock row, both, or one with the keep-out row; sliver rows
     with ~1e-13 coefficients; |u_p| up to 1e300) returns True only with the exact stage-2 optimum for right

@@ -177,6 +177,7 @@ def test_the_montecarlo_merge_script_reports_the_whole_study_and_refuses_overlap
         assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_montecarlo_run_from_episode_f_runs_the_same_episodes_as_a_run_from_0(tmp_path, monkeypatch):
     """safety_montecarlo.py --first 1 --episodes 2: episodes 1 and 2 of the --episodes 3 run, row for row."""
     import json
@@ -204,6 +205,7 @@ def _episodes_equal(a, b) -> None:
         assert getattr(a, field) == getattr(b, field), field
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, shield, config", [
     ("nominal", True, {}), ("nominal", False, {"station_motion": "circle"}), ("nominal", True, {"station_motion": "circle"}),
     ("random", True, {}), ("random", False, {}), ("adversarial", True, {}), ("adversarial", False, {}),
