@@ -34,6 +34,7 @@ def outside_capture(ep, cfg) -> np.ndarray:
     return np.hypot(ep.states[1:, 0], ep.states[1:, 1]) > cfg.capture
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["nominal", "random", "adversarial"])
 def test_shield_keeps_h1_nonnegative_on_the_plant(name):
     for seed in SEEDS:
@@ -55,6 +56,7 @@ def test_adversary_is_really_adversarial_without_the_shield():
         assert ep.collided_any and ep.h[-1, 0] < 0
 
 
+@pytest.mark.slow
 def test_paper_qp_alone_is_not_invariant_on_the_plant():
     """With margin=0 (exactly the paper's QP) the adversary drives h1 below zero (docs/errata.md, point 10):
     the lag compensation and the sampling tightening are what close the gap."""
@@ -65,6 +67,7 @@ def test_paper_qp_alone_is_not_invariant_on_the_plant():
     assert worst < 0.0
 
 
+@pytest.mark.slow
 def test_visual_lock_is_kept_once_held():
     """Under the shield, a lock held from the start is never lost outside the capture rule."""
     for name in ("nominal", "adversarial"):

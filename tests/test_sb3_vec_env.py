@@ -27,6 +27,7 @@ def _equal(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", [True, False], ids=["shielded", "plain"])
 def test_adapter_steps_as_dummy_vec_env_with_terminal_observation_and_timelimit_truncated(shield):
     native = SB3VecEnv(make_vector_env(N, shield=shield, action_kind="unit", hold=HOLD, autoreset_mode="SameStep",
@@ -101,6 +102,7 @@ def test_adapter_needs_same_step_autoreset():
         SB3VecEnv(make_vector_env(2, autoreset_mode="NextStep"))
 
 
+@pytest.mark.slow
 def test_ppo_through_the_adapter_learns_what_it_learns_through_dummy_vec_env(tmp_path):
     """A 2048-step smoke training run (shield, hold 10, [-1, 1]^3 onto U, VecNormalize) on the native vector
     env through SB3VecEnv, and the same through DummyVecEnv: the same model, bit for bit."""
