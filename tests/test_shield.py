@@ -133,6 +133,7 @@ def test_clarabel_option_names_are_real():
         bogus.project([2.0, 0.3, math.pi, 0, 0, 0], [-0.6, 0.2, 0.4])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
 def test_fast_agrees_with_cvxpy_on_10000_feasible_states(cfg):
     rng = np.random.default_rng(20220913 + int(cfg.margin))
@@ -163,6 +164,7 @@ def test_fast_agrees_with_cvxpy_on_10000_feasible_states(cfg):
     assert n_intervened > 0.5 * n_want  # the comparison is not trivial: most actions were changed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
 def test_fast_agrees_with_cvxpy_on_relaxed_states(cfg):
     rng = np.random.default_rng(77 + int(cfg.margin))
@@ -245,6 +247,7 @@ def _kkt_residual(G, b, up, u, umax=UMAX, act_tol=1e-9):
     return float(rnorm)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cfg", [CFG0, CFG], ids=["margin0_paper", "default_margin"])
 def test_fast_matches_independent_scipy_formulation(cfg):
     """margin = 0: the paper's QP with rows from docs/errata.md, written here; default margin: the project's

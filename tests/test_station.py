@@ -153,6 +153,7 @@ def _run(motion: str, seed: int, shield: str) -> dict:
             "moved": moved}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("motion", MOTIONS)
 def test_on_a_moving_port_the_shielded_nominal_docks_without_violations(motion):
     for seed in range(3):
@@ -161,6 +162,7 @@ def test_on_a_moving_port_the_shielded_nominal_docks_without_violations(motion):
         assert r["statuses"] == {"optimal"} and r["moved"] > 0.2, r  # the port went places
 
 
+@pytest.mark.slow
 def test_a_fixed_port_shield_on_a_moving_port_violates():
     """The same nominal controller and moving port, under a shield for a fixed port (it knows where the
     port is, not that it moves): the keep-out is entered in every episode, and it never docks."""
@@ -201,6 +203,7 @@ def test_the_paper_row_with_a_moving_port_has_the_time_derivative():
     np.testing.assert_allclose(shift, (g @ shift) / (g @ g) * g, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_moving_station_configs_are_certified():
     for motion in MOTIONS:
         for speed in (0.05, 0.2):

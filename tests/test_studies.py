@@ -56,6 +56,7 @@ def test_commands_stay_in_U_and_are_tracked(cases, case):
     assert np.median(err) < 1e-3
 
 
+@pytest.mark.slow
 def test_reproduce_writes_figures(tmp_path):
     from evaluate import ReproduceConfig, reproduce
 

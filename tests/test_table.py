@@ -230,6 +230,7 @@ def test_moving_port_observation_bounds_hold_the_relative_state():
     assert env.observation_space.contains(obs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("motion", ["circle", "random"])
 def test_checkers_pass_without_warnings_on_a_moving_port(motion):
     import warnings

@@ -94,6 +94,7 @@ def _start(env, seed):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 @pytest.mark.parametrize("hold", [1, 10])
 @pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC}),
@@ -333,6 +334,7 @@ def test_the_compiled_generator_draws_what_numpy_draws():
     assert rng.integers(0, 2**31) == reference.integers(0, 2**31) and rng.choice(5) == reference.choice(5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [5, 64, 300])  # the parallel kernels' tasks: 1, 8 and 32 environments each
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 def test_parallel_kernel_equals_the_serial_one(shield, n):
