@@ -56,6 +56,7 @@ def test_make_after_import_gives_slider_env():
     env.close()
 
 
+@pytest.mark.slow
 def test_make_with_module_prefix_in_fresh_subprocess(tmp_path):
     code = (
         "import sys, gymnasium as gym\n"

@@ -113,6 +113,7 @@ def test_shipped_model_runs_shielded_without_violation(name):
     assert files["vecnormalize"].is_file() and meta["config"]["normalize"] is True
 
 
+@pytest.mark.slow
 def test_shielded_model_docks():
     agent = load_shipped("ppo-shielded")
     env = make_agent_env(agent, shield=True)

@@ -382,6 +382,7 @@ def test_bad_actions_are_refused_and_change_nothing():
         ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2), a=1.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 def test_the_table_ends_episodes_as_in_the_single_env(shield):
     """A smaller table (4.5 m) and a port drifting off it (0.2 m/s along +y): the vector env ends episodes off
