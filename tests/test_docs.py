@@ -145,7 +145,7 @@ FIGURES = {
                                      "docs/figures/dock_ppo-shielded_moving.gif", "evaluate.py",
                                      "path = Path(cfg.out) if cfg.out is not None"),
     "learning_curve_shielded.png": ("python train.py", "train.py", 'out / "learning_curve.png"'),
-    "learning_curve_unshielded.png": ("--no-shield", "train.py", 'out / "learning_curve.png"'),
+    "learning_curve_unshielded.png": ("python train.py --no-shield", "train.py", 'out / "learning_curve.png"'),
 }
 
 
