@@ -117,12 +117,16 @@ PY_BLOCKS = [(page, i) for page in ("README.md", "docs/getting-started.md")
 
 @pytest.mark.slow
 @pytest.mark.parametrize("page, index", PY_BLOCKS)
-def test_every_python_block_runs(page, index, tmp_path, monkeypatch):
-    """Each Python block of the README and the getting-started page runs as written, from a fresh folder."""
+def test_every_python_block_runs(page, index, tmp_path, monkeypatch, capsys):
+    """Each Python block of the README and the getting-started page runs as written, from a fresh folder;
+    the README's shield example prints what it says it prints."""
     code = _python_blocks(ROOT / page)[index]
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(ROOT))
     exec(compile(code, f"{page}, python block {index}", "exec"), {"__name__": "__main__"})
+    out = capsys.readouterr().out
+    if "min h1 = " in code:
+        assert float(re.search(r"min h1 = (\S+)", out).group(1)) >= 0.0, out
 
 
 def test_the_pages_have_python_blocks():
