@@ -308,8 +308,8 @@ class FrameRenderer:
     -----
     :meth:`rgb_array` uses ``matplotlib.figure.Figure`` with ``FigureCanvasAgg``
     and never touches pyplot. The static scene is rendered once and cached. Each
-    frame restores it and draws only the Slider, the wedge and the trail over it.
-    That takes about 1-2 ms for 480 x 480.
+    frame restores it and draws only the Slider, the wedge and the trail over it, so a
+    frame costs a small fraction of a full redraw.
     """
 
     _DYNAMIC = ("trail", "fov", "body", "heading")
