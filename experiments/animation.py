@@ -187,7 +187,7 @@ class EpisodeFrames:
         ax.legend(handles=handles, loc="lower right", fontsize=0.9 * font, framealpha=0.85)
         self._fig, self._ax = fig, ax
         # Everything that changes is animated: the static rest (grid, table, legend) is drawn once and
-        # cached, and each frame draws only these over it (blitting, about 4x faster than a full draw).
+        # cached, and each frame draws only these over it (blitting: much cheaper than a full draw).
         self._dynamic = [*self._port_arts, self._trail, self._port_trail, self._fov, self._body, self._heading,
                          *self._arrows.values(), self._text]
         for art in self._dynamic:

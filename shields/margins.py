@@ -139,7 +139,7 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
 
 @njit(cache=True, inline="always")
 def hyp(x, y):
-    """``sqrt(x^2 + y^2)``: the plain formula where it neither overflows nor underflows (5x faster than
+    """``sqrt(x^2 + y^2)``: the plain formula where it neither overflows nor underflows (much faster than
     ``math.hypot``, within an ulp of it), ``math.hypot`` elsewhere."""
     s = x * x + y * y
     if s < 1e290 and (s > 1e-290 or (x == 0.0 and y == 0.0)):

@@ -591,7 +591,8 @@ def solve_enumerated_ws(A, b, zp, n_sets, sets, sizes, F, I, z, active):
     It allocates nothing and touches no reference counts (``_nrt=False``, as the
     shield's other inner functions, with their scratch passed down from
     :func:`project_one`): in numba each array argument and view otherwise costs an
-    atomic increment and decrement, which took 40% of a projection's time.
+    atomic increment and decrement, a large share of a projection's time (the performance
+    page of the documentation has the figure).
     """
     n = zp.shape[0]
     m = A.shape[0]
