@@ -475,10 +475,18 @@ class SliderDockEnv(gym.Env):
 
     ## Version History
 
-    - v0: initial version. Before the first release, the table's edges (termination
-      and `info["off_table"]`) and finite observation bounds were added under the same id,
-      as were: `step` after the episode's end raises `ResetNeeded`; headings of any size
-      are reduced exactly (a start heading beyond 64 rad is stored reduced).
+    - v0, slider-dock 0.4.0: under the same id, `step` after the episode's end raises
+      `ResetNeeded` (docking ends the episode, its reward is paid once); headings of any
+      finite size are reduced exactly (a start heading beyond 64 rad is stored reduced);
+      every info value is numeric, `info["action"]` is `info["applied_action"]`, reset
+      reports every step key, and `info["cost"]` counts the periods in violation; an
+      unknown keyword is a TypeError; `render_fps` is one frame per control period.
+    - v0, slider-dock 0.2.0: under the same id, the table's edges end an episode
+      (`info["off_table"]`), the observation bounds are finite, and the options
+      `uncertainty` (a declared plant and estimate uncertainty) and `station_motion`
+      (a moving station, `info["port"]`, `info["port_off_table"]`) are new;
+      `info["is_success"]` is reported every step.
+    - v0, slider-dock 0.1.0: initial version.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}

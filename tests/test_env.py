@@ -56,6 +56,7 @@ def test_make_after_import_gives_slider_env():
     env.close()
 
 
+@pytest.mark.slow
 def test_make_with_module_prefix_in_fresh_subprocess(tmp_path):
     code = (
         "import sys, gymnasium as gym\n"
@@ -486,6 +487,7 @@ def test_gymnasium_check_env_passes_with_no_warning():
         assert [str(w.message) for w in record] == []
 
 
+@pytest.mark.slow
 def test_sb3_check_env_only_warns_about_unnormalised_actions():
     from stable_baselines3.common.env_checker import check_env
 

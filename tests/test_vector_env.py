@@ -96,6 +96,7 @@ def _start(env, seed):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 @pytest.mark.parametrize("hold", [1, 10])
 @pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC}),
@@ -335,6 +336,7 @@ def test_the_compiled_generator_draws_what_numpy_draws():
     assert rng.integers(0, 2**31) == reference.integers(0, 2**31) and rng.choice(5) == reference.choice(5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [5, 64, 300])  # the parallel kernels' tasks: 1, 8 and 32 environments each
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 def test_parallel_kernel_equals_the_serial_one(shield, n):
@@ -354,7 +356,7 @@ def test_parallel_kernel_equals_the_serial_one(shield, n):
 
 def test_the_default_runs_in_parallel_where_a_step_has_enough_periods():
     """``parallel=None`` is parallel from PARALLEL_MIN_PERIODS periods a step over 2 environments on
-    (``benchmarks/bench_env.py --threads-sweep``: 8 environments with a hold of 10 step 1.3x faster)."""
+    (``benchmarks/bench_env.py --threads-sweep`` measures where that pays)."""
     from slider_gym.vector import PARALLEL_MIN_PERIODS
 
     def chosen(n, hold):
@@ -382,6 +384,7 @@ def test_bad_actions_are_refused_and_change_nothing():
         ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2), a=1.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shield", [False, True], ids=["plain", "shielded"])
 def test_the_table_ends_episodes_as_in_the_single_env(shield):
     """A smaller table (4.5 m) and a port drifting off it (0.2 m/s along +y): the vector env ends episodes off
