@@ -284,22 +284,21 @@ def test_sb3_evaluate_policy_readme_snippet_without_warnings():
     Monitor, so evaluate_policy does not warn; the shipped model docks."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        from stable_baselines3 import PPO
         from stable_baselines3.common.env_util import make_vec_env
         from stable_baselines3.common.evaluation import evaluate_policy
-        from stable_baselines3.common.vec_env import VecNormalize
 
+        from agents.model_io import load_ppo_zip, load_vecnormalize  # SB3's PPO and VecNormalize, no unpickling
         from agents.ppo import model_files, models_dir
         from experiments.training import make_train_env  # SliderDock-v0 -> ShieldWrapper -> RepeatAction(10) -> RescaleAction
 
         files = model_files(models_dir() / "ppo_shielded")
-        model = PPO.load(files["zip"], device="cpu")
-        venv = VecNormalize.load(str(files["vecnormalize"]), make_vec_env(make_train_env(shield=True, hold=10),
-                                                                          n_envs=1, seed=0))
+        model, _ = load_ppo_zip(files["zip"])
+        venv = load_vecnormalize(files["vecnormalize"], make_vec_env(make_train_env(shield=True, hold=10),
+                                                                     n_envs=1, seed=0))
         docked = []
         mean_return, std_return = evaluate_policy(
             model, venv, n_eval_episodes=3,
             callback=lambda local, _: local["done"] and docked.append(local["info"]["is_success"]))
         print(sum(docked) / len(docked))
-    assert venv.training is False and venv.norm_reward is False  # VecNormalize.load's evaluation defaults
+    assert venv.training is False and venv.norm_reward is False  # the shipped statistics are set for evaluation
     assert docked == [True, True, True] and np.isfinite(mean_return)

@@ -95,11 +95,11 @@ def test_the_readme_is_short_and_states_the_two_set_up_commands():
     assert len(text.splitlines()) <= 200
     setup = re.search(r"## Set-up\n.*?```bash\n(.*?)```", text, re.S).group(1)
     commands = [line.split("#")[0].strip() for line in setup.splitlines() if line.strip()]
-    assert commands == ['pip install -e ".[dev,ray,docs]"', "pytest"]
+    assert commands == ['pip install -e ".[dev,ray,docs,clients]"', "pytest"]
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert commands[0] in ci and commands[1] in ci  # .ci/run runs exactly the README's commands
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
-    assert {"dev", "ray", "docs"} <= set(extras)
+    assert {"dev", "ray", "docs", "clients"} <= set(extras)
     # the shield example comes before the training example, near the top
     assert text.index("## Shield your own policy") < text.index("## Train a policy") < text.index("## The main job")
     assert text.index("ShieldWrapper(") < len(text) // 3
