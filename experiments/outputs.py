@@ -26,7 +26,11 @@ def check_out(name: str, path, kind: str, suffix: str | None = None) -> Path:
     suffix : str, optional
         The file's required suffix (case-insensitive).
 
-    The check reads the file system but changes nothing; an ancestor that is a file is refused too.
+    Returns
+    -------
+    Path
+        ``path``, unchanged. The check reads the file system but changes nothing; an ancestor that is a
+        file is refused too.
     """
     if kind not in ("folder", "file"):
         raise ValueError(f"kind must be 'folder' or 'file', got {kind!r}")
