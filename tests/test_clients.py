@@ -40,7 +40,10 @@ def test_rl_zoo3_trains_and_enjoys_with_env_kwargs_and_subproc(tmp_path):
     PPO update: ``--vec-env subproc``, a shield option (``margin``) and a station option through
     ``--env-kwargs``; training logs ``success_rate`` (SB3's Monitor reads ``is_success``) and enjoy reports
     a success rate."""
-    pytest.importorskip("rl_zoo3")
+    # not imported here: importing rl_zoo3 replaces gymnasium's TimeLimit process-wide (rl_zoo3.gym_patches),
+    # which would change every later test's stack in this worker; rl-zoo3 runs in subprocesses only
+    if importlib.util.find_spec("rl_zoo3") is None:
+        pytest.skip("rl_zoo3 is not installed (the clients extra)")
     yaml = pytest.importorskip("yaml")
     conf = yaml.safe_load((ROOT / "hyperparams" / "ppo.yml").read_text())
     conf["SliderDock-v0"].update(n_envs=2, n_steps=64, batch_size=64, n_epochs=2, n_timesteps=128)

@@ -48,6 +48,7 @@ def test_the_package_data_covers_every_shipped_model_file():
     assert "agents.models" in setuptools["packages"]
     patterns = setuptools["package-data"]["agents.models"]
     files = [p.name for p in (ROOT / "agents" / "models").iterdir() if p.is_file() and p.suffix != ".py"]
-    assert any(f.endswith(".zip") for f in files) and any(f.endswith(".pkl") for f in files)
+    assert any(f.endswith(".zip") for f in files) and any(f.endswith("_vecnormalize.json") for f in files)
+    assert not any(f.endswith(".pkl") for f in files)  # the shipped models load without unpickling
     unpackaged = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
     assert not unpackaged
