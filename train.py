@@ -29,6 +29,8 @@ from typing import Annotated, Literal
 
 import tyro
 
+from experiments.outputs import check_out
+
 ROOT = Path(__file__).resolve().parent
 
 
@@ -117,6 +119,9 @@ class TrainConfig:
             raise ValueError(f"gamma and gae_lambda must be in (0, 1], got {self.gamma}, {self.gae_lambda}")
         if self.learning_rate <= 0 or self.clip_range <= 0 or self.ent_coef < 0:
             raise ValueError("learning_rate and clip_range must be > 0 and ent_coef >= 0")
+        if not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed must be in [0, 2**32), got {self.seed}")
+        check_out("--out", self.out, "folder")
         if len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
             raise ValueError(f"seeds must be distinct and >= 0, got {self.seeds}")
         if self.address is not None and self.engine != "ray":

@@ -102,3 +102,12 @@ def test_a_wheel_installs_the_commands(tmp_path):
     bad = subprocess.run([str(site / "bin" / "slider-dock-evaluate"), "--episodes", "0"], cwd=elsewhere, env=env,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "episodes must be > 0" in bad.stdout + bad.stderr
+
+
+@pytest.mark.parametrize("field, value", [("seed", -1), ("seed", 2**32), ("out", pathlib.Path("")), ("out", pathlib.Path("."))])
+def test_train_refuses_a_bad_seed_or_out_before_any_work(field, value):
+    """train.py's config names the bad field at construction, before a model or an environment is built."""
+    import train
+
+    with pytest.raises(ValueError, match=f"{field}|--{field}"):
+        train.TrainConfig(**{field: value})
