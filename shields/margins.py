@@ -40,6 +40,7 @@ from numba import njit
 from slider_gym import station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
+from slider_gym.jit import kernel
 
 CARDIOID, LOCK_LEFT, LOCK_RIGHT, DISK = 0, 1, 2, 3
 ALPHA_CODES = {"linear": 0, "cubic": 1}
@@ -103,7 +104,7 @@ def shield_params(config: SliderConfig) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- barriers, locally
-@njit(cache=True, _nrt=False)
+@kernel
 def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     """The barrier ``kind`` at the pose ``(rx, ry, th)``: fills ``out`` with
     ``(h, g_x, g_y, g_theta, H_xx, H_xy, H_yy)``, the value, the gradient over
@@ -153,7 +154,7 @@ def sym2_norm(hxx, hxy, hyy):
     return 0.5 * abs(hxx + hyy) + math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
     """Bounds over the disc ``|r - r_hat| <= rho`` [m]: ``(G, H, T)``, the largest norm of
     the position gradient, of the Hessian and of the third-derivative tensor.
@@ -184,7 +185,7 @@ def _lag_integral(rate: float, dt: float) -> float:
     return -math.expm1(-rate * dt) / rate
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def period_bounds(state, ubox, sp, out):
     """One period's reachable set around the estimate, as bounds (``docs/safety.md``, "One period").
 
@@ -237,7 +238,7 @@ NO_PORT = np.zeros(4)
 """The paper's port: fixed at the origin, ``(p_x, p_y, v_x, v_y)`` all zero."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def relative_bounds(state, port, box, sp, pb, out):
     """One period's reachable set relative to a moving port (``docs/safety.md``, "A moving station").
 
@@ -320,7 +321,7 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     return row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def period_box_bounds(state, port, box, sp, pb, rel):
     """:func:`period_bounds` (into ``pb`` (9,)) and :func:`relative_bounds` (into ``rel`` (4,)) for the command box
     ``box`` (6,): what :func:`derived_row` needs of one period, the same for every row of one box."""
@@ -328,7 +329,7 @@ def period_box_bounds(state, port, box, sp, pb, rel):
     relative_bounds(state, port, box, sp, pb, rel)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc):
     """:func:`derived_row` with the period's bounds ``pb``, ``rel`` already computed (:func:`period_box_bounds`
     for this state, port and box); ``loc`` (7,) is scratch."""

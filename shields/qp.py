@@ -68,6 +68,7 @@ from numba import njit, prange
 
 from shields import margins
 from slider_gym.barriers import WRAP_DIRECT, barrier_kernel, wrap_heading
+from slider_gym.jit import kernel
 
 OPTIMAL, RELAXED, FALLBACK = 0, 1, 2
 STATUS_NAMES = ("optimal", "relaxed", "fallback")
@@ -179,7 +180,7 @@ def _two_prod(a, b):
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _grow(ex, m, x):
     """Add ``x`` to the non-overlapping expansion ``ex[:m]`` exactly (Grow-Expansion, zeros dropped); new length."""
     if x == 0.0:
@@ -197,19 +198,19 @@ def _grow(ex, m, x):
     return k
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _add_prod(ex, m, x, y):
     p, q = _two_prod(x, y)
     return _grow(ex, _grow(ex, m, q), p)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _add_triple(ex, m, x, y, z):
     p, q = _two_prod(y, z)
     return _add_prod(ex, _add_prod(ex, m, x, q), x, p)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _estimate(ex, m):
     """The expansion ``ex[:m]`` rounded: its components summed from the smallest."""
     s = 0.0
@@ -218,7 +219,7 @@ def _estimate(ex, m):
     return s
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
     """``x . y + c`` computed exactly and rounded once (``ex``: room for 7 components)."""
     m = _grow(ex, 0, c)
@@ -228,7 +229,7 @@ def _dot3_exact(x0, x1, x2, y0, y1, y2, c, ex):
     return _estimate(ex, m)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
     """``det[r; s; t]`` computed exactly and rounded once (``ex``: room for 24 components)."""
     m = _add_triple(ex, 0, r0, s1, t2)
@@ -240,7 +241,7 @@ def _det3_exact(r0, r1, r2, s0, s1, s2, t0, t1, t2, ex):
     return _estimate(ex, m)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _minor_exact(x, y, u, v, ex):
     """``x y - u v`` computed exactly and rounded once."""
     return _estimate(ex, _add_prod(ex, _add_prod(ex, 0, x, y), -u, v))
@@ -248,7 +249,7 @@ def _minor_exact(x, y, u, v, ex):
 
 # ----------------------------------------------------------------- one active set
 # _evaluate_set takes its data and work space packed into one float and one int
-# array, allocated by the entry point: compiled with _nrt=False it may allocate
+# array, allocated by the entry point: a kernel (slider_gym.jit) allocates
 # nothing itself, and one array of each type keeps its argument list (and those of
 # the solvers that call it with the same layout) short and fixed.
 # Float layout, for m rows (offsets below): the rows a (m x 3), the scaled right
@@ -256,7 +257,7 @@ def _minor_exact(x, y, u, v, ex):
 # candidate us, scratch (24) and the exact-arithmetic expansion (32).
 # Int layout: members (5), hard rows (3), their positions (3), soft rows (5), their positions (5)
 # (and, in solve_enumerated only, a saved set (5) and the slack column of each row).
-@njit(cache=True, _nrt=False)
+@kernel
 def _evaluate_set(F, I, m, s1, exact, k, full):
     """The equality-constrained minimiser on the active set ``I[:k]`` and its KKT residuals, in scaled form.
 
@@ -544,7 +545,7 @@ N_ENUM_IWORK = 26 + N_CONSTRAINTS
 """The sizes of :func:`solve_enumerated_ws`'s float and integer work arrays."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def solve_enumerated_ws(A, b, zp, n_sets, sets, sizes, F, I, z, active):
     """Exact minimiser of ``||z - zp||^2`` s.t. ``A z >= b``, certified by the KKT conditions, for any finite input.
 
@@ -588,7 +589,7 @@ def solve_enumerated_ws(A, b, zp, n_sets, sets, sizes, F, I, z, active):
     found : bool
         False if no KKT point exists among the sets tried (the QP is infeasible).
 
-    It allocates nothing and touches no reference counts (``_nrt=False``, as the
+    It allocates nothing and touches no reference counts (a :func:`slider_gym.jit.kernel`, as the
     shield's other inner functions, with their scratch passed down from
     :func:`project_one`): in numba each array argument and view otherwise costs an
     atomic increment and decrement, a large share of a projection's time (the performance
@@ -723,7 +724,7 @@ def rows_hold(A, b, u, lock_rows, tol):
     return rows_hold_ex(A, b, u, lock_rows, tol, np.empty(8))
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def rows_hold_ex(A, b, u, lock_rows, tol, ex):
     """Recheck of an answer: whether ``u`` satisfies row 0, the box rows 3-8 and, with
     ``lock_rows``, rows 1 and 2 of the normalised system ``A[:, :3] u >= b``.
@@ -769,7 +770,7 @@ AUTO_LOCK = -1.0
 """Pass as ``tv`` to let :func:`project_one` choose the half-angle (the finite-time lock mode)."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mode_box(mode, state, port, sp, box, pb, rel):
     """The box of one mode (``box`` (6,), lower bounds then upper), and with the derived margin one period's
     reachable set for it (``pb`` (9,), ``rel`` (4,): :func:`shields.margins.period_box_bounds`), the same for
@@ -805,7 +806,7 @@ N_ROW_WORK = 31
 """The size of :func:`mode_rows_work`'s scratch."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first, work, only_bounds):
     """The barrier rows and the box of one mode, at the state estimate ``state`` and the port ``port``
     (4,) ``(p_x, p_y, v_x, v_y)`` [m, m/s] (:data:`shields.margins.NO_PORT` for the paper's fixed port).
@@ -881,7 +882,7 @@ def normalized_rows(G, rb, box, A, b):
     return enabled
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def normalized_rows_into(G, rb, box, A, b, enabled):
     """Fill the 9-constraint system ``A[:, :3] u >= b`` from the barrier rows and the box.
 
@@ -915,7 +916,7 @@ def normalized_rows_into(G, rb, box, A, b, enabled):
         b[6 + j] = -box[3 + j]
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def row_reachable(A, b, i, box):
     """Whether some u in the box (``box[:3] <= u <= box[3:]``) satisfies normalised row ``i`` alone."""
     reach = 0.0
@@ -924,7 +925,7 @@ def row_reachable(A, b, i, box):
     return reach >= b[i] - PRIMAL_TOL
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def fallback_action(G, box, out_u):
     """The box's corner along ``sign(G_0)``: the box action that does most for row 0 (the cardioid, or the
     capture disk). A component below ``1e-9 |G_0|`` counts as zero (round-off, e.g. on
@@ -940,7 +941,7 @@ def fallback_action(G, box, out_u):
             out_u[j] = box[3 + j] if g > 0.0 else box[j]
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def row_violation(G, rb, u, out_slack):
     """``rb_i - G_i . u`` where positive, per barrier row, in the row's own units.
 
@@ -960,7 +961,7 @@ N_QP_BWORK = 2 * N_CONSTRAINTS + 3
 """The sizes of :func:`_solve_mode`'s float, integer and bool scratch."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi, wbq):
     """The hard QP (``relaxed=False``) or the relaxed one on the normalised system; True if solved.
 
@@ -1083,7 +1084,7 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
     return False
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def moved_rows_in_band(A, b, b2, enabled, u, act, dl, lo, ex):
     """Whether ``u`` holds each moved lock row of the relaxed QP's second stage to within the rounding of its
     right side: with ``d_i = dl[i]`` (``b2_i`` is ``b_i - v_i - d_i``, ``d_i = 4e-16 (1 + |b_i| + v_i)``), the
@@ -1101,7 +1102,7 @@ def moved_rows_in_band(A, b, b2, enabled, u, act, dl, lo, ex):
     return True
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _onto_row(A, i, bi, box, u, ex, side=None):
     """Move ``u`` (in place) onto row ``i``, ``A_i . u >= bi``, along the row's components that are off the
     box's bounds (or, with ``side``, those with ``side[j] == 0``): Newton steps with the residual computed
@@ -1137,7 +1138,7 @@ def _onto_row(A, i, bi, box, u, ex, side=None):
     return r
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _polish_stage2(A, b, b2, enabled, u_p, box, inset, side, out, ex, dl):
     """The stage-2 optimum on one active set, solved in exact-residual form: the barrier rows ``inset`` (one or
     two; the moved lock rows at ``b2``) and the box bounds ``side`` (-1 at the lower bound, +1 at the upper,
@@ -1317,7 +1318,7 @@ def _polish_stage2(A, b, b2, enabled, u_p, box, inset, side, out, ex, dl):
     return moved_rows_in_band(A, b, b2, enabled, out, inset, dl, -1.0, ex)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _scaled_cost(u, u_p):
     """``|u - u_p|^2 / s^2`` with ``s = max(1, max |u_p|)``: the QP's objective, comparable between modes,
     without overflow at any finite ``u_p``."""
@@ -1326,7 +1327,7 @@ def _scaled_cost(u, u_p):
     return d0 * d0 + d1 * d1 + d2 * d2
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def lock_certified(hv, bv, dh, db, ok, shift):
     """Whether the lock rows' values certify that the true ``h2, h3, B2, B3`` are >= 0 at a
     half-angle ``shift`` [rad] wider than the one they were computed with."""
@@ -1351,7 +1352,7 @@ def project_one(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, 
     return project_one_ws(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b, wf, wi, wb)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def project_one_ws(state, port, u_p, tv, sp, memory, out_u, out_active, out_slack, out_h, out_b, wf, wi, wb):
     """Project ``u_p`` through the shield QP at the state estimate ``state``; the compiled core.
 
@@ -1567,7 +1568,7 @@ BAD_STATE, BAD_ACTION, BAD_PORT = -1, -2, -3
 than the parameters' station bound (nothing is solved)."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def port_ok(port, sp):
     """Whether ``port`` (4,) is finite and its speed within the station bound ``sp[P_PORT_V]`` (with the
     relative slack ``1e-9`` that :class:`shields.Shield` allows)."""

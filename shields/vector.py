@@ -41,6 +41,7 @@ from shields.shield import Shield
 from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, start_info
 from shields.wrapper import SHIELD_START_KEYS, SHIELD_STEP_KEYS  # noqa: F401  (re-exported: the vector env's keys)
 from slider_gym import kernels
+from slider_gym.jit import kernel
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 
 
@@ -50,7 +51,7 @@ N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
 :func:`shields.qp.project_one_ws`'s)."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
                   costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
     """Environment ``i`` of :func:`shielded_step`; ``wf``, ``wi``, ``wb`` are scratch (``N_SHIELDED_WORK``

@@ -34,6 +34,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from slider_gym.jit import kernel
+
 
 @njit(cache=True, inline="always")
 def _rigid_body(c, s, vx, vy, w, fx, fy, tz, m, izz):
@@ -136,7 +138,7 @@ def inertial_to_body(theta: float, u: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def inertial_to_body3(theta: float, ux: float, uy: float, uw: float) -> tuple[float, float, float]:
     """:func:`inertial_to_body` on scalars: ``(v_x^d [m/s], v_y^d [m/s], w^d [rad/s])``."""
     c, s = np.cos(theta), np.sin(theta)
@@ -204,7 +206,7 @@ def propagate_body(state: np.ndarray, cmd: np.ndarray, dt: float, substeps: int,
     return out
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def propagate_body6(state, cx, cy, cw, dt, substeps, params):
     """:func:`propagate_body` with the command as three scalars ``cx, cy, cw`` [m/s, m/s, rad/s], returning the
     6-state as a tuple (it allocates nothing: the vector environments' kernels call it)."""

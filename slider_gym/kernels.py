@@ -46,6 +46,7 @@ from slider_gym import pcg64, station
 from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wrap_heading
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body3, propagate_body6
+from slider_gym.jit import kernel
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
  T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
@@ -93,13 +94,13 @@ NO_PORT = np.zeros(6)
 """A port fixed at the origin: ``(p_x, p_y, v_x, v_y, a_x, a_y)`` all zero."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def task_period(state, action, theta_cmd, plant, task, out_state, out):
     """:func:`task_period_port` with the port fixed at the origin (the paper's task)."""
     return task_period_port(state, action, theta_cmd, plant, task, NO_PORT, NO_PORT, out_state, out)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_state, out):
     """Advance the task by one control period.
 
@@ -183,13 +184,13 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
     return OK
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def observe(state, out):
     """:func:`observe_port` with the port fixed at the origin."""
     observe_port(state, NO_PORT, out)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def observe_port(state, port, out):
     """The observation (8,) of a 6-state relative to the port: ``r_x, r_y, cos theta, sin theta,
     vbar_x, vbar_y, w_z, wrap(psi - theta)`` [m, m, -, -, m/s, m/s, rad/s, rad], with ``r`` the position
@@ -205,7 +206,7 @@ def observe_port(state, port, out):
     out[7] = angle_diff(psi, state[2])
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def estimate_error(state, d, task, out):
     """The state estimate: ``out = state + e``, the error ``e`` drawn uniformly within the declared bounds.
 
@@ -235,7 +236,7 @@ def observe32(state, out):
     observe32_port(state, NO_PORT, out)
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def observe32_port(state, port, out):
     """:func:`observe_port`, rounded to float32 into ``out`` (8,) (NumPy's ``astype(np.float32)``: each value is
     stored, rounded to nearest, as it is computed)."""
@@ -253,7 +254,7 @@ N_ENV_RES = N_OUT + 18
 port at the end of the period."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_est, obs, res, violation):
     """The single environment's step, one compiled call: :func:`task_period_port` with the checks and
     outputs :class:`slider_gym.env.SliderDockEnv` needs.
@@ -294,7 +295,7 @@ def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_es
     return OK
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, out, scratch):
     """One period of environment ``i`` of the vector environment, in place on its arrays.
 
@@ -343,7 +344,7 @@ N_STEP_WORK = 12 + N_DRAWS + 3
 """The scratch of one environment's step in the vector kernels (:func:`vector_period`'s, then the command)."""
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
                 costs, flags, outs, obs, codes, work):
     """Environment ``i`` of :func:`vector_step`; ``work`` (``N_STEP_WORK``,) is scratch."""

@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from slider_gym.jit import kernel
+
 _MASK = (1 << 64) - 1
 _MULT_HI = np.uint64(2549297995355413924)  # PCG_DEFAULT_MULTIPLIER_128 >> 64
 _MULT_LO = np.uint64(4865540595714422341)  # PCG_DEFAULT_MULTIPLIER_128 & M
@@ -69,7 +71,7 @@ def _mulhi(a, b):
     return p3 + (p1 >> _S32) + (p2 >> _S32) + carry
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def next_uint64(row):
     """Advance the PCG64 state ``row`` (4,) uint64 by one step and return its 64-bit output."""
     s_hi, s_lo, i_hi, i_lo = row[0], row[1], row[2], row[3]
@@ -86,13 +88,13 @@ def next_uint64(row):
     return (x >> rot) | (x << ((_ZERO - rot) & _S63))
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def next_double(row):
     """A double uniform on [0, 1) from the PCG64 state ``row``, as NumPy's ``Generator.random()``."""
     return float(next_uint64(row) >> _S11) * _INV53
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def uniform(row, low, high):
     """``Generator.uniform(low, high)`` on the PCG64 state ``row``: ``low + (high - low) * next_double``."""
     return low + (high - low) * next_double(row)

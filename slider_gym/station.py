@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from slider_gym.config import SliderConfig
+from slider_gym.jit import kernel
 
 FIXED, CONSTANT, CIRCLE, RANDOM = 0, 1, 2, 3
 MOTIONS = {"fixed": FIXED, "constant": CONSTANT, "circle": CIRCLE, "random": RANDOM}
@@ -72,7 +73,7 @@ def trajectory(config: SliderConfig, rng: np.random.Generator | None = None) -> 
     return out
 
 
-@njit(cache=True, _nrt=False)
+@kernel
 def port_state(traj, t, out):
     """The port at time ``t`` [s]: fills ``out`` with ``(p_x, p_y, v_x, v_y, a_x, a_y)``
     [m, m, m/s, m/s, m/s^2, m/s^2]."""

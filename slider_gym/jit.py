@@ -1,0 +1,53 @@
+"""The compile decorator of the numerical core's allocation-free kernels.
+
+:func:`kernel` compiles a function with numba's ``njit``, cached on disk, and without
+numba's runtime (NRT). Without the runtime a kernel cannot allocate: a function that
+creates an array, a list or a string does not compile. The per-period kernels (the
+plant, the barriers, the QP) take their scratch from the caller, so their cost is
+arithmetic only, and this decorator makes that a compile-time property rather than a
+convention.
+
+``_nrt`` is a private option of numba (``numba.core.cpu.CPUTargetOptions``). This
+module is the only place that names it. If an installed numba no longer knows the
+option, :func:`kernel` falls back to a plain cached ``njit`` (the kernels compute the
+same; only the no-allocation check is lost) and warns once, and :data:`NRT_FREE` is
+``False``. ``tests/test_jit.py`` fails in that case, and also if numba accepts the
+option but stops honouring it (an allocating kernel that compiles).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from numba import njit
+
+
+__all__ = ["NRT_FREE", "kernel"]
+
+
+def _nrt_option_known() -> bool:
+    """Whether the installed numba's CPU target accepts the private ``_nrt`` option."""
+    try:
+        from numba.core.cpu import CPUTargetOptions
+    except ImportError:  # pragma: no cover - a numba that moved its options
+        return False
+    return hasattr(CPUTargetOptions, "_nrt")
+
+
+NRT_FREE: bool = _nrt_option_known()
+"""``True`` when :func:`kernel` compiles without numba's runtime, so an allocation fails to compile."""
+
+if not NRT_FREE:  # pragma: no cover - depends on the installed numba
+    warnings.warn("this numba does not accept the _nrt option: the core's kernels compile with numba's runtime, "
+                  "so the no-allocation check is off (results are unaffected)", RuntimeWarning, stacklevel=2)
+
+
+def kernel(fn):
+    """Compile ``fn`` as an allocation-free kernel: ``njit(cache=True)`` without numba's runtime.
+
+    Use it for functions called every control period. A kernel may call other kernels
+    and plain ``njit`` functions that do not allocate.
+    """
+    if NRT_FREE:
+        return njit(cache=True, _nrt=False)(fn)
+    return njit(cache=True)(fn)  # pragma: no cover - see NRT_FREE
