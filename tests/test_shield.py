@@ -650,7 +650,17 @@ def test_property_theta_periodicity(x, u, k, margin):
         best = np.abs(g) @ box
         assert g @ r1.u >= best - 1e-9 * np.linalg.norm(g) and g @ r0.u >= best - 1e-9 * np.linalg.norm(g)
         return
-    np.testing.assert_allclose(r1.u, r0.u, rtol=0, atol=1e-9)
+    if r0.status == "relaxed":
+        # A relaxed answer is fixed by its rows' values: a component that enters an active lock row only with a
+        # tiny coefficient (2e-9 for u_y at r = (1e-8, 2.25)) multiplies the rows' round-off by its inverse. So
+        # the rows' values at the two answers, their slacks and their distances to u_policy agree, not u itself.
+        nrm = np.linalg.norm(Gm, axis=1)
+        np.testing.assert_allclose(Gm @ r1.u, Gm @ r0.u, rtol=0, atol=1e-9 * max(1.0, nrm.max()))
+        np.testing.assert_allclose(r1.slack, r0.slack, rtol=0, atol=1e-9)
+        scale = max(1.0, float(np.max(np.abs(u))))
+        assert abs(np.linalg.norm(r1.u - np.array(u)) - np.linalg.norm(r0.u - np.array(u))) <= 1e-9 * scale
+    else:
+        np.testing.assert_allclose(r1.u, r0.u, rtol=0, atol=1e-9)
     np.testing.assert_allclose(r1.h, r0.h, rtol=1e-12, atol=1e-9)
     assert r1.status == r0.status and r1.in_capture == r0.in_capture
 
