@@ -79,17 +79,30 @@ def corpus(cfg, n, seed):
         ports[:, 2], ports[:, 3] = s * np.cos(a), s * np.sin(a)
     return x, ports, up, tv, mem
 
+def batch(run, x, ports, up, tv, sp, mem):
+    """One batch projection's outputs by name (u, act, s, h, b, st, md), from either layout of the batch driver:
+    one result record per state (``qp.result_fields``) or the separate output arrays of earlier revisions."""
+    n = x.shape[0]
+    st, md, act = np.empty(n, np.int64), np.empty(n, np.int64), np.zeros((n, 3), bool)
+    if hasattr(qp, "result_fields"):
+        res = np.empty((n, qp.N_RES))
+        run(x, ports, up, tv, sp, mem, res, act, st, md)
+        f = qp.result_fields(res)
+        return dict(u=f.u.copy(), act=act, s=f.slack.copy(), h=f.h.copy(), b=f.b_block.copy(), st=st, md=md)
+    o = dict(u=np.empty((n, 3)), act=act, s=np.empty((n, 3)), h=np.empty((n, 3)), b=np.empty((n, qp.N_OUTB)),
+             st=st, md=md)
+    run(x, ports, up, tv, sp, mem, o["u"], o["act"], o["s"], o["h"], o["b"], o["st"], o["md"])
+    return o
+
+
 def shield_prints(n):
     """Fingerprints of the batch (serial = parallel, checked) and of single calls, per config."""
     out = {}
     for name, cfg in CONFIGS.items():
         sh = Shield(cfg)
         x, ports, up, tv, mem = corpus(cfg, n, zlib.crc32(name.encode()) % 1000)
-        o = dict(u=np.empty((n, 3)), act=np.zeros((n, 3), bool), s=np.empty((n, 3)), h=np.empty((n, 3)),
-                 b=np.empty((n, qp.N_OUTB)), st=np.empty(n, np.int64), md=np.empty(n, np.int64))
-        qp.project_batch(x, ports, up, tv, sh.params, mem, o["u"], o["act"], o["s"], o["h"], o["b"], o["st"], o["md"])
-        o2 = {k: np.empty_like(v) for k, v in o.items()}
-        qp.project_batch_parallel(x, ports, up, tv, sh.params, mem, o2["u"], o2["act"], o2["s"], o2["h"], o2["b"], o2["st"], o2["md"])
+        o, o2 = batch(qp.project_batch, x, ports, up, tv, sh.params, mem), \
+            batch(qp.project_batch_parallel, x, ports, up, tv, sh.params, mem)
         for k in o:
             assert digest(o[k]) == digest(o2[k]), (name, k)
         out[f"shield/{name}"] = {k: digest(v) for k, v in o.items()}

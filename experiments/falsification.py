@@ -158,9 +158,10 @@ def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, subst
     over ``substeps`` RK4 substeps, each checked relative to the port then. ``port1`` gets the port at
     the period's end. ``stats``: (min h1 outside the capture radius, min signed distance, min lock
     barrier, status, nonfinite, lock certified, memory)."""
-    out_s, out_h, out_b = np.empty(3), np.empty(3), np.empty(qp.N_OUTB)
+    res = np.empty(qp.N_RES)
     act = np.zeros(3, dtype=np.bool_)
-    status, _ = qp.project_one(x_hat, shield_port, u_p, qp.AUTO_LOCK, sp, memory, u_out, act, out_s, out_h, out_b)
+    status, _ = qp.project_one(x_hat, shield_port, u_p, qp.AUTO_LOCK, sp, memory, res, act)
+    u_out[:] = qp.result_u(res)
     cmd = inertial_to_body(x_hat[2], u_out)
     dt = task[kernels.T_DT]
     a, capture, tv = task[kernels.T_A], task[kernels.T_CAPTURE], task[kernels.T_THETA_V]
@@ -186,8 +187,8 @@ def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, subst
     stats[0], stats[1], stats[2] = min_h1, min_d, min_lock
     stats[3] = status
     stats[4] = nonfinite
-    stats[5] = out_b[qp.OB_LOCK_CERT]
-    stats[6] = out_b[qp.OB_MEMORY]
+    stats[5] = qp.result_lock_certified(res)
+    stats[6] = qp.result_memory(res)
     return status
 
 

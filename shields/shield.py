@@ -342,9 +342,7 @@ class Shield:
         pt = self._port(port)
         active = np.zeros(3, dtype=np.bool_)
         res[qp.R_UP:qp.R_UP + 3] = up
-        status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, mem, res[qp.R_U:qp.R_U + 3],
-                                         active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
-                                         res[qp.R_B:qp.R_B + qp.N_OUTB])
+        status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, mem, res, active)
         self.solve_time += _clock() - t0
         self.solve_count += 1
         res[qp.R_ACTIVE:qp.R_ACTIVE + 3] = active
@@ -416,23 +414,23 @@ class Shield:
             bad = ~((tv > 0.0) & (tv < np.pi / 2))
             if np.any(bad):
                 raise ValueError(f"theta_v must be finite and in (0, pi/2); got {tv[bad][0]!r}")
-        out_u, out_act = np.empty((n, 3)), np.zeros((n, 3), dtype=np.bool_)
-        out_s, out_h, out_b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, qp.N_OUTB))
+        res, out_act = np.empty((n, qp.N_RES)), np.zeros((n, 3), dtype=np.bool_)
         out_st, out_md = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         mem = np.zeros(n, dtype=np.int64) if memory is None else _memories(memory, n)
         t0 = time.perf_counter()
         if self._cvx is None:
             run = qp.project_batch_parallel if (n >= PARALLEL_MIN_STATES if parallel is None else parallel) \
                 else qp.project_batch
-            run(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
+            run(x, pts, up, tv, self.params, mem, res, out_act, out_st, out_md)
         else:
             for i in range(n):
-                out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), out_u[i],
-                                                         out_act[i], out_s[i], out_h[i], out_b[i])
+                out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), res[i], out_act[i])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += n
-        return BatchResult(out_u, up, out_st, out_h, out_act, out_s, out_md == qp.CAPTURE, out_b[:, qp.OB_TV].copy(),
-                           out_md, out_b)
+        f = qp.result_fields(res)
+        out_b = f.b_block.copy()
+        return BatchResult(f.u.copy(), up, out_st, f.h.copy(), out_act, f.slack.copy(), out_md == qp.CAPTURE,
+                           out_b[:, qp.OB_TV].copy(), out_md, out_b)
 
 
 class _CvxpyQP:
@@ -499,87 +497,37 @@ class _CvxpyQP:
             lhs[1:] += self.sigma.value / math.sqrt(self.config.slack_penalty)
         return u, lhs - b[:3] < self.ACTIVE_TOL
 
-    def project(self, x, port, up, tv, memory, out_u, out_active, out_slack, out_h, out_b):
-        p = self.params
-        G = {m: np.zeros((3, 3)) for m in (qp.KEEPOUT, qp.CAPTURE)}
-        rb = {m: np.empty(3) for m in G}
-        box = {m: np.empty(6) for m in G}
-        hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-        ok = np.zeros(3, dtype=np.bool_)
-        theta_v = p[margins.P_THETA_V]
-        mem_lock = bool(memory & qp.MEM_LOCK)
-        if tv < 0:
-            qp.mode_rows(qp.KEEPOUT, x, port, theta_v, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
-            cert = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
-            tv = theta_v if cert else p[margins.P_THETA_V_BAR]
-        qp.mode_rows(qp.KEEPOUT, x, port, tv, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
-        out_h[:] = hv
-        out_b[:3] = bv
-        out_b[qp.OB_LOCK_CERT] = 1.0 if mem_lock or qp.lock_certified(hv, bv, dh, db, ok, theta_v - tv) else 0.0
-        out_b[qp.OB_TV] = tv
-        lock_ok = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
-        keep_ok = bool(ok[0] and hv[0] - dh[0] >= 0 and bv[0] - db[0] >= 0) or bool(memory & qp.MEM_KEEPOUT)
-        margin = p[margins.P_MARGIN]
-        rx, ry = x[0] - port[0], x[1] - port[1]
-        inside = margin > 0 and math.hypot(rx, ry) - p[margins.P_EPS_R] <= p[margins.P_CAPTURE]
-        candidates = []
-        cap_ok = False
-        if not inside or (keep_ok and lock_ok):
-            candidates.append(qp.KEEPOUT)
-        if inside:
-            hc, bc, dhc, dbc, okc = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
-            qp.mode_rows(qp.CAPTURE, x, port, tv, p, G[qp.CAPTURE], rb[qp.CAPTURE], box[qp.CAPTURE], hc, bc, dhc, dbc, okc)
-            cap_ok = bool(hc[0] - dhc[0] >= 0 and bc[0] - dbc[0] >= 0) or bool(memory & qp.MEM_CAPTURE)
-            if cap_ok:
-                candidates.append(qp.CAPTURE)
-        systems = {}
-        for m in (qp.KEEPOUT, qp.CAPTURE) if inside else (qp.KEEPOUT,):
-            A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
-            enabled = qp.normalized_rows(G[m], rb[m], box[m], A, b)
-            systems[m] = (A, b, enabled)
-        best, status, mode = None, qp.FALLBACK, qp.KEEPOUT
-        for m in candidates:
-            A, b, _ = systems[m]
-            if not all(qp.row_reachable(A, b, i, box[m]) for i in range(3)):
-                continue
-            res = self._solve(self.hard, A, b, box[m], up)
-            if res is not None:
-                scale = max(1.0, float(np.max(np.abs(up))))
-                cost = float(np.sum(((res[0] - up) / scale) ** 2))  # scaled: no overflow at |u_p| = 1e308
-                if best is None or cost < best[0]:
-                    best, status, mode = (cost, *res), qp.OPTIMAL, m
-        if best is None and (not inside or keep_ok):
-            # lexicographic, as qp._solve_mode: the least lock violation (from u_p = 0), then the closest u to u_p
-            A, b, enabled = systems[qp.KEEPOUT]
-            if qp.row_reachable(A, b, 0, box[qp.KEEPOUT]):
-                res = self._solve(self.relaxed, A, b, box[qp.KEEPOUT], np.zeros(3))
-                if res is not None:
-                    best, status, mode = (0.0, *res), qp.RELAXED, qp.KEEPOUT
-                    b2 = b.copy()
-                    viol = b[1:3] - A[1:3, :3] @ res[0]
-                    for i in (1, 2):
-                        if enabled[i] and viol[i - 1] > 0:
-                            b2[i] = b[i] - viol[i - 1] - 4e-16 * (1.0 + abs(b[i]) + viol[i - 1])
-                    res2 = self._solve(self.hard, A[:, :3].copy(), b2, box[qp.KEEPOUT], up)
-                    if res2 is not None:
-                        best = (0.0, *res2)
-        if best is None:
-            mode = qp.CAPTURE if inside and rb[qp.CAPTURE][0] > -np.inf else qp.KEEPOUT
-            qp.fallback_action(G[mode], box[mode], out_u)
-            out_active[:] = False
+    def project(self, x, port, up, tv, memory, res, active):
+        """One projection through the ladder (:func:`shields.qp.ladder.ladder`, the one the fast backend
+        compiles), each QP solved by :meth:`_solve_mode`; writes ``res`` (``qp.N_RES``) and ``active`` (3,),
+        returns ``(status, mode)``."""
+        wf, wi, wb = qp.new_work()
+        return qp.ladder(x, port, up, tv, self.params, memory, res, active, wf, wi, wb, self._solve_mode)
+
+    def _solve_mode(self, A, b, enabled, up, rho, box, relaxed, out_u, out_active, ws, wi, wb):
+        """The ladder's solve of one QP (as :func:`shields.qp.relaxed._solve_mode`, whose scratch ``ws, wi, wb``
+        and ``rho`` it does not use: the problems hold the config's slack penalty): the hard QP, or the relaxed
+        one, lexicographic: the least lock violation (from ``u_p = 0``), then the closest ``u`` to ``u_p`` with
+        the lock rows moved by that violation (stage 1's answer where stage 2 finds none). True if solved."""
+        if not qp.row_reachable(A, b, 0, box):
+            return False
+        if not relaxed:
+            if not (qp.row_reachable(A, b, 1, box) and qp.row_reachable(A, b, 2, box)):
+                return False
+            found = self._solve(self.hard, A, b, box, up)
         else:
-            out_u[:] = best[1]
-            out_active[:] = systems[mode][2] & best[2]
-        qp.row_violation(G[mode], rb[mode], out_u, out_slack)
-        if margin == 0 and rx * rx + ry * ry <= p[margins.P_CAPTURE] ** 2:
-            mode = qp.CAPTURE  # the paper's rows with the lock rows off, as qp.project_one reports it
-        new_memory = 0
-        if margin > 0:
-            if mode == qp.KEEPOUT and status != qp.FALLBACK and keep_ok:
-                new_memory |= qp.MEM_KEEPOUT
-                if status == qp.OPTIMAL and lock_ok and ok[1] and ok[2]:
-                    new_memory |= qp.MEM_LOCK
-            elif mode == qp.CAPTURE and status == qp.OPTIMAL and cap_ok:
-                new_memory |= qp.MEM_CAPTURE
-        out_b[qp.OB_MEMORY] = new_memory
-        return status, mode
+            found = self._solve(self.relaxed, A, b, box, np.zeros(3))
+            if found is not None:
+                b2 = b.copy()
+                viol = b[1:3] - A[1:3, :3] @ found[0]
+                for i in (1, 2):
+                    if enabled[i] and viol[i - 1] > 0:
+                        b2[i] = b[i] - viol[i - 1] - 4e-16 * (1.0 + abs(b[i]) + viol[i - 1])
+                second = self._solve(self.hard, A[:, :3].copy(), b2, box, up)
+                if second is not None:
+                    found = second
+        if found is None:
+            return False
+        out_u[:] = found[0]
+        out_active[:] = enabled & found[1]
+        return True

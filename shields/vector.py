@@ -27,7 +27,6 @@ Only the ``"fast"`` backend runs in a compiled loop; for the ``"cvxpy"`` referen
 
 from __future__ import annotations
 
-import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -48,7 +47,7 @@ from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_sub
 
 N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
 """The float scratch of one environment's shielded step (:func:`slider_gym.kernels.vector_period`'s, then
-:func:`shields.qp.project_one_ws`'s)."""
+:func:`shields.qp.project_one_work`'s)."""
 
 
 @kernel
@@ -59,19 +58,18 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
     scratch = wf[:12 + kernels.N_DRAWS]
     pw = wf[12 + kernels.N_DRAWS:N_SHIELDED_WORK]
     r = res[i]
-    up = r[qp.R_UP:qp.R_UP + 3]
-    u = r[qp.R_U:qp.R_U + 3]
+    up = qp.result_u_policy(r)
+    u = qp.result_u(r)
     for j in range(3):
         up[j] = actions[i, j]
     total = cost = 0.0
     terminated = truncated = False
     code = kernels.OK
     for _ in range(hold):
-        st, md = qp.project_one_ws(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
-                                   r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB],
-                                   pw, wi, wb)
+        st, md = qp.project_one_work(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], r, active[i], pw,
+                                     wi, wb)
         status[i], mode[i] = st, md
-        memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
+        memory[i] = qp.result_memory(r)
         counts[i, st] += 1
         code = kernels.vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i],
                                      scratch)
@@ -83,8 +81,7 @@ def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, port
         terminated, truncated = kernels.period_end(outs[i], task, steps[i], max_steps)
         if terminated or truncated:
             break
-    d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
-    r[qp.R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    qp.set_correction(r)
     codes[i] = code
     rewards[i] = total
     costs[i] = cost
@@ -255,7 +252,7 @@ class ShieldedVectorEnv(VectorWrapper):
     def _lock_modes(self) -> np.ndarray:
         """Every environment's lock mode in the last period (int64, ``LockMode``), from the half-angle its rows
         used."""
-        theta_v = self._res[:, qp.R_B + qp.OB_TV]
+        theta_v = qp.result_fields(self._res).theta_v
         return (theta_v != self.shield.config.theta_v).astype(np.int64)
 
     def _reset_shield(self, i: int, infos: dict[str, Any]) -> None:
@@ -272,24 +269,24 @@ class ShieldedVectorEnv(VectorWrapper):
             base._add_info(infos, {k: values[k] for k in self._keys}, i)
 
 
-def _res(start: int, stop: int):
-    return lambda env: env._res[:, start:stop].copy()
+def _res(field: str):
+    return lambda env: getattr(qp.result_fields(env._res), field).copy()
 
 
 _SHIELD_STEP_INFO = {
-    "shield_u_policy": _res(qp.R_UP, qp.R_UP + 3),
-    "shield_u": _res(qp.R_U, qp.R_U + 3),
-    "shield_intervened": lambda env: (env._res[:, qp.R_U:qp.R_U + 3] != env._res[:, qp.R_UP:qp.R_UP + 3]).any(axis=1),
-    "shield_correction": lambda env: env._res[:, qp.R_CORRECTION].copy(),
-    "shield_h": _res(qp.R_H, qp.R_H + 3),
-    "shield_b": _res(qp.R_B, qp.R_B + 3),
+    "shield_u_policy": _res("u_policy"),
+    "shield_u": _res("u"),
+    "shield_intervened": lambda env: (qp.result_fields(env._res).u != qp.result_fields(env._res).u_policy).any(axis=1),
+    "shield_correction": _res("correction"),
+    "shield_h": _res("h"),
+    "shield_b": _res("b"),
     "shield_active": lambda env: env._active.copy(),
-    "shield_slack": _res(qp.R_SLACK, qp.R_SLACK + 3),
+    "shield_slack": _res("slack"),
     "shield_status": lambda env: env._status.copy(),
     "shield_mode": lambda env: env._mode.copy(),
     "shield_lock_mode": lambda env: env._lock_modes(),
-    "shield_theta_v": lambda env: env._res[:, qp.R_B + qp.OB_TV].copy(),
-    "shield_lock_certified": lambda env: env._res[:, qp.R_B + qp.OB_LOCK_CERT] > 0.5,
+    "shield_theta_v": _res("theta_v"),
+    "shield_lock_certified": lambda env: qp.result_fields(env._res).lock_certified > 0.5,
     "shield_in_capture": lambda env: env._mode == qp.CAPTURE,
     "shield_in_envelope": lambda env: env._in_envelope.copy(),
     "shield_lock_in_envelope": lambda env: env._lock_in_envelope.copy(),

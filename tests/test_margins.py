@@ -208,9 +208,9 @@ def test_the_box_corner_speed_near_the_port_is_certified():
     sp = margins.shield_params(cfg)
     for memory in range(8):
         for up in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)):
-            out = [np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(qp.N_OUTB)]
-            status, _ = qp.project_one(x, margins.NO_PORT.copy(), np.array(up), qp.AUTO_LOCK, sp, memory, *out)
-            assert status == qp.FALLBACK and out[2][0] > 1e-6  # the cardioid row misses the box
+            res, active = np.zeros(qp.N_RES), np.zeros(3, dtype=np.bool_)
+            status, _ = qp.project_one(x, margins.NO_PORT.copy(), np.array(up), qp.AUTO_LOCK, sp, memory, res, active)
+            assert status == qp.FALLBACK and qp.result_fields(res).slack[0] > 1e-6  # the cardioid row misses the box
     assert certify(cfg.replace(k=5.0)) > 0.0  # a larger k buys the slack back
 
 

@@ -1,0 +1,102 @@
+"""The entry points of the compiled QP: one checked call per projection, and the batch drivers.
+
+The top of :mod:`shields.qp`, above the ladder (:mod:`shields.qp.ladder`): :class:`shields.Shield` and
+:class:`shields.ShieldWrapper` make one call of :func:`project_packed` (or :func:`project_record`) per
+projection, the input checks, the projection and the figures the result reports in one compiled call
+(numba's dispatch costs per argument, so few arguments), into one result record (``N_RES``, read with
+:func:`shields.qp.ladder.result_fields`). :func:`project_batch` and :func:`project_batch_parallel` project N
+states into N records.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from shields.qp.ladder import (KEEPOUT, N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, R_ACTIVE, R_UP, project_one,
+                               project_one_work, set_correction)
+from shields.qp.rows import port_ok
+
+INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
+"""``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
+than the parameters' station bound (nothing is solved)."""
+
+
+@njit(cache=True)
+def project_batch(states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode):
+    """:func:`shields.qp.ladder.project_one` over N states: states (N, 6), ports (N, 4), u_ps (N, 3), thetas
+    (N,) half-angles, memories (N,); written: res (N, ``N_RES``) the records (all but ``u_policy`` and
+    ``correction``), active (N, 3) bool, out_status and out_mode (N,) int64."""
+    wf = np.empty(N_PROJ_WORK)
+    wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
+    wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
+    for n in range(states.shape[0]):
+        st, md = project_one_work(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], res[n], active[n], wf,
+                                  wi, wb)
+        out_status[n] = st
+        out_mode[n] = md
+
+
+BATCH_CHUNK = 32
+"""States per task of :func:`project_batch_parallel` (one scratch allocation each)."""
+
+
+@njit(cache=True, parallel=True)
+def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode):
+    """:func:`project_batch` with the states spread over numba's threads (``prange``): the same answers,
+    state by state (each projection is independent and deterministic), in chunks of ``BATCH_CHUNK`` states
+    that share one scratch."""
+    n_all = states.shape[0]
+    for c in prange((n_all + BATCH_CHUNK - 1) // BATCH_CHUNK):
+        wf = np.empty(N_PROJ_WORK)
+        wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
+        wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
+        for n in range(c * BATCH_CHUNK, min(n_all, (c + 1) * BATCH_CHUNK)):
+            st, md = project_one_work(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], res[n], active[n],
+                                      wf, wi, wb)
+            out_status[n] = st
+            out_mode[n] = md
+
+
+@njit(cache=True)
+def project_packed(state, port, u_p, tv, sp, memory, res, active):
+    """:func:`shields.qp.ladder.project_one` with the input checks, in one call, into ``res`` (``N_RES``) and
+    ``active`` (3,).
+
+    ``state`` (6,) float64; ``port`` (4,) float64 ``(p_x, p_y, v_x, v_y)`` [m, m/s]
+    (:data:`shields.margins.NO_PORT` for the fixed port); ``u_p`` (3,) float32 or float64
+    (converted to float64 exactly). ``res`` receives the safe action, a float64 copy of
+    ``u_p``, the slacks, the barrier values, the ``b`` block and the correction ``|u - u_p|``
+    (``sqrt`` of the sum of squares in index order, as ``numpy.linalg.norm``).
+
+    Returns ``(status, mode, intervened)``: ``status`` as :func:`shields.qp.ladder.ladder`'s, or
+    ``INPUT_BAD_STATE`` / ``INPUT_BAD_ACTION`` for a non-finite input, ``INPUT_BAD_PORT`` for a port that
+    fails :func:`shields.qp.rows.port_ok`; ``intervened`` whether ``u`` differs from ``u_p`` in any component.
+    """
+    for j in range(6):
+        if not math.isfinite(state[j]):
+            return INPUT_BAD_STATE, KEEPOUT, False
+    up = res[R_UP:R_UP + 3]
+    for j in range(3):
+        up[j] = u_p[j]
+        if not math.isfinite(up[j]):
+            return INPUT_BAD_ACTION, KEEPOUT, False
+    if not port_ok(port, sp):
+        return INPUT_BAD_PORT, KEEPOUT, False
+    status, mode = project_one(state, port, up, tv, sp, memory, res, active)
+    return status, mode, set_correction(res)
+
+
+@njit(cache=True)
+def project_record(state, port, u_p, tv, sp, memory, res):
+    """:func:`project_packed` with the active rows written into ``res`` as well (0.0 / 1.0), so that a
+    projection is one record (:class:`shields.ShieldResult` reads its fields from it). Returns ``(status,
+    mode)``."""
+    active = np.empty(3, dtype=np.bool_)
+    status, mode, _ = project_packed(state, port, u_p, tv, sp, memory, res, active)
+    if status >= 0:
+        for j in range(3):
+            res[R_ACTIVE + j] = 1.0 if active[j] else 0.0
+    return status, mode
