@@ -64,9 +64,7 @@ def daqp_problem(shield: Shield, x: np.ndarray, up: np.ndarray):
     the default half-angle): ``min |u - u_p|^2`` as ``1/2 u^T (2 I) u - 2 u_p . u``, the box as the
     variables' bounds, the three normalised barrier rows as general constraints."""
     sp = shield.params
-    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(6)
-    hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
-    qp.mode_rows(qp.KEEPOUT, x, margins.NO_PORT, shield.config.theta_v, sp, G, rb, box, hv, bv, dh, db, ok)
+    G, rb, box, *_ = qp.mode_rows(qp.KEEPOUT, x, margins.NO_PORT, shield.config.theta_v, sp)
     A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
     qp.normalized_rows(G, rb, box, A, b)
     H = 2.0 * np.eye(3)

@@ -37,7 +37,7 @@ class ShieldResult:
     or to the caller's arrays); the fields cannot be reassigned (the arrays are views of that buffer, so writing
     into one changes the result).
 
-    The fields are views of one float buffer (``shields.qp``'s ``R_*`` layout, the one
+    The fields are views of one float buffer (a result record, ``shields.qp.RESULT``'s layout, the one
     :func:`shields.qp.project_record` fills), so that :meth:`Shield.project` builds a
     result without copying: ``ShieldResult(u=..., ...)`` packs the fields given into
     such a buffer, :meth:`replace` returns a copy with some of them changed.
@@ -73,17 +73,17 @@ class ShieldResult:
         if bool(in_capture) != (mode == qp.MODE_NAMES[qp.CAPTURE]):
             raise ValueError(f"in_capture ({in_capture!r}) must say whether mode ({mode!r}) is the capture mode")
         res = np.zeros(qp.N_RES)
-        for key, at, value in (("u", qp.R_U, u), ("u_policy", qp.R_UP, u_policy), ("h", qp.R_H, h),
-                               ("slack", qp.R_SLACK, slack), ("b", qp.R_B, b), ("active", qp.R_ACTIVE, active)):
+        for key, at, value in (("u", _AT.u, u), ("u_policy", _AT.u_policy, u_policy), ("h", _AT.h, h),
+                               ("slack", _AT.slack, slack), ("b", _AT.b, b), ("active", _AT.active, active)):
             arr = np.asarray(value, dtype=np.bool_ if key == "active" else np.float64)
             if arr.shape != (3,):
                 raise ValueError(f"{key} must have shape (3,), got {arr.shape}")
-            res[at:at + 3] = arr
-        res[qp.R_B + qp.OB_TV] = theta_v
-        res[qp.R_B + qp.OB_LOCK_CERT] = 1.0 if lock_certified else 0.0
-        res[qp.R_B + qp.OB_MEMORY] = _memory(memory)
-        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()
-        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            res[at] = arr
+        res[_AT.theta_v] = theta_v
+        res[_AT.lock_certified] = 1.0 if lock_certified else 0.0
+        res[_AT.memory] = _memory(memory)
+        d = (res[_AT.u] - res[_AT.u_policy]).tolist()
+        res[_AT.correction] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         self._res, self._status, self._mode = res, qp.STATUS_NAMES.index(status), qp.MODE_NAMES.index(mode)
 
     @classmethod
@@ -93,19 +93,19 @@ class ShieldResult:
         r._res, r._status, r._mode = res, status, mode
         return r
 
-    u = property(lambda self: self._res[qp.R_U:qp.R_U + 3], doc="(3,) the safe action.")
-    u_policy = property(lambda self: self._res[qp.R_UP:qp.R_UP + 3], doc="(3,) the proposed action.")
-    h = property(lambda self: self._res[qp.R_H:qp.R_H + 3], doc="(3,) the barrier values.")
-    slack = property(lambda self: self._res[qp.R_SLACK:qp.R_SLACK + 3], doc="(3,) each row's violation by u.")
-    b = property(lambda self: self._res[qp.R_B:qp.R_B + 3], doc="(3,) the second-order barriers.")
-    active = property(lambda self: self._res[qp.R_ACTIVE:qp.R_ACTIVE + 3] != 0.0, doc="(3,) bool, the active rows.")
+    u = property(lambda self: self._res[_AT.u], doc="(3,) the safe action.")
+    u_policy = property(lambda self: self._res[_AT.u_policy], doc="(3,) the proposed action.")
+    h = property(lambda self: self._res[_AT.h], doc="(3,) the barrier values.")
+    slack = property(lambda self: self._res[_AT.slack], doc="(3,) each row's violation by u.")
+    b = property(lambda self: self._res[_AT.b], doc="(3,) the second-order barriers.")
+    active = property(lambda self: self._res[_AT.active] != 0.0, doc="(3,) bool, the active rows.")
     status = property(lambda self: qp.STATUS_NAMES[self._status], doc="optimal, relaxed or fallback.")
     mode = property(lambda self: qp.MODE_NAMES[self._mode], doc="keepout or capture.")
     in_capture = property(lambda self: self._mode == qp.CAPTURE, doc="whether the capture rule was in force.")
-    theta_v = property(lambda self: float(self._res[qp.R_B + qp.OB_TV]), doc="the half-angle used [rad].")
-    lock_certified = property(lambda self: bool(self._res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
+    theta_v = property(lambda self: float(self._res[_AT.theta_v]), doc="the half-angle used [rad].")
+    lock_certified = property(lambda self: bool(self._res[_AT.lock_certified] > 0.5),
                               doc="whether the estimate certifies the lock.")
-    memory = property(lambda self: int(self._res[qp.R_B + qp.OB_MEMORY]), doc="the certificate memory.")
+    memory = property(lambda self: int(self._res[_AT.memory]), doc="the certificate memory.")
 
     def replace(self, **changes) -> "ShieldResult":
         """A new result with the fields named in ``changes`` replaced (as ``dataclasses.replace``)."""
@@ -140,7 +140,8 @@ class BatchResult:
 
     ``status`` holds codes 0 optimal, 1 relaxed, 2 fallback (``qp.STATUS_NAMES``),
     ``mode`` codes 0 keepout, 1 capture (``qp.MODE_NAMES``); ``b`` is (N, qp.N_OUTB): B1,
-    B2, B3, the lock certificate as 0.0 / 1.0, and the half-angle used (also in ``theta_v``).
+    B2, B3, the lock certificate as 0.0 / 1.0, the half-angle used (also in ``theta_v``) and the memory;
+    ``lock_certified`` (N,) bool and ``memory`` (N,) int64 are those of :class:`ShieldResult`.
     """
 
     u: np.ndarray
@@ -153,6 +154,8 @@ class BatchResult:
     theta_v: np.ndarray
     mode: np.ndarray
     b: np.ndarray
+    lock_certified: np.ndarray
+    memory: np.ndarray
 
     @property
     def correction(self) -> np.ndarray:
@@ -169,8 +172,7 @@ class BatchResult:
         return ShieldResult(self.u[i].copy(), self.u_policy[i].copy(), qp.STATUS_NAMES[self.status[i]],
                             self.h[i].copy(), self.active[i].copy(), self.slack[i].copy(),
                             bool(self.in_capture[i]), float(self.theta_v[i]), qp.MODE_NAMES[self.mode[i]],
-                            self.b[i, :3].copy(), bool(self.b[i, qp.OB_LOCK_CERT] > 0.5),
-                            int(self.b[i, qp.OB_MEMORY]))
+                            self.b[i, :3].copy(), bool(self.lock_certified[i]), int(self.memory[i]))
 
 
 _FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
@@ -181,6 +183,7 @@ than it saves)."""
 
 _NDARRAY, _F64, _F32, _SHAPE6, _SHAPE3 = np.ndarray, np.dtype(np.float64), np.dtype(np.float32), (6,), (3,)
 _clock = time.perf_counter
+_AT = qp.RESULT  # where each field of a result record is
 
 
 def _memory(memory) -> int:
@@ -341,13 +344,13 @@ class Shield:
             return ShieldResult._of(res, status, mode)
         pt = self._port(port)
         active = np.zeros(3, dtype=np.bool_)
-        res[qp.R_UP:qp.R_UP + 3] = up
-        status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, mem, res, active)
+        res[_AT.u_policy] = up
+        status, mode = self._cvx.project(x, pt, res[_AT.u_policy], tv, mem, res, active)
         self.solve_time += _clock() - t0
         self.solve_count += 1
-        res[qp.R_ACTIVE:qp.R_ACTIVE + 3] = active
-        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()  # as project_packed: inf past 1e154
-        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        res[_AT.active] = active
+        d = (res[_AT.u] - res[_AT.u_policy]).tolist()  # as project_packed: inf past 1e154
+        res[_AT.correction] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         return ShieldResult._of(res, status, mode)
 
     def _need_port(self, name: str) -> None:
@@ -428,9 +431,9 @@ class Shield:
         self.solve_time += time.perf_counter() - t0
         self.solve_count += n
         f = qp.result_fields(res)
-        out_b = f.b_block.copy()
         return BatchResult(f.u.copy(), up, out_st, f.h.copy(), out_act, f.slack.copy(), out_md == qp.CAPTURE,
-                           out_b[:, qp.OB_TV].copy(), out_md, out_b)
+                           f.theta_v.copy(), out_md, f.b_block.copy(), f.lock_certified > 0.5,
+                           f.memory.astype(np.int64))
 
 
 class _CvxpyQP:

@@ -14,6 +14,8 @@ from shields.infos import INFO_ENUMS, LockMode, Mode, Status
 from shields.shield import BACKENDS, Shield, _check, _is_vector
 from slider_gym.config import SliderConfig
 
+_AT = qp.RESULT  # where each field of a result record is
+
 LOCKED, ACQUIRING = LockMode.LOCKED, LockMode.ACQUIRING
 # Config fields that only the shield reads, and so may differ from the environment's. The declared
 # uncertainty may be overridden to study a shield that believes less (or more) than the plant does.
@@ -254,25 +256,25 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 _check("u_policy", action, (3,))
                 self.shield._port(port)
                 raise AssertionError(f"project_packed refused the input (code {code}) that the checks accept")
-            u = res[qp.R_U:qp.R_U + 3]
-            theta_v = float(res[qp.R_B + qp.OB_TV])
+            u = res[_AT.u]
+            theta_v = float(res[_AT.theta_v])
             status = qp.STATUS_NAMES[code]
-            memory = int(res[qp.R_B + qp.OB_MEMORY])
+            memory = int(res[_AT.memory])
             lock_mode = LOCKED if theta_v == self._theta_v else ACQUIRING
             shield_info = {
-                "shield_u_policy": res[qp.R_UP:qp.R_UP + 3],
+                "shield_u_policy": res[_AT.u_policy],
                 "shield_u": u,
                 "shield_intervened": intervened,
-                "shield_correction": float(res[qp.R_CORRECTION]),
-                "shield_h": res[qp.R_H:qp.R_H + 3],
-                "shield_b": res[qp.R_B:qp.R_B + 3],
+                "shield_correction": float(res[_AT.correction]),
+                "shield_h": res[_AT.h],
+                "shield_b": res[_AT.b],
                 "shield_active": active,
-                "shield_slack": res[qp.R_SLACK:qp.R_SLACK + 3],
+                "shield_slack": res[_AT.slack],
                 "shield_status": code,
                 "shield_mode": mode_code,
                 "shield_lock_mode": int(lock_mode),
                 "shield_theta_v": theta_v,
-                "shield_lock_certified": bool(res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
+                "shield_lock_certified": bool(res[_AT.lock_certified] > 0.5),
                 "shield_in_capture": mode_code == qp.CAPTURE,
             }
         else:

@@ -81,11 +81,9 @@ def _rows(cfg, state, theta_v=None):
     A (9, 5); the box's half-widths (3,) (the derived design limits it near the port); and whether the cardioid row
     says nothing although the state is in the keep-out (zero gradient, h1 < 0, outside the capture
     radius: the shield then falls back by design, whatever the LP says)."""
-    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(6)
-    hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
-    qp.mode_rows(qp.KEEPOUT, np.asarray(state, dtype=np.float64), margins.NO_PORT, tv, margins.shield_params(cfg), G, rb, box, hv,
-                 bv, dh, db, ok)
+    G, rb, box, hv, bv, dh, db, ok = qp.mode_rows(qp.KEEPOUT, np.asarray(state, dtype=np.float64), margins.NO_PORT, tv,
+                                                  margins.shield_params(cfg))
     A, b = np.zeros((9, 5)), np.empty(9)
     enabled = qp.normalized_rows(G, rb, box, A, b)
     Ar = A.copy()

@@ -94,11 +94,9 @@ def test_paper_rows_helper_matches_finite_differences():
 
 def _project_rows(cfg, state, theta_v=None, mode=qp.KEEPOUT):
     """The project's QP rows at ``state`` (shields.qp.mode_rows): (G, rb, h, box, capture radius reached)."""
-    G, rb, box = np.zeros((3, 3)), np.empty(3), np.empty(6)
-    hv, bv, dh, db, ok = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
     tv = cfg.theta_v if theta_v is None else theta_v
     x = np.asarray(state, dtype=np.float64)
-    qp.mode_rows(mode, x, margins.NO_PORT, tv, margins.shield_params(cfg), G, rb, box, hv, bv, dh, db, ok)
+    G, rb, box, hv, bv, dh, db, ok = qp.mode_rows(mode, x, margins.NO_PORT, tv, margins.shield_params(cfg))
     assert np.array_equal(box[:3], -box[3:])  # a fixed port: the box is symmetric
     return G, rb, hv, box[3:].copy(), bool(x[0] ** 2 + x[1] ** 2 <= cfg.capture ** 2)
 
@@ -512,7 +510,7 @@ def test_the_result_is_one_read_only_record_with_every_field_of_the_batch():
             for k in fields:
                 a, b = getattr(one, k), getattr(copy, k)
                 assert type(a) is type(b) and np.array_equal(a, b), (i, k, a, b)
-        assert one.active.dtype == np.bool_ and one.memory == int(batch.b[i, qp.OB_MEMORY])
+        assert one.active.dtype == np.bool_ and one.memory == int(batch.memory[i])
         assert one.correction == float(np.linalg.norm(one.u - one.u_policy))
     # every status and mode, certified or not, with and without active rows, was compared
     assert {s for s, *_ in seen} == {"optimal", "relaxed", "fallback"} and {m for _, m, *_ in seen} == {

@@ -15,9 +15,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from shields.qp.ladder import (KEEPOUT, N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, R_ACTIVE, R_UP, project_one,
-                               project_one_work, set_correction)
-from shields.qp.rows import port_ok
+from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one, project_one_work,
+                               result_active, result_u_policy, set_correction)
+from shields.qp.rows import KEEPOUT, port_ok
 
 INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
@@ -78,7 +78,7 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     for j in range(6):
         if not math.isfinite(state[j]):
             return INPUT_BAD_STATE, KEEPOUT, False
-    up = res[R_UP:R_UP + 3]
+    up = result_u_policy(res)
     for j in range(3):
         up[j] = u_p[j]
         if not math.isfinite(up[j]):
@@ -97,6 +97,7 @@ def project_record(state, port, u_p, tv, sp, memory, res):
     active = np.empty(3, dtype=np.bool_)
     status, mode, _ = project_packed(state, port, u_p, tv, sp, memory, res, active)
     if status >= 0:
+        act = result_active(res)
         for j in range(3):
-            res[R_ACTIVE + j] = 1.0 if active[j] else 0.0
+            act[j] = 1.0 if active[j] else 0.0
     return status, mode

@@ -15,10 +15,9 @@ solve of its own, so both backends take the same decisions (``docs/safety.md``, 
 - ``fallback``: even the cardioid (or the capture disk's) row is infeasible in the box, or an answer
   failed its recheck. The action is ``box * sign(G_0)``, the action that does most for that row.
 
-The result of one projection is one float64 record of ``N_RES`` entries (:data:`RESULT_FIELDS`), owned
-here: the safe action, the proposed action, the rows' violations, the barrier values, their second-order
+The result of one projection is one float64 record of ``N_RES`` entries (:data:`RESULT`), owned here: the safe action, the proposed action, the rows' violations, the barrier values, their second-order
 forms, the lock certificate, the half-angle used, the certificate memory, the correction and the active
-rows. Callers read it through :func:`result_fields` (Python) or the compiled accessors
+rows. Callers read it through :data:`RESULT` or :func:`result_fields` (Python) or the compiled accessors
 (:func:`result_memory`, :func:`result_u`, ...), not by offset.
 """
 
@@ -34,7 +33,7 @@ from shields import margins
 from shields.qp.active_set import N_CONSTRAINTS
 from shields.qp.relaxed import N_QP_BWORK, N_QP_IWORK, N_QP_WORK, _solve_mode
 from shields.qp.rows import (CAPTURE, KEEPOUT, N_ROW_WORK, fallback_action, lock_certified, mode_rows_work,
-                             normalized_rows_work, row_violation)
+                             normalized_rows_work, row_violation, split_rows, split_values)
 from slider_gym.barriers import WRAP_DIRECT, wrap_heading
 from slider_gym.jit import kernel
 
@@ -52,88 +51,93 @@ AUTO_LOCK = -1.0
 # ----------------------------------------------------------------- the result record
 OB_B1, OB_B2, OB_B3, OB_LOCK_CERT, OB_TV, OB_MEMORY = range(6)
 N_OUTB = 6
-"""Layout of the record's ``b`` block (:func:`result_fields`' ``b_block``): the second-order barriers, the
-lock certificate at the config's ``theta_v`` (1.0 / 0.0), the half-angle the rows used [rad], and the
-certificate memory for the next period."""
-R_U, R_UP, R_SLACK, R_H, R_B = 0, 3, 6, 9, 12
-R_CORRECTION = R_B + N_OUTB
-R_ACTIVE = R_CORRECTION + 1
-N_RES = R_ACTIVE + 3
-"""The size of one projection's result record; the ``R_*`` offsets are this module's own."""
-RESULT_FIELDS = ("u", "u_policy", "slack", "h", "b", "b_block", "lock_certified", "theta_v", "memory", "correction",
-                 "active")
+"""Layout of the record's ``b`` block (``RESULT.b_block``, and :attr:`shields.BatchResult.b`): the
+second-order barriers, the lock certificate at the config's ``theta_v`` (1.0 / 0.0), the half-angle the rows
+used [rad], and the certificate memory for the next period."""
+_R_U, _R_UP, _R_SLACK, _R_H, _R_B = 0, 3, 6, 9, 12
+_R_CORRECTION = _R_B + N_OUTB
+_R_ACTIVE = _R_CORRECTION + 1
+N_RES = _R_ACTIVE + 3
+"""The size of one projection's result record (float64)."""
 
 
-class ResultFields(NamedTuple):
-    """Views of result records ``res`` (..., ``N_RES``): writing into a view writes the record.
+class ResultIndex(NamedTuple):
+    """Where each field of a result record is: index a record ``res`` (..., ``N_RES``) with
+    ``res[..., RESULT.u]``. ``u``, ``u_policy``, ``slack``, ``h``, ``b`` (3 each) [m/s, rad/s; the rows'
+    units; m^4, rad]; ``b_block`` (``N_OUTB``) the ``b`` block with the certificate, half-angle and memory;
+    ``lock_certified`` (1.0 / 0.0), ``theta_v`` [rad], ``memory`` (an integer, stored as float64),
+    ``correction`` ``|u - u_policy|``; ``active`` (3) the active rows as 1.0 / 0.0."""
 
-    ``u``, ``u_policy``, ``slack``, ``h``, ``b`` (..., 3) [m/s, rad/s; the rows' units; m^4, rad]; ``b_block``
-    (..., ``N_OUTB``) the ``b`` block with the certificate, half-angle and memory; ``lock_certified``,
-    ``theta_v`` [rad], ``memory`` (...) as stored (float64; ``lock_certified`` 1.0 / 0.0); ``correction``
-    (...) ``|u - u_policy|``; ``active`` (..., 3) the active rows as 1.0 / 0.0.
-    """
-
-    u: np.ndarray
-    u_policy: np.ndarray
-    slack: np.ndarray
-    h: np.ndarray
-    b: np.ndarray
-    b_block: np.ndarray
-    lock_certified: np.ndarray
-    theta_v: np.ndarray
-    memory: np.ndarray
-    correction: np.ndarray
-    active: np.ndarray
+    u: slice
+    u_policy: slice
+    slack: slice
+    h: slice
+    b: slice
+    b_block: slice
+    lock_certified: int
+    theta_v: int
+    memory: int
+    correction: int
+    active: slice
 
 
-def result_fields(res: np.ndarray) -> ResultFields:
-    """The fields of the result records ``res`` (..., ``N_RES``) as views (Python callers; kernels use the
-    compiled accessors)."""
+RESULT = ResultIndex(slice(_R_U, _R_U + 3), slice(_R_UP, _R_UP + 3), slice(_R_SLACK, _R_SLACK + 3),
+                     slice(_R_H, _R_H + 3), slice(_R_B, _R_B + 3), slice(_R_B, _R_B + N_OUTB), _R_B + OB_LOCK_CERT,
+                     _R_B + OB_TV, _R_B + OB_MEMORY, _R_CORRECTION, slice(_R_ACTIVE, _R_ACTIVE + 3))
+"""The result record's layout, the one definition: :class:`ResultIndex`."""
+
+
+def result_fields(res: np.ndarray) -> ResultIndex:
+    """Views of every field of the result records ``res`` (..., ``N_RES``), by :data:`RESULT`'s names (a
+    :class:`ResultIndex` holding arrays): writing into a view writes the record."""
     if res.shape[-1] != N_RES:
         raise ValueError(f"res must have last axis N_RES = {N_RES}, got shape {res.shape}")
-    return ResultFields(res[..., R_U:R_U + 3], res[..., R_UP:R_UP + 3], res[..., R_SLACK:R_SLACK + 3],
-                        res[..., R_H:R_H + 3], res[..., R_B:R_B + 3], res[..., R_B:R_B + N_OUTB],
-                        res[..., R_B + OB_LOCK_CERT], res[..., R_B + OB_TV], res[..., R_B + OB_MEMORY],
-                        res[..., R_CORRECTION], res[..., R_ACTIVE:R_ACTIVE + 3])
+    return ResultIndex(*(res[..., at] for at in RESULT))
 
 
 @njit(cache=True, inline="always")
 def result_u(res):
     """The safe action's view (3,) of one record."""
-    return res[R_U:R_U + 3]
+    return res[_R_U:_R_U + 3]
 
 
 @njit(cache=True, inline="always")
 def result_u_policy(res):
     """The proposed action's view (3,) of one record."""
-    return res[R_UP:R_UP + 3]
+    return res[_R_UP:_R_UP + 3]
+
+
+@njit(cache=True, inline="always")
+def result_active(res):
+    """The active rows' view (3,) of one record (1.0 / 0.0)."""
+    return res[_R_ACTIVE:_R_ACTIVE + 3]
 
 
 @njit(cache=True, inline="always")
 def result_b_block(res):
     """The ``b`` block's view (``N_OUTB``,) of one record."""
-    return res[R_B:R_B + N_OUTB]
+    return res[_R_B:_R_B + N_OUTB]
 
 
 @njit(cache=True, inline="always")
 def result_memory(res):
     """The certificate memory of one record, as an int."""
-    return int(res[R_B + OB_MEMORY])
+    return int(res[_R_B + OB_MEMORY])
 
 
 @njit(cache=True, inline="always")
 def result_lock_certified(res):
     """The lock certificate of one record, as stored (1.0 / 0.0)."""
-    return res[R_B + OB_LOCK_CERT]
+    return res[_R_B + OB_LOCK_CERT]
 
 
 @njit(cache=True, inline="always")
 def set_correction(res):
     """Write ``|u - u_policy|`` into one record (``sqrt`` of the sum of squares in index order, as
     ``numpy.linalg.norm``); returns whether ``u`` differs from ``u_policy`` in any component."""
-    d0, d1, d2 = res[R_U] - res[R_UP], res[R_U + 1] - res[R_UP + 1], res[R_U + 2] - res[R_UP + 2]
-    res[R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    return (res[R_U] != res[R_UP]) or (res[R_U + 1] != res[R_UP + 1]) or (res[R_U + 2] != res[R_UP + 2])
+    d0, d1, d2 = res[_R_U] - res[_R_UP], res[_R_U + 1] - res[_R_UP + 1], res[_R_U + 2] - res[_R_UP + 2]
+    res[_R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return (res[_R_U] != res[_R_UP]) or (res[_R_U + 1] != res[_R_UP + 1]) or (res[_R_U + 2] != res[_R_UP + 2])
 
 
 # ----------------------------------------------------------------- the ladder
@@ -202,8 +206,8 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
     none is feasible does the shield relax the lock rows (where the keep-out's set is certified), then
     fall back.
     """
-    out_u, out_slack, out_h, out_b = res[R_U:R_U + 3], res[R_SLACK:R_SLACK + 3], res[R_H:R_H + 3], \
-        res[R_B:R_B + N_OUTB]
+    out_u, out_slack, out_h, out_b = res[_R_U:_R_U + 3], res[_R_SLACK:_R_SLACK + 3], res[_R_H:_R_H + 3], \
+        res[_R_B:_R_B + N_OUTB]
     if not -WRAP_DIRECT <= state[2] <= WRAP_DIRECT:
         # a heading beyond WRAP_DIRECT is reduced exactly (the same pose): the rows advance it within the period
         x = wf[N_PROJ_WORK - 6:N_PROJ_WORK]
@@ -216,10 +220,12 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
         wf[j] = 0.0
     for j in range(9):
         wb[j] = False
-    Gk, rbk, boxk = wf[0:9].reshape((3, 3)), wf[9:12], wf[12:18]
-    hv, bv, dh, db = wf[18:21], wf[21:24], wf[24:27], wf[27:30]
-    Gc, rbc, boxc = wf[30:39].reshape((3, 3)), wf[39:42], wf[42:48]
-    hc, bc, dhc, dbc = wf[48:51], wf[51:54], wf[54:57], wf[57:60]
+    rows_k, vals_k = wf[0:18], wf[18:30].reshape((4, 3))  # the keep-out mode's rows and values
+    rows_c, vals_c = wf[30:48], wf[48:60].reshape((4, 3))  # the capture mode's
+    Gk, rbk, boxk = split_rows(rows_k)
+    hv, bv, dh, db = split_values(vals_k)
+    Gc, rbc, boxc = split_rows(rows_c)
+    hc, bc, dhc, dbc = split_values(vals_c)
     A = wf[60:105].reshape((N_CONSTRAINTS, 5))  # normalised rows; columns 3, 4 are the relaxed QP's slacks
     b = wf[105:114]
     u_try = wf[114:117]
@@ -231,14 +237,14 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
     theta_v = sp[margins.P_THETA_V]
     mem_lock = (memory & MEM_LOCK) != 0
     if tv < 0.0:
-        mode_rows_work(KEEPOUT, state, port, theta_v, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 0, rw, 0)
+        mode_rows_work(KEEPOUT, state, port, theta_v, sp, rows_k, vals_k, okk, 0, rw, 0)
         if not (mem_lock or lock_certified(hv, bv, dh, db, okk, 0.0)):
             tv = sp[margins.P_THETA_V_BAR]
-            mode_rows_work(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 1, rw, 0)
+            mode_rows_work(KEEPOUT, state, port, tv, sp, rows_k, vals_k, okk, 1, rw, 0)
         else:
             tv = theta_v
     else:
-        mode_rows_work(KEEPOUT, state, port, tv, sp, Gk, rbk, boxk, hv, bv, dh, db, okk, 0, rw, 0)
+        mode_rows_work(KEEPOUT, state, port, tv, sp, rows_k, vals_k, okk, 0, rw, 0)
     for i in range(3):
         out_h[i] = hv[i]
         out_b[i] = bv[i]
@@ -267,7 +273,7 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
             for j in range(3):
                 out_u[j], active[j] = u_try[j], act_try[j]
     if inside:
-        mode_rows_work(CAPTURE, state, port, tv, sp, Gc, rbc, boxc, hc, bc, dhc, dbc, okc, 0, rw, 0)
+        mode_rows_work(CAPTURE, state, port, tv, sp, rows_c, vals_c, okc, 0, rw, 0)
         cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
         if cap_ok:
             normalized_rows_work(Gc, rbc, boxc, A, b, enabled)

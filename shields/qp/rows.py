@@ -53,15 +53,41 @@ def mode_box(mode, state, port, sp, box, pb, rel):
         margins.period_box_bounds(state, port, box, sp, pb, rel)
 
 
+N_MODE_ROWS = 18
+"""The size of a mode's rows block: ``G`` (3 x 3, row-major), ``rb`` (3,), ``box`` (6,), read with
+:func:`split_rows`."""
+N_ROW_VALUES = 12
+"""The size of a mode's values block (4, 3): per row ``h``, ``B``, ``dh``, ``dB``, read with
+:func:`split_values`."""
+
+
+@njit(cache=True, inline="always")
+def split_rows(rows):
+    """Views ``(G (3, 3), rb (3,), box (6,))`` of a rows block (``N_MODE_ROWS``,)."""
+    return rows[0:9].reshape((3, 3)), rows[9:12], rows[12:18]
+
+
+@njit(cache=True, inline="always")
+def split_values(vals):
+    """Views ``(hv, bv, dh, db)`` (3,) each of a values block (4, 3)."""
+    return vals[0], vals[1], vals[2], vals[3]
+
+
 @njit(cache=True)
-def mode_rows(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first=0):
-    """:func:`mode_rows_work` with its own scratch; ``first = 1`` recomputes everything but row 0 (the box
-    and the period's bounds too)."""
+def mode_rows(mode, state, port, tv, sp, first=0):
+    """:func:`mode_rows_work` with its own scratch and outputs: returns ``(G, rb, box, hv, bv, dh, db, ok)``
+    (views of fresh blocks); ``first = 1`` computes the box and the period's bounds, then the rows from 1
+    on (row 0 is left zero and off)."""
+    rows = np.zeros(N_MODE_ROWS)
+    vals = np.empty((4, 3))
+    ok = np.zeros(3, dtype=np.bool_)
     work = np.empty(N_ROW_WORK)
     if first > 0:
-        mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, 0, work, 1)
-    mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first, work, 0)
-    return True
+        mode_rows_work(mode, state, port, tv, sp, rows, vals, ok, 0, work, 1)
+    mode_rows_work(mode, state, port, tv, sp, rows, vals, ok, first, work, 0)
+    G, rb, box = split_rows(rows)
+    hv, bv, dh, db = split_values(vals)
+    return G, rb, box, hv, bv, dh, db, ok
 
 
 N_ROW_WORK = 31
@@ -69,7 +95,7 @@ N_ROW_WORK = 31
 
 
 @kernel
-def mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, first, work, only_bounds):
+def mode_rows_work(mode, state, port, tv, sp, rows, vals, ok, first, work, only_bounds):
     """The barrier rows and the box of one mode, at the state estimate ``state`` and the port ``port``
     (4,) ``(p_x, p_y, v_x, v_y)`` [m, m/s] (:data:`shields.margins.NO_PORT` for the paper's fixed port).
 
@@ -85,16 +111,19 @@ def mode_rows_work(mode, state, port, tv, sp, G, rb, box, hv, bv, dh, db, ok, fi
     need not be considered once the port is reached; their gradients are singular
     there).
 
-    Fills ``G`` (3, 3) and ``rb`` (3,) (a row that is off has ``G_i = 0``, ``rb_i =
-    -inf``), ``box`` (6,) (the lower bounds of ``u``, then the upper ones), and per row
-    the barrier value ``hv``, its second-order form ``bv``, and the estimate-error
-    bounds ``dh``, ``db``, and whether it is defined, ``ok``.
+    Fills the rows block ``rows`` (``N_MODE_ROWS``, :func:`split_rows`): ``G`` (3, 3) and ``rb`` (3,) (a
+    row that is off has ``G_i = 0``, ``rb_i = -inf``), ``box`` (6,) (the lower bounds of ``u``, then the
+    upper ones); the values block ``vals`` (4, 3, :func:`split_values`): per row the barrier value ``hv``,
+    its second-order form ``bv``, and the estimate-error bounds ``dh``, ``db``; and whether each row is
+    defined, ``ok`` (3,) bool.
 
     ``work`` (``N_ROW_WORK``,) is scratch that keeps the period's bounds between calls: with ``first = 1``
     only the rows from 1 on are (re)computed (the lock rows at another half-angle; row 0, the box and the
     period's bounds do not depend on it), from the bounds a previous call with ``first = 0`` left in
     ``work`` for the same state, port and mode. With ``only_bounds`` only the box and those bounds.
     """
+    G, rb, box = split_rows(rows)
+    hv, bv, dh, db = split_values(vals)
     margin = sp[margins.P_MARGIN]
     # scratch: the margin's terms, a gradient, the period's bounds, the barrier's local form
     diag, g, pb, rel, loc = work[0:8], work[8:11], work[11:20], work[20:24], work[24:31]
