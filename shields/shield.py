@@ -37,7 +37,7 @@ class ShieldResult:
     or to the caller's arrays); the fields cannot be reassigned (the arrays are views of that buffer, so writing
     into one changes the result).
 
-    The fields are views of one float buffer (``shields.qp``'s ``R_*`` layout, the one
+    The fields are views of one float buffer (a result record, ``shields.qp.RESULT``'s layout, the one
     :func:`shields.qp.project_record` fills), so that :meth:`Shield.project` builds a
     result without copying: ``ShieldResult(u=..., ...)`` packs the fields given into
     such a buffer, :meth:`replace` returns a copy with some of them changed.
@@ -73,17 +73,17 @@ class ShieldResult:
         if bool(in_capture) != (mode == qp.MODE_NAMES[qp.CAPTURE]):
             raise ValueError(f"in_capture ({in_capture!r}) must say whether mode ({mode!r}) is the capture mode")
         res = np.zeros(qp.N_RES)
-        for key, at, value in (("u", qp.R_U, u), ("u_policy", qp.R_UP, u_policy), ("h", qp.R_H, h),
-                               ("slack", qp.R_SLACK, slack), ("b", qp.R_B, b), ("active", qp.R_ACTIVE, active)):
+        for key, at, value in (("u", _AT.u, u), ("u_policy", _AT.u_policy, u_policy), ("h", _AT.h, h),
+                               ("slack", _AT.slack, slack), ("b", _AT.b, b), ("active", _AT.active, active)):
             arr = np.asarray(value, dtype=np.bool_ if key == "active" else np.float64)
             if arr.shape != (3,):
                 raise ValueError(f"{key} must have shape (3,), got {arr.shape}")
-            res[at:at + 3] = arr
-        res[qp.R_B + qp.OB_TV] = theta_v
-        res[qp.R_B + qp.OB_LOCK_CERT] = 1.0 if lock_certified else 0.0
-        res[qp.R_B + qp.OB_MEMORY] = _memory(memory)
-        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()
-        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            res[at] = arr
+        res[_AT.theta_v] = theta_v
+        res[_AT.lock_certified] = 1.0 if lock_certified else 0.0
+        res[_AT.memory] = _memory(memory)
+        d = (res[_AT.u] - res[_AT.u_policy]).tolist()
+        res[_AT.correction] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         self._res, self._status, self._mode = res, qp.STATUS_NAMES.index(status), qp.MODE_NAMES.index(mode)
 
     @classmethod
@@ -93,19 +93,19 @@ class ShieldResult:
         r._res, r._status, r._mode = res, status, mode
         return r
 
-    u = property(lambda self: self._res[qp.R_U:qp.R_U + 3], doc="(3,) the safe action.")
-    u_policy = property(lambda self: self._res[qp.R_UP:qp.R_UP + 3], doc="(3,) the proposed action.")
-    h = property(lambda self: self._res[qp.R_H:qp.R_H + 3], doc="(3,) the barrier values.")
-    slack = property(lambda self: self._res[qp.R_SLACK:qp.R_SLACK + 3], doc="(3,) each row's violation by u.")
-    b = property(lambda self: self._res[qp.R_B:qp.R_B + 3], doc="(3,) the second-order barriers.")
-    active = property(lambda self: self._res[qp.R_ACTIVE:qp.R_ACTIVE + 3] != 0.0, doc="(3,) bool, the active rows.")
+    u = property(lambda self: self._res[_AT.u], doc="(3,) the safe action.")
+    u_policy = property(lambda self: self._res[_AT.u_policy], doc="(3,) the proposed action.")
+    h = property(lambda self: self._res[_AT.h], doc="(3,) the barrier values.")
+    slack = property(lambda self: self._res[_AT.slack], doc="(3,) each row's violation by u.")
+    b = property(lambda self: self._res[_AT.b], doc="(3,) the second-order barriers.")
+    active = property(lambda self: self._res[_AT.active] != 0.0, doc="(3,) bool, the active rows.")
     status = property(lambda self: qp.STATUS_NAMES[self._status], doc="optimal, relaxed or fallback.")
     mode = property(lambda self: qp.MODE_NAMES[self._mode], doc="keepout or capture.")
     in_capture = property(lambda self: self._mode == qp.CAPTURE, doc="whether the capture rule was in force.")
-    theta_v = property(lambda self: float(self._res[qp.R_B + qp.OB_TV]), doc="the half-angle used [rad].")
-    lock_certified = property(lambda self: bool(self._res[qp.R_B + qp.OB_LOCK_CERT] > 0.5),
+    theta_v = property(lambda self: float(self._res[_AT.theta_v]), doc="the half-angle used [rad].")
+    lock_certified = property(lambda self: bool(self._res[_AT.lock_certified] > 0.5),
                               doc="whether the estimate certifies the lock.")
-    memory = property(lambda self: int(self._res[qp.R_B + qp.OB_MEMORY]), doc="the certificate memory.")
+    memory = property(lambda self: int(self._res[_AT.memory]), doc="the certificate memory.")
 
     def replace(self, **changes) -> "ShieldResult":
         """A new result with the fields named in ``changes`` replaced (as ``dataclasses.replace``)."""
@@ -140,7 +140,8 @@ class BatchResult:
 
     ``status`` holds codes 0 optimal, 1 relaxed, 2 fallback (``qp.STATUS_NAMES``),
     ``mode`` codes 0 keepout, 1 capture (``qp.MODE_NAMES``); ``b`` is (N, qp.N_OUTB): B1,
-    B2, B3, the lock certificate as 0.0 / 1.0, and the half-angle used (also in ``theta_v``).
+    B2, B3, the lock certificate as 0.0 / 1.0, the half-angle used (also in ``theta_v``) and the memory;
+    ``lock_certified`` (N,) bool and ``memory`` (N,) int64 are those of :class:`ShieldResult`.
     """
 
     u: np.ndarray
@@ -153,6 +154,8 @@ class BatchResult:
     theta_v: np.ndarray
     mode: np.ndarray
     b: np.ndarray
+    lock_certified: np.ndarray
+    memory: np.ndarray
 
     @property
     def correction(self) -> np.ndarray:
@@ -169,8 +172,7 @@ class BatchResult:
         return ShieldResult(self.u[i].copy(), self.u_policy[i].copy(), qp.STATUS_NAMES[self.status[i]],
                             self.h[i].copy(), self.active[i].copy(), self.slack[i].copy(),
                             bool(self.in_capture[i]), float(self.theta_v[i]), qp.MODE_NAMES[self.mode[i]],
-                            self.b[i, :3].copy(), bool(self.b[i, qp.OB_LOCK_CERT] > 0.5),
-                            int(self.b[i, qp.OB_MEMORY]))
+                            self.b[i, :3].copy(), bool(self.lock_certified[i]), int(self.memory[i]))
 
 
 _FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
@@ -181,6 +183,7 @@ than it saves)."""
 
 _NDARRAY, _F64, _F32, _SHAPE6, _SHAPE3 = np.ndarray, np.dtype(np.float64), np.dtype(np.float32), (6,), (3,)
 _clock = time.perf_counter
+_AT = qp.RESULT  # where each field of a result record is
 
 
 def _memory(memory) -> int:
@@ -341,15 +344,13 @@ class Shield:
             return ShieldResult._of(res, status, mode)
         pt = self._port(port)
         active = np.zeros(3, dtype=np.bool_)
-        res[qp.R_UP:qp.R_UP + 3] = up
-        status, mode = self._cvx.project(x, pt, res[qp.R_UP:qp.R_UP + 3], tv, mem, res[qp.R_U:qp.R_U + 3],
-                                         active, res[qp.R_SLACK:qp.R_SLACK + 3], res[qp.R_H:qp.R_H + 3],
-                                         res[qp.R_B:qp.R_B + qp.N_OUTB])
+        res[_AT.u_policy] = up
+        status, mode = self._cvx.project(x, pt, res[_AT.u_policy], tv, mem, res, active)
         self.solve_time += _clock() - t0
         self.solve_count += 1
-        res[qp.R_ACTIVE:qp.R_ACTIVE + 3] = active
-        d = (res[qp.R_U:qp.R_U + 3] - res[qp.R_UP:qp.R_UP + 3]).tolist()  # as project_packed: inf past 1e154
-        res[qp.R_CORRECTION] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        res[_AT.active] = active
+        d = (res[_AT.u] - res[_AT.u_policy]).tolist()  # as project_packed: inf past 1e154
+        res[_AT.correction] = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         return ShieldResult._of(res, status, mode)
 
     def _need_port(self, name: str) -> None:
@@ -416,23 +417,23 @@ class Shield:
             bad = ~((tv > 0.0) & (tv < np.pi / 2))
             if np.any(bad):
                 raise ValueError(f"theta_v must be finite and in (0, pi/2); got {tv[bad][0]!r}")
-        out_u, out_act = np.empty((n, 3)), np.zeros((n, 3), dtype=np.bool_)
-        out_s, out_h, out_b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, qp.N_OUTB))
+        res, out_act = np.empty((n, qp.N_RES)), np.zeros((n, 3), dtype=np.bool_)
         out_st, out_md = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         mem = np.zeros(n, dtype=np.int64) if memory is None else _memories(memory, n)
         t0 = time.perf_counter()
         if self._cvx is None:
             run = qp.project_batch_parallel if (n >= PARALLEL_MIN_STATES if parallel is None else parallel) \
                 else qp.project_batch
-            run(x, pts, up, tv, self.params, mem, out_u, out_act, out_s, out_h, out_b, out_st, out_md)
+            run(x, pts, up, tv, self.params, mem, res, out_act, out_st, out_md)
         else:
             for i in range(n):
-                out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), out_u[i],
-                                                         out_act[i], out_s[i], out_h[i], out_b[i])
+                out_st[i], out_md[i] = self._cvx.project(x[i], pts[i], up[i], tv[i], int(mem[i]), res[i], out_act[i])
         self.solve_time += time.perf_counter() - t0
         self.solve_count += n
-        return BatchResult(out_u, up, out_st, out_h, out_act, out_s, out_md == qp.CAPTURE, out_b[:, qp.OB_TV].copy(),
-                           out_md, out_b)
+        f = qp.result_fields(res)
+        return BatchResult(f.u.copy(), up, out_st, f.h.copy(), out_act, f.slack.copy(), out_md == qp.CAPTURE,
+                           f.theta_v.copy(), out_md, f.b_block.copy(), f.lock_certified > 0.5,
+                           f.memory.astype(np.int64))
 
 
 class _CvxpyQP:
@@ -499,87 +500,37 @@ class _CvxpyQP:
             lhs[1:] += self.sigma.value / math.sqrt(self.config.slack_penalty)
         return u, lhs - b[:3] < self.ACTIVE_TOL
 
-    def project(self, x, port, up, tv, memory, out_u, out_active, out_slack, out_h, out_b):
-        p = self.params
-        G = {m: np.zeros((3, 3)) for m in (qp.KEEPOUT, qp.CAPTURE)}
-        rb = {m: np.empty(3) for m in G}
-        box = {m: np.empty(6) for m in G}
-        hv, bv, dh, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-        ok = np.zeros(3, dtype=np.bool_)
-        theta_v = p[margins.P_THETA_V]
-        mem_lock = bool(memory & qp.MEM_LOCK)
-        if tv < 0:
-            qp.mode_rows(qp.KEEPOUT, x, port, theta_v, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
-            cert = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
-            tv = theta_v if cert else p[margins.P_THETA_V_BAR]
-        qp.mode_rows(qp.KEEPOUT, x, port, tv, p, G[qp.KEEPOUT], rb[qp.KEEPOUT], box[qp.KEEPOUT], hv, bv, dh, db, ok)
-        out_h[:] = hv
-        out_b[:3] = bv
-        out_b[qp.OB_LOCK_CERT] = 1.0 if mem_lock or qp.lock_certified(hv, bv, dh, db, ok, theta_v - tv) else 0.0
-        out_b[qp.OB_TV] = tv
-        lock_ok = mem_lock or qp.lock_certified(hv, bv, dh, db, ok, 0.0)
-        keep_ok = bool(ok[0] and hv[0] - dh[0] >= 0 and bv[0] - db[0] >= 0) or bool(memory & qp.MEM_KEEPOUT)
-        margin = p[margins.P_MARGIN]
-        rx, ry = x[0] - port[0], x[1] - port[1]
-        inside = margin > 0 and math.hypot(rx, ry) - p[margins.P_EPS_R] <= p[margins.P_CAPTURE]
-        candidates = []
-        cap_ok = False
-        if not inside or (keep_ok and lock_ok):
-            candidates.append(qp.KEEPOUT)
-        if inside:
-            hc, bc, dhc, dbc, okc = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.zeros(3, dtype=np.bool_)
-            qp.mode_rows(qp.CAPTURE, x, port, tv, p, G[qp.CAPTURE], rb[qp.CAPTURE], box[qp.CAPTURE], hc, bc, dhc, dbc, okc)
-            cap_ok = bool(hc[0] - dhc[0] >= 0 and bc[0] - dbc[0] >= 0) or bool(memory & qp.MEM_CAPTURE)
-            if cap_ok:
-                candidates.append(qp.CAPTURE)
-        systems = {}
-        for m in (qp.KEEPOUT, qp.CAPTURE) if inside else (qp.KEEPOUT,):
-            A, b = np.zeros((qp.N_CONSTRAINTS, 5)), np.empty(qp.N_CONSTRAINTS)
-            enabled = qp.normalized_rows(G[m], rb[m], box[m], A, b)
-            systems[m] = (A, b, enabled)
-        best, status, mode = None, qp.FALLBACK, qp.KEEPOUT
-        for m in candidates:
-            A, b, _ = systems[m]
-            if not all(qp.row_reachable(A, b, i, box[m]) for i in range(3)):
-                continue
-            res = self._solve(self.hard, A, b, box[m], up)
-            if res is not None:
-                scale = max(1.0, float(np.max(np.abs(up))))
-                cost = float(np.sum(((res[0] - up) / scale) ** 2))  # scaled: no overflow at |u_p| = 1e308
-                if best is None or cost < best[0]:
-                    best, status, mode = (cost, *res), qp.OPTIMAL, m
-        if best is None and (not inside or keep_ok):
-            # lexicographic, as qp._solve_mode: the least lock violation (from u_p = 0), then the closest u to u_p
-            A, b, enabled = systems[qp.KEEPOUT]
-            if qp.row_reachable(A, b, 0, box[qp.KEEPOUT]):
-                res = self._solve(self.relaxed, A, b, box[qp.KEEPOUT], np.zeros(3))
-                if res is not None:
-                    best, status, mode = (0.0, *res), qp.RELAXED, qp.KEEPOUT
-                    b2 = b.copy()
-                    viol = b[1:3] - A[1:3, :3] @ res[0]
-                    for i in (1, 2):
-                        if enabled[i] and viol[i - 1] > 0:
-                            b2[i] = b[i] - viol[i - 1] - 4e-16 * (1.0 + abs(b[i]) + viol[i - 1])
-                    res2 = self._solve(self.hard, A[:, :3].copy(), b2, box[qp.KEEPOUT], up)
-                    if res2 is not None:
-                        best = (0.0, *res2)
-        if best is None:
-            mode = qp.CAPTURE if inside and rb[qp.CAPTURE][0] > -np.inf else qp.KEEPOUT
-            qp.fallback_action(G[mode], box[mode], out_u)
-            out_active[:] = False
+    def project(self, x, port, up, tv, memory, res, active):
+        """One projection through the ladder (:func:`shields.qp.ladder.ladder`, the one the fast backend
+        compiles), each QP solved by :meth:`_solve_mode`; writes ``res`` (``qp.N_RES``) and ``active`` (3,),
+        returns ``(status, mode)``."""
+        wf, wi, wb = qp.new_work()
+        return qp.ladder(x, port, up, tv, self.params, memory, res, active, wf, wi, wb, self._solve_mode)
+
+    def _solve_mode(self, A, b, enabled, up, rho, box, relaxed, out_u, out_active, ws, wi, wb):
+        """The ladder's solve of one QP (as :func:`shields.qp.relaxed._solve_mode`, whose scratch ``ws, wi, wb``
+        and ``rho`` it does not use: the problems hold the config's slack penalty): the hard QP, or the relaxed
+        one, lexicographic: the least lock violation (from ``u_p = 0``), then the closest ``u`` to ``u_p`` with
+        the lock rows moved by that violation (stage 1's answer where stage 2 finds none). True if solved."""
+        if not qp.row_reachable(A, b, 0, box):
+            return False
+        if not relaxed:
+            if not (qp.row_reachable(A, b, 1, box) and qp.row_reachable(A, b, 2, box)):
+                return False
+            found = self._solve(self.hard, A, b, box, up)
         else:
-            out_u[:] = best[1]
-            out_active[:] = systems[mode][2] & best[2]
-        qp.row_violation(G[mode], rb[mode], out_u, out_slack)
-        if margin == 0 and rx * rx + ry * ry <= p[margins.P_CAPTURE] ** 2:
-            mode = qp.CAPTURE  # the paper's rows with the lock rows off, as qp.project_one reports it
-        new_memory = 0
-        if margin > 0:
-            if mode == qp.KEEPOUT and status != qp.FALLBACK and keep_ok:
-                new_memory |= qp.MEM_KEEPOUT
-                if status == qp.OPTIMAL and lock_ok and ok[1] and ok[2]:
-                    new_memory |= qp.MEM_LOCK
-            elif mode == qp.CAPTURE and status == qp.OPTIMAL and cap_ok:
-                new_memory |= qp.MEM_CAPTURE
-        out_b[qp.OB_MEMORY] = new_memory
-        return status, mode
+            found = self._solve(self.relaxed, A, b, box, np.zeros(3))
+            if found is not None:
+                b2 = b.copy()
+                viol = b[1:3] - A[1:3, :3] @ found[0]
+                for i in (1, 2):
+                    if enabled[i] and viol[i - 1] > 0:
+                        b2[i] = b[i] - viol[i - 1] - 4e-16 * (1.0 + abs(b[i]) + viol[i - 1])
+                second = self._solve(self.hard, A[:, :3].copy(), b2, box, up)
+                if second is not None:
+                    found = second
+        if found is None:
+            return False
+        out_u[:] = found[0]
+        out_active[:] = enabled & found[1]
+        return True
