@@ -31,6 +31,8 @@ called from Python with float64 numpy arrays.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -248,4 +250,344 @@ def rollout(state: np.ndarray, commands: np.ndarray, dt: float, substeps: int, p
     out[0] = state
     for i in range(n):
         out[i + 1] = propagate(out[i], commands[i], dt, substeps, params)
+    return out
+
+
+# ----------------------------------------------------------------------------------------- the exact period
+# With the model's mass (m_true = m) and no disturbance force, the inner loop cancels the Coriolis terms, and
+# over a period with the body command (v_x^d, v_y^d, w^d) held the plant is three first-order lags:
+#
+#     v_x(s) = v_x^d + (v_x0 - v_x^d) e^{-c1 s},   v_y(s) = v_y^d + (v_y0 - v_y^d) e^{-c2 s},
+#     dw/ds = -k3 w + b3,   k3 = c3 I_zz / I_true,   b3 = k3 w^d + tau / I_true,
+#     w(s) = w0 e^{-k3 s} + b3 phi1(k3, s),   theta(s) = theta0 + w0 phi1(k3, s) + b3 phi2(k3, s),
+#
+# with phi1(k, s) = (1 - e^{-k s}) / k and phi2(k, s) = (k s - 1 + e^{-k s}) / k^2 (s and s^2 / 2 at k = 0).
+# The position is r(s) = r0 + R(theta0) int_0^s R(phi(u)) v(u) du, phi = theta - theta0, which needs
+#
+#     I_lam = int_0^s e^{i phi(u)} e^{-lam u} du    for lam = 0, c1, c2
+#
+# (a complex number: its real and imaginary parts are the integrals of cos phi and sin phi). They are computed
+# by product integration: e^{i phi} is interpolated at the 4 Gauss-Legendre nodes, and the weights are the
+# exact integrals of e^{-lam u} L_j(u) (L_j the Lagrange basis of the nodes), so that a fast lag's layer
+# e^{-c u} at the start of the period is integrated exactly. When the yaw lag is fast (k3 s > LAYER_K3_DT),
+# phi itself has such a layer: phi(u) = w_inf u + D (1 - e^{-k3 u}), w_inf = b3 / k3, D = (w0 - w_inf) / k3,
+# and e^{i phi} = e^{i D} e^{i w_inf u} sum_m (-i D)^m e^{-m k3 u} / m!, each term a smooth factor times an
+# exponential, integrated with the product weights of lam + m k3.
+
+GL_NODES = tuple(float(0.5 * (1.0 + x)) for x in np.polynomial.legendre.leggauss(4)[0])
+"""The 4 Gauss-Legendre nodes on [0, 1] [-]."""
+GL_WEIGHTS = tuple(float(0.5 * w) for w in np.polynomial.legendre.leggauss(4)[1])
+"""Their weights on [0, 1] [-] (sum 1)."""
+
+
+def _lagrange_coefficients() -> np.ndarray:
+    out = np.empty((4, 4))
+    for j in range(4):
+        others = [GL_NODES[i] for i in range(4) if i != j]
+        poly = np.poly(others)[::-1] / np.prod([GL_NODES[j] - x for x in others])  # increasing powers
+        out[j] = poly
+    return out
+
+
+LAGRANGE = _lagrange_coefficients()
+"""``LAGRANGE[j, k]``: the coefficient of ``x^k`` of the Lagrange basis polynomial ``L_j`` of :data:`GL_NODES`."""
+
+N_TERMS = 17
+"""Terms ``m = 0 .. N_TERMS - 1`` of the expansion of the heading's layer (their product weights are stored)."""
+D_MAX = 1.0
+"""The largest ``|D| = |w0 - w_inf| / k3`` [rad] the layer expansion takes (its truncation is then below
+``1 / N_TERMS!``); beyond it the period uses the smooth product rule."""
+LAYER_K3_DT = 0.5
+"""The layer expansion is used when ``k3 t`` exceeds this [-] (the yaw lag's curvature is then too large for
+the interpolation at 4 nodes: 1e-12 m per period at k3 t = 0.9, 5e-15 m at 0.4)..."""
+LAYER_C_DT = 2.0
+"""... or when ``max(c1, c2) t`` exceeds this [-] (the product weights of a fast linear lag then sample
+the yaw lag's curvature at the start of the period, where the interpolation is worst)."""
+TERM_TOL = 1e-18
+"""The expansion stops when its next term can move the position by less than this [m] per m/s of velocity."""
+METHOD_RK4, METHOD_EXACT = 0.0, 1.0
+"""Values of the coefficients' method entry (:data:`X_METHOD`)."""
+
+# The layout of the coefficients (:func:`exact_coefficients`), defined here only.
+X_METHOD, X_T, X_K3, X_TQ, X_E1, X_E2, X_E3, X_P1, X_P2, X_LAYER = range(10)
+X_S = 10                 # the 4 nodes [s]
+X_N1 = X_S + 4           # phi1(k3, s_j) [s]
+X_N2 = X_N1 + 4          # phi2(k3, s_j) [s^2]
+X_W = X_N2 + 4           # the product weights [s]: X_W + (3 m + l) 4 + j, l = 0, 1, 2 for lam = 0, c1, c2
+N_EXACT = X_W + 12 * N_TERMS
+"""Length of the coefficient vector of one plant and one duration."""
+
+
+@njit(cache=True, inline="always")
+def _moments(z):
+    # nu_k(z) = int_0^1 x^k e^{-z x} dx, k = 0..3, accurate for every z >= 0 (series below 2, where the
+    # recurrence would cancel; the upward recurrence above, where it is stable).
+    if z <= 2.0:
+        n0 = n1 = n2 = n3 = 0.0
+        term = 1.0  # (-z)^n / n!
+        for n in range(60):
+            n0 += term / (n + 1)
+            n1 += term / (n + 2)
+            n2 += term / (n + 3)
+            n3 += term / (n + 4)
+            term *= -z / (n + 1)
+            if abs(term) < 1e-18:
+                break
+        return n0, n1, n2, n3
+    e = math.exp(-z)
+    n0 = -math.expm1(-z) / z
+    n1 = (n0 - e) / z
+    n2 = (2.0 * n1 - e) / z
+    n3 = (3.0 * n2 - e) / z
+    return n0, n1, n2, n3
+
+
+@njit(cache=True, inline="always")
+def _phi12(k, t):
+    # phi1(k, t) = t nu_0(k t), phi2(k, t) = t^2 (nu_0 - nu_1)(k t): without cancellation at any k t >= 0
+    n0, n1, _, _ = _moments(k * t)
+    return t * n0, t * t * (n0 - n1)
+
+
+@njit(cache=True, inline="always")
+def _cos_sin(x):
+    # cos, sin; by their Taylor polynomials for |x| <= 0.25 (truncation below 1e-22), which the node angles
+    # within a period are, so that a period evaluates one sine/cosine pair
+    if abs(x) <= 0.25:
+        x2 = x * x
+        c = 1.0 + x2 * (-1.0 / 2 + x2 * (1.0 / 24 + x2 * (-1.0 / 720 + x2 * (1.0 / 40320 + x2 * (
+            -1.0 / 3628800 + x2 * (1.0 / 479001600 + x2 * (-1.0 / 87178291200)))))))
+        s = x * (1.0 + x2 * (-1.0 / 6 + x2 * (1.0 / 120 + x2 * (-1.0 / 5040 + x2 * (1.0 / 362880 + x2 * (
+            -1.0 / 39916800 + x2 * (1.0 / 6227020800 + x2 * (-1.0 / 1307674368000))))))))
+        return c, s
+    return math.cos(x), math.sin(x)
+
+
+@kernel
+def exact_applies(params):
+    """Whether the plant ``params`` (5- or 10-vector, module docstring) has the closed form of
+    :func:`propagate_exact6`: the model's mass and no disturbance force (an inertia ratio and a torque are
+    allowed)."""
+    if params.shape[0] < 10:
+        return True
+    return params[5] == params[0] and params[7] == 0.0 and params[8] == 0.0
+
+
+@kernel
+def exact_coefficients_into(params, t, out):
+    """Write the coefficients of the exact propagation over a duration ``t`` into ``out``.
+
+    Parameters
+    ----------
+    params : (5,) or (10,) float64
+        The plant (module docstring); :func:`exact_applies` must hold.
+    t : float
+        The duration [s], >= 0: the control period, or a time within it (the state at that time).
+    out : (N_EXACT,) float64
+        The coefficients (layout ``X_*``): the decays ``e^{-c1 t}``, ``e^{-c2 t}``, ``e^{-k3 t}`` [-],
+        ``phi1(k3, t)`` [s], ``phi2(k3, t)`` [s^2], the nodes ``s_j`` [s] with ``phi1, phi2`` there, and the
+        product weights ``int_0^t e^{-lam s} L_j(s) ds`` [s].
+    """
+    m, izz, c1, c2, c3 = params[0], params[1], params[2], params[3], params[4]
+    it, tau = (params[6], params[9]) if params.shape[0] >= 10 else (izz, 0.0)
+    k3 = c3 * izz / it
+    out[X_METHOD] = METHOD_EXACT
+    out[X_T] = t
+    out[X_K3] = k3
+    out[X_TQ] = tau / it
+    out[X_E1] = math.exp(-c1 * t)
+    out[X_E2] = math.exp(-c2 * t)
+    out[X_E3] = math.exp(-k3 * t)
+    out[X_P1], out[X_P2] = _phi12(k3, t)
+    out[X_LAYER] = 1.0 if k3 > 0.0 and (k3 * t > LAYER_K3_DT or max(c1, c2) * t > LAYER_C_DT) else 0.0
+    for j in range(4):
+        s = GL_NODES[j] * t
+        out[X_S + j] = s
+        out[X_N1 + j], out[X_N2 + j] = _phi12(k3, s)
+    for mm in range(N_TERMS):
+        for lam_i in range(3):
+            lam = (0.0, c1, c2)[lam_i] + mm * k3
+            base = X_W + (3 * mm + lam_i) * 4
+            if lam == 0.0:
+                for j in range(4):
+                    out[base + j] = GL_WEIGHTS[j] * t
+                continue
+            n0, n1, n2, n3 = _moments(lam * t)
+            for j in range(4):
+                out[base + j] = t * (LAGRANGE[j, 0] * n0 + LAGRANGE[j, 1] * n1 + LAGRANGE[j, 2] * n2
+                                     + LAGRANGE[j, 3] * n3)
+
+
+def _check_plant(params, t) -> np.ndarray:
+    p = np.asarray(params, dtype=np.float64)
+    if p.shape not in ((5,), (10,)):
+        raise ValueError(f"params must be a plant 5-vector or 10-vector (slider_gym.dynamics), got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"params must be finite, got {p.tolist()}")
+    if not (p[0] > 0 and p[1] > 0 and (p.shape[0] == 5 or (p[5] > 0 and p[6] > 0))):
+        raise ValueError(f"params: the masses and inertias must be > 0, got {p.tolist()}")
+    if np.any(p[2:5] < 0):
+        raise ValueError(f"params: the gains c1, c2, c3 must be >= 0, got {p[2:5].tolist()}")
+    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(t) or t < 0:
+        raise ValueError(f"the duration must be a finite number >= 0 [s], got {t!r}")
+    return p
+
+
+def exact_coefficients(params, t: float) -> np.ndarray:
+    """The coefficients of the exact propagation of the plant ``params`` over ``t`` [s] (for :func:`propagate_exact6`).
+
+    Precompute them once per plant and control period (and per time within the period for dense checks):
+    they hold every exponential of the period. Raises ``ValueError`` for a malformed plant or duration, and
+    for a plant without the closed form (a mass mismatch or a disturbance force: :func:`exact_applies`);
+    :func:`period_coefficients` chooses RK4 for those instead.
+
+    Returns
+    -------
+    (N_EXACT,) float64
+        The layout ``X_*`` of this module.
+    """
+    p = _check_plant(params, t)
+    if not exact_applies(p):
+        raise ValueError(f"the plant {p.tolist()} has a mass mismatch (m_true = {p[5]!r} != m = {p[0]!r}) or a "
+                         f"disturbance force ({p[7]!r}, {p[8]!r}) N: it has no closed form; integrate it with RK4")
+    out = np.empty(N_EXACT)
+    exact_coefficients_into(p, float(t), out)
+    return out
+
+
+INTEGRATORS = ("exact", "rk4")
+"""The plant integrators: ``"exact"`` (:func:`propagate_exact6` where it holds, RK4 otherwise) and ``"rk4"``."""
+
+
+def period_coefficients(params, dt: float, integrator: str = "exact") -> np.ndarray:
+    """The coefficients :func:`propagate_period6` takes for the plant ``params`` over ``dt`` [s].
+
+    With ``integrator="exact"`` and a plant that has the closed form (:func:`exact_applies`) they are
+    :func:`exact_coefficients`; otherwise (``"rk4"``, or a mass mismatch or a disturbance force) the vector
+    says RK4 (``X_METHOD`` is ``METHOD_RK4``, the rest zero). Same length either way, so a batch of plants
+    is one (N, N_EXACT) array.
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+    p = _check_plant(params, dt)
+    if integrator == "exact" and exact_applies(p):
+        return exact_coefficients(p, dt)
+    out = np.zeros(N_EXACT)
+    out[X_METHOD] = METHOD_RK4
+    return out
+
+
+def dense_coefficients(params, dt: float, n: int) -> np.ndarray:
+    """:func:`exact_coefficients` at the ``n`` times ``dt i / n``, ``i = 1..n`` (the last exactly ``dt``):
+    (n, N_EXACT). :func:`propagate_exact6` with row ``i - 1`` from the period's start state gives the state at
+    ``dt i / n``, each exactly (no error carried from one time to the next)."""
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    out = np.empty((n, N_EXACT))
+    for i in range(1, n + 1):
+        out[i - 1] = exact_coefficients(params, dt if i == n else dt * i / n)
+    return out
+
+
+@kernel
+def propagate_exact6(state, cx, cy, cw, coeffs):
+    """The plant's state after the duration of ``coeffs`` under the held body command, by its closed form.
+
+    Parameters
+    ----------
+    state : (6,) float64
+        The 6-state at the start (module docstring).
+    cx, cy, cw : float
+        The held body command ``(v_x^d [m/s], v_y^d [m/s], w^d [rad/s])``.
+    coeffs : (N_EXACT,) float64
+        :func:`exact_coefficients` of the plant and the duration.
+
+    Returns
+    -------
+    tuple of 6 floats
+        The 6-state at the end, as :func:`propagate_body6` (the heading is not wrapped). The velocities and
+        the heading are the closed forms; the position is the product-Gauss rule of the module's comment
+        (exact to rounding for the smooth integrand at 4 nodes, see docs/environment.md).
+    """
+    t, k3, tq = coeffs[X_T], coeffs[X_K3], coeffs[X_TQ]
+    x0, x1, x2, x3, x4, x5 = state[0], state[1], state[2], state[3], state[4], state[5]
+    ex, ey = x3 - cx, x4 - cy
+    b3 = k3 * cw + tq
+    p1, p2 = coeffs[X_P1], coeffs[X_P2]
+    vx = cx + ex * coeffs[X_E1]
+    vy = cy + ey * coeffs[X_E2]
+    w = x5 * coeffs[X_E3] + b3 * p1
+    th = x2 + (x5 * p1 + b3 * p2)
+    # I_lam = a_l + i b_l for lam = 0, c1, c2
+    a0 = b0 = a1 = b1 = a2 = b2 = 0.0
+    layer = False
+    winf = dd = 0.0
+    if coeffs[X_LAYER] != 0.0:
+        winf = cw + tq / k3
+        dd = (x5 - winf) / k3
+        layer = abs(dd) <= D_MAX
+    if layer:
+        c_0, s_0 = _cos_sin(winf * coeffs[X_S])
+        c_1, s_1 = _cos_sin(winf * coeffs[X_S + 1])
+        c_2, s_2 = _cos_sin(winf * coeffs[X_S + 2])
+        c_3, s_3 = _cos_sin(winf * coeffs[X_S + 3])
+        qr, qi = 1.0, 0.0  # (-i D)^m / m!
+        for mm in range(N_TERMS):
+            for lam_i in range(3):
+                b = X_W + (3 * mm + lam_i) * 4
+                w0_, w1_, w2_, w3_ = coeffs[b], coeffs[b + 1], coeffs[b + 2], coeffs[b + 3]
+                sr = w0_ * c_0 + w1_ * c_1 + w2_ * c_2 + w3_ * c_3
+                si = w0_ * s_0 + w1_ * s_1 + w2_ * s_2 + w3_ * s_3
+                tr, ti = qr * sr - qi * si, qr * si + qi * sr
+                if lam_i == 0:
+                    a0 += tr
+                    b0 += ti
+                elif lam_i == 1:
+                    a1 += tr
+                    b1 += ti
+                else:
+                    a2 += tr
+                    b2 += ti
+            qr, qi = qi * dd / (mm + 1), -qr * dd / (mm + 1)
+            # the next term moves the position by at most |q| int_0^t e^{-(m+1) k3 s} ds (per m/s of velocity)
+            if (abs(qr) + abs(qi)) * min(t, 1.0 / ((mm + 1) * k3)) < TERM_TOL:
+                break
+        cd, sd = _cos_sin(dd)
+        a0, b0 = cd * a0 - sd * b0, sd * a0 + cd * b0
+        a1, b1 = cd * a1 - sd * b1, sd * a1 + cd * b1
+        a2, b2 = cd * a2 - sd * b2, sd * a2 + cd * b2
+    else:
+        for j in range(4):
+            cj, sj = _cos_sin(x5 * coeffs[X_N1 + j] + b3 * coeffs[X_N2 + j])
+            g0, g1, g2 = coeffs[X_W + j], coeffs[X_W + 4 + j], coeffs[X_W + 8 + j]
+            a0 += g0 * cj
+            b0 += g0 * sj
+            a1 += g1 * cj
+            b1 += g1 * sj
+            a2 += g2 * cj
+            b2 += g2 * sj
+    # the displacement in the frame of the start heading, then rotated by it
+    px = a0 * cx - b0 * cy + a1 * ex - b2 * ey
+    py = b0 * cx + a0 * cy + b1 * ex + a2 * ey
+    ct, st = math.cos(x2), math.sin(x2)
+    return x0 + (ct * px - st * py), x1 + (st * px + ct * py), th, vx, vy, w
+
+
+@kernel
+def propagate_period6(state, cx, cy, cw, dt, substeps, params, coeffs):
+    """One control period of the plant by the integrator ``coeffs`` names (:func:`period_coefficients`):
+    :func:`propagate_exact6` when it is ``METHOD_EXACT``, else :func:`propagate_body6` (RK4, ``substeps``
+    steps), bit for bit. Arguments and result as theirs."""
+    if coeffs[X_METHOD] == METHOD_EXACT:
+        return propagate_exact6(state, cx, cy, cw, coeffs)
+    return propagate_body6(state, cx, cy, cw, dt, substeps, params)
+
+
+@njit(cache=True)
+def propagate_exact(state: np.ndarray, cmd: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    """:func:`propagate_exact6` on arrays: the 6-state after ``coeffs``' duration under the held body command
+    ``cmd = (v_x^d, v_y^d, w^d)``."""
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = propagate_exact6(state, cmd[0], cmd[1], cmd[2], coeffs)
     return out
