@@ -591,3 +591,14 @@ def propagate_exact(state: np.ndarray, cmd: np.ndarray, coeffs: np.ndarray) -> n
     out = np.empty(6)
     out[0], out[1], out[2], out[3], out[4], out[5] = propagate_exact6(state, cmd[0], cmd[1], cmd[2], coeffs)
     return out
+
+
+@njit(cache=True)
+def propagate_period(state: np.ndarray, cmd: np.ndarray, dt: float, substeps: int, params: np.ndarray,
+                     coeffs: np.ndarray) -> np.ndarray:
+    """:func:`propagate_period6` on arrays: one period under the held body command ``cmd`` by the integrator
+    that ``coeffs`` (:func:`period_coefficients`) names."""
+    out = np.empty(6)
+    out[0], out[1], out[2], out[3], out[4], out[5] = propagate_period6(state, cmd[0], cmd[1], cmd[2], dt, substeps,
+                                                                       params, coeffs)
+    return out
