@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from slider_gym.dynamics import INTEGRATORS
+
 START_VIEWS = ("in_view", "out_of_view", "any")
 ALPHA_KINDS = ("linear", "cubic")
 STATION_MOTIONS = ("fixed", "constant", "circle", "random")
@@ -50,8 +52,8 @@ def _interval(name: str, value: Any) -> tuple[float, float]:
 
 
 INTEGRATOR_RTOL = 1e-6
-"""How closely the simulated inner loop must follow the model: over one control period, RK4's decay of a
-velocity error, ``R(kappa h)^substeps`` (``h = dt / substeps``), must be within this relative tolerance of
+"""How closely the simulated inner loop must follow the model where RK4 integrates it: over one control
+period, RK4's decay of a velocity error, ``R(kappa h)^substeps`` (``h = dt / substeps``), must be within this relative tolerance of
 the model's ``exp(-kappa dt)``, for every inner-loop rate ``kappa`` the config admits (:func:`check_integrator`)."""
 
 
@@ -95,13 +97,16 @@ def inner_loop_rates(config: "SliderConfig") -> tuple[tuple[float, float, float]
 
 def check_integrator(config: "SliderConfig") -> None:
     """Raise ``ValueError`` unless RK4 with ``config.substeps`` substeps simulates every inner-loop rate within
-    :data:`INTEGRATOR_RTOL` (:func:`rk4_decay_error`, :func:`inner_loop_rates`).
+    :data:`INTEGRATOR_RTOL` (:func:`rk4_decay_error`, :func:`inner_loop_rates`), where RK4 runs at all
+    (:attr:`SliderConfig.rk4_used`; the exact integrator has no such limit).
 
     The message names the fields (``c``, ``substeps``, ``dt``, and ``uncertainty`` when a declared ratio
     raises the rate) and the limits: the largest gain that passes at this ``substeps`` and ``dt``, and the
     smallest ``substeps`` that passes at this ``c``. This is the one place the integrator is tied to the
     inner loop.
     """
+    if not config.rk4_used:
+        return
     dt, n = config.dt, config.substeps
     lo, hi = inner_loop_rates(config)
     rates = lo + hi
@@ -139,8 +144,10 @@ def check_integrator(config: "SliderConfig") -> None:
         shown = float(f"{c_lim * (1.0 - 5e-6):.6g}")
     by = f" (c{axis + 1} x {scale:.6g} from the declared uncertainty's gain/mass/inertia ratios)" if scale != 1.0 \
         else ""
+    why = (" (integrator 'exact', but the declared uncertainty's mass_ratio or force has no closed form: "
+           "those plants are integrated by RK4)" if config.integrator == "exact" else "")
     raise ValueError(
-        f"c = {config.c} with substeps = {n} and dt = {dt} is not simulated faithfully: the inner loop's fastest "
+        f"c = {config.c} with substeps = {n} and dt = {dt}{why} is not simulated faithfully: the inner loop's fastest "
         f"rate {rate:.6g} 1/s{by} decays in RK4 over one period {errors[worst]:.3g} (relative) away from "
         f"exp(-rate dt), beyond the tolerance {INTEGRATOR_RTOL:g} (RK4 is unstable at rate dt / substeps > 2.785); "
         f"it needs c{axis + 1} <= {shown:g} 1/s at substeps = {n}, or substeps >= {good} (or a smaller dt)")
@@ -223,7 +230,11 @@ class SliderConfig:
     - ``inertia``: principal moment of inertia I_zz [kg m^2].
     - ``c``: inner-loop gains (c1, c2, c3) [1/s]; velocity errors decay as exp(-c t).
     - ``dt``: control period of the zero-order-hold outer loop [s] (100 Hz).
-    - ``substeps``: RK4 substeps per control period [-].
+    - ``substeps``: RK4 substeps per control period [-], where RK4 runs.
+    - ``integrator``: ``"exact"`` (default) integrates each period by the closed form of the inner loop's
+      lags (:func:`slider_gym.dynamics.propagate_exact6`) for every plant that has one (the model's mass and
+      no disturbance force; a declared inertia ratio and torque have one), and by RK4 otherwise;
+      ``"rk4"`` integrates every plant by RK4. :func:`check_integrator` applies where RK4 runs.
 
     Barriers (equations ``barrier_1`` to ``barrier_3``):
 
@@ -294,6 +305,7 @@ class SliderConfig:
     c: tuple[float, float, float] = (20.0, 20.0, 20.0)
     dt: float = 0.01
     substeps: int = 10
+    integrator: str = "exact"
     # barriers
     a: float = 0.75
     theta_v: float = math.pi / 15
@@ -340,7 +352,7 @@ class SliderConfig:
             raise ValueError(f"uncertainty must be an Uncertainty or a mapping of its fields, got {self.uncertainty!r}")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in ("c", "u_max", "k", "alpha", "start_view", "uncertainty", "station_motion"):
+            if f.name in ("c", "u_max", "k", "alpha", "start_view", "uncertainty", "station_motion", "integrator"):
                 continue
             if f.name == "terminate_on_collision":
                 if not isinstance(v, (bool, np.bool_)):
@@ -399,6 +411,8 @@ class SliderConfig:
                 f"must fit strictly inside the table [-{self.table_half_x}, {self.table_half_x}] x "
                 f"[-{self.table_half_y}, {self.table_half_y}] m; enlarge table_half_x/table_half_y or reduce "
                 f"start_r_max")
+        if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         if self.alpha not in ALPHA_KINDS:
             raise ValueError(f"alpha must be one of {ALPHA_KINDS}, got {self.alpha!r}")
         if self.start_view not in START_VIEWS:
@@ -468,6 +482,13 @@ class SliderConfig:
         """
         un = self.uncertainty
         return self.u_max[2] + un.torque / (self.inertia * un.gain_ratio[0] * self.c[2])
+
+    @property
+    def rk4_used(self) -> bool:
+        """Whether RK4 integrates any plant of this config: ``integrator="rk4"``, or a declared mass mismatch
+        or disturbance force (no closed form, :func:`slider_gym.dynamics.exact_applies`)."""
+        un = self.uncertainty
+        return self.integrator == "rk4" or un.mass_ratio != (1.0, 1.0) or un.force > 0.0
 
     @property
     def plant_params(self) -> np.ndarray:
