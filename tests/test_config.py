@@ -166,24 +166,26 @@ def _limits(message: str) -> tuple[float, int]:
 
 @pytest.mark.parametrize("dt", [0.01, 0.05])
 def test_every_accepted_gain_is_simulated_within_the_stated_tolerance(dt):
-    """A sweep of c up to 1e6 and of substeps: each config is rejected (naming c, substeps, dt and the limits,
-    which pass) or its simulated decay per period is within INTEGRATOR_RTOL of exp(-c dt) on every axis."""
+    """With integrator "rk4", a sweep of c up to 1e6 and of substeps: each config is rejected (naming c,
+    substeps, dt and the limits, which pass) or its simulated decay per period is within INTEGRATOR_RTOL of
+    exp(-c dt) on every axis. The exact integrator accepts them all."""
     from slider_gym.config import INTEGRATOR_RTOL
 
     accepted = rejected = 0
     for n in (1, 2, 5, 10, 50, 1000):
         for c in np.geomspace(1.0, 1e6, 19):
+            SliderConfig(c=float(c), substeps=n, dt=dt)  # integrator "exact"
             try:
-                cfg = SliderConfig(c=float(c), substeps=n, dt=dt)
+                cfg = SliderConfig(c=float(c), substeps=n, dt=dt, integrator="rk4")
             except ValueError as exc:
                 msg = str(exc)
                 assert "c = " in msg and "substeps" in msg and "dt" in msg and "tolerance" in msg, msg
                 c_max, n_min = _limits(msg)
                 assert c_max < c and n_min > n
-                SliderConfig(c=c_max, substeps=n, dt=dt)  # the limits stated pass
-                SliderConfig(c=float(c), substeps=n_min, dt=dt)
+                SliderConfig(c=c_max, substeps=n, dt=dt, integrator="rk4")  # the limits stated pass
+                SliderConfig(c=float(c), substeps=n_min, dt=dt, integrator="rk4")
                 with pytest.raises(ValueError):
-                    SliderConfig(c=float(c), substeps=n_min - 1, dt=dt)
+                    SliderConfig(c=float(c), substeps=n_min - 1, dt=dt, integrator="rk4")
                 rejected += 1
                 continue
             accepted += 1
@@ -192,25 +194,36 @@ def test_every_accepted_gain_is_simulated_within_the_stated_tolerance(dt):
                 assert abs(decay / math.exp(-c * dt) - 1.0) <= INTEGRATOR_RTOL, (c, n, dt, axis, decay)
     assert accepted >= 20 and rejected >= 40
     with pytest.raises(ValueError, match="substeps"):
-        SliderConfig(c=1e6)  # at construction, not at the first step
+        SliderConfig(c=1e6, integrator="rk4")  # at construction, not at the first step
 
 
 def test_the_integrator_check_uses_the_declared_gain_and_mass_ratios():
     """The fastest declared plant (gain ratio hi, mass and inertia ratios lo) is what must be simulated."""
     from slider_gym.config import INTEGRATOR_RTOL
 
-    ok = SliderConfig(c=60.0)
+    ok = SliderConfig(c=60.0, integrator="rk4")
     assert abs(_simulated_decay(ok, 0) / math.exp(-0.6) - 1.0) <= INTEGRATOR_RTOL
     with pytest.raises(ValueError, match="uncertainty.*substeps >= "):
-        SliderConfig(c=60.0, uncertainty={"gain_ratio": (1.0, 2.0)})
+        SliderConfig(c=60.0, uncertainty={"gain_ratio": (1.0, 2.0)}, integrator="rk4")
+    SliderConfig(c=60.0, uncertainty={"gain_ratio": (1.0, 2.0), "inertia_ratio": (0.5, 1.0)})  # exact: no limit
     with pytest.raises(ValueError, match="uncertainty"):
-        SliderConfig(c=60.0, uncertainty={"mass_ratio": (0.5, 1.0)})
+        SliderConfig(c=60.0, uncertainty={"mass_ratio": (0.5, 1.0)}, integrator="rk4")
+    # a declared mass mismatch or force has no closed form: RK4 integrates those plants, so the check applies
+    for un in ({"mass_ratio": (0.5, 1.0)}, {"gain_ratio": (1.0, 2.0), "force": 0.01}):
+        with pytest.raises(ValueError, match="integrator 'exact', but the declared uncertainty's mass_ratio or force"):
+            SliderConfig(c=60.0, uncertainty=un)
     cfg = SliderConfig(c=40.0, uncertainty={"gain_ratio": (0.8, 1.25), "mass_ratio": (0.9, 1.1),
                                             "inertia_ratio": (0.9, 1.1)})
     for axis, ratio in ((0, "mass_ratio"), (2, "inertia_ratio")):
         kw = {"gain_ratio": 1.25, ratio: 0.9}
         rate = 40.0 * 1.25 / 0.9
         assert abs(_simulated_decay(cfg, axis, **kw) / math.exp(-rate * cfg.dt) - 1.0) <= INTEGRATOR_RTOL
+
+
+@pytest.mark.parametrize("value", ["euler", "RK4", "", None, 4, ("exact",)])
+def test_an_unknown_integrator_is_refused_naming_the_field(value):
+    with pytest.raises(ValueError, match=r"^integrator must be one of \('exact', 'rk4'\), got "):
+        SliderConfig(integrator=value)
 
 
 @pytest.mark.parametrize("value", [0.0, -0.01])
