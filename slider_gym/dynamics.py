@@ -309,8 +309,8 @@ METHOD_RK4, METHOD_EXACT = 0.0, 1.0
 """Values of the coefficients' method entry (:data:`X_METHOD`)."""
 
 # The layout of the coefficients (:func:`exact_coefficients`), defined here only.
-X_METHOD, X_T, X_K3, X_TQ, X_E1, X_E2, X_E3, X_P1, X_P2, X_LAYER = range(10)
-X_S = 10                 # the 4 nodes [s]
+X_METHOD, X_T, X_K3, X_TQ, X_E1, X_E2, X_E3, X_P1, X_P2, X_LAYER, X_ISO = range(11)
+X_S = 11                 # the 4 nodes [s]
 X_N1 = X_S + 4           # phi1(k3, s_j) [s]
 X_N2 = X_N1 + 4          # phi2(k3, s_j) [s^2]
 X_W = X_N2 + 4           # the product weights [s]: X_W + (3 m + l) 4 + j, l = 0, 1, 2 for lam = 0, c1, c2
@@ -347,6 +347,11 @@ def _phi12(k, t):
     # phi1(k, t) = t nu_0(k t), phi2(k, t) = t^2 (nu_0 - nu_1)(k t): without cancellation at any k t >= 0
     n0, n1, _, _ = _moments(k * t)
     return t * n0, t * t * (n0 - n1)
+
+
+@njit(cache=True, inline="always")
+def _dot4(co, b, y0, y1, y2, y3):
+    return co[b] * y0 + co[b + 1] * y1 + co[b + 2] * y2 + co[b + 3] * y3
 
 
 @njit(cache=True, inline="always")
@@ -399,6 +404,7 @@ def exact_coefficients_into(params, t, out):
     out[X_E2] = math.exp(-c2 * t)
     out[X_E3] = math.exp(-k3 * t)
     out[X_P1], out[X_P2] = _phi12(k3, t)
+    out[X_ISO] = 1.0 if c1 == c2 else 0.0  # then the weights of c2 are those of c1
     out[X_LAYER] = 1.0 if k3 > 0.0 and (k3 * t > LAYER_K3_DT or max(c1, c2) * t > LAYER_C_DT) else 0.0
     for j in range(4):
         s = GL_NODES[j] * t
@@ -532,23 +538,22 @@ def propagate_exact6(state, cx, cy, cw, coeffs):
         c_1, s_1 = _cos_sin(winf * coeffs[X_S + 1])
         c_2, s_2 = _cos_sin(winf * coeffs[X_S + 2])
         c_3, s_3 = _cos_sin(winf * coeffs[X_S + 3])
+        iso = coeffs[X_ISO] != 0.0
         qr, qi = 1.0, 0.0  # (-i D)^m / m!
         for mm in range(N_TERMS):
-            for lam_i in range(3):
-                b = X_W + (3 * mm + lam_i) * 4
-                w0_, w1_, w2_, w3_ = coeffs[b], coeffs[b + 1], coeffs[b + 2], coeffs[b + 3]
-                sr = w0_ * c_0 + w1_ * c_1 + w2_ * c_2 + w3_ * c_3
-                si = w0_ * s_0 + w1_ * s_1 + w2_ * s_2 + w3_ * s_3
-                tr, ti = qr * sr - qi * si, qr * si + qi * sr
-                if lam_i == 0:
-                    a0 += tr
-                    b0 += ti
-                elif lam_i == 1:
-                    a1 += tr
-                    b1 += ti
-                else:
-                    a2 += tr
-                    b2 += ti
+            b = X_W + 12 * mm
+            sr0, si0 = _dot4(coeffs, b, c_0, c_1, c_2, c_3), _dot4(coeffs, b, s_0, s_1, s_2, s_3)
+            sr1, si1 = _dot4(coeffs, b + 4, c_0, c_1, c_2, c_3), _dot4(coeffs, b + 4, s_0, s_1, s_2, s_3)
+            if iso:
+                sr2, si2 = sr1, si1
+            else:
+                sr2, si2 = _dot4(coeffs, b + 8, c_0, c_1, c_2, c_3), _dot4(coeffs, b + 8, s_0, s_1, s_2, s_3)
+            a0 += qr * sr0 - qi * si0
+            b0 += qr * si0 + qi * sr0
+            a1 += qr * sr1 - qi * si1
+            b1 += qr * si1 + qi * sr1
+            a2 += qr * sr2 - qi * si2
+            b2 += qr * si2 + qi * sr2
             qr, qi = qi * dd / (mm + 1), -qr * dd / (mm + 1)
             # the next term moves the position by at most |q| int_0^t e^{-(m+1) k3 s} ds (per m/s of velocity)
             if (abs(qr) + abs(qi)) * min(t, 1.0 / ((mm + 1) * k3)) < TERM_TOL:
