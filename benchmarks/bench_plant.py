@@ -25,11 +25,12 @@ import argparse
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 from numba import njit
-from scipy.integrate import quad, solve_ivp
+from scipy.integrate import IntegrationWarning, quad, solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's packages, as bench_ppo.py
 
@@ -90,8 +91,10 @@ def _closed_form(x, cmd, p, dt):
     cuts = sorted({q / c for c in (c1, c2, c3) for q in (0.25, 1, 4, 16, 64) if q / c < dt})
     fx = lambda s: math.cos(th(s)) * vx(s) - math.sin(th(s)) * vy(s)  # noqa: E731
     fy = lambda s: math.sin(th(s)) * vx(s) + math.cos(th(s)) * vy(s)  # noqa: E731
-    dx = quad(fx, 0.0, dt, points=cuts or None, epsabs=1e-17, epsrel=1e-15, limit=200)[0]
-    dy = quad(fy, 0.0, dt, points=cuts or None, epsabs=1e-17, epsrel=1e-15, limit=200)[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IntegrationWarning)  # QUADPACK at 1e-15 reports its own rounding
+        dx = quad(fx, 0.0, dt, points=cuts or None, epsabs=1e-17, epsrel=1e-15, limit=200)[0]
+        dy = quad(fy, 0.0, dt, points=cuts or None, epsabs=1e-17, epsrel=1e-15, limit=200)[0]
     return np.array([x[0] + dx, x[1] + dy, th(dt), vx(dt), vy(dt), cw + (x[5] - cw) * math.exp(-c3 * dt)])
 
 

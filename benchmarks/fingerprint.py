@@ -10,7 +10,11 @@ still hold for it. This script writes SHA-256 fingerprints (JSON) of:
   with actions up to 1e300, random certificate memories and the finite-time lock mode; the parallel batch
   must equal the serial one (checked here), and 300 ``Shield.project`` calls per config;
 - 400 steps of a ``ShieldedVectorEnv`` of 48 environments per config (seven of them), its observations,
-  rewards, flags, shield infos, memories, states and estimates.
+  rewards, flags, shield infos, memories, states and estimates;
+- with ``--exact-plant``, 2,000 exact plant periods per plant (``slider_gym.dynamics.propagate_exact6``).
+
+The configs integrate by RK4 (``integrator="rk4"``, where the config has the field), the arithmetic of the
+revisions before the exact integrator.
 
 Run it at each revision (a worktree for the old one, with its own ``NUMBA_CACHE_DIR``) and compare::
 
@@ -21,6 +25,7 @@ Run it at each revision (a worktree for the old one, with its own ``NUMBA_CACHE_
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import zlib
@@ -34,18 +39,21 @@ from shields import Shield, margins, qp
 from shields.vector import ShieldedVectorEnv
 from slider_gym.config import SliderConfig, Uncertainty
 
+# RK4 for every config where the config has the choice (the old side's configs have no integrator field and
+# integrate by RK4), so that the comparison across revisions is of the same arithmetic
+RK4 = {"integrator": "rk4"} if "integrator" in {f.name for f in dataclasses.fields(SliderConfig)} else {}
 ALL = Uncertainty(gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05), force=0.1, torque=0.005,
                   position_error=5e-4, heading_error=5e-4, velocity_error=1e-3, yaw_rate_error=1e-3)
 CONFIGS = {
-    "default": SliderConfig(),
-    "margin0": SliderConfig(margin=0.0),
-    "uncertain": SliderConfig(uncertainty=ALL),
-    "cubic": SliderConfig(alpha="cubic"),
-    "cubic_k20_c40": SliderConfig(alpha="cubic", k=20.0, c=40.0, u_max=0.5),
-    "aniso": SliderConfig(c=(30.0, 40.0, 20.0), k=5.0),
-    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.05),
-    "random_port": SliderConfig(station_motion="random", station_speed=0.2),
-    "margin2": SliderConfig(margin=2.0),
+    "default": SliderConfig(**RK4),
+    "margin0": SliderConfig(margin=0.0, **RK4),
+    "uncertain": SliderConfig(uncertainty=ALL, **RK4),
+    "cubic": SliderConfig(alpha="cubic", **RK4),
+    "cubic_k20_c40": SliderConfig(alpha="cubic", k=20.0, c=40.0, u_max=0.5, **RK4),
+    "aniso": SliderConfig(c=(30.0, 40.0, 20.0), k=5.0, **RK4),
+    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.05, **RK4),
+    "random_port": SliderConfig(station_motion="random", station_speed=0.2, **RK4),
+    "margin2": SliderConfig(margin=2.0, **RK4),
 }
 
 def digest(a) -> str:
@@ -123,13 +131,38 @@ def vec_prints(steps):
         out[f"vec/{name}/counts"] = env.status_counts.sum(axis=0).tolist()
     return out
 
+def plant_prints(n):
+    """Fingerprints of ``n`` exact periods (``slider_gym.dynamics.propagate_exact6``) per plant: the
+    defaults, anisotropic gains, stiff gains, an inertia ratio with a torque, and a vanishing gain."""
+    from slider_gym import dynamics
+
+    plants = {"default": [4.82, 0.11, 20.0, 20.0, 20.0], "aniso": [4.82, 0.11, 30.0, 40.0, 20.0],
+              "stiff": [4.82, 0.11, 2800.0, 2800.0, 2800.0], "stiff_lin": [4.82, 0.11, 2800.0, 2800.0, 40.0],
+              "inertia_torque": [4.82, 0.11, 20.0, 20.0, 20.0, 4.82, 0.1177, 0.0, 0.0, 0.004],
+              "vanishing": [4.82, 0.11, 1e-9, 1e-9, 1e-9]}
+    rng = np.random.default_rng(9)
+    x = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-1e3, 1e3, n), rng.uniform(-0.7, 0.7, (n, 3))])
+    cmd = rng.uniform(-0.5, 0.5, (n, 3))
+    out = {}
+    for name, p in plants.items():
+        p = np.array(p)
+        co = dynamics.exact_coefficients(p, 0.01)
+        res = np.array([dynamics.propagate_exact(x[i], cmd[i], co) for i in range(n)])
+        out[f"plant/exact/{name}"] = digest(np.concatenate([co, res.ravel()]))
+    return out
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path, help="the JSON file of fingerprints to write")
     parser.add_argument("--states", type=int, default=100_000, help="projected states per config")
+    parser.add_argument("--exact-plant", action="store_true",
+                        help="add fingerprints of the exact plant integration (keys plant/exact/*; a revision "
+                             "without slider_gym.dynamics.propagate_exact6 has none)")
     args = parser.parse_args(argv)
     res = shield_prints(args.states)
     res.update(vec_prints(400))
+    if args.exact_plant:
+        res.update(plant_prints(2000))
     args.out.write_text(json.dumps(res, indent=1, sort_keys=True))
     print("statuses per config (optimal, relaxed, fallback):")
     for k, v in res.items():

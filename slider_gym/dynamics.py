@@ -275,9 +275,9 @@ def rollout(state: np.ndarray, commands: np.ndarray, dt: float, substeps: int, p
 # exponential, integrated with the product weights of lam + m k3.
 
 GL_NODES = tuple(float(0.5 * (1.0 + x)) for x in np.polynomial.legendre.leggauss(4)[0])
-"""The 4 Gauss-Legendre nodes on [0, 1] [-]."""
+"""The 4 Gauss-Legendre nodes on the unit interval (dimensionless)."""
 GL_WEIGHTS = tuple(float(0.5 * w) for w in np.polynomial.legendre.leggauss(4)[1])
-"""Their weights on [0, 1] [-] (sum 1)."""
+"""Their weights on the unit interval (dimensionless, sum 1)."""
 
 
 def _lagrange_coefficients() -> np.ndarray:
