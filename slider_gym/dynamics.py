@@ -1,7 +1,12 @@
-"""The Slider plant: 6-state rigid-body dynamics, the velocity-tracking inner loop, RK4.
+"""The Slider plant: 6-state rigid-body dynamics, the velocity-tracking inner loop, its integrators.
 
 This module is the one model of the plant. The environment, the shield's tests,
-the evaluation and the figures all integrate it through :func:`propagate`.
+the evaluation and the figures all integrate it through it: one control period by
+RK4 (:func:`propagate`, :func:`propagate_body6`), or, where the plant has the model's
+mass and no disturbance force, by the closed form of the inner loop's lags
+(:func:`propagate_exact6`, with coefficients precomputed per plant by
+:func:`exact_coefficients`); :func:`propagate_period6` takes either, as
+:func:`period_coefficients` chooses for a config's ``integrator``.
 
 State ``s = (r_x, r_y, theta, v_x, v_y, w_z)``: inertial position [m], heading
 [rad], body-frame linear velocity [m/s] and yaw rate [rad/s].

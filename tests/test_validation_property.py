@@ -22,7 +22,7 @@ from experiments.falsification import Case, run_case
 from shields import Shield
 from slider_gym import SliderConfig, SliderDockEnv, kernels
 from slider_gym.config import INTEGRATOR_RTOL
-from slider_gym.dynamics import propagate_body
+from slider_gym.dynamics import period_coefficients, propagate_period
 
 
 def _wide(lo: float, hi: float, specials=(0.0, -1.0)):
@@ -96,13 +96,15 @@ def test_a_config_is_rejected_naming_a_field_or_simulated_faithfully_and_safely(
         assert _names_a_field(str(exc), drawn), (drawn, str(exc))
         event("rejected by SliderConfig")
         return
-    # the inner loop as simulated (the real plant, the fastest declared plant) follows the model's decay
+    # the inner loop as simulated (the real plant, the fastest declared plant, by the config's integrator)
+    # follows the model's decay
     un = cfg.uncertainty
     plant = kernels.plant_vector(cfg, un.gain_ratio[1], un.mass_ratio[0], un.inertia_ratio[0])
+    coeffs = period_coefficients(plant, cfg.dt, cfg.integrator)
     for axis in range(3):
         s0 = np.zeros(6)
         s0[3 + axis] = 1.0
-        decay = propagate_body(s0, np.zeros(3), cfg.dt, cfg.substeps, plant)[3 + axis]
+        decay = propagate_period(s0, np.zeros(3), cfg.dt, cfg.substeps, plant, coeffs)[3 + axis]
         ratio = (un.mass_ratio[0] if axis < 2 else un.inertia_ratio[0])
         rate = cfg.c[axis] * un.gain_ratio[1] / ratio
         assert abs(decay / math.exp(-rate * cfg.dt) - 1.0) <= INTEGRATOR_RTOL, (drawn, axis, decay)
