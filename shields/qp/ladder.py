@@ -15,9 +15,10 @@ solve of its own, so both backends take the same decisions (``docs/safety.md``, 
 - ``fallback``: even the cardioid (or the capture disk's) row is infeasible in the box, or an answer
   failed its recheck. The action is ``box * sign(G_0)``, the action that does most for that row.
 
-The result of one projection is one float64 record of ``N_RES`` entries (:data:`RESULT`), owned here: the safe action, the proposed action, the rows' violations, the barrier values, their second-order
-forms, the lock certificate, the half-angle used, the certificate memory, the correction and the active
-rows. Callers read it through :data:`RESULT` or :func:`result_fields` (Python) or the compiled accessors
+The result of one projection is one float64 record of ``N_RES`` entries, owned here (:data:`RESULT`): the
+safe action, the proposed action, the rows' violations, the barrier values, their second-order forms, the
+lock certificate, the half-angle used, the certificate memory, the correction and the active rows. Callers
+read it through :data:`RESULT` or :func:`result_fields` (Python) or the compiled accessors
 (:func:`result_memory`, :func:`result_u`, ...), not by offset.
 """
 

@@ -32,6 +32,7 @@ from slider_gym.jit import kernel
 KEEPOUT, CAPTURE = 0, 1
 MODE_NAMES = ("keepout", "capture")
 
+
 @kernel
 def mode_box(mode, state, port, sp, box, pb, rel):
     """The box of one mode (``box`` (6,), lower bounds then upper), and with the derived margin one period's
