@@ -14,8 +14,11 @@ still hold for it. This script writes SHA-256 fingerprints (JSON) of:
 
 Run it at each revision (a worktree for the old one, with its own ``NUMBA_CACHE_DIR``) and compare::
 
-    python benchmarks/fingerprint.py /tmp/new.json
+    PYTHONPATH=. python benchmarks/fingerprint.py /tmp/new.json
     (cd /tmp/old && PYTHONPATH=. NUMBA_CACHE_DIR=/tmp/nbc_old python benchmarks/fingerprint.py /tmp/old.json)
+
+``PYTHONPATH=.`` on both sides: a script's directory is ``benchmarks/``, so without it ``shields`` and
+``slider_gym`` come from wherever the project is installed, not from the checkout being fingerprinted.
     cmp /tmp/new.json /tmp/old.json && echo "the same, bit for bit"
 """
 from __future__ import annotations
