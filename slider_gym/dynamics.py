@@ -274,7 +274,7 @@ def rollout(state: np.ndarray, commands: np.ndarray, dt: float, substeps: int, p
 # (a complex number: its real and imaginary parts are the integrals of cos phi and sin phi). They are computed
 # by product integration: e^{i phi} is interpolated at the 4 Gauss-Legendre nodes, and the weights are the
 # exact integrals of e^{-lam u} L_j(u) (L_j the Lagrange basis of the nodes), so that a fast lag's layer
-# e^{-c u} at the start of the period is integrated exactly. When the yaw lag is fast (k3 s > LAYER_K3_DT),
+# e^{-c u} at the start of the period is integrated exactly. When the yaw lag is fast (LAYER_K3_DT, LAYER_C_DT),
 # phi itself has such a layer: phi(u) = w_inf u + D (1 - e^{-k3 u}), w_inf = b3 / k3, D = (w0 - w_inf) / k3,
 # and e^{i phi} = e^{i D} e^{i w_inf u} sum_m (-i D)^m e^{-m k3 u} / m!, each term a smooth factor times an
 # exponential, integrated with the product weights of lam + m k3.
@@ -301,10 +301,11 @@ N_TERMS = 17
 """Terms ``m = 0 .. N_TERMS - 1`` of the expansion of the heading's layer (their product weights are stored)."""
 D_MAX = 1.0
 """The largest ``|D| = |w0 - w_inf| / k3`` [rad] the layer expansion takes (its truncation is then below
-``1 / N_TERMS!``); beyond it the period uses the smooth product rule."""
+``1 / N_TERMS!``). Beyond it (a yaw rate more than ``k3`` rad/s from its target) the period uses the
+smooth product rule, which is not exact to rounding there when the yaw lag is fast."""
 LAYER_K3_DT = 0.5
 """The layer expansion is used when ``k3 t`` exceeds this [-] (the yaw lag's curvature is then too large for
-the interpolation at 4 nodes: 1e-12 m per period at k3 t = 0.9, 5e-15 m at 0.4)..."""
+the interpolation at 4 nodes to be exact to rounding) ..."""
 LAYER_C_DT = 2.0
 """... or when ``max(c1, c2) t`` exceeds this [-] (the product weights of a fast linear lag then sample
 the yaw lag's curvature at the start of the period, where the interpolation is worst)."""
