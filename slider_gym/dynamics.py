@@ -303,7 +303,7 @@ D_MAX = 1.0
 """The largest ``|D| = |w0 - w_inf| / k3`` [rad] the layer expansion takes (its truncation is then below
 ``1 / N_TERMS!``). Beyond it (a yaw rate more than ``k3`` rad/s from its target) the period uses the
 smooth product rule, which is not exact to rounding there when the yaw lag is fast."""
-LAYER_K3_DT = 0.5
+LAYER_K3_DT = 0.3
 """The layer expansion is used when ``k3 t`` exceeds this [-] (the yaw lag's curvature is then too large for
 the interpolation at 4 nodes to be exact to rounding) ..."""
 LAYER_C_DT = 2.0
