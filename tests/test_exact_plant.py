@@ -117,6 +117,22 @@ def test_the_exact_plant_follows_solve_ivp_over_3_s(c, plant):
     assert worst[3:].max() <= 1e-12, worst  # velocities [m/s, rad/s]
 
 
+@pytest.mark.parametrize("c", [29.0, 40.0, 50.0], ids=str)
+def test_a_bang_bang_command_for_3_s_stays_within_1e_12(c):
+    """The extreme command of U, its sign flipped every period, for 300 periods: the yaw rate stays far from
+    its target in every period, so that each period's error has the same cause and adds up. On either side
+    of the gain where the layer expansion takes over (k3 dt = LAYER_K3_DT)."""
+    p = _plant(c)
+    co = d.exact_coefficients(p, DT)
+    x = ref = np.array([0.5, -1.0, 1.0, 0.5, -0.5, 0.5])
+    worst = 0.0
+    for k in range(300):
+        cmd = np.array([0.5, 0.5, 0.5]) * (-1.0) ** (k + 1)
+        x, ref = d.propagate_exact(x, cmd, co), _reference_period(ref, cmd, p)
+        worst = max(worst, np.abs(x - ref).max())
+    assert worst <= 1e-12, worst
+
+
 def test_the_exact_plant_is_closer_to_solve_ivp_than_rk4():
     """The same 3 s at c = 20: RK4 with 10 substeps is off by more than 1e-12 m, the exact path is not."""
     p = _plant(20.0)
