@@ -25,7 +25,17 @@ one environment advancing one control period.
 
 ``--threads-sweep`` instead times the native vector environment (bare and shielded) serial against
 parallel for a few numbers of environments and holds, side by side, and prints which one the default
-(``parallel=None``, :data:`slider_gym.vector.PARALLEL_MIN_PERIODS`) picks: the evidence for that default.
+(``parallel=None``, :data:`slider_gym.vector.PARALLEL_MIN_PERIODS`) starts with.
+
+``--threads-load`` instead times the native vector environment at ``--num-envs`` (the shielded one and
+the bare one, both with every info key) with its serial kernel (``parallel=False``), its parallel one
+(``parallel=True``) and the default (``parallel=None``: adaptive, :class:`slider_gym.threads.KernelChoice`),
+in two cases side by side: idle, and with one other CPU-bound process (a Python busy loop, started and
+stopped here) per CPU of this process's allotment. It prints env steps/s, the ratio default/serial (target:
+>= 0.95 in both cases) and the share of the default's steps that ran parallel. The same environments run
+both cases, the idle one first, so the loaded case also shows the default following a change of load.
+
+    python benchmarks/bench_env.py --threads-load [--rounds 5] [--num-envs 1024] [--vec-env-steps 400000]
 """
 
 from __future__ import annotations
@@ -33,6 +43,8 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -83,15 +95,19 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                              "where it is installed; 'workqueue' to compare)")
     parser.add_argument("--threads-sweep", action="store_true",
                         help="time serial against parallel kernels for small vector envs, and stop")
+    parser.add_argument("--threads-load", action="store_true",
+                        help="time serial, parallel and the adaptive default, idle and with one busy process per "
+                             "CPU, and stop")
     args = parser.parse_args(argv)
 
     import numba
 
-    if args.threads_sweep:
-        return threads_sweep(args.rounds)
-
     if args.threading_layer != "default":
         numba.config.THREADING_LAYER = args.threading_layer
+    if args.threads_sweep:
+        return threads_sweep(args.rounds)
+    if args.threads_load:
+        return threads_load(args.rounds, args.num_envs, args.vec_env_steps)
     from shields import ShieldWrapper
     from shields.vector import ShieldedVectorEnv
 
@@ -164,7 +180,8 @@ parallel region gains nothing, ``experiments.training.make_native_train_env``)."
 
 def threads_sweep(rounds: int) -> dict[str, float]:
     """Serial against parallel kernels, per (num_envs, hold) of :data:`SWEEP`, bare and shielded: the median
-    of ``rounds`` alternating rounds of 200 vector steps each; prints the speed-up and the default's choice."""
+    of ``rounds`` alternating rounds of 200 vector steps each; prints the speed-up and whether the default
+    is adaptive there (else serial)."""
     from shields.vector import ShieldedVectorEnv
     from slider_gym.vector import SliderDockVectorEnv
 
@@ -188,10 +205,82 @@ def threads_sweep(rounds: int) -> dict[str, float]:
                 for parallel, env in envs.items():
                     rates[parallel].append(vector_steps_per_second(env, actions, 200))
             serial, par = (1e6 * n / statistics.median(rates[p]) for p in (False, True))
-            chosen = SliderDockVectorEnv(num_envs=n, hold=hold).parallel
+            chosen = SliderDockVectorEnv(num_envs=n, hold=hold).kernel_choice.adaptive
             print(f"{'shield' if shield else 'bare':8s} {n:4d} {hold:4d} {serial:15.0f} {par:17.0f} {serial / par:8.2f}x"
-                  f"  {'parallel' if chosen else 'serial'}")
+                  f"  {'adaptive' if chosen else 'serial'}")
             out[f"{'shield' if shield else 'bare'} N={n} hold={hold}"] = serial / par
+    return out
+
+
+LOAD_CASES = ("idle", "loaded")
+"""The cases of ``--threads-load``: nothing else running, and one busy process per CPU of the allotment."""
+KERNELS = {"serial": False, "parallel": True, "default": None}
+"""The ``parallel=`` of each column of ``--threads-load``."""
+
+
+def busy_processes(count: int) -> list[subprocess.Popen]:
+    """``count`` processes that each keep one CPU busy (a Python loop) until they are stopped."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+
+
+def stop(processes: list[subprocess.Popen]) -> None:
+    for p in processes:
+        p.kill()
+    for p in processes:
+        p.wait()
+
+
+def threads_load(rounds: int, num_envs: int, env_steps: int) -> dict[str, float]:
+    """Serial, parallel and the adaptive default of the native vector env (shielded and bare, every info key),
+    idle and with one busy process per CPU: the median of ``rounds`` alternating rounds of ``env_steps`` env
+    steps each; prints the table and returns the rates and the ratios default/serial."""
+    import numba
+
+    from shields.vector import ShieldedVectorEnv
+    from slider_gym.threads import KernelChoice, cpu_allotment
+
+    cpus = cpu_allotment()
+    calls = max(1, env_steps // num_envs)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.5, 0.5, (8, num_envs, 3)).astype(np.float32)
+    envs = {}
+    for entry in ("shielded", "bare"):
+        for column, parallel in KERNELS.items():
+            env = gym.make_vec("SliderDock-v0", num_envs=num_envs, parallel=parallel)
+            env = ShieldedVectorEnv(env) if entry == "shielded" else env
+            env.reset(seed=0)
+            # warm-up: compilation, and the default's probes up to their longest interval
+            vector_steps_per_second(env, actions, 2 * KernelChoice.MAX_INTERVAL if parallel is None else 50)
+            envs[entry, column] = env
+    print(f"native vector env, N={num_envs}, every info key; {cpus} cpus allotted, numba threads="
+          f"{numba.get_num_threads()} ({numba.threading_layer()} layer); medians of {rounds} alternating rounds "
+          f"of {calls} steps")
+    print(f"{'case':7s} {'entry':9s} {'serial':>10s} {'parallel':>10s} {'default':>10s} {'default/serial':>15s} "
+          f"{'parallel/serial':>16s} {'default ran parallel':>21s}")
+    out: dict[str, float] = {}
+    for case in LOAD_CASES:
+        busy = busy_processes(cpus if case == "loaded" else 0)
+        try:
+            time.sleep(0.5 if busy else 0.0)
+            rates: dict[tuple[str, str], list[float]] = {key: [] for key in envs}
+            before = {key: env.unwrapped.kernel_choice.counts for key, env in envs.items()}
+            for _ in range(rounds):
+                for key, env in envs.items():
+                    rates[key].append(vector_steps_per_second(env, actions, calls))
+        finally:
+            stop(busy)
+        for entry in ("shielded", "bare"):
+            med = {column: statistics.median(rates[entry, column]) for column in KERNELS}
+            counts = envs[entry, "default"].unwrapped.kernel_choice.counts
+            ran = [c - b for c, b in zip(counts, before[entry, "default"])]
+            share = ran[1] / max(1, sum(ran))
+            ratio = med["default"] / med["serial"]
+            print(f"{case:7s} {entry:9s} {med['serial']:10,.0f} {med['parallel']:10,.0f} {med['default']:10,.0f} "
+                  f"{ratio:15.3f} {med['parallel'] / med['serial']:16.3f} {share:20.1%}"
+                  f"{'' if ratio >= 0.95 else '  MISSED (>= 0.95)'}")
+            for column in KERNELS:
+                out[f"{case} {entry} {column}"] = med[column]
+            out[f"{case} {entry} default/serial"] = ratio
     return out
 
 

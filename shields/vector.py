@@ -206,7 +206,7 @@ class ShieldedVectorEnv(VectorWrapper):
     def step(self, actions):
         base: SliderDockVectorEnv = self.env
         u, run = base.prepare_step(actions)
-        step = shielded_step_parallel if base.parallel else shielded_step
+        step = base.kernel_choice.select(shielded_step, shielded_step_parallel)
         step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.trajectories, base.ports,
              base.rng_rows, base.steps, base.max_steps, base.rewards, base.costs, base.flags, base.outs, base.observations,
              base.codes, self.shield.params,

@@ -13,6 +13,7 @@ from gymnasium.vector.utils import batch_space
 from slider_gym import kernels, pcg64, station
 from slider_gym.config import SliderConfig
 from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
+from slider_gym.threads import KernelChoice
 
 PARALLEL_MIN_PERIODS = 32
 """With ``parallel=None`` (the default), the kernels run in parallel where a step advances at least this many
@@ -212,8 +213,8 @@ class SliderDockVectorEnv(VectorEnv):
                          "render_fps": 1.0 / (self.config.dt * self.hold)}
         self.render_mode = render_mode
         self.info_keys = info_key_subset(info_keys, STEP_INFO_KEYS, "SliderDockVectorEnv")
-        self.parallel = (self.num_envs >= 2 and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS) if parallel is None \
-            else bool(parallel)
+        self.kernel_choice = KernelChoice(parallel, worth_trying=self.num_envs >= 2
+                                          and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS)
         self.single_action_space = single.action_space
         self.single_observation_space = single.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -285,7 +286,7 @@ class SliderDockVectorEnv(VectorEnv):
     def step(self, actions):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
-        step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
+        step = self.kernel_choice.select(kernels.vector_step, kernels.vector_step_parallel)
         step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
              self.rng_rows, self.steps, self.max_steps, self.rewards, self.costs, self.flags, self.outs,
              self.observations, self.codes)
@@ -324,6 +325,12 @@ class SliderDockVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    @property
+    def parallel(self) -> bool:
+        """Whether the last step ran the parallel kernel (before the first step: whether the first will);
+        :attr:`kernel_choice` (a :class:`slider_gym.threads.KernelChoice`) holds how it chooses."""
+        return self.kernel_choice.parallel
 
     @property
     def np_random(self) -> tuple[np.random.Generator, ...]:
