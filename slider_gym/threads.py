@@ -19,17 +19,21 @@ How the adaptive choice works. The time of a step is the wall time from its star
 start of the next one (one ``time.perf_counter_ns`` per step): it includes the Python
 layer and the caller's own work between steps, which a parallel kernel slows down too
 when its idle workers spin on a loaded machine. The current kernel's last
-:attr:`KernelChoice.WINDOW` step times are kept. Every so often the other kernel runs
-for one step (not counted: it pays for waking or draining the threads) and then for
-:attr:`KernelChoice.PROBE` steps; the median of those is compared with the median of
-the current kernel's window, and the choice switches only if the other is faster by
-:attr:`KernelChoice.SWITCH_GAIN`. Medians make one slow step (a preemption) unable to
-flip the choice. The steps between probes double after each probe the current kernel
-wins, from :attr:`KernelChoice.MIN_INTERVAL` to :attr:`KernelChoice.MAX_INTERVAL`, so that
-a settled choice spends a fraction of a percent of its steps on the other kernel; and
-when the current kernel's median moves by :attr:`KernelChoice.LOAD_CHANGE` from the one
-its last comparison saw (the load changed), the next probe comes at once and the
-doubling starts over.
+:attr:`KernelChoice.WINDOW` step times are kept. Every so often the other kernel runs for
+:attr:`KernelChoice.PROBE` steps (a probe); the median of those is compared with the
+median of the current kernel's window, and the choice switches only if the other is
+faster by :attr:`KernelChoice.SWITCH_GAIN`. A probe step slower than
+:attr:`KernelChoice.ABORT` times the current median ends the probe at once, so that
+probing a kernel that loses badly costs one step. Medians make one slow step (a
+preemption) unable to flip the choice. The steps between probes double after each probe
+the current kernel wins, from :attr:`KernelChoice.MIN_INTERVAL` to
+:attr:`KernelChoice.MAX_INTERVAL`, so that a settled choice spends well under one percent
+of its steps on the other kernel; and when the current kernel's median stays
+:attr:`KernelChoice.LOAD_CHANGE` away from the one its last comparison saw for two windows
+in a row (the load changed), the next probe comes at once. The bookkeeping costs a few
+hundred nanoseconds a step: most steps only store their time.
+
+Both kernels give the same answers bit for bit, so the choice changes the speed only.
 """
 
 from __future__ import annotations
@@ -156,7 +160,7 @@ class KernelChoice:
         Whether the steps are timed and the kernel chosen from the times.
     threads : int
         The parallel kernel's threads.
-    counts : list of int
+    counts : tuple of int
         Steps run serial and parallel so far (``counts[0]``, ``counts[1]``).
     switches : int
         Times the adaptive choice changed its kernel (probes not counted).

@@ -16,9 +16,10 @@ from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episod
 from slider_gym.threads import KernelChoice
 
 PARALLEL_MIN_PERIODS = 32
-"""With ``parallel=None`` (the default), the kernels run in parallel where a step advances at least this many
-control periods in all (``num_envs * hold``) over at least 2 environments: below that a parallel region costs
-more than it saves (``benchmarks/bench_env.py --threads-sweep`` measures it)."""
+"""With ``parallel=None`` (the default), the parallel kernel is tried (the choice is adaptive,
+:class:`slider_gym.threads.KernelChoice`) where a step advances at least this many control periods in all
+(``num_envs * hold``) over at least 2 environments: below that a parallel region costs more than it saves
+(``benchmarks/bench_env.py --threads-sweep`` measures it), and the kernel is serial."""
 STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
                   "off_table", "port_off_table", "action_clipped", "applied_action", "cost")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
@@ -151,8 +152,13 @@ class SliderDockVectorEnv(VectorEnv):
 
     `num_envs`; `max_episode_steps` (the registration's 6000; `None` for no time
     limit); `hold`; `autoreset_mode` (an `AutoresetMode` or its value); `info_keys` (above); `parallel`
-    (spread the environments over numba's threads, `prange`; the answers do not
-    depend on it; default: where a step advances :data:`PARALLEL_MIN_PERIODS` periods in all. numba's default
+    (`True`: spread the environments over numba's threads, `prange`; `False`: serial; the answers do not
+    depend on it. The default, `None`, is adaptive where a step advances :data:`PARALLEL_MIN_PERIODS`
+    periods in all and the process is allotted 2 CPUs or more (:func:`slider_gym.threads.cpu_allotment`:
+    its affinity, numba's threads, `OMP_NUM_THREADS`, Ray's `num_cpus`): it times the steps and runs
+    whichever kernel is faster now, re-probing the other now and then, so that it follows the machine's
+    load (:class:`slider_gym.threads.KernelChoice`); elsewhere it is serial. :attr:`parallel` is whether the
+    last step ran parallel, :attr:`kernel_choice` the choice itself. numba's default
     layer, OpenMP where it is installed, keeps its workers spinning between calls, which is
     what makes the second core pay for a call of a few ms; on a machine loaded with other work
     spinning workers can stall a call for a scheduler time slice, and a script can choose the

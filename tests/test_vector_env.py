@@ -354,17 +354,22 @@ def test_parallel_kernel_equals_the_serial_one(shield, n):
     _same(results[0], results[1])
 
 
-def test_the_default_runs_in_parallel_where_a_step_has_enough_periods():
-    """``parallel=None`` is parallel from PARALLEL_MIN_PERIODS periods a step over 2 environments on
-    (``benchmarks/bench_env.py --threads-sweep`` measures where that pays)."""
+def test_the_default_is_adaptive_where_a_step_has_enough_periods(monkeypatch):
+    """``parallel=None`` times the kernels (``slider_gym.threads.KernelChoice``) from PARALLEL_MIN_PERIODS periods a
+    step over 2 environments on, and starts parallel; below that it runs serial (``benchmarks/bench_env.py
+    --threads-sweep`` measures where a parallel step can pay)."""
+    from slider_gym import threads
     from slider_gym.vector import PARALLEL_MIN_PERIODS
 
-    def chosen(n, hold):
-        return gym.make_vec("SliderDock-v0", num_envs=n, hold=hold).unwrapped.parallel
+    monkeypatch.setattr(threads, "cpu_allotment", lambda: 2)
 
-    assert chosen(8, 10) and chosen(PARALLEL_MIN_PERIODS, 1) and chosen(1024, 1)
-    assert not chosen(8, 1) and not chosen(PARALLEL_MIN_PERIODS - 1, 1) and not chosen(1, 100)
-    assert not gym.make_vec("SliderDock-v0", num_envs=8, hold=10, parallel=False).unwrapped.parallel
+    def chosen(n, hold, parallel=None):
+        choice = gym.make_vec("SliderDock-v0", num_envs=n, hold=hold, parallel=parallel).unwrapped.kernel_choice
+        return choice.adaptive, choice.parallel
+
+    assert chosen(8, 10) == chosen(PARALLEL_MIN_PERIODS, 1) == chosen(1024, 1) == (True, True)
+    assert chosen(8, 1) == chosen(PARALLEL_MIN_PERIODS - 1, 1) == chosen(1, 100) == (False, False)
+    assert chosen(8, 10, parallel=False) == (False, False) and chosen(2, 1, parallel=True) == (False, True)
 
 
 def test_bad_actions_are_refused_and_change_nothing():
