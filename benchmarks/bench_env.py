@@ -31,8 +31,10 @@ parallel for a few numbers of environments and holds, side by side, and prints w
 the bare one, both with every info key) with its serial kernel (``parallel=False``), its parallel one
 (``parallel=True``) and the default (``parallel=None``: adaptive, :class:`slider_gym.threads.KernelChoice`),
 in two cases side by side: idle, and with one other CPU-bound process (a Python busy loop, started and
-stopped here) per CPU of this process's allotment. It prints env steps/s, the ratio default/serial (target:
->= 0.95 in both cases) and the share of the default's steps that ran parallel. The same environments run
+stopped here) per CPU of this process's allotment, in rounds whose order rotates. It prints the median env
+steps/s of each, the median over the rounds of the ratios default/serial and parallel/serial (each round's
+entries run close in time, under the same load; target: default/serial >= 0.95 in both cases) and the range of
+default/serial over the rounds, and the share of the default's steps that ran parallel. The same environments run
 both cases, the idle one first, so the loaded case also shows the default following a change of load.
 
     python benchmarks/bench_env.py --threads-load [--rounds 5] [--num-envs 1024] [--vec-env-steps 400000]
@@ -256,7 +258,7 @@ def threads_load(rounds: int, num_envs: int, env_steps: int) -> dict[str, float]
           f"{numba.get_num_threads()} ({numba.threading_layer()} layer); medians of {rounds} alternating rounds "
           f"of {calls} steps")
     print(f"{'case':7s} {'entry':9s} {'serial':>10s} {'parallel':>10s} {'default':>10s} {'default/serial':>15s} "
-          f"{'parallel/serial':>16s} {'default ran parallel':>21s}")
+          f"{'parallel/serial':>16s} {'default ran parallel':>21s}  (range of default/serial)")
     out: dict[str, float] = {}
     for case in LOAD_CASES:
         busy = busy_processes(cpus if case == "loaded" else 0)
@@ -264,9 +266,10 @@ def threads_load(rounds: int, num_envs: int, env_steps: int) -> dict[str, float]
             time.sleep(0.5 if busy else 0.0)
             rates: dict[tuple[str, str], list[float]] = {key: [] for key in envs}
             before = {key: env.unwrapped.kernel_choice.counts for key, env in envs.items()}
-            for _ in range(rounds):
-                for key, env in envs.items():
-                    rates[key].append(vector_steps_per_second(env, actions, calls))
+            keys = list(envs)
+            for r in range(rounds):  # each round in another order, so that no entry always follows the same one
+                for key in keys[r % len(keys):] + keys[:r % len(keys)]:
+                    rates[key].append(vector_steps_per_second(envs[key], actions, calls))
         finally:
             stop(busy)
         for entry in ("shielded", "bare"):
@@ -274,10 +277,12 @@ def threads_load(rounds: int, num_envs: int, env_steps: int) -> dict[str, float]
             counts = envs[entry, "default"].unwrapped.kernel_choice.counts
             ran = [c - b for c, b in zip(counts, before[entry, "default"])]
             share = ran[1] / max(1, sum(ran))
-            ratio = med["default"] / med["serial"]
+            per_round = [d / s for d, s in zip(rates[entry, "default"], rates[entry, "serial"])]
+            ratio = statistics.median(per_round)  # each round's entries ran close in time, under the same load
+            par = statistics.median(p / s for p, s in zip(rates[entry, "parallel"], rates[entry, "serial"]))
             print(f"{case:7s} {entry:9s} {med['serial']:10,.0f} {med['parallel']:10,.0f} {med['default']:10,.0f} "
-                  f"{ratio:15.3f} {med['parallel'] / med['serial']:16.3f} {share:20.1%}"
-                  f"{'' if ratio >= 0.95 else '  MISSED (>= 0.95)'}")
+                  f"{ratio:15.3f} {par:16.3f} {share:20.1%}"
+                  f"  {min(per_round):.2f}-{max(per_round):.2f}{'' if ratio >= 0.95 else '  MISSED (>= 0.95)'}")
             for column in KERNELS:
                 out[f"{case} {entry} {column}"] = med[column]
             out[f"{case} {entry} default/serial"] = ratio

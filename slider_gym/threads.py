@@ -28,10 +28,11 @@ probing a kernel that loses badly costs one step. Medians make one slow step (a
 preemption) unable to flip the choice. The steps between probes double after each probe
 the current kernel wins, from :attr:`KernelChoice.MIN_INTERVAL` to
 :attr:`KernelChoice.MAX_INTERVAL`, so that a settled choice spends well under one percent
-of its steps on the other kernel; and when the current kernel's median stays
-:attr:`KernelChoice.LOAD_CHANGE` away from the one its last comparison saw for two windows
-in a row (the load changed), the next probe comes at once. The bookkeeping costs a few
-hundred nanoseconds a step: most steps only store their time.
+of its steps on the other kernel; and when the load changes in the direction that may have
+made the other kernel the faster one (the parallel kernel in use gets slower, or the serial
+one faster, by :attr:`KernelChoice.LOAD_CHANGE` against its last comparison, for two
+windows in a row), the next probe comes at once. The bookkeeping costs a few hundred
+nanoseconds a step: most steps only store their time.
 
 Both kernels give the same answers bit for bit, so the choice changes the speed only.
 """
@@ -183,9 +184,10 @@ class KernelChoice:
     """The most steps of the current kernel between two probes."""
     SWITCH_GAIN = 0.03
     """How much faster (relative) the other kernel's median must be for the choice to switch."""
-    LOAD_CHANGE = 0.25
-    """How far (relative) the current kernel's median may move from its last comparison, in two windows in
-    a row, before a probe comes at once."""
+    LOAD_CHANGE = 0.3
+    """How much slower (the parallel kernel) or faster (the serial one) the current kernel's median may get than
+    at its last comparison, in two windows in a row, before a probe comes at once: a change of load that may
+    have made the other kernel the faster one."""
 
     def __init__(self, parallel: bool | None, worth_trying: bool = True, threads: int | None = None,
                  timer: Callable[[], int] = time.perf_counter_ns):
@@ -303,7 +305,10 @@ class KernelChoice:
         self._slot = 0
         self._fresh += self.WINDOW
         if self._reference:
-            moved = abs(_median(self._window) - self._reference) > self.LOAD_CHANGE * self._reference
+            # the other kernel may have become the faster one: the parallel kernel in use got slower (more load),
+            # or the serial one got faster (less load)
+            ratio = _median(self._window) / self._reference
+            moved = ratio > 1.0 + self.LOAD_CHANGE if self._current else ratio < 1.0 / (1.0 + self.LOAD_CHANGE)
             if moved and self._moved:
                 self._countdown = 0
             self._moved = moved
