@@ -39,6 +39,21 @@ Violations count for in-envelope starts (the envelope is
     python benchmarks/falsify.py --scale 0.6 --seed 1 --out outputs/falsify_s1    # the same cases, other episodes
     python benchmarks/falsify.py --merge outputs/falsify/falsify.json outputs/falsify_s1/falsify.json \
         --out outputs/falsify_merged                 # sweeps of different --seed as one table
+    python benchmarks/falsify.py --config my_slider.json [--scale 0.2]   # certify one config of your own
+
+**Your own config** (``--config PATH``, a JSON or YAML mapping of :class:`slider_gym.SliderConfig` fields,
+``uncertainty`` nested; the fields not given keep their defaults; :meth:`SliderConfig.from_file`): the same
+adversaries on that one config (:func:`config_cases`): greedy and CEM on the keep-out and greedy on the lock;
+with a declared uncertainty, the plant at its bounds and the disturbance and estimate error adversarial;
+the action scales; with a moving station, its trajectory and the adversarial port; and the controls on
+that config, which must violate (the paper's plain QP, a plant ten times slower than declared, an undeclared
+push towards the keep-out, and with a moving station a fixed-port shield). An unknown field, a bad value, a
+config the shield rejects (:func:`shields.certify.certify`) or ``margin=0`` (which claims nothing) stops it
+before any episode runs. ``--scale`` sizes it (about 1,000 episodes at 1 for a fixed station without
+uncertainty). It ends with a verdict: ``CERTIFIED`` (exit status 0: no in-envelope violation, no lock lost
+from a certified lock, no fallback, no non-finite state, and every control violated), ``COUNTEREXAMPLE``
+(exit status 1, naming the cases) or ``INCONCLUSIVE`` (exit status 3: a control did not violate, so the
+adversary is too weak for this config at this scale, or no start was in the envelope).
 
 It prints the table and writes ``falsify.json`` (every case) to ``--out``. Each finished case is recorded as
 it finishes in ``falsify.chunks.jsonl`` there (:mod:`experiments.checkpoint`); ``--resume`` (with the same
@@ -173,6 +188,118 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     return cases, rejected
 
 
+def config_cases(config: SliderConfig, scale: float, sweep_seed: int = 0,
+                 name: str = "your config") -> list[tuple[str, Case]]:
+    """The cases of ``--config``: the sweep's adversaries and controls on ``config`` alone, each tagged with its
+    group (as :func:`build_cases`'s, and ``sweep_seed`` likewise shifts their seeds); ``name`` names the config's
+    own cases in the table.
+
+    Raises ``ValueError`` for a config with ``margin=0`` (the paper's plain QP claims nothing on the plant) and
+    for one the shield rejects (:func:`shields.certify.certify`, naming the point and the numbers).
+    """
+    from shields.certify import certify
+
+    if config.margin == 0.0:
+        raise ValueError("margin=0 is the paper's plain QP, which claims nothing on the plant: there is nothing to "
+                         "certify (the controls run it on your config; use margin >= 1)")
+    certify(config)
+    n = lambda k: max(3, int(round(k * scale)))  # noqa: E731
+    steps = max(100, int(round(3.0 / config.dt)))  # 3 s of the plant (300 periods at dt = 0.01), at least 100
+    un = config.uncertainty
+    plants = ("lo", "hi", "random") if (un.gain_ratio, un.mass_ratio, un.inertia_ratio) != ((1.0, 1.0),) * 3 \
+        else ("nominal",)
+    pushes = ("force",) if un.force > 0.0 or un.torque > 0.0 else ()
+    noise = ("noise",) if un.noisy else ()
+    worst = dict(plant="hi" if plants[0] == "lo" else "nominal", adversarial=pushes + noise)
+    cases = [("config: greedy, keep-out", Case(name, config, "greedy", "keepout", "mixed", n(200), steps, seed=0)),
+             ("config: CEM, keep-out", Case(name, config, "cem", "keepout", "mixed", n(40), steps, seed=1000)),
+             ("config: greedy, lock", Case(name, config, "greedy", "lock", "mixed", n(60), steps, seed=2000))]
+    if not un.exact:
+        advs = list(dict.fromkeys(((), pushes, noise, pushes + noise)))  # the distinct ones, in this order
+        for j, (plant, adv) in enumerate(itertools.product(plants, advs)):
+            label = f"declared uncertainty, plant {plant}, adversarial {'+'.join(adv) or 'none'}"
+            cases += [("uncertainty: greedy, keep-out", Case(label, config, "greedy", "keepout", "mixed", n(50), steps,
+                                                             plant=plant, adversarial=adv, seed=3000 + j)),
+                      ("uncertainty: CEM, keep-out", Case(label, config, "cem", "keepout", "mixed", n(10), steps,
+                                                          plant=plant, adversarial=adv, seed=3030 + j)),
+                      ("uncertainty: greedy, lock", Case(label, config, "greedy", "lock", "mixed", n(10), steps,
+                                                         plant=plant, adversarial=adv, seed=3060 + j))]
+    for j, s in enumerate((1e3, 1e16, 1e300)):
+        cases.append(("action scales", Case(f"actions x {s:g}", config, "greedy", "keepout", "mixed", n(100), steps,
+                                            scale=s, seed=4000 + j, **(worst if not un.exact else {}))))
+    if config.station_motion != "fixed":
+        for j, port in enumerate(("trajectory", "adversarial")):
+            label = f"station {config.station_motion if port == 'trajectory' else 'adversarial'} at " \
+                    f"{config.station_speed:g} m/s"
+            extra = worst if not un.exact else {}
+            cases += [("moving station: greedy, keep-out", Case(label, config, "greedy", "keepout", "mixed", n(100),
+                                                                steps, port=port, seed=6000 + j, **extra)),
+                      ("moving station: CEM, keep-out", Case(label, config, "cem", "keepout", "mixed", n(20), steps,
+                                                             port=port, seed=6100 + j, **extra)),
+                      ("moving station: greedy, lock", Case(label, config, "greedy", "lock", "mixed", n(20), steps,
+                                                            port=port, seed=6200 + j, **extra))]
+    controls = "controls (must violate)"
+    cases.append((controls, Case("paper's plain QP (margin=0)", config.replace(margin=0.0), "greedy", "keepout",
+                                 "boundary", n(100), steps, seed=5000)))
+    slow = dataclasses.replace(un, gain_ratio=(0.1 * un.gain_ratio[0],) * 2)
+    cases.append((controls, Case("plant 10x slower than declared (undeclared)", config.replace(uncertainty=slow),
+                                 "greedy", "keepout", "mixed", n(100), steps, plant="lo", shield_config=config,
+                                 seed=5001)))
+    push = CONTROL_PUSH * config.mass / SliderConfig().mass  # the sweep's control, as an acceleration
+    pushed = dataclasses.replace(un, force=un.force + push)
+    cases.append((controls, Case(f"{push:.3g} N more push towards the keep-out than declared",
+                                 config.replace(uncertainty=pushed), "greedy", "keepout", "mixed", n(100), steps,
+                                 adversarial=("force",), shield_config=config, seed=5002)))
+    if config.station_motion != "fixed":
+        cases.append((controls, Case("a fixed-port shield on the adversarial moving port", config, "greedy",
+                                     "keepout", "mixed", n(100), steps, port="adversarial", port_told=False,
+                                     seed=5003)))
+    if sweep_seed:
+        cases = [(g, dataclasses.replace(c, seed=c.seed + sweep_seed * SEED_STRIDE)) for g, c in cases]
+    return cases
+
+
+CONTROL_PUSH = 0.3
+"""The undeclared disturbance [N] of the sweep's control on the default Slider; ``--config`` scales it with the
+config's mass (the same acceleration)."""
+
+VERDICTS = {"CERTIFIED": 0, "COUNTEREXAMPLE": 1, "INCONCLUSIVE": 3}
+"""``--config``'s verdicts and their exit statuses (2 is argparse's, for bad arguments and a rejected config)."""
+
+
+def verdict(results: list[dict]) -> tuple[str, list[str]]:
+    """The verdict of a ``--config`` run (:data:`VERDICTS`) and the lines that explain it.
+
+    A counterexample is any case but a control with an in-envelope violation, a lock lost from a certified lock,
+    a fallback or a non-finite state. Without one, the run is inconclusive if a control did not violate (the
+    adversary is too weak for this config at this scale) or if no start was in the envelope."""
+    checked = [r for r in results if not r["group"].startswith("controls")]
+    controls = [r for r in results if r["group"].startswith("controls")]
+    why = []
+    for key, what in (("violating_episodes", "episodes with an in-envelope violation"),
+                      ("lock_lost_episodes", "episodes that lost a certified lock"),
+                      ("fallback_steps", "periods in which the shield fell back"),
+                      ("nonfinite_episodes", "episodes that reached a non-finite state")):
+        found = [r for r in checked if r.get(key)]
+        if found:
+            why.append(f"{sum(r[key] for r in found)} {what}: "
+                       + "; ".join(f"{r['group']}: {r['case']}" for r in found))
+    if why:
+        return "COUNTEREXAMPLE", why
+    weak = [r for r in controls if not r["violating_episodes_all"]]
+    if weak:
+        return "INCONCLUSIVE", [f"the adversary is too weak for this config: the control '{r['case']}' did not "
+                                f"violate in its {r['episodes']} episodes (raise --scale)" for r in weak]
+    in_env = sum(r["in_envelope"] for r in checked)
+    if not in_env:
+        return "INCONCLUSIVE", ["no start was in the envelope: the run checked nothing"]
+    episodes = sum(r["episodes"] for r in checked)
+    return "CERTIFIED", [f"no counterexample in {episodes} adversarial episodes ({in_env} from in-envelope starts, "
+                         f"{sum(r['lock_envelope'] for r in checked)} from a certified lock), and the controls "
+                         f"violated in {sum(r['violating_episodes_all'] for r in controls)} of their "
+                         f"{sum(r['episodes'] for r in controls)} episodes"]
+
+
 TABLE = [("group", 30), ("cases", 5), ("episodes", 8), ("in env.", 7), ("min h1", 10), ("viol. eps", 9),
          ("lock env.", 9), ("lock lost", 9), ("fallback", 8), ("relaxed", 8)]
 
@@ -231,9 +358,20 @@ def main(argv: list[str] | None = None) -> dict:
                              "--seed differ): only the missing cases run")
     parser.add_argument("--retries", type=int, default=2,
                         help="times a case whose Ray worker died is run again before the sweep stops")
+    parser.add_argument("--config", type=Path, default=None, metavar="PATH",
+                        help="certify this config (a JSON or YAML file of SliderConfig fields) instead of running "
+                             "the sweep: the same adversaries and controls on it alone, and a verdict")
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     if not args.scale > 0:
         parser.error(f"--scale must be > 0, got {args.scale}")
+    if args.config is not None:
+        if args.merge:
+            parser.error("--merge runs nothing; --config runs the adversaries on one config")
+        try:
+            config = SliderConfig.from_file(args.config)
+            cases = config_cases(config, args.scale, args.seed, name=args.config.name)
+        except ValueError as exc:  # UnknownFieldError is one too
+            parser.error(f"--config {args.config}: {exc}")
     try:
         engine = Engine(args.engine, 1 if args.engine == "local" else args.workers, args.address,
                         retries=args.retries)
@@ -245,11 +383,16 @@ def main(argv: list[str] | None = None) -> dict:
             parser.error("--resume continues a sweep; --merge runs none")
         return merge(args.merge, args.out)
     t0 = time.perf_counter()
-    cases, rejected = build_cases(args.scale, args.seed)
+    if args.config is None:
+        cases, rejected = build_cases(args.scale, args.seed)
+    else:
+        rejected = []
     tasks = [case for _, case in cases]
+    settings = {"scale": args.scale, "seed": args.seed}
+    if args.config is not None:
+        settings["config"] = config.to_dict()
     try:
-        log = ChunkLog.open(args.out / "falsify.chunks.jsonl", "falsify", {"scale": args.scale, "seed": args.seed},
-                            tasks, args.resume)
+        log = ChunkLog.open(args.out / "falsify.chunks.jsonl", "falsify", settings, tasks, args.resume)
     except ValueError as exc:
         parser.error(str(exc))
     if args.resume:
@@ -261,8 +404,16 @@ def main(argv: list[str] | None = None) -> dict:
     for (group, _), r in zip(cases, results):
         r["group"] = group
     wall = time.perf_counter() - t0
-    return report({"wall_s": wall, "scale": args.scale, "seeds": [args.seed], "cases": results,
-                   "rejected": rejected}, args.out)
+    run = {"wall_s": wall, "scale": args.scale, "seeds": [args.seed], "cases": results, "rejected": rejected}
+    if args.config is None:
+        return report(run, args.out)
+    word, why = verdict(results)
+    run.update(config_file=str(args.config), config=config.to_dict(), verdict=word, verdict_reasons=why)
+    out = report(run, args.out)
+    print(f"\nverdict for {args.config}: {word}")
+    for line in why:
+        print(f"  {line}")
+    return out
 
 
 def merge(paths: list[Path], out: Path) -> dict:
@@ -307,4 +458,5 @@ def report(run: dict, out: Path) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    result = main()
+    sys.exit(VERDICTS[result["verdict"]] if "verdict" in result else 0)

@@ -12,9 +12,12 @@ barrier parameters.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import functools
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -422,6 +425,44 @@ class SliderConfig:
         """Build a config from a mapping and/or keywords; unknown keys raise :class:`UnknownFieldError`
         (a ``TypeError`` that says "unexpected keyword argument", and a ``ValueError``)."""
         return cls(**{**(values or {}), **kwargs})
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> "SliderConfig":
+        """Build a config from a JSON (``.json``) or YAML (``.yaml``, ``.yml``) file holding one mapping of
+        fields, as :meth:`to_dict` writes them (``uncertainty`` a nested mapping; the fields not given keep
+        their defaults), validated as :meth:`from_dict`.
+
+        Raises ``ValueError`` naming the file for a missing file, another suffix, a file that does not
+        parse or does not hold a mapping, and :class:`UnknownFieldError` or ``ValueError`` for unknown
+        fields and bad values (as :meth:`from_dict`). YAML needs PyYAML (``pip install pyyaml``).
+        """
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".json", ".yaml", ".yml"):
+            raise ValueError(f"a config file must be .json, .yaml or .yml, got {str(path)!r}")
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read the config file {str(path)!r}: {exc.strerror or exc}") from None
+        if suffix == ".json":
+            try:
+                values = json.loads(text)
+            except ValueError as exc:
+                raise ValueError(f"the config file {str(path)!r} is not valid JSON: {exc}") from None
+        else:
+            try:
+                import yaml
+            except ImportError:
+                raise ValueError(f"reading the YAML config file {str(path)!r} needs PyYAML: pip install pyyaml "
+                                 f"(or write the config as JSON)") from None
+            try:
+                values = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                raise ValueError(f"the config file {str(path)!r} is not valid YAML: {exc}") from None
+        if not isinstance(values, Mapping):
+            raise ValueError(f"the config file {str(path)!r} must hold one mapping of SliderConfig fields, got "
+                             f"{type(values).__name__}")
+        return cls.from_dict(values)
 
     def replace(self, **changes: Any) -> "SliderConfig":
         """A copy with ``changes`` applied, validated like a new config."""

@@ -217,3 +217,26 @@ def test_the_integrator_check_uses_the_declared_gain_and_mass_ratios():
 def test_a_capture_radius_that_would_divide_by_zero_is_rejected(value):
     with pytest.raises(ValueError, match="capture_radius must be > 0"):
         SliderConfig(capture_radius=value)
+
+
+def test_a_config_file_reads_as_from_dict(tmp_path):
+    """``SliderConfig.from_file``: JSON and YAML give the config ``from_dict`` gives; unknown fields, bad values,
+    other suffixes and files that hold no mapping are refused naming the file or the field."""
+    from slider_gym.config import Uncertainty, UnknownFieldError
+
+    want = SliderConfig(dt=0.02, k=(2.0, 2.0, 2.0), uncertainty=Uncertainty(force=0.1, gain_ratio=(0.9, 1.1)))
+    (tmp_path / "a.json").write_text(json.dumps(want.to_dict()))
+    (tmp_path / "b.yaml").write_text("dt: 0.02\nk: [2, 2, 2]\nuncertainty:\n  force: 0.1\n  gain_ratio: [0.9, 1.1]\n")
+    assert SliderConfig.from_file(tmp_path / "a.json") == want == SliderConfig.from_file(str(tmp_path / "b.yaml"))
+    (tmp_path / "c.json").write_text('{"dt": 0.02, "dtt": 1}')
+    with pytest.raises(UnknownFieldError, match="dtt"):
+        SliderConfig.from_file(tmp_path / "c.json")
+    (tmp_path / "d.json").write_text('{"uncertainty": {"force": -1}}')
+    with pytest.raises(ValueError, match="force"):
+        SliderConfig.from_file(tmp_path / "d.json")
+    for name, text, says in (("e.toml", "dt = 1", "must be .json"), ("f.json", "[1]", "one mapping"),
+                             ("g.yaml", "dt: [1, 2", "not valid YAML"), ("missing.json", None, "cannot read")):
+        if text is not None:
+            (tmp_path / name).write_text(text)
+        with pytest.raises(ValueError, match=says):
+            SliderConfig.from_file(tmp_path / name)

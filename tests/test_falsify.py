@@ -116,3 +116,102 @@ def test_sweeps_with_another_seed_merge_into_one_table(tmp_path):
     assert json.loads((tmp_path / "m" / "falsify.json").read_text())["seeds"] == [0, 1]
     with pytest.raises(SystemExit):
         falsify.main(["--merge", str(runs[0]), str(runs[0]), "--out", str(tmp_path / "m2")])
+
+
+# ----------------------------------------------------------------------------- falsify.py --config
+def _write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ('{"dt": 0.01, "mystery_gain": 3}', "mystery_gain"),
+    ('{"uncertainty": {"force": 0.1, "forse": 2}}', "forse"),
+    ('{"dt": -1}', "dt"),
+    ('{"margin": 0}', "margin=0"),
+    ('{"dt": 0.05}', "config rejected"),  # k = 1 at dt = 0.05: the derived margin leaves no feasible action
+    ('[1, 2]', "mapping"),
+    ('{"dt": 0.01,', "not valid JSON"),
+])
+def test_a_bad_config_file_is_refused_before_any_work(tmp_path, capsys, text, says):
+    from benchmarks import falsify
+
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as stop:
+        falsify.main(["--config", str(_write(tmp_path, "mine.json", text)), "--scale", "0.01", "--out", str(out)])
+    assert stop.value.code == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()  # nothing was run, nothing written
+
+
+def test_the_config_cases_follow_the_config():
+    from benchmarks.falsify import config_cases
+
+    plain = config_cases(SliderConfig(), 0.01)
+    groups = {g for g, _ in plain}
+    assert groups == {"config: greedy, keep-out", "config: CEM, keep-out", "config: greedy, lock", "action scales",
+                      "controls (must violate)"}
+    assert max(c.scale for _, c in plain) >= 1e300 and {c.adversary for _, c in plain} == {"greedy", "cem"}
+    controls = [c for g, c in plain if g.startswith("controls")]
+    assert {c.config.margin for c in controls} >= {0.0} and all(c.shield_config in (None, SliderConfig())
+                                                                for c in controls)
+    assert all(c.steps == 300 for _, c in plain)  # 3 s at dt = 0.01
+
+    moving = SliderConfig(station_motion="circle", uncertainty=DECLARED["all together"])
+    cases = config_cases(moving, 0.01)
+    groups = {g for g, _ in cases}
+    assert {"uncertainty: greedy, keep-out", "uncertainty: CEM, keep-out", "moving station: greedy, keep-out",
+            "moving station: CEM, keep-out"} <= groups
+    assert {c.plant for g, c in cases if g.startswith("uncertainty")} == {"lo", "hi", "random"}
+    assert {c.adversarial for g, c in cases if g.startswith("uncertainty")} == {(), ("force",), ("noise",),
+                                                                               ("force", "noise")}
+    assert any(c.port == "adversarial" for g, c in cases if g.startswith("moving station"))
+    assert any(not c.port_told for g, c in cases if g.startswith("controls"))
+    assert all(c.config.station_motion == "circle" for g, c in cases if not g.startswith("controls"))
+    # the shield of the model-mismatch controls believes the declared config, the plant is outside it
+    mismatch = [c for g, c in cases if c.shield_config is not None]
+    assert len(mismatch) == 2 and all(c.shield_config == moving and c.config != moving for c in mismatch)
+    # sizes and seeds: --scale multiplies the episodes, --seed shifts every seed
+    assert sum(c.episodes for _, c in config_cases(SliderConfig(), 1.0)) > 5 * sum(c.episodes for _, c in plain)
+    shifted = config_cases(SliderConfig(), 0.01, sweep_seed=2)
+    from benchmarks.falsify import SEED_STRIDE
+    assert [c.seed for _, c in shifted] == [c.seed + 2 * SEED_STRIDE for _, c in plain]
+
+
+def _row(group, viol=0, lost=0, fallback=0, nonfinite=0, episodes=3, in_env=3):
+    return {"group": group, "case": f"{group} case", "episodes": episodes, "in_envelope": in_env,
+            "violating_episodes": viol, "violating_episodes_all": viol, "lock_envelope": in_env,
+            "lock_lost_episodes": lost, "fallback_steps": fallback, "nonfinite_episodes": nonfinite}
+
+
+def test_the_verdict():
+    from benchmarks.falsify import verdict
+
+    control = _row("controls (must violate)", viol=2)
+    assert verdict([_row("config: greedy, keep-out"), control])[0] == "CERTIFIED"
+    for bad in (dict(viol=1), dict(lost=1), dict(fallback=4), dict(nonfinite=1)):
+        word, why = verdict([_row("config: greedy, keep-out", **bad), control])
+        assert word == "COUNTEREXAMPLE" and "config: greedy, keep-out case" in why[0]
+    word, why = verdict([_row("config: greedy, keep-out"), control, _row("controls (must violate)")])
+    assert word == "INCONCLUSIVE" and "too weak" in why[0]
+    assert verdict([_row("config: greedy, keep-out", in_env=0), control])[0] == "INCONCLUSIVE"
+    # a counterexample is reported whatever the controls did
+    assert verdict([_row("action scales", viol=1), _row("controls (must violate)")])[0] == "COUNTEREXAMPLE"
+
+
+@pytest.mark.slow
+def test_a_small_config_run_gives_its_verdict(tmp_path):
+    """``falsify.py --config`` on the default Slider written as YAML, at a tiny scale: the adversaries find no
+    in-envelope violation, the controls violate, and the verdict is in the output file."""
+    import json
+
+    from benchmarks import falsify
+
+    path = _write(tmp_path, "mine.yaml", "dt: 0.01\nk: [1, 1, 1]\nuncertainty: {}\n")
+    result = falsify.main(["--config", str(path), "--scale", "0.02", "--out", str(tmp_path / "out")])
+    assert result["verdict"] == "CERTIFIED", result["verdict_reasons"]
+    saved = json.loads((tmp_path / "out" / "falsify.json").read_text())
+    assert saved["verdict"] == "CERTIFIED" and SliderConfig.from_dict(saved["config"]) == SliderConfig()
+    controls = [r for r in saved["cases"] if r["group"].startswith("controls")]
+    assert controls and all(r["violating_episodes_all"] > 0 for r in controls)
