@@ -13,11 +13,13 @@ from gymnasium.vector.utils import batch_space
 from slider_gym import kernels, pcg64, station
 from slider_gym.config import SliderConfig
 from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
+from slider_gym.threads import KernelChoice
 
 PARALLEL_MIN_PERIODS = 32
-"""With ``parallel=None`` (the default), the kernels run in parallel where a step advances at least this many
-control periods in all (``num_envs * hold``) over at least 2 environments: below that a parallel region costs
-more than it saves (``benchmarks/bench_env.py --threads-sweep`` measures it)."""
+"""With ``parallel=None`` (the default), the parallel kernel is tried (the choice is adaptive,
+:class:`slider_gym.threads.KernelChoice`) where a step advances at least this many control periods in all
+(``num_envs * hold``) over at least 2 environments: below that a parallel region costs more than it saves
+(``benchmarks/bench_env.py --threads-sweep`` measures it), and the kernel is serial."""
 STEP_INFO_KEYS = ("state", "estimate", "port", "time", "is_success", "h", "violation", "locked", "docked", "collided",
                   "off_table", "port_off_table", "action_clipped", "applied_action", "cost")
 """The info keys of every step (and reset) of :class:`slider_gym.env.SliderDockEnv`."""
@@ -150,8 +152,13 @@ class SliderDockVectorEnv(VectorEnv):
 
     `num_envs`; `max_episode_steps` (the registration's 6000; `None` for no time
     limit); `hold`; `autoreset_mode` (an `AutoresetMode` or its value); `info_keys` (above); `parallel`
-    (spread the environments over numba's threads, `prange`; the answers do not
-    depend on it; default: where a step advances :data:`PARALLEL_MIN_PERIODS` periods in all. numba's default
+    (`True`: spread the environments over numba's threads, `prange`; `False`: serial; the answers do not
+    depend on it. The default, `None`, is adaptive where a step advances :data:`PARALLEL_MIN_PERIODS`
+    periods in all and the process is allotted 2 CPUs or more (:func:`slider_gym.threads.cpu_allotment`:
+    its affinity, numba's threads, `OMP_NUM_THREADS`, Ray's `num_cpus`): it times the steps and runs
+    whichever kernel is faster now, re-probing the other now and then, so that it follows the machine's
+    load (:class:`slider_gym.threads.KernelChoice`); elsewhere it is serial. :attr:`parallel` is whether the
+    last step ran parallel, :attr:`kernel_choice` the choice itself. numba's default
     layer, OpenMP where it is installed, keeps its workers spinning between calls, which is
     what makes the second core pay for a call of a few ms; on a machine loaded with other work
     spinning workers can stall a call for a scheduler time slice, and a script can choose the
@@ -212,8 +219,8 @@ class SliderDockVectorEnv(VectorEnv):
                          "render_fps": 1.0 / (self.config.dt * self.hold)}
         self.render_mode = render_mode
         self.info_keys = info_key_subset(info_keys, STEP_INFO_KEYS, "SliderDockVectorEnv")
-        self.parallel = (self.num_envs >= 2 and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS) if parallel is None \
-            else bool(parallel)
+        self.kernel_choice = KernelChoice(parallel, worth_trying=self.num_envs >= 2
+                                          and self.num_envs * self.hold >= PARALLEL_MIN_PERIODS)
         self.single_action_space = single.action_space
         self.single_observation_space = single.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -285,7 +292,7 @@ class SliderDockVectorEnv(VectorEnv):
     def step(self, actions):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
-        step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
+        step = self.kernel_choice.select(kernels.vector_step, kernels.vector_step_parallel)
         step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
              self.rng_rows, self.steps, self.max_steps, self.rewards, self.costs, self.flags, self.outs,
              self.observations, self.codes)
@@ -324,6 +331,12 @@ class SliderDockVectorEnv(VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    @property
+    def parallel(self) -> bool:
+        """Whether the last step ran the parallel kernel (before the first step: whether the first will);
+        :attr:`kernel_choice` (a :class:`slider_gym.threads.KernelChoice`) holds how it chooses."""
+        return self.kernel_choice.parallel
 
     @property
     def np_random(self) -> tuple[np.random.Generator, ...]:
