@@ -10,7 +10,10 @@ still hold for it. This script writes SHA-256 fingerprints (JSON) of:
   with actions up to 1e300, random certificate memories and the finite-time lock mode; the parallel batch
   must equal the serial one (checked here), and 300 ``Shield.project`` calls per config;
 - 400 steps of a ``ShieldedVectorEnv`` of 48 environments per config (seven of them), its observations,
-  rewards, flags, shield infos, memories, states and estimates.
+  rewards, flags, shield infos, memories, states and estimates;
+- the same steps of the unshielded ``SliderDockVectorEnv`` (serial and parallel, which must agree, with
+  ``hold=3`` for the parallel one too), and 600 steps of the single environment
+  (``gym.make("SliderDock-v0")``) with a noisy estimate and a moving station, through their public APIs.
 
 Run it at each revision (a worktree for the old one, with its own ``NUMBA_CACHE_DIR``) and compare::
 
@@ -123,6 +126,52 @@ def vec_prints(steps):
         out[f"vec/{name}/counts"] = env.status_counts.sum(axis=0).tolist()
     return out
 
+def plain_vec_prints(steps):
+    """Fingerprints of ``steps`` steps of the unshielded vector env of 48 environments, per config: serial,
+    parallel (checked equal) and ``hold=3``."""
+    out = {}
+    for name, cfg in CONFIGS.items():
+        if name in ("margin2", "cubic_k20_c40", "margin0"):
+            continue
+        for label, kw in (("serial", dict(parallel=False)), ("parallel", dict(parallel=True)),
+                          ("hold3", dict(parallel=True, hold=3))):
+            env = gym.make_vec("SliderDock-v0", num_envs=48, config=cfg, **kw)
+            obs, info = env.reset(seed=11)
+            rng = np.random.default_rng(5)
+            lo, hi = env.single_action_space.low, env.single_action_space.high
+            hs = hashlib.sha256()
+            for t in range(steps):
+                a = rng.uniform(lo, hi, (48, 3)) * (1e6 if t % 37 == 5 else 1.0)
+                obs, rew, term, trunc, info = env.step(a.astype(np.float32))
+                for arr in (obs, rew, term, trunc, info["h"], info["cost"], info["applied_action"], info["port"],
+                            env.states, env.estimates):
+                    hs.update(np.ascontiguousarray(arr).tobytes())
+            out[f"plainvec/{name}/{label}"] = hs.hexdigest()[:16]
+        assert out[f"plainvec/{name}/serial"] == out[f"plainvec/{name}/parallel"], name
+    return out
+
+def single_prints(steps):
+    """Fingerprints of ``steps`` steps of ``gym.make("SliderDock-v0")`` (its default wrappers), with a noisy
+    estimate and a moving station, and with the defaults."""
+    out = {}
+    for name in ("default", "circle_unc", "random_port"):
+        env = gym.make("SliderDock-v0", config=CONFIGS[name])
+        obs, info = env.reset(seed=13)
+        rng = np.random.default_rng(9)
+        lo, hi = env.action_space.low, env.action_space.high
+        hs = hashlib.sha256()
+        for t in range(steps):
+            a = rng.uniform(lo, hi) * (1e6 if t % 37 == 5 else 1.0)
+            obs, rew, term, trunc, info = env.step(a.astype(np.float32))
+            hs.update(np.ascontiguousarray(obs).tobytes())
+            hs.update(np.array([rew, term, trunc, info["cost"], info["time"]], dtype=np.float64).tobytes())
+            for key in ("state", "estimate", "port", "h", "applied_action"):
+                hs.update(np.ascontiguousarray(info[key]).tobytes())
+            if term or trunc:
+                obs, info = env.reset()
+        out[f"single/{name}"] = hs.hexdigest()[:16]
+    return out
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path, help="the JSON file of fingerprints to write")
@@ -130,6 +179,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     res = shield_prints(args.states)
     res.update(vec_prints(400))
+    res.update(plain_vec_prints(400))
+    res.update(single_prints(600))
     args.out.write_text(json.dumps(res, indent=1, sort_keys=True))
     print("statuses per config (optimal, relaxed, fallback):")
     for k, v in res.items():

@@ -12,11 +12,10 @@ environment cannot call the QP. Why not a plain wrapper that projects the batch 
 then calls the environment's ``step``: with ``hold`` > 1 the shield must re-project
 inside the hold, every period, at the state the previous period reached; that is
 the vector environment's compiled loop. So the wrapper replaces the period loop: its
-kernel (:func:`shielded_step`) runs, per environment and per period,
-:func:`shields.qp.project_one` (at the environment's port) and then
-:func:`slider_gym.kernels.vector_period`, the
-very period function of the unshielded environment, over the environment's own
-state arrays, and the environment does the rest (the checks, the autoreset, its
+kernel (:func:`shielded_step`) is the unshielded environment's loop
+(:func:`slider_gym.kernels.hold_loop`) with the shield as its per-period command hook
+(:func:`_shield_hook`: :func:`shields.qp.project_one` at the environment's estimate
+and port), over the environment's own state arrays, and the environment does the rest (the checks, the autoreset, its
 infos) through its stepping protocol (``prepare_step``, ``finish_step``). With the
 same seeds and actions the trajectories and infos are those of N
 ``ShieldWrapper(gym.make("SliderDock-v0"))`` stacks, bit for bit (``tests/test_vector_env.py``).
@@ -28,11 +27,11 @@ Only the ``"fast"`` backend runs in a compiled loop; for the ``"cvxpy"`` referen
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 from gymnasium.vector import VectorWrapper
-from numba import njit, prange
+from numba import njit
 
 from shields import qp
 from shields.envelope import envelope
@@ -46,94 +45,77 @@ from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_sub
 
 
 
-N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
-"""The float scratch of one environment's shielded step (:func:`slider_gym.kernels.vector_period`'s, then
-:func:`shields.qp.project_one_ws`'s)."""
+class ShieldArrays(NamedTuple):
+    """The shield's per-environment arrays, the command hook's record in the compiled loop."""
+
+    params: np.ndarray
+    """The shield's parameters (:func:`shields.margins.shield_params`)."""
+    memory: np.ndarray
+    """(N,) int64 the certificate memories (updated)."""
+    res: np.ndarray
+    """(N, ``qp.N_RES``) the last period's projection: u, u_policy, slack, h, out_b, correction."""
+    active: np.ndarray
+    """(N, 3) bool the last period's active rows."""
+    status: np.ndarray
+    """(N,) int64 the last period's status."""
+    mode: np.ndarray
+    """(N,) int64 the last period's mode."""
+    counts: np.ndarray
+    """(N, 3) int64 the periods per status (accumulated)."""
 
 
 @kernel
-def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
-    """Environment ``i`` of :func:`shielded_step`; ``wf``, ``wi``, ``wb`` are scratch (``N_SHIELDED_WORK``
-    floats, ``qp.N_PROJ_IWORK`` integers, ``qp.N_PROJ_BWORK`` bools)."""
-    scratch = wf[:12 + kernels.N_DRAWS]
-    pw = wf[12 + kernels.N_DRAWS:N_SHIELDED_WORK]
-    r = res[i]
-    up = r[qp.R_UP:qp.R_UP + 3]
-    u = r[qp.R_U:qp.R_U + 3]
+def _shield_hook(i, up, u, envs, sh, work):
+    """The shield as the loop's command hook (:func:`slider_gym.kernels.hold_loop`): ``u`` is the projection of
+    ``up`` at environment ``i``'s estimate and port (``qp.project_one_ws``, ``AUTO_LOCK``, its certificate
+    memory), and the projection's outputs go to its row of ``sh`` (:class:`ShieldArrays`). The module's one
+    call into the QP."""
+    r = sh.res[i]
+    wf, wi, wb = work
+    st, md = qp.project_one_ws(envs.estimates[i], envs.ports[i, :4], up, qp.AUTO_LOCK, sh.params, sh.memory[i], u,
+                               sh.active[i], r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3],
+                               r[qp.R_B:qp.R_B + qp.N_OUTB], kernels.hook_work(wf), wi, wb)
+    sh.status[i], sh.mode[i] = st, md
+    sh.memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
+    sh.counts[i, st] += 1
     for j in range(3):
-        up[j] = actions[i, j]
-    total = cost = 0.0
-    terminated = truncated = False
-    code = kernels.OK
-    for _ in range(hold):
-        st, md = qp.project_one_ws(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], u, active[i],
-                                   r[qp.R_SLACK:qp.R_SLACK + 3], r[qp.R_H:qp.R_H + 3], r[qp.R_B:qp.R_B + qp.N_OUTB],
-                                   pw, wi, wb)
-        status[i], mode[i] = st, md
-        memory[i] = int(r[qp.R_B + qp.OB_MEMORY])
-        counts[i, st] += 1
-        code = kernels.vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i],
-                                     scratch)
-        if code != kernels.OK:
-            break
-        steps[i] += 1
-        total += outs[i, kernels.O_REWARD]
-        cost += outs[i, kernels.O_COST]
-        terminated, truncated = kernels.period_end(outs[i], task, steps[i], max_steps)
-        if terminated or truncated:
-            break
+        r[qp.R_UP + j] = up[j]
+        r[qp.R_U + j] = u[j]
     d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
     r[qp.R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    codes[i] = code
-    rewards[i] = total
-    costs[i] = cost
-    flags[i, 0] = terminated
-    flags[i, 1] = truncated
-    kernels.observe32_port(estimates[i], ports[i], obs[i])
 
 
 @njit(cache=True)
-def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
+def _shield_work(sh):
+    """The scratch of one environment's shielded step: the loop's floats then the projection's, its integers and
+    bools."""
+    return (np.empty(kernels.N_WORK + qp.N_PROJ_WORK), np.empty(qp.N_PROJ_IWORK, dtype=np.int64),
+            np.empty(qp.N_PROJ_BWORK, dtype=np.bool_))
+
+
+@kernel
+def _shielded_env(i, step, envs, res, sh, work):
+    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook)
+
+
+@njit(cache=True)
+def shielded_step(step, envs, res, sh):
     """:func:`slider_gym.kernels.vector_step` with the shield: each period, each environment's action is
-    projected at its estimate (``qp.project_one``, ``AUTO_LOCK``, its certificate memory ``memory[i]``) and
-    the projection is applied.
+    projected at its estimate (:func:`_shield_hook`) and the projection is applied.
 
-    Each environment's port ``ports[i, :4]`` (its position and velocity at the period's start) goes to the
-    projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``; the stations' arrays
-    ``trajs``, ``ports`` are :func:`slider_gym.kernels.vector_step`'s.
-
-    Shield arrays, batch first: ``sp`` the shield's parameters, ``memory`` (N,) int64 (updated), and the last
-    period's outputs ``res`` (N, ``qp.N_RES``: u, u_policy, slack, h, out_b, correction), ``active`` (N, 3)
-    bool, ``status``, ``mode`` (N,) int64; ``counts`` (N, 3) int64 accumulates the statuses of every period.
+    Each environment's port ``envs.ports[i, :4]`` (its position and velocity at the period's start) goes to
+    the projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``. ``sh`` is the
+    shield's :class:`ShieldArrays`: its memories are updated, its last period's outputs written, and its
+    ``counts`` accumulate the statuses of every period.
     """
-    wf = np.empty(N_SHIELDED_WORK)
-    wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
-    wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
-    for i in range(actions.shape[0]):
-        if run[i]:
-            _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                          rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi,
-                          wb)
+    kernels.run_serial(step, envs, res, sh, _shielded_env, _shield_work)
 
 
 @njit(cache=True, parallel=True)
-def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                           rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
-    """:func:`shielded_step` with the environments spread over numba's threads (``prange``, in chunks of
-    ``kernels.step_chunk`` environments sharing one scratch); the same answers."""
-    n = actions.shape[0]
-    chunk = kernels.step_chunk(n)
-    for c in prange((n + chunk - 1) // chunk):
-        wf = np.empty(N_SHIELDED_WORK)
-        wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
-        wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
-        for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            if run[i]:
-                _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps,
-                              max_steps, rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status,
-                              mode, counts, wf, wi, wb)
+def shielded_step_parallel(step, envs, res, sh):
+    """:func:`shielded_step` with the environments spread over numba's threads
+    (:func:`slider_gym.kernels.run_parallel`); the same answers."""
+    kernels.run_parallel(step, envs, res, sh, _shielded_env, _shield_work)
 
 
 class ShieldedVectorEnv(VectorWrapper):
@@ -194,6 +176,8 @@ class ShieldedVectorEnv(VectorWrapper):
         self._active = np.zeros((n, 3), dtype=np.bool_)
         self._status = np.zeros(n, dtype=np.int64)
         self._mode = np.zeros(n, dtype=np.int64)
+        self._arrays = ShieldArrays(self.shield.params, self.memory, self._res, self._active, self._status,
+                                    self._mode, self.status_counts)
 
     def reset(self, *, seed=None, options=None):
         mask = None if options is None else options.get("reset_mask")
@@ -207,10 +191,7 @@ class ShieldedVectorEnv(VectorWrapper):
         base: SliderDockVectorEnv = self.env
         u, run = base.prepare_step(actions)
         step = shielded_step_parallel if base.parallel else shielded_step
-        step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.trajectories, base.ports,
-             base.rng_rows, base.steps, base.max_steps, base.rewards, base.costs, base.flags, base.outs, base.observations,
-             base.codes, self.shield.params,
-             self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
+        step(base.step_record(u, run), base.arrays, base.results, self._arrays)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
         values = self.step_info(self._keys) if (any_stepped or any_final) and self._keys else {}

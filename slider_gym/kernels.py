@@ -18,10 +18,16 @@ Around :func:`task_period`:
 - :func:`env_period` is the single environment's whole step (the period, the new
   estimate, the observation), one compiled call;
 - :func:`vector_period` is one period of one environment of the vector
-  environment, on its state arrays, drawing the estimate's error from the
-  environment's own generator (:mod:`slider_gym.pcg64`); :func:`vector_step` runs it
-  for every environment and ``hold`` periods (``shields.vector`` runs it too, after
-  the shield's projection).
+  environment, on its record of arrays (:class:`Envs`), drawing the estimate's error
+  from the environment's own generator (:mod:`slider_gym.pcg64`);
+- :func:`hold_loop` is the vector loop's one definition of an environment's step
+  (``hold`` periods, the end flags, the observation), with a per-period command hook:
+  the identity here (:func:`vector_step`, :func:`vector_step_parallel`), the shield's
+  projection in ``shields.vector``. Every serial and parallel driver comes from
+  :func:`run_serial` and :func:`run_parallel`, with one chunking rule
+  (:func:`step_chunk`). These generic functions are inlined into thin cached
+  wrappers that pass module-level hooks (numba caches neither closures nor a function
+  whose signature takes a compiled function).
 
 Outputs of :func:`task_period` (indices ``O_*`` of ``out``): the barriers ``h1``
 [m^4], ``h2``, ``h3`` [rad] and the bearing error ``wrap(psi - theta)`` [rad] at the
@@ -38,6 +44,7 @@ New indices are appended, so the existing ones keep their meaning.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -295,37 +302,101 @@ def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_es
     return OK
 
 
+class Envs(NamedTuple):
+    """The vector environments' state, one row per environment (the vector kernels' record)."""
+
+    states: np.ndarray
+    """(N, 6) the exact states (inertial position and heading, body-frame velocities)."""
+    estimates: np.ndarray
+    """(N, 6) their estimates (the states themselves when the estimate is exact)."""
+    plants: np.ndarray
+    """(N, N_PLANT) :func:`plant_vector` per environment."""
+    trajs: np.ndarray
+    """(N, station.N_TRAJ) the stations' trajectories (:func:`slider_gym.station.trajectory`)."""
+    ports: np.ndarray
+    """(N, 6) the ports now, ``(p_x, p_y, v_x, v_y, a_x, a_y)``."""
+    rngs: np.ndarray
+    """(N, 4) uint64 the PCG64 states the estimates' errors are drawn from (:mod:`slider_gym.pcg64`)."""
+    steps: np.ndarray
+    """(N,) int64 periods since each episode's start."""
+
+
+class Results(NamedTuple):
+    """What a vector step writes per environment (the vector kernels' record)."""
+
+    rewards: np.ndarray
+    """(N,) the rewards summed over the held periods."""
+    costs: np.ndarray
+    """(N,) the periods in violation (``O_COST``) over the held periods."""
+    flags: np.ndarray
+    """(N, 2) bool (terminated, truncated)."""
+    outs: np.ndarray
+    """(N, N_OUT) the last period's outputs of :func:`task_period_port`."""
+    obs: np.ndarray
+    """(N, 8) float32 the observations of the estimates."""
+    codes: np.ndarray
+    """(N,) int64 ``OK`` or the code of the period that failed (the environment stays at its last finite state)."""
+
+
+class Step(NamedTuple):
+    """The inputs of one vector step."""
+
+    actions: np.ndarray
+    """(N, 3) the finite commands, float32 or float64."""
+    run: np.ndarray
+    """(N,) bool the environments that step."""
+    hold: int
+    """Periods each action is held."""
+    max_steps: int
+    """The time limit in periods (``<= 0``: none)."""
+    task: np.ndarray
+    """:func:`task_params`."""
+
+
+(W_UP, W_U, W_NEW, W_PORT, W_DRAWS) = (0, 3, 6, 12, 18)
+N_WORK = W_DRAWS + N_DRAWS
+"""Floats of the loop's own scratch at the start of ``work[0]`` (the command asked for, the command applied,
+the new state, the new port, the estimate's draws); a hook's float scratch follows (:func:`hook_work`)."""
+
+
+@njit(cache=True, inline="always")
+def hook_work(wf):
+    """The part of the float scratch ``wf`` (``work[0]``) that is a hook's own: after the loop's ``N_WORK``."""
+    return wf[N_WORK:]
+
+
 @kernel
-def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, out, scratch):
-    """One period of environment ``i`` of the vector environment, in place on its arrays.
+def vector_period(i, u, task, envs, out, wf):
+    """One period of environment ``i`` of the vector environment, in place on its arrays ``envs`` (:class:`Envs`).
 
     ``u`` (3,) is the finite command; it is rotated into the body frame with the
     estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. The port moves
-    from ``ports[i]`` (6,) to its place on the trajectory ``trajs[i]`` at the period's
-    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``,
-    ``states[i]``, ``estimates[i]`` and ``ports[i]`` are the new state, its estimate (the
-    error drawn from the PCG64 state ``rngs[i]`` when noisy) and the new port, and ``out``
-    (N_OUT,) holds :func:`task_period_port`'s outputs; otherwise nothing is changed
-    (``steps`` is the caller's to advance). ``scratch``: room for 12 + N_DRAWS floats.
+    from ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
+    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``, the state,
+    its estimate (the error drawn from the PCG64 state ``envs.rngs[i]`` when noisy,
+    :func:`estimate_error`) and the port are the new ones, and ``out`` (N_OUT,) holds
+    :func:`task_period_port`'s outputs; otherwise nothing is changed (``steps`` is the
+    caller's to advance). ``wf``: the loop's float scratch (``N_WORK`` floats at least).
     """
-    new = scratch[:6]
-    port1 = scratch[6:12]
-    station.port_state(trajs[i], (steps[i] + 1) * task[T_DT], port1)
-    code = task_period_port(states[i], u, estimates[i, 2], plants[i], task, ports[i], port1, new, out)
+    new = wf[W_NEW:W_NEW + 6]
+    port1 = wf[W_PORT:W_PORT + 6]
+    station.port_state(envs.trajs[i], (envs.steps[i] + 1) * task[T_DT], port1)
+    code = task_period_port(envs.states[i], u, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1, new,
+                            out)
     if code != OK:
         return code
     for j in range(6):
-        states[i, j] = new[j]
-        ports[i, j] = port1[j]
+        envs.states[i, j] = new[j]
+        envs.ports[i, j] = port1[j]
     if task[T_NOISY] > 0.0:
-        d = scratch[12:12 + N_DRAWS]
-        row = rngs[i]
+        d = wf[W_DRAWS:W_DRAWS + N_DRAWS]
+        row = envs.rngs[i]
         for j in range(N_DRAWS):
             d[j] = pcg64.next_double(row)
-        estimate_error(new, d, task, estimates[i])
+        estimate_error(new, d, task, envs.estimates[i])
     else:
         for j in range(6):
-            estimates[i, j] = new[j]
+            envs.estimates[i, j] = new[j]
     return OK
 
 
@@ -340,57 +411,46 @@ def period_end(out, task, steps_i, max_steps):
     return terminated, truncated
 
 
-N_STEP_WORK = 12 + N_DRAWS + 3
-"""The scratch of one environment's step in the vector kernels (:func:`vector_period`'s, then the command)."""
+@njit(cache=True, inline="always")
+def hold_loop(i, step, envs, res, hook, work, command):
+    """Environment ``i``'s step, the one definition of the vector loop: ``step.hold`` periods of its action,
+    stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards
+    and the costs summed; then the observation of the estimate.
 
-
-@kernel
-def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                costs, flags, outs, obs, codes, work):
-    """Environment ``i`` of :func:`vector_step`; ``work`` (``N_STEP_WORK``,) is scratch."""
-    scratch = work[:12 + N_DRAWS]
-    u = work[12 + N_DRAWS:N_STEP_WORK]
+    Each period, ``command(i, u_asked, u, envs, hook, work)`` writes the command ``u`` (3,) applied in that
+    period from the one asked for, at the period's start (``hook`` is the command's own record, ``work`` the
+    scratch tuple whose first entry holds floats, :data:`N_WORK` of them the loop's): the identity for the
+    plain environment (:func:`identity_command`), the shield's projection at the estimate for
+    ``shields.vector``. Generic over ``command``, compiled into each caller (a function that takes a
+    compiled function as an argument would not be cached).
+    """
+    wf = work[0]
+    up = wf[W_UP:W_UP + 3]
+    u = wf[W_U:W_U + 3]
     for j in range(3):
-        u[j] = actions[i, j]
+        up[j] = step.actions[i, j]
+    task = step.task
+    out = res.outs[i]
     total = cost = 0.0
     terminated = truncated = False
     code = OK
-    for _ in range(hold):
-        code = vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i], scratch)
+    for _ in range(step.hold):
+        command(i, up, u, envs, hook, work)
+        code = vector_period(i, u, task, envs, out, wf)
         if code != OK:
             break
-        steps[i] += 1
-        total += outs[i, O_REWARD]
-        cost += outs[i, O_COST]
-        terminated, truncated = period_end(outs[i], task, steps[i], max_steps)
+        envs.steps[i] += 1
+        total += out[O_REWARD]
+        cost += out[O_COST]
+        terminated, truncated = period_end(out, task, envs.steps[i], step.max_steps)
         if terminated or truncated:
             break
-    codes[i] = code
-    rewards[i] = total
-    costs[i] = cost
-    flags[i, 0] = terminated
-    flags[i, 1] = truncated
-    observe32_port(estimates[i], ports[i], obs[i])
-
-
-@njit(cache=True)
-def vector_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                costs, flags, outs, obs, codes):
-    """Advance every environment ``i`` with ``run[i]`` by ``hold`` periods of ``actions[i]`` (finite), stopping
-    at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards and the costs
-    (the periods in violation, ``O_COST``) are summed.
-
-    Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``trajs`` (N, station.N_TRAJ)
-    the stations' trajectories, ``ports`` (N, 6) the ports now (updated), ``rngs`` (N, 4) uint64,
-    ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``costs`` (N,), ``flags`` (N, 2) bool
-    (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
-    (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
-    """
-    work = np.empty(N_STEP_WORK)
-    for i in range(actions.shape[0]):
-        if run[i]:
-            _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                        rewards, costs, flags, outs, obs, codes, work)
+    res.codes[i] = code
+    res.rewards[i] = total
+    res.costs[i] = cost
+    res.flags[i, 0] = terminated
+    res.flags[i, 1] = truncated
+    observe32_port(envs.estimates[i], envs.ports[i], res.obs[i])
 
 
 STEP_CHUNK = 32
@@ -401,20 +461,66 @@ STEP_CHUNK = 32
 def step_chunk(n):
     """Environments per task of the parallel vector kernels for ``n`` environments: ``n // 8``, between 1 and
     :data:`STEP_CHUNK`, so that there are at least 8 tasks to share among the threads (a few environments,
-    each with a long hold, still spread over them)."""
+    each with a long hold, still spread over them). The one chunking rule of every parallel loop."""
     return min(STEP_CHUNK, max(1, n // 8))
 
 
-@njit(cache=True, parallel=True)
-def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                         rewards, costs, flags, outs, obs, codes):
-    """:func:`vector_step` with the environments spread over numba's threads (``prange``, in chunks of
-    :func:`step_chunk` environments); the same answers."""
-    n = actions.shape[0]
+@njit(cache=True, inline="always")
+def run_serial(step, envs, res, hook, one, new_work):
+    """``one(i, step, envs, res, hook, work)`` for every environment ``i`` that runs (``step.run``), in order,
+    with one scratch ``work = new_work(hook)``. The serial driver of every vector loop; compiled into each
+    caller, as :func:`run_parallel`."""
+    work = new_work(hook)
+    for i in range(step.run.shape[0]):
+        if step.run[i]:
+            one(i, step, envs, res, hook, work)
+
+
+@njit(cache=True, inline="always")
+def run_parallel(step, envs, res, hook, one, new_work):
+    """:func:`run_serial` with the environments spread over numba's threads (``prange``, in chunks of
+    :func:`step_chunk` environments, one scratch each); the same answers. The caller must be compiled with
+    ``parallel=True``. The records (``step``, ``envs``, ``res``, ``hook``) must be flat tuples of arrays
+    and numbers: numba passes a tuple's entries into a parallel region one by one, but not nested tuples."""
+    n = step.run.shape[0]
     chunk = step_chunk(n)
     for c in prange((n + chunk - 1) // chunk):
-        work = np.empty(N_STEP_WORK)
+        work = new_work(hook)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            if run[i]:
-                _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                            rewards, costs, flags, outs, obs, codes, work)
+            if step.run[i]:
+                one(i, step, envs, res, hook, work)
+
+
+@kernel
+def identity_command(i, up, u, envs, hook, work):
+    """The plain environment's command hook: the command applied is the one asked for."""
+    u[0], u[1], u[2] = up[0], up[1], up[2]
+
+
+@njit(cache=True)
+def _plain_work(hook):
+    return (np.empty(N_WORK),)
+
+
+@kernel
+def _plain_env(i, step, envs, res, hook, work):
+    hold_loop(i, step, envs, res, hook, work, identity_command)
+
+
+@njit(cache=True)
+def vector_step(step, envs, res):
+    """Advance every environment ``i`` with ``step.run[i]`` by ``step.hold`` periods of ``step.actions[i]``
+    (finite), stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the
+    rewards and the costs (the periods in violation, ``O_COST``) are summed.
+
+    ``step`` is a :class:`Step`, ``envs`` an :class:`Envs` (updated), ``res`` a :class:`Results` (written).
+    An environment whose period fails keeps its last finite state and its code in ``res.codes``.
+    """
+    run_serial(step, envs, res, (), _plain_env, _plain_work)
+
+
+@njit(cache=True, parallel=True)
+def vector_step_parallel(step, envs, res):
+    """:func:`vector_step` with the environments spread over numba's threads (:func:`run_parallel`); the same
+    answers."""
+    run_parallel(step, envs, res, (), _plain_env, _plain_work)

@@ -174,9 +174,9 @@ class SliderDockVectorEnv(VectorEnv):
 
     A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
     :meth:`prepare_step` (the checked actions and the mask of environments that
-    step), runs its own compiled loop over the arrays (`states`, `estimates`,
-    `plants`, `task`, `trajectories`, `ports`, `rng_rows`, `steps`, `max_steps`, `rewards`, `costs`, `flags`,
-    `outs`, `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
+    step), runs its own compiled loop on the records :meth:`step_record` (the step's inputs), `arrays`
+    (the per-environment state, :class:`slider_gym.kernels.Envs`) and `results` (what the step writes,
+    :class:`slider_gym.kernels.Results`), and calls :meth:`finish_step`, which resets and reports.
 
     ## Version History
 
@@ -239,6 +239,10 @@ class SliderDockVectorEnv(VectorEnv):
         self.outs = np.zeros((n, kernels.N_OUT))
         self.observations = np.zeros((n, 8), dtype=np.float32)
         self.codes = np.zeros(n, dtype=np.int64)
+        # the same arrays as the compiled loop's records (kernels.Envs, kernels.Results)
+        self.arrays = kernels.Envs(self.states, self.estimates, self.plants, self.trajectories, self.ports,
+                                   self.rng_rows, self.steps)
+        self.results = kernels.Results(self.rewards, self.costs, self.flags, self.outs, self.observations, self.codes)
         self._ended = np.zeros(n, dtype=np.bool_)  # the episode ended in the last step (not yet reset)
         self._generators: list[np.random.Generator | None] = [None] * n
         self._seeds: list[int | None] = [None] * n
@@ -286,9 +290,7 @@ class SliderDockVectorEnv(VectorEnv):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
         step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
-        step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
-             self.rng_rows, self.steps, self.max_steps, self.rewards, self.costs, self.flags, self.outs,
-             self.observations, self.codes)
+        step(self.step_record(u, run), self.arrays, self.results)
         obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
         return obs, rewards, terminated, truncated, infos
 
@@ -413,6 +415,11 @@ class SliderDockVectorEnv(VectorEnv):
             for i in np.flatnonzero(reset):
                 infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
         return self.observations.copy(), rewards, terminated, truncated, infos, stepped, final, reset
+
+    def step_record(self, actions: np.ndarray, run: np.ndarray) -> kernels.Step:
+        """The compiled loop's inputs for one step (:class:`slider_gym.kernels.Step`): ``actions`` and ``run``
+        from :meth:`prepare_step`, the hold, the time limit, the task's parameters."""
+        return kernels.Step(actions, run, self.hold, self.max_steps, self.task)
 
     def step_info(self) -> dict[str, np.ndarray]:
         """The step info of every environment, from the last step's arrays: the single environment's keys
