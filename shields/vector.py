@@ -104,18 +104,21 @@ def shielded_step(step, envs, res, sh):
     projected at its estimate (:func:`_shield_hook`) and the projection is applied.
 
     Each environment's port ``envs.ports[i, :4]`` (its position and velocity at the period's start) goes to
-    the projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``. ``sh`` is the
-    shield's :class:`ShieldArrays`: its memories are updated, its last period's outputs written, and its
+    the projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``. ``step``, ``envs``,
+    ``res`` are :func:`slider_gym.kernels.vector_step`'s; ``sh`` the fields of the shield's
+    :class:`ShieldArrays` (a record or a plain tuple): its memories are updated, its last period's outputs written, and its
     ``counts`` accumulate the statuses of every period.
     """
-    kernels.run_serial(step, envs, res, sh, _shielded_env, _shield_work)
+    kernels.run_serial(kernels.Step(*step), kernels.Envs(*envs), kernels.Results(*res), ShieldArrays(*sh),
+                       _shielded_env, _shield_work)
 
 
 @njit(cache=True, parallel=True)
 def shielded_step_parallel(step, envs, res, sh):
     """:func:`shielded_step` with the environments spread over numba's threads
     (:func:`slider_gym.kernels.run_parallel`); the same answers."""
-    kernels.run_parallel(step, envs, res, sh, _shielded_env, _shield_work)
+    kernels.run_parallel(kernels.Step(*step), kernels.Envs(*envs), kernels.Results(*res), ShieldArrays(*sh),
+                         _shielded_env, _shield_work)
 
 
 class ShieldedVectorEnv(VectorWrapper):
@@ -176,8 +179,8 @@ class ShieldedVectorEnv(VectorWrapper):
         self._active = np.zeros((n, 3), dtype=np.bool_)
         self._status = np.zeros(n, dtype=np.int64)
         self._mode = np.zeros(n, dtype=np.int64)
-        self._arrays = ShieldArrays(self.shield.params, self.memory, self._res, self._active, self._status,
-                                    self._mode, self.status_counts)
+        self._arrays = tuple(ShieldArrays(self.shield.params, self.memory, self._res, self._active, self._status,
+                                          self._mode, self.status_counts))  # a plain tuple: numba types it faster
 
     def reset(self, *, seed=None, options=None):
         mask = None if options is None else options.get("reset_mask")
@@ -191,7 +194,7 @@ class ShieldedVectorEnv(VectorWrapper):
         base: SliderDockVectorEnv = self.env
         u, run = base.prepare_step(actions)
         step = shielded_step_parallel if base.parallel else shielded_step
-        step(base.step_record(u, run), base.arrays, base.results, self._arrays)
+        step(*base.loop_args(u, run), self._arrays)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
         values = self.step_info(self._keys) if (any_stepped or any_final) and self._keys else {}

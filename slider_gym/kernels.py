@@ -513,14 +513,16 @@ def vector_step(step, envs, res):
     (finite), stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the
     rewards and the costs (the periods in violation, ``O_COST``) are summed.
 
-    ``step`` is a :class:`Step`, ``envs`` an :class:`Envs` (updated), ``res`` a :class:`Results` (written).
-    An environment whose period fails keeps its last finite state and its code in ``res.codes``.
+    ``step``, ``envs`` (updated) and ``res`` (written) are the fields of a :class:`Step`, an :class:`Envs`
+    and a :class:`Results`, in order, as records or as plain tuples (numba types a plain tuple's argument
+    in C, a NamedTuple's in Python, several microseconds more per call). An environment whose period fails
+    keeps its last finite state and its code in ``res.codes``.
     """
-    run_serial(step, envs, res, (), _plain_env, _plain_work)
+    run_serial(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
 
 
 @njit(cache=True, parallel=True)
 def vector_step_parallel(step, envs, res):
     """:func:`vector_step` with the environments spread over numba's threads (:func:`run_parallel`); the same
     answers."""
-    run_parallel(step, envs, res, (), _plain_env, _plain_work)
+    run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)

@@ -174,7 +174,7 @@ class SliderDockVectorEnv(VectorEnv):
 
     A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
     :meth:`prepare_step` (the checked actions and the mask of environments that
-    step), runs its own compiled loop on the records :meth:`step_record` (the step's inputs), `arrays`
+    step), runs its own compiled loop on the records of :meth:`loop_args`: the step's inputs, `arrays`
     (the per-environment state, :class:`slider_gym.kernels.Envs`) and `results` (what the step writes,
     :class:`slider_gym.kernels.Results`), and calls :meth:`finish_step`, which resets and reports.
 
@@ -243,6 +243,7 @@ class SliderDockVectorEnv(VectorEnv):
         self.arrays = kernels.Envs(self.states, self.estimates, self.plants, self.trajectories, self.ports,
                                    self.rng_rows, self.steps)
         self.results = kernels.Results(self.rewards, self.costs, self.flags, self.outs, self.observations, self.codes)
+        self._records = (tuple(self.arrays), tuple(self.results))  # as plain tuples: numba types them faster
         self._ended = np.zeros(n, dtype=np.bool_)  # the episode ended in the last step (not yet reset)
         self._generators: list[np.random.Generator | None] = [None] * n
         self._seeds: list[int | None] = [None] * n
@@ -290,7 +291,7 @@ class SliderDockVectorEnv(VectorEnv):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
         step = kernels.vector_step_parallel if self.parallel else kernels.vector_step
-        step(self.step_record(u, run), self.arrays, self.results)
+        step(*self.loop_args(u, run))
         obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
         return obs, rewards, terminated, truncated, infos
 
@@ -416,10 +417,12 @@ class SliderDockVectorEnv(VectorEnv):
                 infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
         return self.observations.copy(), rewards, terminated, truncated, infos, stepped, final, reset
 
-    def step_record(self, actions: np.ndarray, run: np.ndarray) -> kernels.Step:
-        """The compiled loop's inputs for one step (:class:`slider_gym.kernels.Step`): ``actions`` and ``run``
-        from :meth:`prepare_step`, the hold, the time limit, the task's parameters."""
-        return kernels.Step(actions, run, self.hold, self.max_steps, self.task)
+    def loop_args(self, actions: np.ndarray, run: np.ndarray) -> tuple[tuple, tuple, tuple]:
+        """The compiled loop's arguments for one step: the fields of its records :class:`slider_gym.kernels.Step`
+        (``actions`` and ``run`` from :meth:`prepare_step`, the hold, the time limit, the task's parameters),
+        :class:`~slider_gym.kernels.Envs` (:attr:`arrays`) and :class:`~slider_gym.kernels.Results`
+        (:attr:`results`), as plain tuples (:func:`slider_gym.kernels.vector_step`)."""
+        return (actions, run, self.hold, self.max_steps, self.task), *self._records
 
     def step_info(self) -> dict[str, np.ndarray]:
         """The step info of every environment, from the last step's arrays: the single environment's keys
