@@ -83,6 +83,7 @@ def _shield_hook(i, up, u, envs, sh, work):
         r[qp.R_U + j] = u[j]
     d0, d1, d2 = u[0] - up[0], u[1] - up[1], u[2] - up[2]
     r[qp.R_CORRECTION] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return kernels.OK
 
 
 @njit(cache=True)
@@ -95,7 +96,7 @@ def _shield_work(sh):
 
 @kernel
 def _shielded_env(i, step, envs, res, sh, work):
-    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook)
+    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook, kernels.generator_estimate)
 
 
 @njit(cache=True)

@@ -61,7 +61,7 @@ class PlantDraw:
         return f"PlantDraw({self.to_dict()})"
 
 _FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
-_NO_DRAWS = np.zeros(kernels.N_DRAWS)
+_RUN_ONE = np.ones(1, dtype=np.bool_)  # kernels.single_step's run mask
 
 
 def observation_high(config: SliderConfig) -> np.ndarray:
@@ -216,7 +216,7 @@ def draw_estimate(state: np.ndarray, task: np.ndarray, rng: np.random.Generator)
     """The state estimate: ``state`` plus an error drawn uniformly within the declared bounds
     (:func:`slider_gym.kernels.estimate_error`); ``state`` itself, and no draw from ``rng``, when no
     estimate error is declared (``task``: :func:`slider_gym.kernels.task_params`)."""
-    if not task[kernels.T_NOISY] > 0.0:
+    if not kernels.noisy(task):
         return state
     out = np.empty(6)
     kernels.estimate_error(state, rng.random(kernels.N_DRAWS), task, out)
@@ -519,8 +519,15 @@ class SliderDockEnv(gym.Env):
         self.state: np.ndarray | None = None
         self.estimate: np.ndarray | None = None
         self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
-        # kernels.env_period's packed parameters (task, plant, trajectory), set at each reset
-        self._params: np.ndarray | None = None
+        # the compiled loop's records of this one environment (kernels.Envs, kernels.Results), as plain tuples;
+        # the plant and the trajectory are set at each reset, the state, its estimate and the port at each step
+        self._rows = tuple(kernels.Envs(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros((1, kernels.N_PLANT)),
+                                        np.zeros((1, station.N_TRAJ)), np.zeros((1, 6)), np.zeros((1, 4), np.uint64),
+                                        np.zeros(1, np.int64)))
+        self._results = tuple(kernels.Results(np.zeros(1), np.zeros(1), np.zeros((1, 2), np.bool_),
+                                              np.zeros((1, kernels.N_OUT)), np.zeros((1, 8), np.float32),
+                                              np.zeros(1, np.int64)))
+        self._draws = np.zeros(kernels.N_DRAWS)
         self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._ended = False  # the episode has terminated, or truncated by the port leaving the table
@@ -538,7 +545,9 @@ class SliderDockEnv(gym.Env):
         options = check_reset_options(options)
         self.state, self.plant, self.trajectory, self.estimate = episode_start(
             self.config, self.np_random, options, self.plant, self.trajectory, self._task)
-        self._params = np.concatenate([self._task, self.plant.vector, self.trajectory])
+        rows = kernels.Envs(*self._rows)
+        rows.plants[0] = self.plant.vector
+        rows.trajs[0] = self.trajectory
         self.port = np.zeros(6)
         station.port_state(self.trajectory, 0.0, self.port)
         self.steps = 0
@@ -557,50 +566,56 @@ class SliderDockEnv(gym.Env):
                                         "table); call reset() before step()")
         if not (type(action) is np.ndarray and action.shape == (3,) and action.dtype in _FLOAT_DTYPES):
             action = self._check_action(action)
-        # one compiled call: the port's motion, the period, the new estimate, the observation and the info's arrays
-        new, obs = np.empty(6), np.empty(8, dtype=np.float32)
-        res, violation = np.empty(kernels.N_ENV_RES), np.empty(3, np.bool_)
-        est = np.empty(6) if self._noisy else new
-        draws = self.np_random.random(kernels.N_DRAWS) if self._noisy else _NO_DRAWS
-        code = kernels.env_period(self.state, action, self.estimate[2], draws, self._params, self.port,
-                                  (self.steps + 1) * self.config.dt, new, est, obs, res, violation)
+        # one compiled call, one environment of the vector loop: the port's motion, the period, the new estimate,
+        # the observation
+        rows, results = self._rows, self._results
+        states, estimates, ports, steps = rows[0], rows[1], rows[4], rows[6]
+        states[0], estimates[0], ports[0], steps[0] = self.state, self.estimate, self.port, self.steps
+        if self._noisy:
+            self.np_random.random(out=self._draws)
+        kernels.single_step((action.reshape(1, 3), _RUN_ONE, 1, 0, self._task), rows, results, self._draws)
+        _, _, _, outs, observations, codes = results
+        code = codes[0]
         if code != kernels.OK:
             if code == kernels.BAD_ACTION:
                 self._check_action(action)  # raises, naming the value
             raise ValueError(f"SliderDock-v0: the command {np.asarray(action, dtype=np.float64).tolist()} from state "
                              f"{self.state.tolist()} would give a non-finite state; the state is unchanged")
+        new = states[0].copy()
         self.state = new
-        port1 = res[kernels.R_PORT:kernels.R_PORT + 6]
-        self.port = port1.copy()
-        self.estimate = est
+        port1 = ports[0].copy()
+        self.port = port1
+        self.estimate = estimates[0].copy() if self._noisy else new
         self.steps += 1
+        obs = observations[0].copy()
+        out = outs[0].copy()
         if self.render_mode is not None:
             self._trail.append((new[0] - port1[0], new[1] - port1[1]))
-        docked, collided = bool(res[kernels.O_DOCKED] > 0.5), bool(res[kernels.O_COLLIDED] > 0.5)
-        off_table, port_off_table = bool(res[kernels.O_OFF_TABLE] > 0.5), bool(res[kernels.O_PORT_OFF_TABLE] > 0.5)
+        h, locked, docked, collided, clipped, reward, applied, off_table, port_off_table, cost = \
+            kernels.period_outputs(out)
         info = {
-            "state": res[kernels.R_STATE:kernels.R_STATE + 6],
-            "estimate": res[kernels.R_EST:kernels.R_EST + 6],
-            "port": port1,
+            "state": new.copy(),
+            "estimate": self.estimate.copy(),
+            "port": port1.copy(),
             "time": self.steps * self.config.dt,
             "is_success": docked,
-            "h": res[kernels.O_H1:kernels.O_H3 + 1],
-            "violation": violation,
-            "locked": bool(res[kernels.O_LOCKED] > 0.5),
+            "h": h,
+            "violation": h < 0.0,
+            "locked": locked,
             "docked": docked,
             "collided": collided,
             "off_table": off_table,
             "port_off_table": port_off_table,
-            "action_clipped": bool(res[kernels.O_CLIPPED] > 0.5),
-            "applied_action": res[kernels.O_UX:kernels.O_UW + 1],
-            "cost": float(res[kernels.O_COST]),
+            "action_clipped": clipped,
+            "applied_action": applied,
+            "cost": cost,
         }
         if self.render_mode == "human":
             self.render()
         # the station moves on the same table: the episode cannot go on once the port has left it (truncated)
         terminated = docked or off_table or (collided and self.config.terminate_on_collision)
         self._ended = terminated or port_off_table
-        return obs, float(res[kernels.O_REWARD]), terminated, port_off_table, info
+        return obs, reward, terminated, port_off_table, info
 
     def render(self):
         if self.render_mode is None:

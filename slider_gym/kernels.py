@@ -15,15 +15,15 @@ Around :func:`task_period`:
 
 - :func:`estimate_error` adds the state estimate's error to a state, from six
   uniform draws on [0, 1) (the one definition of the estimate's distribution);
-- :func:`env_period` is the single environment's whole step (the period, the new
-  estimate, the observation), one compiled call;
-- :func:`vector_period` is one period of one environment of the vector
-  environment, on its record of arrays (:class:`Envs`), drawing the estimate's error
-  from the environment's own generator (:mod:`slider_gym.pcg64`);
+- :func:`vector_period` is one period of one environment, on its record of arrays
+  (:class:`Envs`), the estimate's error drawn by an estimate hook: from the
+  environment's own generator (:mod:`slider_gym.pcg64`) in the vector environment,
+  from draws made in Python in the single one;
 - :func:`hold_loop` is the vector loop's one definition of an environment's step
   (``hold`` periods, the end flags, the observation), with a per-period command hook:
-  the identity here (:func:`vector_step`, :func:`vector_step_parallel`), the shield's
-  projection in ``shields.vector``. Every serial and parallel driver comes from
+  the identity here (:func:`vector_step`, :func:`vector_step_parallel`, and
+  :func:`single_step`, the single environment's step, one environment of the same
+  loop), the shield's projection in ``shields.vector``. Every serial and parallel driver comes from
   :func:`run_serial` and :func:`run_parallel`, with one chunking rule
   (:func:`step_chunk`). These generic functions are inlined into thin cached
   wrappers that pass module-level hooks (numba caches neither closures nor a function
@@ -67,16 +67,44 @@ N_DRAWS = 6
 """Uniform draws on [0, 1) per state estimate (:func:`estimate_error`)."""
 
 
+_OUT_INDEX = {"h": slice(O_H1, O_H3 + 1), "bearing": O_BEARING, "locked": O_LOCKED, "docked": O_DOCKED,
+              "collided": O_COLLIDED, "clipped": O_CLIPPED, "reward": O_REWARD, "applied_action": slice(O_UX, O_UW + 1),
+              "off_table": O_OFF_TABLE, "port_off_table": O_PORT_OFF_TABLE, "cost": O_COST}
+
+
+def output(outs: np.ndarray, name: str) -> np.ndarray:
+    """The output ``name`` of :func:`task_period_port` (a key of the module docstring's list: ``"h"`` (3,),
+    ``"bearing"``, ``"locked"``, ``"docked"``, ``"collided"``, ``"clipped"``, ``"reward"``,
+    ``"applied_action"`` (3,), ``"off_table"``, ``"port_off_table"``, ``"cost"``) along the last axis of
+    ``outs`` (``(..., N_OUT)``), as a view; the flags are 0.0 / 1.0."""
+    return outs[..., _OUT_INDEX[name]]
+
+
+def period_outputs(out: np.ndarray) -> tuple:
+    """One period's outputs ``out`` (N_OUT,) as Python values, in this order: ``h`` (3,) (a view),
+    ``locked``, ``docked``, ``collided``, ``clipped`` (bool), ``reward`` (float), ``applied_action`` (3,)
+    (a view), ``off_table``, ``port_off_table`` (bool), ``cost`` (float). For the single environment's step,
+    where a lookup per field would cost as much as the period."""
+    return (out[O_H1:O_H3 + 1], bool(out[O_LOCKED] > 0.5), bool(out[O_DOCKED] > 0.5), bool(out[O_COLLIDED] > 0.5),
+            bool(out[O_CLIPPED] > 0.5), float(out[O_REWARD]), out[O_UX:O_UW + 1], bool(out[O_OFF_TABLE] > 0.5),
+            bool(out[O_PORT_OFF_TABLE] > 0.5), float(out[O_COST]))
+
+
 def task_params(config: SliderConfig) -> np.ndarray:
     """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
     weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
-    bounds, for :func:`env_period` and :func:`vector_period`)."""
+    bounds, for :func:`vector_period`)."""
     c, un = config, config.uncertainty
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
                      c.reward_collision, float(c.terminate_on_collision), float(un.noisy), un.position_error,
                      un.heading_error, un.velocity_error, un.yaw_rate_error, c.table_half_x, c.table_half_y],
                     dtype=np.float64)
+
+
+def noisy(task: np.ndarray) -> bool:
+    """Whether :func:`task_params`' task declares an estimate error (the estimate is then drawn each period)."""
+    return bool(task[T_NOISY] > 0.0)
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -252,54 +280,6 @@ def observe32_port(state, port, out):
 
 N_PLANT = 10
 """Entries of :func:`plant_vector`."""
-P_TRAJ = N_TASK + N_PLANT
-"""Where the station's trajectory (:func:`slider_gym.station.trajectory`) starts in :func:`env_period`'s ``params``."""
-N_ENV_PARAMS = P_TRAJ + station.N_TRAJ
-(R_STATE, R_EST, R_PORT) = (N_OUT, N_OUT + 6, N_OUT + 12)
-N_ENV_RES = N_OUT + 18
-""":func:`env_period`'s ``res``: the outputs of :func:`task_period_port`, then the new state, its estimate, the
-port at the end of the period."""
-
-
-@kernel
-def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_est, obs, res, violation):
-    """The single environment's step, one compiled call: :func:`task_period_port` with the checks and
-    outputs :class:`slider_gym.env.SliderDockEnv` needs.
-
-    ``params`` (``N_ENV_PARAMS``) is ``(task_params, plant_vector, trajectory)`` concatenated (the
-    station's trajectory, :func:`slider_gym.station.trajectory`); ``port0`` (6,) the port at the
-    start of the period and ``t1`` [s] the time at its end, where the port is
-    :func:`slider_gym.station.port_state`. The action must be finite (else ``BAD_ACTION``
-    and nothing is written). On ``OK``, ``new_state`` is the state after the period,
-    ``new_est`` its estimate (``d``: the six draws of :func:`estimate_error` when the
-    task's estimate is noisy), ``obs`` (8,) float32 the observation of the estimate
-    relative to the new port, ``res`` (``N_ENV_RES``) the outputs ``out`` of
-    :func:`task_period_port` (``N_OUT``) followed by a copy of the new state, of the
-    estimate and the port at ``t1`` (``R_STATE``, ``R_EST``, ``R_PORT``), and ``violation``
-    (3,) bool ``h < 0``.
-    """
-    for j in range(3):
-        if not math.isfinite(action[j]):
-            return BAD_ACTION
-    u = (float(action[0]), float(action[1]), float(action[2]))
-    task = params[:N_TASK]
-    port1 = res[R_PORT:R_PORT + 6]
-    station.port_state(params[P_TRAJ:N_ENV_PARAMS], t1, port1)
-    code = task_period_port(state, u, theta_cmd, params[N_TASK:P_TRAJ], task, port0, port1, new_state, res)
-    if code != OK:
-        return code
-    if task[T_NOISY] > 0.0:
-        estimate_error(new_state, d, task, new_est)
-    else:
-        for j in range(6):
-            new_est[j] = new_state[j]
-    observe32_port(new_est, port1, obs)
-    for j in range(6):
-        res[R_STATE + j] = new_state[j]
-        res[R_EST + j] = new_est[j]
-    for j in range(3):
-        violation[j] = res[O_H1 + j] < 0.0
-    return OK
 
 
 class Envs(NamedTuple):
@@ -365,18 +345,21 @@ def hook_work(wf):
     return wf[N_WORK:]
 
 
-@kernel
-def vector_period(i, u, task, envs, out, wf):
-    """One period of environment ``i`` of the vector environment, in place on its arrays ``envs`` (:class:`Envs`).
+@njit(cache=True, inline="always")
+def vector_period(i, u, task, envs, out, hook, wf, estimate):
+    """One period of environment ``i``, in place on its arrays ``envs`` (:class:`Envs`): the one definition
+    of the control period of every loop (the port's motion, the plant and the task, the new estimate).
 
     ``u`` (3,) is the finite command; it is rotated into the body frame with the
-    estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. The port moves
-    from ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
-    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``, the state,
-    its estimate (the error drawn from the PCG64 state ``envs.rngs[i]`` when noisy,
-    :func:`estimate_error`) and the port are the new ones, and ``out`` (N_OUT,) holds
-    :func:`task_period_port`'s outputs; otherwise nothing is changed (``steps`` is the
-    caller's to advance). ``wf``: the loop's float scratch (``N_WORK`` floats at least).
+    estimate's heading, as the plant's outer loop does. The port moves from
+    ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
+    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``, the
+    state and the port are the new ones, ``out`` (N_OUT,) holds :func:`task_period_port`'s
+    outputs, and the estimate is the new state itself when the task's estimate is exact,
+    else ``estimate(i, new, task, envs, hook, wf)``'s, which writes ``envs.estimates[i]``
+    (:func:`generator_estimate`: the error drawn from the environment's own generator);
+    otherwise nothing is changed (``steps`` is the caller's to advance). ``wf``: the
+    loop's float scratch (``N_WORK`` floats at least).
     """
     new = wf[W_NEW:W_NEW + 6]
     port1 = wf[W_PORT:W_PORT + 6]
@@ -389,15 +372,30 @@ def vector_period(i, u, task, envs, out, wf):
         envs.states[i, j] = new[j]
         envs.ports[i, j] = port1[j]
     if task[T_NOISY] > 0.0:
-        d = wf[W_DRAWS:W_DRAWS + N_DRAWS]
-        row = envs.rngs[i]
-        for j in range(N_DRAWS):
-            d[j] = pcg64.next_double(row)
-        estimate_error(new, d, task, envs.estimates[i])
+        estimate(i, new, task, envs, hook, wf)
     else:
         for j in range(6):
             envs.estimates[i, j] = new[j]
     return OK
+
+
+@kernel
+def generator_estimate(i, new, task, envs, hook, wf):
+    """The vector environments' estimate hook: :func:`estimate_error` of the new state ``new``, from
+    ``N_DRAWS`` doubles drawn from environment ``i``'s PCG64 state ``envs.rngs[i]`` (:mod:`slider_gym.pcg64`),
+    into ``envs.estimates[i]``."""
+    d = wf[W_DRAWS:W_DRAWS + N_DRAWS]
+    row = envs.rngs[i]
+    for j in range(N_DRAWS):
+        d[j] = pcg64.next_double(row)
+    estimate_error(new, d, task, envs.estimates[i])
+
+
+@kernel
+def drawn_estimate(i, new, task, envs, hook, wf):
+    """The single environment's estimate hook: :func:`estimate_error` of ``new`` from the draws ``hook[0]``
+    (``N_DRAWS`` doubles the environment drew from its ``np_random``), into ``envs.estimates[i]``."""
+    estimate_error(new, hook[0], task, envs.estimates[i])
 
 
 @njit(cache=True, inline="always")
@@ -412,17 +410,19 @@ def period_end(out, task, steps_i, max_steps):
 
 
 @njit(cache=True, inline="always")
-def hold_loop(i, step, envs, res, hook, work, command):
+def hold_loop(i, step, envs, res, hook, work, command, estimate):
     """Environment ``i``'s step, the one definition of the vector loop: ``step.hold`` periods of its action,
     stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards
     and the costs summed; then the observation of the estimate.
 
     Each period, ``command(i, u_asked, u, envs, hook, work)`` writes the command ``u`` (3,) applied in that
-    period from the one asked for, at the period's start (``hook`` is the command's own record, ``work`` the
-    scratch tuple whose first entry holds floats, :data:`N_WORK` of them the loop's): the identity for the
-    plain environment (:func:`identity_command`), the shield's projection at the estimate for
-    ``shields.vector``. Generic over ``command``, compiled into each caller (a function that takes a
-    compiled function as an argument would not be cached).
+    period from the one asked for, at the period's start, and returns ``OK`` (or a code that ends the step
+    there): the identity for the vector environment (:func:`identity_command`), the identity on a finite
+    command for the single one (:func:`checked_command`), the shield's projection at the estimate for
+    ``shields.vector``. ``estimate`` is :func:`vector_period`'s estimate hook. ``hook`` is the hooks' own
+    record, ``work`` the scratch tuple whose first entry holds floats (:data:`N_WORK` of them the loop's).
+    Generic over the hooks, compiled into each caller (a function that takes a compiled function as an
+    argument would not be cached).
     """
     wf = work[0]
     up = wf[W_UP:W_UP + 3]
@@ -435,8 +435,10 @@ def hold_loop(i, step, envs, res, hook, work, command):
     terminated = truncated = False
     code = OK
     for _ in range(step.hold):
-        command(i, up, u, envs, hook, work)
-        code = vector_period(i, u, task, envs, out, wf)
+        code = command(i, up, u, envs, hook, work)
+        if code != OK:
+            break
+        code = vector_period(i, u, task, envs, out, hook, wf, estimate)
         if code != OK:
             break
         envs.steps[i] += 1
@@ -493,8 +495,21 @@ def run_parallel(step, envs, res, hook, one, new_work):
 
 @kernel
 def identity_command(i, up, u, envs, hook, work):
-    """The plain environment's command hook: the command applied is the one asked for."""
+    """The vector environment's command hook: the command applied is the one asked for (checked finite
+    before the call)."""
     u[0], u[1], u[2] = up[0], up[1], up[2]
+    return OK
+
+
+@kernel
+def checked_command(i, up, u, envs, hook, work):
+    """The single environment's command hook: the command asked for, if finite (else ``BAD_ACTION``, and the
+    period does not run)."""
+    for j in range(3):
+        if not math.isfinite(up[j]):
+            return BAD_ACTION
+    u[0], u[1], u[2] = up[0], up[1], up[2]
+    return OK
 
 
 @njit(cache=True)
@@ -504,7 +519,12 @@ def _plain_work(hook):
 
 @kernel
 def _plain_env(i, step, envs, res, hook, work):
-    hold_loop(i, step, envs, res, hook, work, identity_command)
+    hold_loop(i, step, envs, res, hook, work, identity_command, generator_estimate)
+
+
+@kernel
+def _single_env(i, step, envs, res, hook, work):
+    hold_loop(i, step, envs, res, hook, work, checked_command, drawn_estimate)
 
 
 @njit(cache=True)
@@ -526,3 +546,12 @@ def vector_step_parallel(step, envs, res):
     """:func:`vector_step` with the environments spread over numba's threads (:func:`run_parallel`); the same
     answers."""
     run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
+
+
+@njit(cache=True)
+def single_step(step, envs, res, draws):
+    """The single environment's step (:class:`slider_gym.env.SliderDockEnv`): :func:`vector_step` on one
+    environment's records (N = 1, ``hold`` 1, no time limit), with the estimate's draws ``draws``
+    (``N_DRAWS``,) made by the environment's ``np_random``, and the action checked finite (``res.codes[0]``
+    ``BAD_ACTION``, nothing changed, when it is not)."""
+    run_serial(Step(*step), Envs(*envs), Results(*res), (draws,), _single_env, _plain_work)

@@ -467,8 +467,8 @@ class SliderDockVectorEnv(VectorEnv):
         return f"SliderDockVectorEnv(num_envs={self.num_envs}, hold={self.hold}, autoreset_mode={self.autoreset_mode.value})"
 
 
-def _flag(index: int):
-    return lambda env: env.outs[:, index] > 0.5
+def _flag(name: str):
+    return lambda env: kernels.output(env.outs, name) > 0.5
 
 
 _STEP_INFO = {
@@ -476,16 +476,16 @@ _STEP_INFO = {
     "estimate": lambda env: env.estimates.copy(),
     "port": lambda env: env.ports.copy(),
     "time": lambda env: env.steps * env.config.dt,
-    "is_success": _flag(kernels.O_DOCKED),
-    "h": lambda env: env.outs[:, kernels.O_H1:kernels.O_H3 + 1].copy(),
-    "violation": lambda env: env.outs[:, kernels.O_H1:kernels.O_H3 + 1] < 0.0,
-    "locked": _flag(kernels.O_LOCKED),
-    "docked": _flag(kernels.O_DOCKED),
-    "collided": _flag(kernels.O_COLLIDED),
-    "off_table": _flag(kernels.O_OFF_TABLE),
-    "port_off_table": _flag(kernels.O_PORT_OFF_TABLE),
-    "action_clipped": _flag(kernels.O_CLIPPED),
-    "applied_action": lambda env: env.outs[:, kernels.O_UX:kernels.O_UW + 1].copy(),
+    "is_success": _flag("docked"),
+    "h": lambda env: kernels.output(env.outs, "h").copy(),
+    "violation": lambda env: kernels.output(env.outs, "h") < 0.0,
+    "locked": _flag("locked"),
+    "docked": _flag("docked"),
+    "collided": _flag("collided"),
+    "off_table": _flag("off_table"),
+    "port_off_table": _flag("port_off_table"),
+    "action_clipped": _flag("clipped"),
+    "applied_action": lambda env: kernels.output(env.outs, "applied_action").copy(),
     "cost": lambda env: env.costs.copy(),
 }
 """How each step info key is read off :class:`SliderDockVectorEnv`'s arrays, in :data:`STEP_INFO_KEYS`' order."""
