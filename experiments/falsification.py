@@ -39,7 +39,7 @@ from numba import njit, prange
 
 from shields import margins, qp
 from shields.envelope import envelope
-from slider_gym import kernels, station
+from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import inertial_to_body, propagate_body
@@ -100,39 +100,47 @@ def _adversarial_port(x, port, vmax, amax, dt):
 
 
 @njit(cache=True)
-def _estimate(x, port, sp, adv, rng_noise, out):
+def _estimate(x, port, sp, task, adv, draws, out):
     """The state estimate the shield sees: ``x`` plus an error within the declared bounds.
 
-    With ``adv & ADV_NOISE`` the error is at its bound, in the direction that makes
-    the keep-out look farther (position along +grad h1, velocity along +grad h1 in
-    the body frame, heading and yaw rate by the sign given), else uniform (from the
-    given uniform variates ``rng_noise`` (6,) in [0, 1))."""
+    Without ``adv & ADV_NOISE`` it is the product's estimate, :func:`slider_gym.kernels.estimate_error`
+    from the ``N_DRAWS`` uniform draws ``draws`` (the task's declared bounds; ``x`` itself when the task
+    declares none). With ``adv & ADV_NOISE`` (the harness's adversarial estimate, not the product's) the
+    error is at the shield's declared bounds, in the direction that makes the keep-out look farther
+    (position along +grad h1, velocity along +grad h1 in the body frame, heading and yaw rate by the sign
+    of ``draws[0] - 0.5``, ``draws[1] - 0.5``)."""
+    if not (adv & ADV_NOISE):
+        if kernels.task_noisy(task):
+            kernels.estimate_error(x, draws, task, out)
+        else:
+            for j in range(6):
+                out[j] = x[j]
+        return
     er, eth, ev, ew = sp[margins.P_EPS_R], sp[margins.P_EPS_TH], sp[margins.P_EPS_V], sp[margins.P_EPS_W]
     for j in range(6):
         out[j] = x[j]
     if er == 0.0 and eth == 0.0 and ev == 0.0 and ew == 0.0:
         return
-    if adv & ADV_NOISE:
-        _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], sp[margins.P_A], 0.1)
-        n = math.hypot(gx, gy)
-        if n > 0.0:
-            gx, gy = gx / n, gy / n
-        out[0] += er * gx
-        out[1] += er * gy
-        c, s = math.cos(x[2]), math.sin(x[2])
-        out[3] += ev * (c * gx + s * gy)
-        out[4] += ev * (-s * gx + c * gy)
-        out[2] += eth * (1.0 if rng_noise[0] < 0.5 else -1.0)
-        out[5] += ew * (1.0 if rng_noise[1] < 0.5 else -1.0)
-    else:
-        rad, ang = er * math.sqrt(rng_noise[0]), 2.0 * math.pi * rng_noise[1]
-        out[0] += rad * math.cos(ang)
-        out[1] += rad * math.sin(ang)
-        out[2] += eth * (2.0 * rng_noise[2] - 1.0)
-        rad, ang = ev * math.sqrt(rng_noise[3]), 2.0 * math.pi * rng_noise[4]
-        out[3] += rad * math.cos(ang)
-        out[4] += rad * math.sin(ang)
-        out[5] += ew * (2.0 * rng_noise[5] - 1.0)
+    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], sp[margins.P_A], 0.1)
+    n = math.hypot(gx, gy)
+    if n > 0.0:
+        gx, gy = gx / n, gy / n
+    out[0] += er * gx
+    out[1] += er * gy
+    c, s = math.cos(x[2]), math.sin(x[2])
+    out[3] += ev * (c * gx + s * gy)
+    out[4] += ev * (-s * gx + c * gy)
+    out[2] += eth * (1.0 if draws[0] < 0.5 else -1.0)
+    out[5] += ew * (1.0 if draws[1] < 0.5 else -1.0)
+
+
+@njit(cache=True)
+def _standard_normal(row):
+    """A standard normal draw from the PCG64 state ``row`` (Box-Muller on two of its doubles): the CEM's
+    samples."""
+    u1 = pcg64.next_double(row)
+    u2 = pcg64.next_double(row)
+    return math.sqrt(-2.0 * math.log1p(-u1)) * math.cos(2.0 * math.pi * u2)
 
 
 @njit(cache=True)
@@ -229,7 +237,7 @@ def _told(port, port_bounds, out):
 
 @njit(cache=True)
 def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
-                seed, horizon, population, iters, replan, result, trace):
+                rng, horizon, population, iters, replan, result, trace):
     """One adversarial episode from the true state ``x0``; fills ``result`` (N_RESULT,).
 
     ``traj`` is the station's trajectory (:func:`slider_gym.station.trajectory`, or kind
@@ -240,9 +248,9 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
     and torque [N m] it may use; ``scale`` multiplies every action the adversary plays.
     ``trace`` (T, 18), if it has rows, records each period: the true state, the estimate,
     the status, the smallest h1 over the period's substeps, the action played (x, y) and
-    the port's position.
+    the port's position. ``rng`` (4,) uint64 is the episode's PCG64 state (:mod:`slider_gym.pcg64`), advanced
+    by every draw: the estimate's (``kernels.N_DRAWS`` per period) and the CEM's samples.
     """
-    np.random.seed(seed)
     x = x0.copy()
     plant = plant0.copy()
     x_hat, u, x_new, stats = np.empty(6), np.empty(3), np.empty(6), np.empty(7)
@@ -250,7 +258,7 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
     port, port1, cand_port, told = np.empty(6), np.empty(6), np.empty(6), np.empty(4)
     sim_port, sim_told = np.empty(6), np.empty(4)
     memory = 0
-    noise = np.empty(6)
+    noise = np.empty(kernels.N_DRAWS)
     a = task[kernels.T_A]
     dt = task[kernels.T_DT]
     adversarial_port = traj[station.S_KIND] == PORT_ADVERSARIAL
@@ -273,13 +281,13 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
     _initial_port(x, traj, port_bounds, port)
     for t in range(steps):
         t0 = t * dt
-        for j in range(6):
-            noise[j] = np.random.random()
+        for j in range(kernels.N_DRAWS):
+            noise[j] = pcg64.next_double(rng)
         if adversarial_port:
             _adversarial_port(x, port, port_bounds[0], port_bounds[1], dt)
         if adv & ADV_FORCE:
             _worst_force(x, port, plant0, a, fmax, tmax, plant)
-        _estimate(x, port, sp, adv, noise, x_hat)
+        _estimate(x, port, sp, task, adv, noise, x_hat)
         _told(port, port_bounds, told)
         if kind == GREEDY:
             best, best_k = np.inf, 0
@@ -301,7 +309,7 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
                     for p in range(population):
                         for j in range(horizon):
                             for q in range(3):
-                                v = mean[j, q] + std[j, q] * np.random.standard_normal()
+                                v = mean[j, q] + std[j, q] * _standard_normal(rng)
                                 samples[p, j, q] = min(max(v, -1.0), 1.0)
                         for j in range(6):
                             sim_x[j] = x[j]
@@ -316,7 +324,7 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
                             else:
                                 for q in range(10):
                                     sim_plant[q] = plant[q]
-                            _estimate(sim_x, sim_port, sp, adv, noise, sim_hat)
+                            _estimate(sim_x, sim_port, sp, task, adv, noise, sim_hat)
                             _told(sim_port, port_bounds, sim_told)
                             _period(sim_x, sim_port, traj, t0 + j * dt, sim_told, samples[p, j] * umax * scale, sp,
                                     sim_mem, sim_plant, task, substeps, sim_hat, cand_u, cand_x, cand_port, cand_stats)
@@ -395,11 +403,12 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
 
 @njit(cache=True, parallel=True)
 def run_batch(x0s, plants, trajs, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
-              seeds, horizon, population, iters, replan, results):
-    """:func:`run_episode` for each row of ``x0s``, ``plants`` and ``trajs``, in parallel."""
+              rngs, horizon, population, iters, replan, results):
+    """:func:`run_episode` for each row of ``x0s``, ``plants``, ``trajs`` and ``rngs`` (the episodes' PCG64
+    states), in parallel."""
     for i in prange(x0s.shape[0]):
         run_episode(x0s[i], plants[i], trajs[i], port_bounds, sp, task, grid, scale, kind, objective, adv, bounds,
-                    steps, substeps, seeds[i], horizon, population, iters, replan, results[i], np.zeros((0, 18)))
+                    steps, substeps, rngs[i], horizon, population, iters, replan, results[i], np.zeros((0, 18)))
 
 
 # ----------------------------------------------------------------------------- starts
@@ -604,9 +613,12 @@ def run_case(case: Case) -> dict[str, Any]:
     adv = (ADV_FORCE if "force" in case.adversarial else 0) | (ADV_NOISE if "noise" in case.adversarial else 0)
     results = np.zeros((n, N_RESULT))
     seeds = rng.integers(0, 2**31 - 1, n)
+    rngs = np.zeros((n, 4), dtype=np.uint64)  # each episode's generator, seeded as before, as a PCG64 state
+    for i in range(n):
+        pcg64.pack(np.random.default_rng(int(seeds[i])), rngs[i])
     bounds = np.array([cfg.uncertainty.force, cfg.uncertainty.torque])
     run_batch(x0, plants, trajs, port_bounds, sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds,
-              case.steps, int(cfg.substeps), seeds, case.cem["horizon"], case.cem["population"], case.cem["iters"],
+              case.steps, int(cfg.substeps), rngs, case.cem["horizon"], case.cem["population"], case.cem["iters"],
               case.cem["replan"], results)
     viol = results[:, R_VIOL_STEPS] > 0
     lost_any = results[:, R_LOCK_LOST] > 0

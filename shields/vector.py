@@ -40,9 +40,9 @@ from shields.shield import Shield
 from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, start_info
 from shields.wrapper import SHIELD_START_KEYS, SHIELD_STEP_KEYS  # noqa: F401  (re-exported: the vector env's keys)
 from slider_gym import kernels
+from slider_gym.kernels import Envs, Results, Step  # by name: numba rebuilds a record in a parallel region from a global
 from slider_gym.jit import kernel
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
-
 
 
 class ShieldArrays(NamedTuple):
@@ -110,16 +110,14 @@ def shielded_step(step, envs, res, sh):
     :class:`ShieldArrays` (a record or a plain tuple): its memories are updated, its last period's outputs written, and its
     ``counts`` accumulate the statuses of every period.
     """
-    kernels.run_serial(kernels.Step(*step), kernels.Envs(*envs), kernels.Results(*res), ShieldArrays(*sh),
-                       _shielded_env, _shield_work)
+    kernels.run_serial(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
 
 
 @njit(cache=True, parallel=True)
 def shielded_step_parallel(step, envs, res, sh):
     """:func:`shielded_step` with the environments spread over numba's threads
     (:func:`slider_gym.kernels.run_parallel`); the same answers."""
-    kernels.run_parallel(kernels.Step(*step), kernels.Envs(*envs), kernels.Results(*res), ShieldArrays(*sh),
-                         _shielded_env, _shield_work)
+    kernels.run_parallel(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
 
 
 class ShieldedVectorEnv(VectorWrapper):

@@ -107,6 +107,12 @@ def noisy(task: np.ndarray) -> bool:
     return bool(task[T_NOISY] > 0.0)
 
 
+@njit(cache=True, inline="always")
+def task_noisy(task):
+    """:func:`noisy`, compiled."""
+    return task[T_NOISY] > 0.0
+
+
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
                  force=(0.0, 0.0), torque: float = 0.0) -> np.ndarray:
     """The plant as :func:`slider_gym.dynamics.propagate_body` takes it (10 entries).
@@ -371,7 +377,7 @@ def vector_period(i, u, task, envs, out, hook, wf, estimate):
     for j in range(6):
         envs.states[i, j] = new[j]
         envs.ports[i, j] = port1[j]
-    if task[T_NOISY] > 0.0:
+    if task_noisy(task):
         estimate(i, new, task, envs, hook, wf)
     else:
         for j in range(6):
@@ -483,7 +489,9 @@ def run_parallel(step, envs, res, hook, one, new_work):
     """:func:`run_serial` with the environments spread over numba's threads (``prange``, in chunks of
     :func:`step_chunk` environments, one scratch each); the same answers. The caller must be compiled with
     ``parallel=True``. The records (``step``, ``envs``, ``res``, ``hook``) must be flat tuples of arrays
-    and numbers: numba passes a tuple's entries into a parallel region one by one, but not nested tuples."""
+    and numbers: numba passes a tuple's entries into a parallel region one by one, but not nested tuples;
+    and a record made in the caller must be made by a global name (``Envs(...)``, not ``kernels.Envs(...)``),
+    which numba looks up to rebuild it inside the region."""
     n = step.run.shape[0]
     chunk = step_chunk(n)
     for c in prange((n + chunk - 1) // chunk):

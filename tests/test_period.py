@@ -130,3 +130,26 @@ def test_the_loops_load_from_the_cache_in_a_new_process(tmp_path):
     hits, misses, _ = run()
     assert int(first[1]) == 5  # a fresh cache: each wrapper compiled once
     assert (int(hits), int(misses)) == (5, 0)
+
+
+def test_the_falsification_draws_the_products_estimate():
+    from experiments import falsification
+    from shields import margins
+    from slider_gym import kernels, pcg64
+
+    cfg = NOISY_MOVING
+    task, sp = kernels.task_params(cfg), margins.shield_params(cfg)
+    row = np.zeros(4, np.uint64)
+    pcg64.pack(np.random.default_rng(8), row)
+    x = np.array([1.0, -0.4, 2.9, 0.02, -0.01, 0.03])
+    for _ in range(20):
+        d = np.array([pcg64.next_double(row) for _ in range(kernels.N_DRAWS)])
+        harness, product = np.empty(6), np.empty(6)
+        falsification._estimate(x, np.zeros(6), sp, task, 0, d, harness)
+        kernels.estimate_error(x, d, task, product)
+        assert harness.tobytes() == product.tobytes()
+        assert not np.array_equal(harness, x)
+    # the adversarial estimate is the harness's own: at the bound, not a draw
+    adv = np.empty(6)
+    falsification._estimate(x, np.zeros(6), sp, task, falsification.ADV_NOISE, d, adv)
+    assert np.isclose(np.hypot(*(adv[:2] - x[:2])), cfg.uncertainty.position_error)
