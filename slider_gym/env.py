@@ -61,7 +61,6 @@ class PlantDraw:
         return f"PlantDraw({self.to_dict()})"
 
 _FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
-_RUN_ONE = np.ones(1, dtype=np.bool_)  # kernels.single_step's run mask
 
 
 def observation_high(config: SliderConfig) -> np.ndarray:
@@ -519,20 +518,27 @@ class SliderDockEnv(gym.Env):
         self.state: np.ndarray | None = None
         self.estimate: np.ndarray | None = None
         self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
-        # the compiled loop's records of this one environment (kernels.Envs, kernels.Results), as plain tuples;
-        # the plant and the trajectory are set at each reset, the state, its estimate and the port at each step
-        self._rows = tuple(kernels.Envs(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros((1, kernels.N_PLANT)),
-                                        np.zeros((1, station.N_TRAJ)), np.zeros((1, 6)), np.zeros((1, 4), np.uint64),
-                                        np.zeros(1, np.int64)))
-        self._results = tuple(kernels.Results(np.zeros(1), np.zeros(1), np.zeros((1, 2), np.bool_),
-                                              np.zeros((1, kernels.N_OUT)), np.zeros((1, 8), np.float32),
-                                              np.zeros(1, np.int64)))
+        # the compiled loop's row of this one environment (kernels.single_buffers) and its records, views of it
+        # (kernels.Envs, kernels.Results); the plant and the trajectory are set at each reset, the state, its
+        # estimate and the port at each step
+        self._buffers = kernels.single_buffers()
+        self._rows, self._results = kernels.single_records(*self._buffers)
         self._draws = np.zeros(kernels.N_DRAWS)
         self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._ended = False  # the episode has terminated, or truncated by the port leaving the table
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the records are views of the row buffers: a copy rebuilds them on its own buffers (__setstate__)
+        state = self.__dict__.copy()
+        del state["_rows"], state["_results"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._rows, self._results = kernels.single_records(*self._buffers)
 
     @property
     def time(self) -> float:
@@ -545,9 +551,8 @@ class SliderDockEnv(gym.Env):
         options = check_reset_options(options)
         self.state, self.plant, self.trajectory, self.estimate = episode_start(
             self.config, self.np_random, options, self.plant, self.trajectory, self._task)
-        rows = kernels.Envs(*self._rows)
-        rows.plants[0] = self.plant.vector
-        rows.trajs[0] = self.trajectory
+        self._rows.plants[0] = self.plant.vector
+        self._rows.trajs[0] = self.trajectory
         self.port = np.zeros(6)
         station.port_state(self.trajectory, 0.0, self.port)
         self.steps = 0
@@ -569,26 +574,25 @@ class SliderDockEnv(gym.Env):
         # one compiled call, one environment of the vector loop: the port's motion, the period, the new estimate,
         # the observation
         rows, results = self._rows, self._results
-        states, estimates, ports, steps = rows[0], rows[1], rows[4], rows[6]
-        states[0], estimates[0], ports[0], steps[0] = self.state, self.estimate, self.port, self.steps
         if self._noisy:
             self.np_random.random(out=self._draws)
-        kernels.single_step((action.reshape(1, 3), _RUN_ONE, 1, 0, self._task), rows, results, self._draws)
-        _, _, _, outs, observations, codes = results
-        code = codes[0]
+        violation = np.empty(3, dtype=np.bool_)
+        kernels.single_step(action.reshape(1, 3), self.state, self.estimate, self.port, self.steps, self._draws,
+                            self._task, violation, *self._buffers)
+        code = results.codes[0]
         if code != kernels.OK:
             if code == kernels.BAD_ACTION:
                 self._check_action(action)  # raises, naming the value
             raise ValueError(f"SliderDock-v0: the command {np.asarray(action, dtype=np.float64).tolist()} from state "
                              f"{self.state.tolist()} would give a non-finite state; the state is unchanged")
-        new = states[0].copy()
+        new = rows.states[0].copy()
         self.state = new
-        port1 = ports[0].copy()
+        port1 = rows.ports[0].copy()
         self.port = port1
-        self.estimate = estimates[0].copy() if self._noisy else new
+        self.estimate = rows.estimates[0].copy() if self._noisy else new
         self.steps += 1
-        obs = observations[0].copy()
-        out = outs[0].copy()
+        obs = results.obs[0].copy()
+        out = results.outs[0].copy()
         if self.render_mode is not None:
             self._trail.append((new[0] - port1[0], new[1] - port1[1]))
         h, locked, docked, collided, clipped, reward, applied, off_table, port_off_table, cost = \
@@ -600,7 +604,7 @@ class SliderDockEnv(gym.Env):
             "time": self.steps * self.config.dt,
             "is_success": docked,
             "h": h,
-            "violation": h < 0.0,
+            "violation": violation,
             "locked": locked,
             "docked": docked,
             "collided": collided,

@@ -556,10 +556,53 @@ def vector_step_parallel(step, envs, res):
     run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
 
 
+(S_STATE, S_EST, S_PLANT) = (0, 6, 12)
+S_TRAJ = S_PLANT + N_PLANT
+S_PORT = S_TRAJ + station.N_TRAJ
+(S_REWARD, S_COST) = (S_PORT + 6, S_PORT + 7)
+S_OUT = S_PORT + 8
+N_SINGLE = S_OUT + N_OUT
+"""Floats of the single environment's row buffer (:func:`single_records`)."""
+
+
+def single_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """New buffers of one environment's row, ``(floats, ints, flags, obs)``, for :func:`single_records`
+    and :func:`single_step`."""
+    return (np.zeros(N_SINGLE), np.zeros(2, dtype=np.int64), np.zeros((1, 2), dtype=np.bool_),
+            np.zeros((1, 8), dtype=np.float32))
+
+
 @njit(cache=True)
-def single_step(step, envs, res, draws):
+def single_records(floats, ints, flags, obs):
+    """One environment's :class:`Envs` and :class:`Results` (N = 1) as views of the buffers of
+    :func:`single_buffers`: the single environment reads and writes its row through them, and
+    :func:`single_step` takes the buffers (four arrays are faster to pass to a compiled call than
+    the records' thirteen). The single environment draws its estimate's errors in Python, so its
+    ``rngs`` is a new, unused row."""
+    rng = np.zeros((1, 4), dtype=np.uint64)
+    envs = Envs(floats[S_STATE:S_STATE + 6].reshape((1, 6)), floats[S_EST:S_EST + 6].reshape((1, 6)),
+                floats[S_PLANT:S_TRAJ].reshape((1, N_PLANT)), floats[S_TRAJ:S_PORT].reshape((1, S_PORT - S_TRAJ)),
+                floats[S_PORT:S_PORT + 6].reshape((1, 6)), rng, ints[0:1])
+    res = Results(floats[S_REWARD:S_REWARD + 1], floats[S_COST:S_COST + 1], flags,
+                  floats[S_OUT:S_OUT + N_OUT].reshape((1, N_OUT)), obs, ints[1:2])
+    return envs, res
+
+
+@njit(cache=True)
+def single_step(action, state, estimate, port, steps, draws, task, violation, floats, ints, flags, obs):
     """The single environment's step (:class:`slider_gym.env.SliderDockEnv`): :func:`vector_step` on one
-    environment's records (N = 1, ``hold`` 1, no time limit), with the estimate's draws ``draws``
-    (``N_DRAWS``,) made by the environment's ``np_random``, and the action checked finite (``res.codes[0]``
-    ``BAD_ACTION``, nothing changed, when it is not)."""
-    run_serial(Step(*step), Envs(*envs), Results(*res), (draws,), _single_env, _plain_work)
+    environment (N = 1, ``hold`` 1, no time limit) whose row is in ``floats``, ``ints``, ``flags``, ``obs``
+    (:func:`single_buffers`, read through :func:`single_records`), from ``state``, ``estimate`` (6,), ``port`` (6,) and ``steps``
+    periods into the episode, with the command ``action`` (1, 3) checked finite (``BAD_ACTION`` in the
+    results' code, nothing changed, when it is not) and the estimate's draws ``draws`` (``N_DRAWS``,) made
+    by the environment's ``np_random``; ``violation`` (3,) bool gets ``h < 0`` after the period."""
+    envs, res = single_records(floats, ints, flags, obs)
+    for j in range(6):
+        envs.states[0, j] = state[j]
+        envs.estimates[0, j] = estimate[j]
+        envs.ports[0, j] = port[j]
+    envs.steps[0] = steps
+    run = np.ones(1, dtype=np.bool_)
+    run_serial(Step(action, run, 1, 0, task), envs, res, (draws,), _single_env, _plain_work)
+    for j in range(3):
+        violation[j] = res.outs[0, O_H1 + j] < 0.0

@@ -153,3 +153,20 @@ def test_the_falsification_draws_the_products_estimate():
     adv = np.empty(6)
     falsification._estimate(x, np.zeros(6), sp, task, falsification.ADV_NOISE, d, adv)
     assert np.isclose(np.hypot(*(adv[:2] - x[:2])), cfg.uncertainty.position_error)
+
+
+def test_a_copied_single_env_steps_on_its_own_row():
+    import copy
+    import pickle
+
+    env = gym.make("SliderDock-v0", config=NOISY_MOVING).unwrapped
+    env.reset(seed=5)
+    env.step(np.full(3, 0.1, np.float32))
+    for make_copy in (copy.deepcopy, lambda e: pickle.loads(pickle.dumps(e))):
+        twin = make_copy(env)
+        state = env.state.copy()
+        a = twin.step(np.full(3, -0.1, np.float32))
+        b = env.step(np.full(3, -0.1, np.float32))
+        assert a[0].tobytes() == b[0].tobytes() and twin.state.tobytes() == env.state.tobytes()
+        assert not np.array_equal(env.state, state)
+        env = twin  # the original no longer shares its row with the copy
