@@ -12,11 +12,10 @@ environment cannot call the QP. Why not a plain wrapper that projects the batch 
 then calls the environment's ``step``: with ``hold`` > 1 the shield must re-project
 inside the hold, every period, at the state the previous period reached; that is
 the vector environment's compiled loop. So the wrapper replaces the period loop: its
-kernel (:func:`shielded_step`) runs, per environment and per period,
-:func:`shields.qp.project_one` (at the environment's port) and then
-:func:`slider_gym.kernels.vector_period`, the
-very period function of the unshielded environment, over the environment's own
-state arrays, and the environment does the rest (the checks, the autoreset, its
+kernel (:func:`shielded_step`) is the unshielded environment's loop
+(:func:`slider_gym.kernels.hold_loop`) with the shield as its per-period command hook
+(:func:`_shield_hook`: :func:`shields.qp.project_one` at the environment's estimate
+and port), over the environment's own state arrays, and the environment does the rest (the checks, the autoreset, its
 infos) through its stepping protocol (``prepare_step``, ``finish_step``). With the
 same seeds and actions the trajectories and infos are those of N
 ``ShieldWrapper(gym.make("SliderDock-v0"))`` stacks, bit for bit (``tests/test_vector_env.py``).
@@ -27,11 +26,11 @@ Only the ``"fast"`` backend runs in a compiled loop; for the ``"cvxpy"`` referen
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 from gymnasium.vector import VectorWrapper
-from numba import njit, prange
+from numba import njit
 
 from shields import qp
 from shields.envelope import envelope
@@ -40,97 +39,85 @@ from shields.shield import Shield
 from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, start_info
 from shields.wrapper import SHIELD_START_KEYS, SHIELD_STEP_KEYS  # noqa: F401  (re-exported: the vector env's keys)
 from slider_gym import kernels
+from slider_gym.kernels import Envs, Results, Step  # by name: numba rebuilds a record in a parallel region from a global
 from slider_gym.jit import kernel
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 
 
+class ShieldArrays(NamedTuple):
+    """The shield's per-environment arrays, the command hook's record in the compiled loop."""
 
-N_SHIELDED_WORK = 12 + kernels.N_DRAWS + qp.N_PROJ_WORK
-"""The float scratch of one environment's shielded step (:func:`slider_gym.kernels.vector_period`'s, then
-:func:`shields.qp.project_one_work`'s)."""
+    params: np.ndarray
+    """The shield's parameters (:func:`shields.margins.shield_params`)."""
+    memory: np.ndarray
+    """(N,) int64 the certificate memories (updated)."""
+    res: np.ndarray
+    """(N, ``qp.N_RES``) the last period's projection: u, u_policy, slack, h, out_b, correction."""
+    active: np.ndarray
+    """(N, 3) bool the last period's active rows."""
+    status: np.ndarray
+    """(N,) int64 the last period's status."""
+    mode: np.ndarray
+    """(N,) int64 the last period's mode."""
+    counts: np.ndarray
+    """(N, 3) int64 the periods per status (accumulated)."""
 
 
 @kernel
-def _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi, wb):
-    """Environment ``i`` of :func:`shielded_step`; ``wf``, ``wi``, ``wb`` are scratch (``N_SHIELDED_WORK``
-    floats, ``qp.N_PROJ_IWORK`` integers, ``qp.N_PROJ_BWORK`` bools)."""
-    scratch = wf[:12 + kernels.N_DRAWS]
-    pw = wf[12 + kernels.N_DRAWS:N_SHIELDED_WORK]
-    r = res[i]
-    up = qp.result_u_policy(r)
-    u = qp.result_u(r)
+def _shield_hook(i, up, u, envs, sh, work):
+    """The shield as the loop's command hook (:func:`slider_gym.kernels.hold_loop`): ``u`` is the projection of
+    ``up`` at environment ``i``'s estimate and port (``qp.project_one_work``, ``AUTO_LOCK``, its certificate
+    memory), and the projection's outputs go to its row of ``sh`` (:class:`ShieldArrays`). The module's one
+    call into the QP."""
+    r = sh.res[i]
+    wf, wi, wb = work
+    rup = qp.result_u_policy(r)
     for j in range(3):
-        up[j] = actions[i, j]
-    total = cost = 0.0
-    terminated = truncated = False
-    code = kernels.OK
-    for _ in range(hold):
-        st, md = qp.project_one_work(estimates[i], ports[i, :4], up, qp.AUTO_LOCK, sp, memory[i], r, active[i], pw,
-                                     wi, wb)
-        status[i], mode[i] = st, md
-        memory[i] = qp.result_memory(r)
-        counts[i, st] += 1
-        code = kernels.vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i],
-                                     scratch)
-        if code != kernels.OK:
-            break
-        steps[i] += 1
-        total += outs[i, kernels.O_REWARD]
-        cost += outs[i, kernels.O_COST]
-        terminated, truncated = kernels.period_end(outs[i], task, steps[i], max_steps)
-        if terminated or truncated:
-            break
+        rup[j] = up[j]
+    st, md = qp.project_one_work(envs.estimates[i], envs.ports[i, :4], up, qp.AUTO_LOCK, sh.params, sh.memory[i], r,
+                                 sh.active[i], kernels.hook_work(wf), wi, wb)
+    sh.status[i], sh.mode[i] = st, md
+    sh.memory[i] = qp.result_memory(r)
+    sh.counts[i, st] += 1
+    ru = qp.result_u(r)
+    for j in range(3):
+        u[j] = ru[j]
     qp.set_correction(r)
-    codes[i] = code
-    rewards[i] = total
-    costs[i] = cost
-    flags[i, 0] = terminated
-    flags[i, 1] = truncated
-    kernels.observe32_port(estimates[i], ports[i], obs[i])
+    return kernels.OK
 
 
 @njit(cache=True)
-def shielded_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                  costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
+def _shield_work(sh):
+    """The scratch of one environment's shielded step: the loop's floats then the projection's, its integers and
+    bools."""
+    return (np.empty(kernels.N_WORK + qp.N_PROJ_WORK), np.empty(qp.N_PROJ_IWORK, dtype=np.int64),
+            np.empty(qp.N_PROJ_BWORK, dtype=np.bool_))
+
+
+@kernel
+def _shielded_env(i, step, envs, res, sh, work):
+    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook, kernels.generator_estimate)
+
+
+@njit(cache=True)
+def shielded_step(step, envs, res, sh):
     """:func:`slider_gym.kernels.vector_step` with the shield: each period, each environment's action is
-    projected at its estimate (``qp.project_one``, ``AUTO_LOCK``, its certificate memory ``memory[i]``) and
-    the projection is applied.
+    projected at its estimate (:func:`_shield_hook`) and the projection is applied.
 
-    Each environment's port ``ports[i, :4]`` (its position and velocity at the period's start) goes to the
-    projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``; the stations' arrays
-    ``trajs``, ``ports`` are :func:`slider_gym.kernels.vector_step`'s.
-
-    Shield arrays, batch first: ``sp`` the shield's parameters, ``memory`` (N,) int64 (updated), and the last
-    period's outputs ``res`` (N, ``qp.N_RES``: u, u_policy, slack, h, out_b, correction), ``active`` (N, 3)
-    bool, ``status``, ``mode`` (N,) int64; ``counts`` (N, 3) int64 accumulates the statuses of every period.
+    Each environment's port ``envs.ports[i, :4]`` (its position and velocity at the period's start) goes to
+    the projection, as :class:`shields.ShieldWrapper` passes ``env.unwrapped.port[:4]``. ``step``, ``envs``,
+    ``res`` are :func:`slider_gym.kernels.vector_step`'s; ``sh`` the fields of the shield's
+    :class:`ShieldArrays` (a record or a plain tuple): its memories are updated, its last period's outputs written, and its
+    ``counts`` accumulate the statuses of every period.
     """
-    wf = np.empty(N_SHIELDED_WORK)
-    wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
-    wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
-    for i in range(actions.shape[0]):
-        if run[i]:
-            _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                          rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts, wf, wi,
-                          wb)
+    kernels.run_serial(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
 
 
 @njit(cache=True, parallel=True)
-def shielded_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                           rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status, mode, counts):
-    """:func:`shielded_step` with the environments spread over numba's threads (``prange``, in chunks of
-    ``kernels.step_chunk`` environments sharing one scratch); the same answers."""
-    n = actions.shape[0]
-    chunk = kernels.step_chunk(n)
-    for c in prange((n + chunk - 1) // chunk):
-        wf = np.empty(N_SHIELDED_WORK)
-        wi = np.empty(qp.N_PROJ_IWORK, dtype=np.int64)
-        wb = np.empty(qp.N_PROJ_BWORK, dtype=np.bool_)
-        for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            if run[i]:
-                _shielded_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps,
-                              max_steps, rewards, costs, flags, outs, obs, codes, sp, memory, res, active, status,
-                              mode, counts, wf, wi, wb)
+def shielded_step_parallel(step, envs, res, sh):
+    """:func:`shielded_step` with the environments spread over numba's threads
+    (:func:`slider_gym.kernels.run_parallel`); the same answers."""
+    kernels.run_parallel(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
 
 
 class ShieldedVectorEnv(VectorWrapper):
@@ -191,6 +178,8 @@ class ShieldedVectorEnv(VectorWrapper):
         self._active = np.zeros((n, 3), dtype=np.bool_)
         self._status = np.zeros(n, dtype=np.int64)
         self._mode = np.zeros(n, dtype=np.int64)
+        self._arrays = tuple(ShieldArrays(self.shield.params, self.memory, self._res, self._active, self._status,
+                                          self._mode, self.status_counts))  # a plain tuple: numba types it faster
 
     def reset(self, *, seed=None, options=None):
         mask = None if options is None else options.get("reset_mask")
@@ -204,10 +193,7 @@ class ShieldedVectorEnv(VectorWrapper):
         base: SliderDockVectorEnv = self.env
         u, run = base.prepare_step(actions)
         step = base.kernel_choice.select(shielded_step, shielded_step_parallel)
-        step(u, run, base.hold, base.states, base.estimates, base.plants, base.task, base.trajectories, base.ports,
-             base.rng_rows, base.steps, base.max_steps, base.rewards, base.costs, base.flags, base.outs, base.observations,
-             base.codes, self.shield.params,
-             self.memory, self._res, self._active, self._status, self._mode, self.status_counts)
+        step(*base.loop_args(u, run), self._arrays)
         obs, rewards, terminated, truncated, infos, stepped, final, reset = base.finish_step(run)
         any_stepped, any_final = bool(stepped.any()), bool(final.any())
         values = self.step_info(self._keys) if (any_stepped or any_final) and self._keys else {}

@@ -15,13 +15,19 @@ Around :func:`task_period`:
 
 - :func:`estimate_error` adds the state estimate's error to a state, from six
   uniform draws on [0, 1) (the one definition of the estimate's distribution);
-- :func:`env_period` is the single environment's whole step (the period, the new
-  estimate, the observation), one compiled call;
-- :func:`vector_period` is one period of one environment of the vector
-  environment, on its state arrays, drawing the estimate's error from the
-  environment's own generator (:mod:`slider_gym.pcg64`); :func:`vector_step` runs it
-  for every environment and ``hold`` periods (``shields.vector`` runs it too, after
-  the shield's projection).
+- :func:`vector_period` is one period of one environment, on its record of arrays
+  (:class:`Envs`), the estimate's error drawn by an estimate hook: from the
+  environment's own generator (:mod:`slider_gym.pcg64`) in the vector environment,
+  from draws made in Python in the single one;
+- :func:`hold_loop` is the vector loop's one definition of an environment's step
+  (``hold`` periods, the end flags, the observation), with a per-period command hook:
+  the identity here (:func:`vector_step`, :func:`vector_step_parallel`, and
+  :func:`single_step`, the single environment's step, one environment of the same
+  loop), the shield's projection in ``shields.vector``. Every serial and parallel driver comes from
+  :func:`run_serial` and :func:`run_parallel`, with one chunking rule
+  (:func:`step_chunk`). These generic functions are inlined into thin cached
+  wrappers that pass module-level hooks (numba caches neither closures nor a function
+  whose signature takes a compiled function).
 
 Outputs of :func:`task_period` (indices ``O_*`` of ``out``): the barriers ``h1``
 [m^4], ``h2``, ``h3`` [rad] and the bearing error ``wrap(psi - theta)`` [rad] at the
@@ -38,6 +44,7 @@ New indices are appended, so the existing ones keep their meaning.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -60,16 +67,50 @@ N_DRAWS = 6
 """Uniform draws on [0, 1) per state estimate (:func:`estimate_error`)."""
 
 
+_OUT_INDEX = {"h": slice(O_H1, O_H3 + 1), "bearing": O_BEARING, "locked": O_LOCKED, "docked": O_DOCKED,
+              "collided": O_COLLIDED, "clipped": O_CLIPPED, "reward": O_REWARD, "applied_action": slice(O_UX, O_UW + 1),
+              "off_table": O_OFF_TABLE, "port_off_table": O_PORT_OFF_TABLE, "cost": O_COST}
+
+
+def output(outs: np.ndarray, name: str) -> np.ndarray:
+    """The output ``name`` of :func:`task_period_port` (a key of the module docstring's list: ``"h"`` (3,),
+    ``"bearing"``, ``"locked"``, ``"docked"``, ``"collided"``, ``"clipped"``, ``"reward"``,
+    ``"applied_action"`` (3,), ``"off_table"``, ``"port_off_table"``, ``"cost"``) along the last axis of
+    ``outs`` (``(..., N_OUT)``), as a view; the flags are 0.0 / 1.0."""
+    return outs[..., _OUT_INDEX[name]]
+
+
+def period_outputs(out: np.ndarray) -> tuple:
+    """One period's outputs ``out`` (N_OUT,) as Python values, in this order: ``h`` (3,) (a view),
+    ``locked``, ``docked``, ``collided``, ``clipped`` (bool), ``reward`` (float), ``applied_action`` (3,)
+    (a view), ``off_table``, ``port_off_table`` (bool), ``cost`` (float). For the single environment's step,
+    where a lookup per field would cost as much as the period."""
+    return (out[O_H1:O_H3 + 1], bool(out[O_LOCKED] > 0.5), bool(out[O_DOCKED] > 0.5), bool(out[O_COLLIDED] > 0.5),
+            bool(out[O_CLIPPED] > 0.5), float(out[O_REWARD]), out[O_UX:O_UW + 1], bool(out[O_OFF_TABLE] > 0.5),
+            bool(out[O_PORT_OFF_TABLE] > 0.5), float(out[O_COST]))
+
+
 def task_params(config: SliderConfig) -> np.ndarray:
     """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
     weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
-    bounds, for :func:`env_period` and :func:`vector_period`)."""
+    bounds, for :func:`vector_period`)."""
     c, un = config, config.uncertainty
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
                      c.reward_collision, float(c.terminate_on_collision), float(un.noisy), un.position_error,
                      un.heading_error, un.velocity_error, un.yaw_rate_error, c.table_half_x, c.table_half_y],
                     dtype=np.float64)
+
+
+def noisy(task: np.ndarray) -> bool:
+    """Whether :func:`task_params`' task declares an estimate error (the estimate is then drawn each period)."""
+    return bool(task[T_NOISY] > 0.0)
+
+
+@njit(cache=True, inline="always")
+def task_noisy(task):
+    """:func:`noisy`, compiled."""
+    return task[T_NOISY] > 0.0
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -245,88 +286,122 @@ def observe32_port(state, port, out):
 
 N_PLANT = 10
 """Entries of :func:`plant_vector`."""
-P_TRAJ = N_TASK + N_PLANT
-"""Where the station's trajectory (:func:`slider_gym.station.trajectory`) starts in :func:`env_period`'s ``params``."""
-N_ENV_PARAMS = P_TRAJ + station.N_TRAJ
-(R_STATE, R_EST, R_PORT) = (N_OUT, N_OUT + 6, N_OUT + 12)
-N_ENV_RES = N_OUT + 18
-""":func:`env_period`'s ``res``: the outputs of :func:`task_period_port`, then the new state, its estimate, the
-port at the end of the period."""
 
 
-@kernel
-def env_period(state, action, theta_cmd, d, params, port0, t1, new_state, new_est, obs, res, violation):
-    """The single environment's step, one compiled call: :func:`task_period_port` with the checks and
-    outputs :class:`slider_gym.env.SliderDockEnv` needs.
+class Envs(NamedTuple):
+    """The vector environments' state, one row per environment (the vector kernels' record)."""
 
-    ``params`` (``N_ENV_PARAMS``) is ``(task_params, plant_vector, trajectory)`` concatenated (the
-    station's trajectory, :func:`slider_gym.station.trajectory`); ``port0`` (6,) the port at the
-    start of the period and ``t1`` [s] the time at its end, where the port is
-    :func:`slider_gym.station.port_state`. The action must be finite (else ``BAD_ACTION``
-    and nothing is written). On ``OK``, ``new_state`` is the state after the period,
-    ``new_est`` its estimate (``d``: the six draws of :func:`estimate_error` when the
-    task's estimate is noisy), ``obs`` (8,) float32 the observation of the estimate
-    relative to the new port, ``res`` (``N_ENV_RES``) the outputs ``out`` of
-    :func:`task_period_port` (``N_OUT``) followed by a copy of the new state, of the
-    estimate and the port at ``t1`` (``R_STATE``, ``R_EST``, ``R_PORT``), and ``violation``
-    (3,) bool ``h < 0``.
-    """
-    for j in range(3):
-        if not math.isfinite(action[j]):
-            return BAD_ACTION
-    u = (float(action[0]), float(action[1]), float(action[2]))
-    task = params[:N_TASK]
-    port1 = res[R_PORT:R_PORT + 6]
-    station.port_state(params[P_TRAJ:N_ENV_PARAMS], t1, port1)
-    code = task_period_port(state, u, theta_cmd, params[N_TASK:P_TRAJ], task, port0, port1, new_state, res)
-    if code != OK:
-        return code
-    if task[T_NOISY] > 0.0:
-        estimate_error(new_state, d, task, new_est)
-    else:
-        for j in range(6):
-            new_est[j] = new_state[j]
-    observe32_port(new_est, port1, obs)
-    for j in range(6):
-        res[R_STATE + j] = new_state[j]
-        res[R_EST + j] = new_est[j]
-    for j in range(3):
-        violation[j] = res[O_H1 + j] < 0.0
-    return OK
+    states: np.ndarray
+    """(N, 6) the exact states (inertial position and heading, body-frame velocities)."""
+    estimates: np.ndarray
+    """(N, 6) their estimates (the states themselves when the estimate is exact)."""
+    plants: np.ndarray
+    """(N, N_PLANT) :func:`plant_vector` per environment."""
+    trajs: np.ndarray
+    """(N, station.N_TRAJ) the stations' trajectories (:func:`slider_gym.station.trajectory`)."""
+    ports: np.ndarray
+    """(N, 6) the ports now, ``(p_x, p_y, v_x, v_y, a_x, a_y)``."""
+    rngs: np.ndarray
+    """(N, 4) uint64 the PCG64 states the estimates' errors are drawn from (:mod:`slider_gym.pcg64`)."""
+    steps: np.ndarray
+    """(N,) int64 periods since each episode's start."""
 
 
-@kernel
-def vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, out, scratch):
-    """One period of environment ``i`` of the vector environment, in place on its arrays.
+class Results(NamedTuple):
+    """What a vector step writes per environment (the vector kernels' record)."""
+
+    rewards: np.ndarray
+    """(N,) the rewards summed over the held periods."""
+    costs: np.ndarray
+    """(N,) the periods in violation (``O_COST``) over the held periods."""
+    flags: np.ndarray
+    """(N, 2) bool (terminated, truncated)."""
+    outs: np.ndarray
+    """(N, N_OUT) the last period's outputs of :func:`task_period_port`."""
+    obs: np.ndarray
+    """(N, 8) float32 the observations of the estimates."""
+    codes: np.ndarray
+    """(N,) int64 ``OK`` or the code of the period that failed (the environment stays at its last finite state)."""
+
+
+class Step(NamedTuple):
+    """The inputs of one vector step."""
+
+    actions: np.ndarray
+    """(N, 3) the finite commands, float32 or float64."""
+    run: np.ndarray
+    """(N,) bool the environments that step."""
+    hold: int
+    """Periods each action is held."""
+    max_steps: int
+    """The time limit in periods (``<= 0``: none)."""
+    task: np.ndarray
+    """:func:`task_params`."""
+
+
+(W_UP, W_U, W_NEW, W_PORT, W_DRAWS) = (0, 3, 6, 12, 18)
+N_WORK = W_DRAWS + N_DRAWS
+"""Floats of the loop's own scratch at the start of ``work[0]`` (the command asked for, the command applied,
+the new state, the new port, the estimate's draws); a hook's float scratch follows (:func:`hook_work`)."""
+
+
+@njit(cache=True, inline="always")
+def hook_work(wf):
+    """The part of the float scratch ``wf`` (``work[0]``) that is a hook's own: after the loop's ``N_WORK``."""
+    return wf[N_WORK:]
+
+
+@njit(cache=True, inline="always")
+def vector_period(i, u, task, envs, out, hook, wf, estimate):
+    """One period of environment ``i``, in place on its arrays ``envs`` (:class:`Envs`): the one definition
+    of the control period of every loop (the port's motion, the plant and the task, the new estimate).
 
     ``u`` (3,) is the finite command; it is rotated into the body frame with the
-    estimate's heading, as :class:`slider_gym.env.SliderDockEnv` does. The port moves
-    from ``ports[i]`` (6,) to its place on the trajectory ``trajs[i]`` at the period's
-    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``,
-    ``states[i]``, ``estimates[i]`` and ``ports[i]`` are the new state, its estimate (the
-    error drawn from the PCG64 state ``rngs[i]`` when noisy) and the new port, and ``out``
-    (N_OUT,) holds :func:`task_period_port`'s outputs; otherwise nothing is changed
-    (``steps`` is the caller's to advance). ``scratch``: room for 12 + N_DRAWS floats.
+    estimate's heading, as the plant's outer loop does. The port moves from
+    ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
+    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``, the
+    state and the port are the new ones, ``out`` (N_OUT,) holds :func:`task_period_port`'s
+    outputs, and the estimate is the new state itself when the task's estimate is exact,
+    else ``estimate(i, new, task, envs, hook, wf)``'s, which writes ``envs.estimates[i]``
+    (:func:`generator_estimate`: the error drawn from the environment's own generator);
+    otherwise nothing is changed (``steps`` is the caller's to advance). ``wf``: the
+    loop's float scratch (``N_WORK`` floats at least).
     """
-    new = scratch[:6]
-    port1 = scratch[6:12]
-    station.port_state(trajs[i], (steps[i] + 1) * task[T_DT], port1)
-    code = task_period_port(states[i], u, estimates[i, 2], plants[i], task, ports[i], port1, new, out)
+    new = wf[W_NEW:W_NEW + 6]
+    port1 = wf[W_PORT:W_PORT + 6]
+    station.port_state(envs.trajs[i], (envs.steps[i] + 1) * task[T_DT], port1)
+    code = task_period_port(envs.states[i], u, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1, new,
+                            out)
     if code != OK:
         return code
     for j in range(6):
-        states[i, j] = new[j]
-        ports[i, j] = port1[j]
-    if task[T_NOISY] > 0.0:
-        d = scratch[12:12 + N_DRAWS]
-        row = rngs[i]
-        for j in range(N_DRAWS):
-            d[j] = pcg64.next_double(row)
-        estimate_error(new, d, task, estimates[i])
+        envs.states[i, j] = new[j]
+        envs.ports[i, j] = port1[j]
+    if task_noisy(task):
+        estimate(i, new, task, envs, hook, wf)
     else:
         for j in range(6):
-            estimates[i, j] = new[j]
+            envs.estimates[i, j] = new[j]
     return OK
+
+
+@kernel
+def generator_estimate(i, new, task, envs, hook, wf):
+    """The vector environments' estimate hook: :func:`estimate_error` of the new state ``new``, from
+    ``N_DRAWS`` doubles drawn from environment ``i``'s PCG64 state ``envs.rngs[i]`` (:mod:`slider_gym.pcg64`),
+    into ``envs.estimates[i]``."""
+    d = wf[W_DRAWS:W_DRAWS + N_DRAWS]
+    row = envs.rngs[i]
+    for j in range(N_DRAWS):
+        d[j] = pcg64.next_double(row)
+    estimate_error(new, d, task, envs.estimates[i])
+
+
+@kernel
+def drawn_estimate(i, new, task, envs, hook, wf):
+    """The single environment's estimate hook: :func:`estimate_error` of ``new`` from the draws ``hook[0]``
+    (``N_DRAWS`` doubles the environment drew from its ``np_random``), into ``envs.estimates[i]``."""
+    estimate_error(new, hook[0], task, envs.estimates[i])
 
 
 @njit(cache=True, inline="always")
@@ -340,57 +415,50 @@ def period_end(out, task, steps_i, max_steps):
     return terminated, truncated
 
 
-N_STEP_WORK = 12 + N_DRAWS + 3
-"""The scratch of one environment's step in the vector kernels (:func:`vector_period`'s, then the command)."""
+@njit(cache=True, inline="always")
+def hold_loop(i, step, envs, res, hook, work, command, estimate):
+    """Environment ``i``'s step, the one definition of the vector loop: ``step.hold`` periods of its action,
+    stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards
+    and the costs summed; then the observation of the estimate.
 
-
-@kernel
-def _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                costs, flags, outs, obs, codes, work):
-    """Environment ``i`` of :func:`vector_step`; ``work`` (``N_STEP_WORK``,) is scratch."""
-    scratch = work[:12 + N_DRAWS]
-    u = work[12 + N_DRAWS:N_STEP_WORK]
+    Each period, ``command(i, u_asked, u, envs, hook, work)`` writes the command ``u`` (3,) applied in that
+    period from the one asked for, at the period's start, and returns ``OK`` (or a code that ends the step
+    there): the identity for the vector environment (:func:`identity_command`), the identity on a finite
+    command for the single one (:func:`checked_command`), the shield's projection at the estimate for
+    ``shields.vector``. ``estimate`` is :func:`vector_period`'s estimate hook. ``hook`` is the hooks' own
+    record, ``work`` the scratch tuple whose first entry holds floats (:data:`N_WORK` of them the loop's).
+    Generic over the hooks, compiled into each caller (a function that takes a compiled function as an
+    argument would not be cached).
+    """
+    wf = work[0]
+    up = wf[W_UP:W_UP + 3]
+    u = wf[W_U:W_U + 3]
     for j in range(3):
-        u[j] = actions[i, j]
+        up[j] = step.actions[i, j]
+    task = step.task
+    out = res.outs[i]
     total = cost = 0.0
     terminated = truncated = False
     code = OK
-    for _ in range(hold):
-        code = vector_period(i, u, states, estimates, plants, task, trajs, ports, steps, rngs, outs[i], scratch)
+    for _ in range(step.hold):
+        code = command(i, up, u, envs, hook, work)
         if code != OK:
             break
-        steps[i] += 1
-        total += outs[i, O_REWARD]
-        cost += outs[i, O_COST]
-        terminated, truncated = period_end(outs[i], task, steps[i], max_steps)
+        code = vector_period(i, u, task, envs, out, hook, wf, estimate)
+        if code != OK:
+            break
+        envs.steps[i] += 1
+        total += out[O_REWARD]
+        cost += out[O_COST]
+        terminated, truncated = period_end(out, task, envs.steps[i], step.max_steps)
         if terminated or truncated:
             break
-    codes[i] = code
-    rewards[i] = total
-    costs[i] = cost
-    flags[i, 0] = terminated
-    flags[i, 1] = truncated
-    observe32_port(estimates[i], ports[i], obs[i])
-
-
-@njit(cache=True)
-def vector_step(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps, rewards,
-                costs, flags, outs, obs, codes):
-    """Advance every environment ``i`` with ``run[i]`` by ``hold`` periods of ``actions[i]`` (finite), stopping
-    at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards and the costs
-    (the periods in violation, ``O_COST``) are summed.
-
-    Arrays, batch first: ``states``, ``estimates`` (N, 6), ``plants`` (N, 10), ``trajs`` (N, station.N_TRAJ)
-    the stations' trajectories, ``ports`` (N, 6) the ports now (updated), ``rngs`` (N, 4) uint64,
-    ``steps`` (N,) int64 periods since the reset; written: ``rewards`` (N,), ``costs`` (N,), ``flags`` (N, 2) bool
-    (terminated, truncated), ``outs`` (N, N_OUT) the last period's outputs, ``obs`` (N, 8) float32, ``codes``
-    (N,) ``OK`` or the code of the period that failed (the environment then stays at its last finite state).
-    """
-    work = np.empty(N_STEP_WORK)
-    for i in range(actions.shape[0]):
-        if run[i]:
-            _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                        rewards, costs, flags, outs, obs, codes, work)
+    res.codes[i] = code
+    res.rewards[i] = total
+    res.costs[i] = cost
+    res.flags[i, 0] = terminated
+    res.flags[i, 1] = truncated
+    observe32_port(envs.estimates[i], envs.ports[i], res.obs[i])
 
 
 STEP_CHUNK = 32
@@ -401,20 +469,140 @@ STEP_CHUNK = 32
 def step_chunk(n):
     """Environments per task of the parallel vector kernels for ``n`` environments: ``n // 8``, between 1 and
     :data:`STEP_CHUNK`, so that there are at least 8 tasks to share among the threads (a few environments,
-    each with a long hold, still spread over them)."""
+    each with a long hold, still spread over them). The one chunking rule of every parallel loop."""
     return min(STEP_CHUNK, max(1, n // 8))
 
 
-@njit(cache=True, parallel=True)
-def vector_step_parallel(actions, run, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                         rewards, costs, flags, outs, obs, codes):
-    """:func:`vector_step` with the environments spread over numba's threads (``prange``, in chunks of
-    :func:`step_chunk` environments); the same answers."""
-    n = actions.shape[0]
+@njit(cache=True, inline="always")
+def run_serial(step, envs, res, hook, one, new_work):
+    """``one(i, step, envs, res, hook, work)`` for every environment ``i`` that runs (``step.run``), in order,
+    with one scratch ``work = new_work(hook)``. The serial driver of every vector loop; compiled into each
+    caller, as :func:`run_parallel`."""
+    work = new_work(hook)
+    for i in range(step.run.shape[0]):
+        if step.run[i]:
+            one(i, step, envs, res, hook, work)
+
+
+@njit(cache=True, inline="always")
+def run_parallel(step, envs, res, hook, one, new_work):
+    """:func:`run_serial` with the environments spread over numba's threads (``prange``, in chunks of
+    :func:`step_chunk` environments, one scratch each); the same answers. The caller must be compiled with
+    ``parallel=True``. The records (``step``, ``envs``, ``res``, ``hook``) must be flat tuples of arrays
+    and numbers: numba passes a tuple's entries into a parallel region one by one, but not nested tuples;
+    and a record made in the caller must be made by a global name (``Envs(...)``, not ``kernels.Envs(...)``),
+    which numba looks up to rebuild it inside the region."""
+    n = step.run.shape[0]
     chunk = step_chunk(n)
     for c in prange((n + chunk - 1) // chunk):
-        work = np.empty(N_STEP_WORK)
+        work = new_work(hook)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            if run[i]:
-                _vector_env(i, actions, hold, states, estimates, plants, task, trajs, ports, rngs, steps, max_steps,
-                            rewards, costs, flags, outs, obs, codes, work)
+            if step.run[i]:
+                one(i, step, envs, res, hook, work)
+
+
+@kernel
+def identity_command(i, up, u, envs, hook, work):
+    """The vector environment's command hook: the command applied is the one asked for (checked finite
+    before the call)."""
+    u[0], u[1], u[2] = up[0], up[1], up[2]
+    return OK
+
+
+@kernel
+def checked_command(i, up, u, envs, hook, work):
+    """The single environment's command hook: the command asked for, if finite (else ``BAD_ACTION``, and the
+    period does not run)."""
+    for j in range(3):
+        if not math.isfinite(up[j]):
+            return BAD_ACTION
+    u[0], u[1], u[2] = up[0], up[1], up[2]
+    return OK
+
+
+@njit(cache=True)
+def _plain_work(hook):
+    return (np.empty(N_WORK),)
+
+
+@kernel
+def _plain_env(i, step, envs, res, hook, work):
+    hold_loop(i, step, envs, res, hook, work, identity_command, generator_estimate)
+
+
+@kernel
+def _single_env(i, step, envs, res, hook, work):
+    hold_loop(i, step, envs, res, hook, work, checked_command, drawn_estimate)
+
+
+@njit(cache=True)
+def vector_step(step, envs, res):
+    """Advance every environment ``i`` with ``step.run[i]`` by ``step.hold`` periods of ``step.actions[i]``
+    (finite), stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the
+    rewards and the costs (the periods in violation, ``O_COST``) are summed.
+
+    ``step``, ``envs`` (updated) and ``res`` (written) are the fields of a :class:`Step`, an :class:`Envs`
+    and a :class:`Results`, in order, as records or as plain tuples (numba types a plain tuple's argument
+    in C, a NamedTuple's in Python, several microseconds more per call). An environment whose period fails
+    keeps its last finite state and its code in ``res.codes``.
+    """
+    run_serial(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
+
+
+@njit(cache=True, parallel=True)
+def vector_step_parallel(step, envs, res):
+    """:func:`vector_step` with the environments spread over numba's threads (:func:`run_parallel`); the same
+    answers."""
+    run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
+
+
+(S_STATE, S_EST, S_PLANT) = (0, 6, 12)
+S_TRAJ = S_PLANT + N_PLANT
+S_PORT = S_TRAJ + station.N_TRAJ
+(S_REWARD, S_COST) = (S_PORT + 6, S_PORT + 7)
+S_OUT = S_PORT + 8
+N_SINGLE = S_OUT + N_OUT
+"""Floats of the single environment's row buffer (:func:`single_records`)."""
+
+
+def single_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """New buffers of one environment's row, ``(floats, ints, flags, obs)``, for :func:`single_records`
+    and :func:`single_step`."""
+    return (np.zeros(N_SINGLE), np.zeros(2, dtype=np.int64), np.zeros((1, 2), dtype=np.bool_),
+            np.zeros((1, 8), dtype=np.float32))
+
+
+@njit(cache=True)
+def single_records(floats, ints, flags, obs):
+    """One environment's :class:`Envs` and :class:`Results` (N = 1) as views of the buffers of
+    :func:`single_buffers`: the single environment reads and writes its row through them, and
+    :func:`single_step` takes the buffers (four arrays are faster to pass to a compiled call than
+    the records' thirteen). The single environment draws its estimate's errors in Python, so its
+    ``rngs`` is a new, unused row."""
+    rng = np.zeros((1, 4), dtype=np.uint64)
+    envs = Envs(floats[S_STATE:S_STATE + 6].reshape((1, 6)), floats[S_EST:S_EST + 6].reshape((1, 6)),
+                floats[S_PLANT:S_TRAJ].reshape((1, N_PLANT)), floats[S_TRAJ:S_PORT].reshape((1, S_PORT - S_TRAJ)),
+                floats[S_PORT:S_PORT + 6].reshape((1, 6)), rng, ints[0:1])
+    res = Results(floats[S_REWARD:S_REWARD + 1], floats[S_COST:S_COST + 1], flags,
+                  floats[S_OUT:S_OUT + N_OUT].reshape((1, N_OUT)), obs, ints[1:2])
+    return envs, res
+
+
+@njit(cache=True)
+def single_step(action, state, estimate, port, steps, draws, task, violation, floats, ints, flags, obs):
+    """The single environment's step (:class:`slider_gym.env.SliderDockEnv`): :func:`vector_step` on one
+    environment (N = 1, ``hold`` 1, no time limit) whose row is in ``floats``, ``ints``, ``flags``, ``obs``
+    (:func:`single_buffers`, read through :func:`single_records`), from ``state``, ``estimate`` (6,), ``port`` (6,) and ``steps``
+    periods into the episode, with the command ``action`` (1, 3) checked finite (``BAD_ACTION`` in the
+    results' code, nothing changed, when it is not) and the estimate's draws ``draws`` (``N_DRAWS``,) made
+    by the environment's ``np_random``; ``violation`` (3,) bool gets ``h < 0`` after the period."""
+    envs, res = single_records(floats, ints, flags, obs)
+    for j in range(6):
+        envs.states[0, j] = state[j]
+        envs.estimates[0, j] = estimate[j]
+        envs.ports[0, j] = port[j]
+    envs.steps[0] = steps
+    run = np.ones(1, dtype=np.bool_)
+    run_serial(Step(action, run, 1, 0, task), envs, res, (draws,), _single_env, _plain_work)
+    for j in range(3):
+        violation[j] = res.outs[0, O_H1 + j] < 0.0

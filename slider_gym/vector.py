@@ -181,9 +181,9 @@ class SliderDockVectorEnv(VectorEnv):
 
     A wrapper that replaces the period kernel (the shield, `shields.vector`) calls
     :meth:`prepare_step` (the checked actions and the mask of environments that
-    step), runs its own compiled loop over the arrays (`states`, `estimates`,
-    `plants`, `task`, `trajectories`, `ports`, `rng_rows`, `steps`, `max_steps`, `rewards`, `costs`, `flags`,
-    `outs`, `observations`, `codes`), and calls :meth:`finish_step`, which resets and reports.
+    step), runs its own compiled loop on the records of :meth:`loop_args`: the step's inputs, `arrays`
+    (the per-environment state, :class:`slider_gym.kernels.Envs`) and `results` (what the step writes,
+    :class:`slider_gym.kernels.Results`), and calls :meth:`finish_step`, which resets and reports.
 
     ## Version History
 
@@ -246,6 +246,11 @@ class SliderDockVectorEnv(VectorEnv):
         self.outs = np.zeros((n, kernels.N_OUT))
         self.observations = np.zeros((n, 8), dtype=np.float32)
         self.codes = np.zeros(n, dtype=np.int64)
+        # the same arrays as the compiled loop's records (kernels.Envs, kernels.Results)
+        self.arrays = kernels.Envs(self.states, self.estimates, self.plants, self.trajectories, self.ports,
+                                   self.rng_rows, self.steps)
+        self.results = kernels.Results(self.rewards, self.costs, self.flags, self.outs, self.observations, self.codes)
+        self._records = (tuple(self.arrays), tuple(self.results))  # as plain tuples: numba types them faster
         self._ended = np.zeros(n, dtype=np.bool_)  # the episode ended in the last step (not yet reset)
         self._generators: list[np.random.Generator | None] = [None] * n
         self._seeds: list[int | None] = [None] * n
@@ -293,9 +298,7 @@ class SliderDockVectorEnv(VectorEnv):
         """Advance every environment by ``hold`` periods of its action, in one compiled call."""
         u, run = self.prepare_step(actions)
         step = self.kernel_choice.select(kernels.vector_step, kernels.vector_step_parallel)
-        step(u, run, self.hold, self.states, self.estimates, self.plants, self.task, self.trajectories, self.ports,
-             self.rng_rows, self.steps, self.max_steps, self.rewards, self.costs, self.flags, self.outs,
-             self.observations, self.codes)
+        step(*self.loop_args(u, run))
         obs, rewards, terminated, truncated, infos, _, _, _ = self.finish_step(run)
         return obs, rewards, terminated, truncated, infos
 
@@ -427,6 +430,13 @@ class SliderDockVectorEnv(VectorEnv):
                 infos = self._add_info(infos, self.reset_env(int(i), None, {}), int(i))
         return self.observations.copy(), rewards, terminated, truncated, infos, stepped, final, reset
 
+    def loop_args(self, actions: np.ndarray, run: np.ndarray) -> tuple[tuple, tuple, tuple]:
+        """The compiled loop's arguments for one step: the fields of its records :class:`slider_gym.kernels.Step`
+        (``actions`` and ``run`` from :meth:`prepare_step`, the hold, the time limit, the task's parameters),
+        :class:`~slider_gym.kernels.Envs` (:attr:`arrays`) and :class:`~slider_gym.kernels.Results`
+        (:attr:`results`), as plain tuples (:func:`slider_gym.kernels.vector_step`)."""
+        return (actions, run, self.hold, self.max_steps, self.task), *self._records
+
     def step_info(self) -> dict[str, np.ndarray]:
         """The step info of every environment, from the last step's arrays: the single environment's keys
         (:data:`STEP_INFO_KEYS`), or those of :attr:`info_keys`."""
@@ -470,8 +480,8 @@ class SliderDockVectorEnv(VectorEnv):
         return f"SliderDockVectorEnv(num_envs={self.num_envs}, hold={self.hold}, autoreset_mode={self.autoreset_mode.value})"
 
 
-def _flag(index: int):
-    return lambda env: env.outs[:, index] > 0.5
+def _flag(name: str):
+    return lambda env: kernels.output(env.outs, name) > 0.5
 
 
 _STEP_INFO = {
@@ -479,16 +489,16 @@ _STEP_INFO = {
     "estimate": lambda env: env.estimates.copy(),
     "port": lambda env: env.ports.copy(),
     "time": lambda env: env.steps * env.config.dt,
-    "is_success": _flag(kernels.O_DOCKED),
-    "h": lambda env: env.outs[:, kernels.O_H1:kernels.O_H3 + 1].copy(),
-    "violation": lambda env: env.outs[:, kernels.O_H1:kernels.O_H3 + 1] < 0.0,
-    "locked": _flag(kernels.O_LOCKED),
-    "docked": _flag(kernels.O_DOCKED),
-    "collided": _flag(kernels.O_COLLIDED),
-    "off_table": _flag(kernels.O_OFF_TABLE),
-    "port_off_table": _flag(kernels.O_PORT_OFF_TABLE),
-    "action_clipped": _flag(kernels.O_CLIPPED),
-    "applied_action": lambda env: env.outs[:, kernels.O_UX:kernels.O_UW + 1].copy(),
+    "is_success": _flag("docked"),
+    "h": lambda env: kernels.output(env.outs, "h").copy(),
+    "violation": lambda env: kernels.output(env.outs, "h") < 0.0,
+    "locked": _flag("locked"),
+    "docked": _flag("docked"),
+    "collided": _flag("collided"),
+    "off_table": _flag("off_table"),
+    "port_off_table": _flag("port_off_table"),
+    "action_clipped": _flag("clipped"),
+    "applied_action": lambda env: kernels.output(env.outs, "applied_action").copy(),
     "cost": lambda env: env.costs.copy(),
 }
 """How each step info key is read off :class:`SliderDockVectorEnv`'s arrays, in :data:`STEP_INFO_KEYS`' order."""
