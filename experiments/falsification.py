@@ -42,7 +42,8 @@ from shields.envelope import envelope
 from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import inertial_to_body, propagate_body
+from slider_gym.dynamics import (METHOD_EXACT, N_EXACT, X_METHOD, exact_coefficients_into, inertial_to_body,
+                                 propagate_body, propagate_exact6)
 
 GREEDY, CEM = 0, 1
 OBJ_KEEPOUT, OBJ_LOCK = 0, 1
@@ -160,10 +161,12 @@ def _worst_force(x, port, plant, a, force_max, torque_max, out_plant):
 
 @njit(cache=True)
 def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, port1,
-            stats):
+            stats, dense):
     """One shielded period from the true state ``x`` and the port ``port0`` (6,) at time ``t0`` [s]:
     the shield at the estimate ``x_hat`` and the port ``shield_port`` (4,) (what it is told), the plant
-    over ``substeps`` RK4 substeps, each checked relative to the port then. ``port1`` gets the port at
+    checked relative to the port at the ``substeps`` times ``dt i / substeps``: the exact states there when
+    ``dense`` has ``substeps`` rows (:func:`slider_gym.dynamics.dense_coefficients`, the plant's closed form,
+    each from the period's start), else the states of ``substeps`` RK4 substeps. ``port1`` gets the port at
     the period's end. ``stats``: (min h1 outside the capture radius, min signed distance, min lock
     barrier, status, nonfinite, lock certified, memory)."""
     res = np.empty(qp.N_RES)
@@ -177,8 +180,13 @@ def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, subst
     cur = x.copy()
     min_h1, min_d, min_lock = np.inf, np.inf, np.inf
     nonfinite = 0.0
+    exact = dense.shape[0] == substeps
     for i in range(substeps):
-        cur = propagate_body(cur, cmd, h, 1, plant)
+        if exact:
+            c0, c1, c2, c3, c4, c5 = propagate_exact6(x, cmd[0], cmd[1], cmd[2], dense[i])
+            cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = c0, c1, c2, c3, c4, c5
+        else:
+            cur = propagate_body(cur, cmd, h, 1, plant)
         if not (math.isfinite(cur[0]) and math.isfinite(cur[1]) and math.isfinite(cur[2])):
             nonfinite = 1.0
             break
@@ -265,6 +273,14 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
     adversarial_port = traj[station.S_KIND] == PORT_ADVERSARIAL
     umax = np.array([task[kernels.T_UMAX_X], task[kernels.T_UMAX_Y], task[kernels.T_UMAX_W]])
     fmax, tmax = bounds[0], bounds[1]
+    # the exact states within the period where the plant has the closed form and keeps its parameters (no
+    # disturbance adversary rewrites them); RK4 substeps otherwise
+    disturbed = (adv & ADV_FORCE) != 0 and (fmax > 0.0 or tmax > 0.0)
+    exact = plant0[kernels.N_PLANT_PARAMS + X_METHOD] == METHOD_EXACT and not disturbed
+    dense = np.empty((substeps if exact else 0, N_EXACT))
+    for i in range(dense.shape[0]):
+        exact_coefficients_into(plant0[:kernels.N_PLANT_PARAMS], dt if i == substeps - 1 else dt * (i + 1) / substeps,
+                                dense[i])
     g = grid.shape[0]
     mean = np.zeros((horizon, 3))
     std = np.ones((horizon, 3))
@@ -295,7 +311,7 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
             for k in range(g):
                 up = grid[k] * umax * scale
                 _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, cand_u, cand_x,
-                        cand_port, cand_stats)
+                        cand_port, cand_stats, dense)
                 sc = _score(cand_stats, objective, cand_x, cand_port, task[kernels.T_CAPTURE])
                 if sc < best:
                     best, best_k = sc, k
@@ -328,7 +344,8 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
                             _estimate(sim_x, sim_port, sp, task, adv, noise, sim_hat)
                             _told(sim_port, port_bounds, sim_told)
                             _period(sim_x, sim_port, traj, t0 + j * dt, sim_told, samples[p, j] * umax * scale, sp,
-                                    sim_mem, sim_plant, task, substeps, sim_hat, cand_u, cand_x, cand_port, cand_stats)
+                                    sim_mem, sim_plant, task, substeps, sim_hat, cand_u, cand_x, cand_port, cand_stats,
+                                    dense)
                             sim_mem = int(cand_stats[6])
                             worst = min(worst, _score(cand_stats, objective, cand_x, cand_port,
                                                       task[kernels.T_CAPTURE]))
@@ -358,7 +375,8 @@ def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, obje
                 plan_age = 0
             up = plan[min(plan_age, horizon - 1)] * umax * scale
             plan_age += 1
-        status = _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, u, x_new, port1, stats)
+        status = _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, u, x_new, port1, stats,
+                         dense)
         memory = int(stats[6])
         if t < trace.shape[0]:
             for j in range(6):

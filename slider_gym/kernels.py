@@ -52,7 +52,7 @@ from numba import njit, prange
 from slider_gym import pcg64, station
 from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wrap_heading
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import inertial_to_body3, propagate_body6
+from slider_gym.dynamics import N_EXACT, inertial_to_body3, period_coefficients, propagate_period6
 from slider_gym.jit import kernel
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
@@ -115,7 +115,10 @@ def task_noisy(task):
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
                  force=(0.0, 0.0), torque: float = 0.0) -> np.ndarray:
-    """The plant as :func:`slider_gym.dynamics.propagate_body` takes it (10 entries).
+    """The plant of one environment (``N_PLANT`` entries): its parameters as
+    :func:`slider_gym.dynamics.propagate_body` takes them (``N_PLANT_PARAMS``), then the coefficients of its
+    period's integration (:func:`slider_gym.dynamics.period_coefficients` for ``config.dt`` and
+    ``config.integrator``: the closed form where the plant has one, else RK4).
 
     The inner loop uses the model's mass and inertia with the true gains
     ``gain_ratio * c``; the body has the true mass and inertia; ``force`` [N]
@@ -123,8 +126,9 @@ def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: floa
     the exact model.
     """
     c = config
-    return np.array([c.mass, c.inertia, *(gain_ratio * np.asarray(c.c)), mass_ratio * c.mass,
-                     inertia_ratio * c.inertia, float(force[0]), float(force[1]), float(torque)], dtype=np.float64)
+    params = np.array([c.mass, c.inertia, *(gain_ratio * np.asarray(c.c)), mass_ratio * c.mass,
+                       inertia_ratio * c.inertia, float(force[0]), float(force[1]), float(torque)], dtype=np.float64)
+    return np.concatenate([params, period_coefficients(params, c.dt, c.integrator)])
 
 
 wrap = wrap_heading
@@ -180,7 +184,8 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
         if u[j] != action[j]:
             clipped = 1.0
     cx, cy, cw = inertial_to_body3(theta_cmd, u[0], u[1], u[2])
-    new = propagate_body6(state, cx, cy, cw, task[T_DT], int(task[T_SUBSTEPS]), plant)
+    new = propagate_period6(state, cx, cy, cw, task[T_DT], int(task[T_SUBSTEPS]), plant,
+                            plant[N_PLANT_PARAMS:])
     for j in range(6):
         if not math.isfinite(new[j]):
             return NONFINITE
@@ -284,8 +289,11 @@ def observe32_port(state, port, out):
     observe_port(state, port, out)
 
 
-N_PLANT = 10
-"""Entries of :func:`plant_vector`."""
+N_PLANT_PARAMS = 10
+"""The plant's parameters at the head of :func:`plant_vector` (the layout of
+:func:`slider_gym.dynamics.propagate_body`)."""
+N_PLANT = N_PLANT_PARAMS + N_EXACT
+"""Entries of :func:`plant_vector`: the parameters, then the period's integration coefficients."""
 
 
 class Envs(NamedTuple):
