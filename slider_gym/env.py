@@ -474,6 +474,10 @@ class SliderDockEnv(gym.Env):
 
     ## Version History
 
+    - v0, slider-dock 0.5.0: under the same id, the plant integrates by its closed form where it has
+      one (`integrator="exact"`, the default; `"rk4"` keeps the earlier arithmetic bit for bit), so
+      trajectories differ from 0.4.0's by about 1e-11 m; configs with stiff inner-loop gains that RK4
+      could not simulate faithfully are accepted.
     - v0, slider-dock 0.4.0: under the same id, `step` after the episode's end raises
       `ResetNeeded` (docking ends the episode, its reward is paid once); headings of any
       finite size are reduced exactly (a start heading beyond 64 rad is stored reduced);

@@ -187,6 +187,8 @@ class SliderDockVectorEnv(VectorEnv):
 
     ## Version History
 
+    - v0, slider-dock 0.5.0: the plant integrates as the single env's (`integrator`); `parallel=None`
+      times its steps and runs the faster kernel (`kernel_choice`).
     - v0, slider-dock 0.2.0: initial version (`info_keys` and the parallel default are
       0.3.0's).
     """

@@ -79,16 +79,14 @@ def test_the_loop_returns_fresh_arrays_not_its_own_rows():
 def _prange_sites():
     """Every ``prange(`` in the library's modules, as ``path:function``."""
     sites = []
-    for path in sorted(ROOT.glob("*/*.py")):
-        if path.parts[-2] not in ("slider_gym", "shields", "agents", "experiments"):
-            continue
+    for path in sorted(p for d in ("slider_gym", "shields", "agents", "experiments") for p in (ROOT / d).rglob("*.py")):
         function = None
         for line in path.read_text().splitlines():
             m = re.match(r"def (\w+)\(", line)
             if m:
                 function = m.group(1)
             if "prange(" in line and not line.lstrip().startswith(("#", "from ", "import ")):
-                sites.append(f"{path.parts[-2]}/{path.name}:{function}")
+                sites.append(f"{path.relative_to(ROOT).as_posix()}:{function}")
     return sorted(set(sites))
 
 
@@ -96,7 +94,7 @@ def test_every_parallel_environment_loop_is_the_one_driver():
     # kernels.run_parallel is the environments' parallel driver (the vector and the shielded vector env, with
     # kernels.step_chunk); the QP's batch projection has its own, of states, not of environments; the
     # falsification harness's episode batch is listed as it stands
-    assert _prange_sites() == ["experiments/falsification.py:run_batch", "shields/qp.py:project_batch_parallel",
+    assert _prange_sites() == ["experiments/falsification.py:run_batch", "shields/qp/batch.py:project_batch_parallel",
                                "slider_gym/kernels.py:run_parallel"]
 
 
