@@ -554,7 +554,7 @@ class Case:
 
 def _plant_vectors(case: Case, n: int, rng: np.random.Generator) -> np.ndarray:
     cfg, un = case.config, case.config.uncertainty
-    out = np.empty((n, 10))
+    out = np.empty((n, kernels.N_PLANT))
     for i in range(n):
         if case.plant == "nominal":
             p = kernels.plant_vector(cfg)

@@ -76,9 +76,11 @@ def test_the_sweep_covers_what_it_says():
     assert any(c.port == "adversarial" for g, c in cases if g.startswith("moving station"))
     assert any(not c.port_told for g, c in cases if g == "controls (must violate)")
     accepted = {c.name for g, c in cases if g == "configs: greedy, keep-out"}
-    # the configs with c = 40 at dt = 0.05 are rejected at construction (RK4's 10 substeps cannot follow that gain)
-    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 34
-    assert any("substeps" in r["reason"] for r in rejected)
+    # the exact integration simulates every gain of the sweep faithfully, so a config is rejected only where the
+    # shield's derived margin leaves no feasible action (the c = 40, dt = 0.05 configs that RK4's 10 substeps
+    # could not follow are accepted or rejected by the shield alone)
+    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 39
+    assert not any("substeps" in r["reason"] for r in rejected)
     assert max(c.scale for _, c in cases) >= 1e300
     assert {c.starts for _, c in cases} >= {"mixed", "boundary"}
     assert all("needs" in r["reason"] for r in rejected)

@@ -99,7 +99,7 @@ def test_a_config_is_rejected_naming_a_field_or_simulated_faithfully_and_safely(
     # the inner loop as simulated (the real plant, the fastest declared plant, by the config's integrator)
     # follows the model's decay
     un = cfg.uncertainty
-    plant = kernels.plant_vector(cfg, un.gain_ratio[1], un.mass_ratio[0], un.inertia_ratio[0])
+    plant = kernels.plant_vector(cfg, un.gain_ratio[1], un.mass_ratio[0], un.inertia_ratio[0])[:kernels.N_PLANT_PARAMS]
     coeffs = period_coefficients(plant, cfg.dt, cfg.integrator)
     for axis in range(3):
         s0 = np.zeros(6)

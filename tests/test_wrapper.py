@@ -27,7 +27,8 @@ from shields.infos import INFO_ENUMS, EnvelopeFlag, LockMode, Mode, Status
 from shields.wrapper import SHIELD_START_KEYS
 from slider_gym.barriers import barrier_values
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import propagate
+from slider_gym import kernels
+from slider_gym.dynamics import inertial_to_body, propagate_period
 from slider_gym.wrappers import ExactState
 
 CFG = SliderConfig()
@@ -62,7 +63,8 @@ def test_info_keys_and_the_env_applies_exactly_the_shield_output():
     obs, info = env.reset(seed=1)
     assert info["shield_lock_mode"] in (LockMode.LOCKED, LockMode.ACQUIRING)
     keys, statuses, n, n_intervened = None, set(), 0, 0
-    params = env.unwrapped.config.plant_params
+    plant = env.unwrapped.plant.vector
+    params, coeffs = plant[:kernels.N_PLANT_PARAMS], plant[kernels.N_PLANT_PARAMS:]
     while True:
         prev = env.unwrapped.state.copy()
         action = rng.uniform(-0.8, 0.8, 3)  # partly outside U: the shield must bring it back
@@ -79,7 +81,8 @@ def test_info_keys_and_the_env_applies_exactly_the_shield_output():
         assert not info["action_clipped"]
         assert np.all(np.abs(u) <= np.array(CFG.u_max))
         # the env integrated exactly u from the previous state
-        assert propagate(prev, u, CFG.dt, CFG.substeps, params).tobytes() == info["state"].tobytes()
+        new = propagate_period(prev, inertial_to_body(prev[2], u), CFG.dt, CFG.substeps, params, coeffs)
+        assert new.tobytes() == info["state"].tobytes()
         np.testing.assert_array_equal(info["shield_u_policy"], action)
         assert isinstance(info["shield_intervened"], bool)
         assert info["shield_intervened"] == (not np.array_equal(u, action))
