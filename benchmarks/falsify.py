@@ -9,7 +9,8 @@ bound, the estimate error at its bound making the keep-out look farther).
 
 Starts: just outside the cardioid in every region (behind the station, the sides,
 near the cusp), at rest and moving within the envelope; and inside the capture
-radius, at rest, the port in view. Each period is checked at every RK4 substep.
+radius, at rest, the port in view. Each period is checked at 10 times within it (``substeps``): at the
+exact states there where the plant has its closed form, at the RK4 substeps where it does not.
 
 The sweep:
 

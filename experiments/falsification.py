@@ -23,8 +23,10 @@ bound straight at the Slider, within its speed bound (``port="adversarial"``).
 The shield sees the port's position and velocity at each sample; everything is
 measured relative to the port.
 
-Every period is checked at each RK4 substep (10 per period by default), so a
-violation between samples is caught. The start states, the sweep and the table
+Every period is checked at ``substeps`` times within it (10 by default): at the exact states
+there where the plant has its closed form (``slider_gym.dynamics.dense_coefficients``), at each RK4
+substep where it does not (a mass mismatch, or the disturbance adversary), so a violation between
+samples is caught. The start states, the sweep and the table
 are in ``benchmarks/falsify.py``; the CI-sized run is ``tests/test_falsify.py``.
 """
 
