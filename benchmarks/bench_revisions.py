@@ -14,7 +14,8 @@ hits both alike), and each process times, after its warm-up (compilation exclude
 
 All of them go through public APIs that both revisions have, with pre-sampled actions. The
 report is each side's median over the rounds and the ratio (this checkout / the reference).
-Make the reference a worktree, with its own numba cache (the script gives each side one)::
+Make the reference a worktree; each side gets a numba cache of its own (under the temporary directory,
+kept between runs)::
 
     git worktree add --detach /tmp/ref 512afb3
     python benchmarks/bench_revisions.py --ref /tmp/ref [--rounds 5] [--num-envs 1024]
@@ -25,6 +26,7 @@ Run it on an idle machine: the ratios are what count, the absolute rates vary wi
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -89,7 +91,7 @@ for view in (True, False):
     keep = (barrier_values(x, cfg.a, cfg.theta_v)[:, 0] > 0) & (np.hypot(x[:, 0], x[:, 1]) > 0.1)
     x = x[keep][:calls]
     ups = rng.uniform(-0.5, 0.5, (len(x), 3))
-    for i in range(20):
+    for i in range(min(20, len(x))):
         shield.project(x[i], ups[i])
     t0 = time.perf_counter()
     for i in range(len(x)):
@@ -101,6 +103,16 @@ print(json.dumps(out))
 KEYS = ("bare", "shielded", "shielded_no_infos", "single", "project_in_view", "project_any_heading")
 UNITS = {"bare": "env steps/s", "shielded": "env steps/s", "shielded_no_infos": "env steps/s",
          "single": "steps/s", "project_in_view": "calls/s", "project_any_heading": "calls/s"}
+
+
+def source_key(tree: Path) -> str:
+    """A digest of the library's Python sources in ``tree`` (its numba cache's key)."""
+    h = hashlib.sha256()
+    for d in ("slider_gym", "shields", "agents", "experiments"):
+        for path in sorted((tree / d).rglob("*.py")):
+            h.update(path.relative_to(tree).as_posix().encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def run_side(tree: Path, cache: Path, args) -> dict[str, float]:
@@ -130,17 +142,19 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
     sides = {"this": HERE, "ref": ref}
     rates: dict[str, dict[str, list[float]]] = {s: {k: [] for k in KEYS} for s in sides}
-    with tempfile.TemporaryDirectory() as tmp:
-        caches = {s: Path(tmp) / f"nbc_{s}" for s in sides}
-        for s in sides:  # warm each side's numba cache once (compilation is not timed)
-            print(f"warming {s} ({sides[s]}) ...", flush=True)
-            run_side(sides[s], caches[s], argparse.Namespace(num_envs=8, vec_steps=5, single_steps=10, calls=10))
-        for r in range(args.rounds):
-            order = ("this", "ref") if r % 2 == 0 else ("ref", "this")
-            for s in order:
-                for k, v in run_side(sides[s], caches[s], args).items():
-                    rates[s][k].append(v)
-            print(f"round {r + 1}/{args.rounds} done", flush=True)
+    # one numba cache per version of the code, kept between runs: keyed by the packages' sources, since numba's
+    # own check looks only at a function's own file, not at the modules it inlines
+    root = Path(tempfile.gettempdir()) / "slider_dock_bench_revisions"
+    caches = {s: root / source_key(sides[s]) for s in sides}
+    for s in sides:  # warm each side's numba cache once (compilation is not timed)
+        print(f"warming {s} ({sides[s]}) ...", flush=True)
+        run_side(sides[s], caches[s], argparse.Namespace(num_envs=8, vec_steps=5, single_steps=10, calls=10))
+    for r in range(args.rounds):
+        order = ("this", "ref") if r % 2 == 0 else ("ref", "this")
+        for s in order:
+            for k, v in run_side(sides[s], caches[s], args).items():
+                rates[s][k].append(v)
+        print(f"round {r + 1}/{args.rounds} done", flush=True)
     print(f"\nthis checkout: {HERE}\nreference:     {ref}\nN = {args.num_envs}, medians of {args.rounds} rounds\n")
     print(f"{'what':22s} {'reference':>14s} {'this':>14s} {'ratio':>7s}  unit")
     ratios = {}
