@@ -17,7 +17,7 @@ report is each side's median over the rounds and the ratio (this checkout / the 
 Make the reference a worktree; each side gets a numba cache of its own (under the temporary directory,
 kept between runs)::
 
-    git worktree add --detach /tmp/ref 512afb3
+    git worktree add --detach /tmp/ref REVISION   # the revision to compare against
     python benchmarks/bench_revisions.py --ref /tmp/ref [--rounds 5] [--num-envs 1024]
 
 Run it on an idle machine: the ratios are what count, the absolute rates vary with the load.
