@@ -61,6 +61,14 @@ class PlantDraw:
         return f"PlantDraw({self.to_dict()})"
 
 _FLOAT_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))  # actions the compiled step takes as they are
+# the single env's step, hoisted: its compiled entry, its results' layout and the outputs' indices
+_single_step, _OK, _N_RES = kernels.single_step, kernels.OK, kernels.N_SINGLE_RES
+_F32, _BOOL = np.dtype(np.float32), np.dtype(np.bool_)
+(_AT_STATE, _AT_INFO_STATE, _AT_EST, _AT_INFO_EST, _AT_PORT, _AT_INFO_PORT, _AT_OUT, _AT_H,
+ _AT_APPLIED) = kernels.SINGLE_RESULT
+(_O_LOCKED, _O_DOCKED, _O_COLLIDED, _O_CLIPPED, _O_REWARD, _O_OFF_TABLE, _O_PORT_OFF_TABLE, _O_COST) = (
+    kernels.O_LOCKED, kernels.O_DOCKED, kernels.O_COLLIDED, kernels.O_CLIPPED, kernels.O_REWARD, kernels.O_OFF_TABLE,
+    kernels.O_PORT_OFF_TABLE, kernels.O_COST)
 
 
 def observation_high(config: SliderConfig) -> np.ndarray:
@@ -522,27 +530,32 @@ class SliderDockEnv(gym.Env):
         self.state: np.ndarray | None = None
         self.estimate: np.ndarray | None = None
         self.trajectory = station.trajectory(config) if config.station_motion != "random" else None
-        # the compiled loop's row of this one environment (kernels.single_buffers) and its records, views of it
-        # (kernels.Envs, kernels.Results); the plant and the trajectory are set at each reset, the state, its
-        # estimate and the port at each step
+        # the compiled loop's row of this one environment (kernels.single_buffers), its Envs record (views of
+        # it) and its view for the estimate's draws; the plant and the trajectory are set at each reset, the state,
+        # its estimate and the port are copied in at each step (they are this object's attributes, which may be set)
         self._buffers = kernels.single_buffers()
-        self._rows, self._results = kernels.single_records(*self._buffers)
-        self._draws = np.zeros(kernels.N_DRAWS)
+        self._views()
+        self._dt = config.dt
+        self._terminate = bool(config.terminate_on_collision)
         self.port = np.zeros(6)  # the port now: (p_x, p_y, v_x, v_y, a_x, a_y) [m, m/s, m/s^2]
         self.steps = 0
         self._ended = False  # the episode has terminated, or truncated by the port leaving the table
         self._trail: list[tuple[float, float]] = []
         self._renderer = None
 
+    def _views(self) -> None:
+        self._rows = kernels.single_envs(*self._buffers[:2])
+        self._draws = kernels.single_draws(self._buffers[0])
+
     def __getstate__(self) -> dict[str, Any]:
-        # the records are views of the row buffers: a copy rebuilds them on its own buffers (__setstate__)
+        # the record and the draws are views of the row buffers: a copy rebuilds them on its own buffers
         state = self.__dict__.copy()
-        del state["_rows"], state["_results"]
+        del state["_rows"], state["_draws"]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._rows, self._results = kernels.single_records(*self._buffers)
+        self._views()
 
     @property
     def time(self) -> float:
@@ -568,62 +581,57 @@ class SliderDockEnv(gym.Env):
         return self._observation(), info
 
     def step(self, action):
-        if self.state is None:
-            raise gym.error.ResetNeeded("SliderDock-v0: call reset() before step()")
-        if self._ended:
-            raise gym.error.ResetNeeded("SliderDock-v0: the episode has ended (it terminated, or the port left the "
-                                        "table); call reset() before step()")
+        if self._ended or self.state is None:
+            raise gym.error.ResetNeeded(
+                "SliderDock-v0: call reset() before step()" if self.state is None else
+                "SliderDock-v0: the episode has ended (it terminated, or the port left the table); call reset() "
+                "before step()")
         if not (type(action) is np.ndarray and action.shape == (3,) and action.dtype in _FLOAT_DTYPES):
             action = self._check_action(action)
         # one compiled call, one environment of the vector loop: the port's motion, the period, the new estimate,
-        # the observation
-        rows, results = self._rows, self._results
+        # the observation; its results go into fresh arrays that the state, the info and the observation are views of
         if self._noisy:
             self.np_random.random(out=self._draws)
-        violation = np.empty(3, dtype=np.bool_)
-        kernels.single_step(action.reshape(1, 3), self.state, self.estimate, self.port, self.steps, self._draws,
-                            self._task, violation, *self._buffers)
-        code = results.codes[0]
-        if code != kernels.OK:
+        res, obs, violation = np.empty(_N_RES), np.empty(8, _F32), np.empty(3, _BOOL)
+        code = _single_step(action, self.state, self.estimate, self.port, self.steps, self._task, *self._buffers, res,
+                            obs, violation)
+        if code != _OK:
             if code == kernels.BAD_ACTION:
                 self._check_action(action)  # raises, naming the value
             raise ValueError(f"SliderDock-v0: the command {np.asarray(action, dtype=np.float64).tolist()} from state "
                              f"{self.state.tolist()} would give a non-finite state; the state is unchanged")
-        new = rows.states[0].copy()
-        self.state = new
-        port1 = rows.ports[0].copy()
-        self.port = port1
-        self.estimate = rows.estimates[0].copy() if self._noisy else new
-        self.steps += 1
-        obs = results.obs[0].copy()
-        out = results.outs[0].copy()
+        self.state = new = res[_AT_STATE]
+        self.port = port1 = res[_AT_PORT]
+        self.estimate = res[_AT_EST] if self._noisy else new
+        self.steps = steps = self.steps + 1
         if self.render_mode is not None:
             self._trail.append((new[0] - port1[0], new[1] - port1[1]))
-        h, locked, docked, collided, clipped, reward, applied, off_table, port_off_table, cost = \
-            kernels.period_outputs(out)
+        out = res[_AT_OUT].tolist()
+        docked, collided = out[_O_DOCKED] > 0.5, out[_O_COLLIDED] > 0.5
+        off_table, port_off_table = out[_O_OFF_TABLE] > 0.5, out[_O_PORT_OFF_TABLE] > 0.5
         info = {
-            "state": new.copy(),
-            "estimate": self.estimate.copy(),
-            "port": port1.copy(),
-            "time": self.steps * self.config.dt,
+            "state": res[_AT_INFO_STATE],
+            "estimate": res[_AT_INFO_EST],
+            "port": res[_AT_INFO_PORT],
+            "time": steps * self._dt,
             "is_success": docked,
-            "h": h,
+            "h": res[_AT_H],
             "violation": violation,
-            "locked": locked,
+            "locked": out[_O_LOCKED] > 0.5,
             "docked": docked,
             "collided": collided,
             "off_table": off_table,
             "port_off_table": port_off_table,
-            "action_clipped": clipped,
-            "applied_action": applied,
-            "cost": cost,
+            "action_clipped": out[_O_CLIPPED] > 0.5,
+            "applied_action": res[_AT_APPLIED],
+            "cost": out[_O_COST],
         }
         if self.render_mode == "human":
             self.render()
         # the station moves on the same table: the episode cannot go on once the port has left it (truncated)
-        terminated = docked or off_table or (collided and self.config.terminate_on_collision)
+        terminated = docked or off_table or (collided and self._terminate)
         self._ended = terminated or port_off_table
-        return obs, reward, terminated, port_off_table, info
+        return obs, out[_O_REWARD], terminated, port_off_table, info
 
     def render(self):
         if self.render_mode is None:

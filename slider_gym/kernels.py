@@ -80,16 +80,6 @@ def output(outs: np.ndarray, name: str) -> np.ndarray:
     return outs[..., _OUT_INDEX[name]]
 
 
-def period_outputs(out: np.ndarray) -> tuple:
-    """One period's outputs ``out`` (N_OUT,) as Python values, in this order: ``h`` (3,) (a view),
-    ``locked``, ``docked``, ``collided``, ``clipped`` (bool), ``reward`` (float), ``applied_action`` (3,)
-    (a view), ``off_table``, ``port_off_table`` (bool), ``cost`` (float). For the single environment's step,
-    where a lookup per field would cost as much as the period."""
-    return (out[O_H1:O_H3 + 1], bool(out[O_LOCKED] > 0.5), bool(out[O_DOCKED] > 0.5), bool(out[O_COLLIDED] > 0.5),
-            bool(out[O_CLIPPED] > 0.5), float(out[O_REWARD]), out[O_UX:O_UW + 1], bool(out[O_OFF_TABLE] > 0.5),
-            bool(out[O_PORT_OFF_TABLE] > 0.5), float(out[O_COST]))
-
-
 def task_params(config: SliderConfig) -> np.ndarray:
     """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
     weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
@@ -567,50 +557,109 @@ def vector_step_parallel(step, envs, res):
 (S_STATE, S_EST, S_PLANT) = (0, 6, 12)
 S_TRAJ = S_PLANT + N_PLANT
 S_PORT = S_TRAJ + station.N_TRAJ
-(S_REWARD, S_COST) = (S_PORT + 6, S_PORT + 7)
-S_OUT = S_PORT + 8
-N_SINGLE = S_OUT + N_OUT
-"""Floats of the single environment's row buffer (:func:`single_records`)."""
+(S_REWARD, S_COST, S_ACTION) = (S_PORT + 6, S_PORT + 7, S_PORT + 8)
+S_DRAWS = S_ACTION + 3
+S_WORK = S_DRAWS + N_DRAWS
+N_SINGLE = S_WORK + N_WORK
+"""Floats of the single environment's row buffer (:func:`single_buffers`): its :class:`Envs` row, the
+results' reward and cost, the command, the estimate's draws and the loop's scratch."""
+(B_FLAGS, B_RUN) = (0, 2)
+N_SINGLE_BOOLS = 3
+"""Bools of the single environment's row buffer: the results' (terminated, truncated), then ``run`` (True)."""
 
 
-def single_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """New buffers of one environment's row, ``(floats, ints, flags, obs)``, for :func:`single_records`
-    and :func:`single_step`."""
-    return (np.zeros(N_SINGLE), np.zeros(2, dtype=np.int64), np.zeros((1, 2), dtype=np.bool_),
-            np.zeros((1, 8), dtype=np.float32))
+class SingleResult(NamedTuple):
+    """Where each part of :func:`single_step`'s result vector is (slices; ``N_SINGLE_RES`` floats)."""
+
+    state: slice
+    """(6,) the new state (the environment's own)."""
+    info_state: slice
+    """(6,) a copy of it (the info's)."""
+    estimate: slice
+    """(6,) the new estimate (the environment's own; the state's value when the estimate is exact)."""
+    info_estimate: slice
+    """(6,) a copy of it (the info's)."""
+    port: slice
+    """(6,) the new port (the environment's own)."""
+    info_port: slice
+    """(6,) a copy of it (the info's)."""
+    out: slice
+    """(N_OUT,) the period's outputs (:func:`task_period_port`)."""
+    h: slice
+    """(3,) ``(h1, h2, h3)`` at the new state, within ``out``."""
+    applied_action: slice
+    """(3,) the command applied, within ``out``."""
 
 
-@njit(cache=True)
-def single_records(floats, ints, flags, obs):
-    """One environment's :class:`Envs` and :class:`Results` (N = 1) as views of the buffers of
-    :func:`single_buffers`: the single environment reads and writes its row through them, and
-    :func:`single_step` takes the buffers (four arrays are faster to pass to a compiled call than
-    the records' thirteen). The single environment draws its estimate's errors in Python, so its
-    ``rngs`` is a new, unused row."""
-    rng = np.zeros((1, 4), dtype=np.uint64)
-    envs = Envs(floats[S_STATE:S_STATE + 6].reshape((1, 6)), floats[S_EST:S_EST + 6].reshape((1, 6)),
+(R_STATE, R_INFO_STATE, R_EST, R_INFO_EST, R_PORT, R_INFO_PORT, R_OUT) = (0, 6, 12, 18, 24, 30, 36)
+N_SINGLE_RES = R_OUT + N_OUT
+SINGLE_RESULT = SingleResult(*(slice(k, k + 6) for k in range(R_STATE, R_OUT, 6)), slice(R_OUT, N_SINGLE_RES),
+                             slice(R_OUT + O_H1, R_OUT + O_H3 + 1), slice(R_OUT + O_UX, R_OUT + O_UW + 1))
+"""The layout of :func:`single_step`'s result vector."""
+
+
+def single_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """New buffers of one environment's row, ``(floats, ints, bools)``, for :func:`single_envs`,
+    :func:`single_draws` and :func:`single_step`."""
+    bools = np.zeros(N_SINGLE_BOOLS, dtype=np.bool_)
+    bools[B_RUN] = True
+    return np.zeros(N_SINGLE), np.zeros(2, dtype=np.int64), bools
+
+
+@njit(cache=True, inline="always")
+def single_envs(floats, ints):
+    """One environment's :class:`Envs` (N = 1) as views of the buffers of :func:`single_buffers`: the
+    single environment sets its plant and trajectory through them at a reset, and :func:`single_step`
+    runs the loop on them. It draws its estimate's errors in Python, so its ``rngs`` is an empty row
+    (no generator state; its estimate hook, :func:`drawn_estimate`, reads none)."""
+    return Envs(floats[S_STATE:S_STATE + 6].reshape((1, 6)), floats[S_EST:S_EST + 6].reshape((1, 6)),
                 floats[S_PLANT:S_TRAJ].reshape((1, N_PLANT)), floats[S_TRAJ:S_PORT].reshape((1, S_PORT - S_TRAJ)),
-                floats[S_PORT:S_PORT + 6].reshape((1, 6)), rng, ints[0:1])
-    res = Results(floats[S_REWARD:S_REWARD + 1], floats[S_COST:S_COST + 1], flags,
-                  floats[S_OUT:S_OUT + N_OUT].reshape((1, N_OUT)), obs, ints[1:2])
-    return envs, res
+                floats[S_PORT:S_PORT + 6].reshape((1, 6)), ints[0:0].view(np.uint64).reshape((1, 0)), ints[0:1])
 
 
-@njit(cache=True)
-def single_step(action, state, estimate, port, steps, draws, task, violation, floats, ints, flags, obs):
+def single_draws(floats: np.ndarray) -> np.ndarray:
+    """The view of the single environment's row ``floats`` (:func:`single_buffers`) that its estimate's
+    ``N_DRAWS`` uniform draws go into before :func:`single_step` (the environment's ``np_random`` fills it)."""
+    return floats[S_DRAWS:S_DRAWS + N_DRAWS]
+
+
+@njit(cache=True, inline="always")
+def _single_work(hook):
+    return (hook[1],)
+
+
+@kernel
+def single_step(action, state, estimate, port, steps, task, floats, ints, bools, res, obs, violation):
     """The single environment's step (:class:`slider_gym.env.SliderDockEnv`): :func:`vector_step` on one
-    environment (N = 1, ``hold`` 1, no time limit) whose row is in ``floats``, ``ints``, ``flags``, ``obs``
-    (:func:`single_buffers`, read through :func:`single_records`), from ``state``, ``estimate`` (6,), ``port`` (6,) and ``steps``
-    periods into the episode, with the command ``action`` (1, 3) checked finite (``BAD_ACTION`` in the
-    results' code, nothing changed, when it is not) and the estimate's draws ``draws`` (``N_DRAWS``,) made
-    by the environment's ``np_random``; ``violation`` (3,) bool gets ``h < 0`` after the period."""
-    envs, res = single_records(floats, ints, flags, obs)
+    environment (N = 1, ``hold`` 1, no time limit) whose row is in ``floats``, ``ints``, ``bools``
+    (:func:`single_buffers`, read through :func:`single_envs`), from ``state``, ``estimate`` (6,), ``port``
+    (6,) and ``steps`` periods into the episode, with the command ``action`` (3,) (float32 or float64)
+    checked finite (``BAD_ACTION``, the period not run, when it is not) and the estimate's draws made by
+    the environment's ``np_random`` into :func:`single_draws`; ``task``: :func:`task_params`.
+
+    Writes the new state, estimate and port, each twice, and the period's outputs into ``res``
+    (``N_SINGLE_RES``, laid out as :data:`SINGLE_RESULT`), the observation into ``obs`` (8,) float32 and
+    ``h < 0`` into ``violation`` (3,) bool: fresh arrays of the caller's, which hands them out as they are.
+    Returns the result's code (``OK``: the rest is valid). Allocation-free, with arrays and numbers only
+    for arguments: the cheapest call numba's dispatcher makes (the single env's step is dominated by it)."""
+    envs = single_envs(floats, ints)
     for j in range(6):
         envs.states[0, j] = state[j]
         envs.estimates[0, j] = estimate[j]
         envs.ports[0, j] = port[j]
     envs.steps[0] = steps
-    run = np.ones(1, dtype=np.bool_)
-    run_serial(Step(action, run, 1, 0, task), envs, res, (draws,), _single_env, _plain_work)
+    actions = floats[S_ACTION:S_ACTION + 3].reshape((1, 3))
     for j in range(3):
-        violation[j] = res.outs[0, O_H1 + j] < 0.0
+        actions[0, j] = action[j]
+    results = Results(floats[S_REWARD:S_REWARD + 1], floats[S_COST:S_COST + 1],
+                      bools[B_FLAGS:B_FLAGS + 2].reshape((1, 2)), res[R_OUT:N_SINGLE_RES].reshape((1, N_OUT)),
+                      obs.reshape((1, 8)), ints[1:2])
+    hook = (floats[S_DRAWS:S_DRAWS + N_DRAWS], floats[S_WORK:S_WORK + N_WORK])
+    run_serial(Step(actions, bools[B_RUN:B_RUN + 1], 1, 0, task), envs, results, hook, _single_env, _single_work)
+    for j in range(6):
+        res[R_STATE + j] = res[R_INFO_STATE + j] = envs.states[0, j]
+        res[R_EST + j] = res[R_INFO_EST + j] = envs.estimates[0, j]
+        res[R_PORT + j] = res[R_INFO_PORT + j] = envs.ports[0, j]
+    for j in range(3):
+        violation[j] = res[R_OUT + O_H1 + j] < 0.0
+    return results.codes[0]
