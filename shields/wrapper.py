@@ -15,8 +15,16 @@ from shields.shield import BACKENDS, Shield, _check, _is_vector
 from slider_gym.config import SliderConfig
 
 _AT = qp.RESULT  # where each field of a result record is
+# the fast step's lookups, hoisted (its Python side costs as much as the projection)
+(_AT_U, _AT_U_POLICY, _AT_SLACK, _AT_H, _AT_B, _AT_THETA_V, _AT_MEMORY, _AT_CORRECTION, _AT_LOCK_CERTIFIED) = (
+    _AT.u, _AT.u_policy, _AT.slack, _AT.h, _AT.b, _AT.theta_v, _AT.memory, _AT.correction, _AT.lock_certified)
+_project, _N_RES, _AUTO_LOCK, _STATUS_NAMES, _CAPTURE = (qp.project_packed_work, qp.N_RES, qp.AUTO_LOCK,
+                                                          qp.STATUS_NAMES, qp.CAPTURE)
+_BOOL = np.dtype(np.bool_)
+_clock = time.perf_counter
 
 LOCKED, ACQUIRING = LockMode.LOCKED, LockMode.ACQUIRING
+_LOCKED_CODE, _ACQUIRING_CODE = int(LOCKED), int(ACQUIRING)
 # Config fields that only the shield reads, and so may differ from the environment's. The declared
 # uncertainty may be overridden to study a shield that believes less (or more) than the plant does.
 SHIELD_FIELDS = ("k", "alpha", "margin", "port_speed_gain", "theta_v_bar", "slack_penalty", "uncertainty")
@@ -204,6 +212,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"ShieldWrapper needs a Box action space of shape (3,), got {env.action_space}")
         _check_action_path(env)
         gym.Wrapper.__init__(self, env)
+        self._base = base  # the plant (env.unwrapped, through however many wrappers), looked up once
         if backend not in BACKENDS:
             raise ValueError(f"unknown shield backend {backend!r}; choose one of {BACKENDS}")
         known = set(base.config.to_dict())
@@ -214,6 +223,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend,
                              solver_options=solver_options)
         self._fast = backend == "fast"
+        self._work = qp.new_work()  # the fast backend's scratch, reused from step to step
         self._theta_v = self.shield.config.theta_v
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
@@ -238,44 +248,46 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
     def step(self, action):
-        base = self.env.unwrapped
+        base = self._base
         if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
         if self._fast:
-            # one compiled call (checks, projection, correction), its outputs in one buffer
-            res, active = np.empty(qp.N_RES), np.empty(3, dtype=np.bool_)
+            # one compiled call (checks, projection, correction) on the wrapper's scratch, its outputs in one buffer
+            res, active = np.empty(_N_RES), np.empty(3, _BOOL)
             a = action if _is_vector(action, 3) else _check("u_policy", action, (3,))
-            t0 = time.perf_counter()
+            shield = self.shield
+            t0 = _clock()
             port = base.port[:4]
-            code, mode_code, intervened = qp.project_packed(base.estimate, port, a, qp.AUTO_LOCK,
-                                                            self.shield.params, self.memory, res, active)
-            self.shield.solve_time += time.perf_counter() - t0
-            self.shield.solve_count += 1
+            code, mode_code, intervened = _project(base.estimate, port, a, _AUTO_LOCK, shield.params, self.memory,
+                                                   res, active, *self._work)
+            shield.solve_time += _clock() - t0
+            shield.solve_count += 1
             if code < 0:  # a bad input: the checks name it
                 _check("state", base.estimate, (6,))
                 _check("u_policy", action, (3,))
-                self.shield._port(port)
-                raise AssertionError(f"project_packed refused the input (code {code}) that the checks accept")
-            u = res[_AT.u]
-            theta_v = float(res[_AT.theta_v])
-            status = qp.STATUS_NAMES[code]
-            memory = int(res[_AT.memory])
-            lock_mode = LOCKED if theta_v == self._theta_v else ACQUIRING
+                shield._port(port)
+                raise AssertionError(f"project_packed_work refused the input (code {code}) that the checks accept")
+            u = res[_AT_U]
+            theta_v = float(res[_AT_THETA_V])
+            status = _STATUS_NAMES[code]
+            memory = int(res[_AT_MEMORY])
+            lock_mode, lock_code = (LOCKED, _LOCKED_CODE) if theta_v == self._theta_v else (ACQUIRING, _ACQUIRING_CODE)
             shield_info = {
-                "shield_u_policy": res[_AT.u_policy],
+                "shield_u_policy": res[_AT_U_POLICY],
                 "shield_u": u,
                 "shield_intervened": intervened,
-                "shield_correction": float(res[_AT.correction]),
-                "shield_h": res[_AT.h],
-                "shield_b": res[_AT.b],
+                "shield_correction": float(res[_AT_CORRECTION]),
+                "shield_h": res[_AT_H],
+                "shield_b": res[_AT_B],
                 "shield_active": active,
-                "shield_slack": res[_AT.slack],
+                "shield_slack": res[_AT_SLACK],
                 "shield_status": code,
                 "shield_mode": mode_code,
-                "shield_lock_mode": int(lock_mode),
+                "shield_lock_mode": lock_code,
                 "shield_theta_v": theta_v,
-                "shield_lock_certified": bool(res[_AT.lock_certified] > 0.5),
-                "shield_in_capture": mode_code == qp.CAPTURE,
+                "shield_lock_certified": bool(res[_AT_LOCK_CERTIFIED] > 0.5),
+                "shield_in_capture": mode_code == _CAPTURE,
+                **self._start,
             }
         else:
             r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory, port=base.port[:4])
@@ -286,7 +298,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "shield_correction": r.correction, "shield_h": r.h, "shield_b": r.b, "shield_active": r.active,
                 "shield_slack": r.slack, "shield_status": qp.STATUS_NAMES.index(r.status),
                 "shield_mode": qp.MODE_NAMES.index(r.mode), "shield_lock_mode": int(lock_mode), "shield_theta_v": r.theta_v, "shield_lock_certified": r.lock_certified,
-                "shield_in_capture": r.in_capture,
+                "shield_in_capture": r.in_capture, **self._start,
             }
         self.lock_mode = lock_mode
         self.memory = memory
@@ -294,5 +306,4 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(u)
         self.status_counts[status] += 1
         info.update(shield_info)
-        info.update(self._start)
         return obs, reward, terminated, truncated, info

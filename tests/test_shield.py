@@ -901,6 +901,40 @@ def test_project_batch_in_parallel_equals_the_serial_batch():
             assert getattr(serial, name).tobytes() == getattr(par, name).tobytes(), name
 
 
+def test_project_packed_on_reused_scratch_equals_project_packed():
+    """qp.project_packed_work (the ShieldWrapper's allocation-free call, its scratch reused from call to call)
+    gives project_packed's answers bit for bit: every status, both modes, memories, ports, bad inputs."""
+    rng = np.random.default_rng(21)
+    for cfg in (CFG0, CFG, CFG.replace(station_motion="random")):
+        sp = margins.shield_params(cfg)
+        n = 1500
+        states = _random_states(rng, n, vmax=2.0, wmax=2.0, outside=False)
+        states[:100, :2] = rng.uniform([-2.5, -0.4], [-1.0, 0.4], (100, 2))  # deep in the keep-out: fallback
+        states[100:200, :2] = rng.uniform(-0.04, 0.04, (100, 2))  # in the capture radius
+        ups = rng.uniform(-1.0, 1.0, (n, 3))
+        ups[:50] *= 1e200
+        states[1000, 3], ups[1001, 1] = np.inf, np.nan  # bad inputs
+        work = qp.new_work()
+        seen = set()
+        for i in range(n):
+            port = np.zeros(4)
+            if cfg.station_motion != "fixed":
+                port[:2] = rng.uniform(-0.3, 0.3, 2)
+                port[2:] = rng.uniform(-0.7, 0.7, 2) * cfg.station_speed
+            tv, memory = rng.choice([qp.AUTO_LOCK, TV, TVB]), int(rng.integers(0, qp.MEM_ALL + 1))
+            a, b = np.full(qp.N_RES, np.nan), np.full(qp.N_RES, np.nan)
+            act_a, act_b = np.zeros(3, np.bool_), np.zeros(3, np.bool_)
+            up = ups[i].astype(np.float32) if i % 3 == 0 and i >= 50 else ups[i]  # float32 too
+            got_a = qp.project_packed(states[i], port, up, tv, sp, memory, a, act_a)
+            got_b = qp.project_packed_work(states[i], port, up, tv, sp, memory, b, act_b, *work)
+            assert got_a == got_b, i
+            assert a.tobytes() == b.tobytes() and act_a.tobytes() == act_b.tobytes(), i
+            seen.add(got_a[:2])
+        statuses = {s for s, _ in seen}
+        assert {0, 1, 2, qp.INPUT_BAD_STATE, qp.INPUT_BAD_ACTION} <= statuses, seen
+        assert {m for s, m in seen if s >= 0} == {qp.KEEPOUT, qp.CAPTURE}, seen
+
+
 def test_project_batch_cvxpy_backend_matches_fast():
     rng = np.random.default_rng(13)
     states = _random_states(rng, 40)

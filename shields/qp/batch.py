@@ -1,10 +1,11 @@
 """The entry points of the compiled QP: one checked call per projection, and the batch drivers.
 
-The top of :mod:`shields.qp`, above the ladder (:mod:`shields.qp.ladder`): :class:`shields.Shield` and
-:class:`shields.ShieldWrapper` make one call of :func:`project_packed` (or :func:`project_record`) per
-projection, the input checks, the projection and the figures the result reports in one compiled call
-(numba's dispatch costs per argument, so few arguments), into one result record (``N_RES``, read with
-:func:`shields.qp.ladder.result_fields`). :func:`project_batch` and :func:`project_batch_parallel` project N
+The top of :mod:`shields.qp`, above the ladder (:mod:`shields.qp.ladder`): :class:`shields.Shield` makes one
+call of :func:`project_packed` (or :func:`project_record`) per projection, :class:`shields.ShieldWrapper` one of
+:func:`project_packed_work` (the same on its own scratch, reused, allocation-free): the input checks, the
+projection and the figures the result reports in one compiled call (numba's dispatch costs per argument, so
+few arguments), into one result record (``N_RES``, read with :func:`shields.qp.ladder.result_fields`).
+:func:`project_batch` and :func:`project_batch_parallel` project N
 states into N records.
 """
 
@@ -15,9 +16,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one, project_one_work,
+from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one_work,
                                result_active, result_u_policy, set_correction)
 from shields.qp.rows import KEEPOUT, port_ok
+from slider_gym.jit import kernel
 
 INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
@@ -60,6 +62,24 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
             out_mode[n] = md
 
 
+@njit(cache=True, inline="always")
+def _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
+    """The body of :func:`project_packed` and :func:`project_packed_work`: the checks, the projection
+    (:func:`shields.qp.ladder.project_one_work` on the scratch ``wf``, ``wi``, ``wb``) and the correction."""
+    for j in range(6):
+        if not math.isfinite(state[j]):
+            return INPUT_BAD_STATE, KEEPOUT, False
+    up = result_u_policy(res)
+    for j in range(3):
+        up[j] = u_p[j]
+        if not math.isfinite(up[j]):
+            return INPUT_BAD_ACTION, KEEPOUT, False
+    if not port_ok(port, sp):
+        return INPUT_BAD_PORT, KEEPOUT, False
+    status, mode = project_one_work(state, port, up, tv, sp, memory, res, active, wf, wi, wb)
+    return status, mode, set_correction(res)
+
+
 @njit(cache=True)
 def project_packed(state, port, u_p, tv, sp, memory, res, active):
     """:func:`shields.qp.ladder.project_one` with the input checks, in one call, into ``res`` (``N_RES``) and
@@ -75,18 +95,16 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     ``INPUT_BAD_STATE`` / ``INPUT_BAD_ACTION`` for a non-finite input, ``INPUT_BAD_PORT`` for a port that
     fails :func:`shields.qp.rows.port_ok`; ``intervened`` whether ``u`` differs from ``u_p`` in any component.
     """
-    for j in range(6):
-        if not math.isfinite(state[j]):
-            return INPUT_BAD_STATE, KEEPOUT, False
-    up = result_u_policy(res)
-    for j in range(3):
-        up[j] = u_p[j]
-        if not math.isfinite(up[j]):
-            return INPUT_BAD_ACTION, KEEPOUT, False
-    if not port_ok(port, sp):
-        return INPUT_BAD_PORT, KEEPOUT, False
-    status, mode = project_one(state, port, up, tv, sp, memory, res, active)
-    return status, mode, set_correction(res)
+    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, np.empty(N_PROJ_WORK),
+                               np.empty(N_PROJ_IWORK, dtype=np.int64), np.empty(N_PROJ_BWORK, dtype=np.bool_))
+
+
+@kernel
+def project_packed_work(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
+    """:func:`project_packed` on the caller's scratch (``wf``, ``wi``, ``wb``: :func:`shields.qp.ladder.new_work`,
+    reused from call to call): allocation-free, the cheapest call numba's dispatcher makes (no runtime), for a
+    caller that projects once per step (:class:`shields.ShieldWrapper`). The same answers."""
+    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
 
 
 @njit(cache=True)
