@@ -184,6 +184,9 @@ than it saves)."""
 _NDARRAY, _F64, _F32, _SHAPE6, _SHAPE3 = np.ndarray, np.dtype(np.float64), np.dtype(np.float32), (6,), (3,)
 _clock = time.perf_counter
 _AT = qp.RESULT  # where each field of a result record is
+# Shield.project's globals, looked up once here: a lookup of a module's attribute costs as much per call as a
+# line of the method
+_empty, _N_RES, _MEM_ALL, _NO_PORT, _project_record = np.empty, qp.N_RES, qp.MEM_ALL, margins.NO_PORT, qp.project_record
 
 
 def _memory(memory) -> int:
@@ -273,6 +276,7 @@ class Shield:
         certify(config)  # a config whose derived margin leaves no feasible action is rejected here
         self.config = config
         self._theta_v = config.theta_v
+        self._fixed = config.station_motion == "fixed"  # project() may then default the port to NO_PORT
         self.backend = backend
         self.params = margins.shield_params(config)
         self._cvx = _CvxpyQP(config, self.params, solver_options or {}) if backend == "cvxpy" else None
@@ -322,18 +326,19 @@ class Shield:
         else:
             up = _check("u_policy", u_policy, (3,))
         if port is None:
-            self._need_port("port")
-            pt = margins.NO_PORT
+            if not self._fixed:
+                self._need_port("port")
+            pt = _NO_PORT
         elif _is_vector(port, 4) and port.dtype is _F64:
             pt = port  # the compiled call checks it (qp.port_ok)
         else:
             pt = self._port(port)
         tv = self._theta_v if theta_v is None else self._half_angle(theta_v)
-        mem = memory if type(memory) is int and 0 <= memory <= qp.MEM_ALL else _memory(memory)
-        res = np.empty(qp.N_RES)
-        t0 = _clock()
+        mem = memory if type(memory) is int and 0 <= memory <= _MEM_ALL else _memory(memory)
+        res = _empty(_N_RES)
         if self._cvx is None:
-            status, mode = qp.project_record(x, pt, up, tv, self.params, mem, res)
+            t0 = _clock()
+            status, mode = _project_record(x, pt, up, tv, self.params, mem, res)
             self.solve_time += _clock() - t0
             self.solve_count += 1
             if status < 0:  # a bad input: the checks name it
@@ -341,7 +346,10 @@ class Shield:
                 _check("u_policy", u_policy, (3,))
                 self._port(port)
                 raise AssertionError(f"project_record refused the input (code {status}) that the checks accept")
-            return ShieldResult._of(res, status, mode)
+            r = _new(ShieldResult)  # ShieldResult._of, inline
+            r._res, r._status, r._mode = res, status, mode
+            return r
+        t0 = _clock()
         pt = self._port(port)
         active = np.zeros(3, dtype=np.bool_)
         res[_AT.u_policy] = up

@@ -15,9 +15,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one, project_one_work,
+from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one_work,
                                result_active, result_u_policy, set_correction)
 from shields.qp.rows import KEEPOUT, port_ok
+from slider_gym.jit import kernel
 
 INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
@@ -60,6 +61,38 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
             out_mode[n] = md
 
 
+N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
+"""Floats of one checked call's scratch (:func:`_packed_work`): the projection's floats, then room for its
+integers and its bools (and the active rows), viewed as those types: one allocation per call."""
+
+
+@njit(cache=True, inline="always")
+def _packed_work():
+    """The scratch of one checked call in one allocation: ``(wf, wi, wb, active)``, float64, int64 and bool views
+    (``N_PROJ_WORK``, ``N_PROJ_IWORK``, ``N_PROJ_BWORK``, 3) of one float64 block of ``N_PACKED_WORK``."""
+    w = np.empty(N_PACKED_WORK)
+    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)
+    return (w[:N_PROJ_WORK], w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64), wb[:N_PROJ_BWORK],
+            wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
+
+
+@kernel
+def _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
+    """:func:`project_packed` on the caller's scratch (``wf``, ``wi``, ``wb`` as :func:`project_one_work`'s)."""
+    for j in range(6):
+        if not math.isfinite(state[j]):
+            return INPUT_BAD_STATE, KEEPOUT, False
+    up = result_u_policy(res)
+    for j in range(3):
+        up[j] = u_p[j]
+        if not math.isfinite(up[j]):
+            return INPUT_BAD_ACTION, KEEPOUT, False
+    if not port_ok(port, sp):
+        return INPUT_BAD_PORT, KEEPOUT, False
+    status, mode = project_one_work(state, port, up, tv, sp, memory, res, active, wf, wi, wb)
+    return status, mode, set_correction(res)
+
+
 @njit(cache=True)
 def project_packed(state, port, u_p, tv, sp, memory, res, active):
     """:func:`shields.qp.ladder.project_one` with the input checks, in one call, into ``res`` (``N_RES``) and
@@ -75,27 +108,17 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     ``INPUT_BAD_STATE`` / ``INPUT_BAD_ACTION`` for a non-finite input, ``INPUT_BAD_PORT`` for a port that
     fails :func:`shields.qp.rows.port_ok`; ``intervened`` whether ``u`` differs from ``u_p`` in any component.
     """
-    for j in range(6):
-        if not math.isfinite(state[j]):
-            return INPUT_BAD_STATE, KEEPOUT, False
-    up = result_u_policy(res)
-    for j in range(3):
-        up[j] = u_p[j]
-        if not math.isfinite(up[j]):
-            return INPUT_BAD_ACTION, KEEPOUT, False
-    if not port_ok(port, sp):
-        return INPUT_BAD_PORT, KEEPOUT, False
-    status, mode = project_one(state, port, up, tv, sp, memory, res, active)
-    return status, mode, set_correction(res)
+    wf, wi, wb, _ = _packed_work()
+    return _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
 
 
 @njit(cache=True)
 def project_record(state, port, u_p, tv, sp, memory, res):
     """:func:`project_packed` with the active rows written into ``res`` as well (0.0 / 1.0), so that a
     projection is one record (:class:`shields.ShieldResult` reads its fields from it). Returns ``(status,
-    mode)``."""
-    active = np.empty(3, dtype=np.bool_)
-    status, mode, _ = project_packed(state, port, u_p, tv, sp, memory, res, active)
+    mode)``. One allocation (its scratch, :func:`_packed_work`)."""
+    wf, wi, wb, active = _packed_work()
+    status, mode, _ = _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
     if status >= 0:
         act = result_active(res)
         for j in range(3):
