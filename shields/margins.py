@@ -104,6 +104,24 @@ def shield_params(config: SliderConfig) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- barriers, locally
+N_POSE = 10
+"""The size of a pose block (:func:`pose_values`): :func:`slider_gym.barriers.barrier_kernel`'s eight values
+at the estimate's position relative to the port, then the cosine and the sine of its heading."""
+
+
+@kernel
+def pose_values(state, port, tv, sp, pose, barriers):
+    """What every row of one state, port and half-angle ``tv`` shares, into ``pose`` (``N_POSE``,): with
+    ``barriers``, :func:`slider_gym.barriers.barrier_kernel` at the position relative to the port (``pose[0:8]``,
+    left as they are without), and ``cos``, ``sin`` of the heading (``pose[8:10]``). Computed once per mode's
+    rows (:func:`row_with_bounds` reads them), the same numbers each row computed for itself before."""
+    th = state[2]
+    if barriers:
+        h1, h2, h3, g1x, g1y, px, py, e = barrier_kernel(state[0] - port[0], state[1] - port[1], th, sp[P_A], tv)
+        pose[0], pose[1], pose[2], pose[3], pose[4], pose[5], pose[6], pose[7] = h1, h2, h3, g1x, g1y, px, py, e
+    pose[8], pose[9] = math.cos(th), math.sin(th)
+
+
 @kernel
 def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     """The barrier ``kind`` at the pose ``(rx, ry, th)``: fills ``out`` with
@@ -111,8 +129,16 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     ``(r_x, r_y, theta)`` and the position Hessian (the barriers are linear in theta).
     Returns False where the barrier is not differentiable (the lock at the port).
     """
+    bk = barrier_kernel(rx, ry, th, a, tv) if kind != DISK else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return _local_values(kind, rx, ry, a, rc, bk, out)
+
+
+@njit(cache=True, inline="always")
+def _local_values(kind, rx, ry, a, rc, bk, out):
+    """:func:`barrier_local` from ``bk``, :func:`slider_gym.barriers.barrier_kernel`'s values at the pose (not
+    read for the disk)."""
     if kind == CARDIOID:
-        h1, _, _, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, th, a, tv)
+        h1, g1x, g1y = bk[0], bk[3], bk[4]
         out[0], out[1], out[2], out[3] = h1, g1x, g1y, 0.0
         out[4] = 12.0 * rx * rx + 4.0 * ry * ry + 24.0 * a * rx
         out[5] = 8.0 * rx * ry + 8.0 * a * ry
@@ -127,7 +153,7 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     r4 = r2 * r2
     if not r4 > 0.0 or not math.isfinite(r4):  # at the port, or so near it (or far) that r^4 under/overflows
         return False
-    _, h2, h3, _, _, px, py, _ = barrier_kernel(rx, ry, th, a, tv)
+    h2, h3, px, py = bk[1], bk[2], bk[5], bk[6]
     sgn = 1.0 if kind == LOCK_LEFT else -1.0
     out[0] = h2 if kind == LOCK_LEFT else h3
     out[1], out[2], out[3] = sgn * px, sgn * py, -sgn
@@ -316,9 +342,10 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     be below them (estimate error), and False if the row is undefined here.
     ``out_diag`` (8,) receives the margin's terms, for reports.
     """
-    pb, rel, loc = np.empty(9), np.empty(4), np.empty(7)
+    pb, rel, loc, pose = np.empty(9), np.empty(4), np.empty(7), np.empty(N_POSE)
     period_box_bounds(state, port, box, sp, pb, rel)
-    return row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc)
+    pose_values(state, port, tv, sp, pose, kind != DISK)
+    return row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc)
 
 
 @kernel
@@ -330,13 +357,15 @@ def period_box_bounds(state, port, box, sp, pb, rel):
 
 
 @kernel
-def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc):
-    """:func:`derived_row` with the period's bounds ``pb``, ``rel`` already computed (:func:`period_box_bounds`
-    for this state, port and box); ``loc`` (7,) is scratch."""
-    th, vx, vy, w = state[2], state[3], state[4], state[5]
+def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc):
+    """:func:`derived_row` with the period's bounds ``pb``, ``rel`` and the pose ``pose`` already computed
+    (:func:`period_box_bounds` for this state, port and box, :func:`pose_values` for this state, port and
+    half-angle, with the barriers unless ``kind`` is the disk); ``loc`` (7,) is scratch."""
+    vx, vy, w = state[3], state[4], state[5]
     rx, ry = state[0] - port[0], state[1] - port[1]
     pvx, pvy = port[2], port[3]
-    ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
+    ok = _local_values(kind, rx, ry, sp[P_A], sp[P_CAPTURE], (pose[0], pose[1], pose[2], pose[3], pose[4], pose[5],
+                                                             pose[6], pose[7]), loc)
     for i in range(8):
         out_diag[i] = 0.0
     if not ok:
@@ -356,7 +385,7 @@ def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, lo
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
     cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
-    cs, sn = math.cos(th), math.sin(th)
+    cs, sn = pose[8], pose[9]  # the heading's cosine and sine
     rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
     rd = hyp(rdx, rdy)
     qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port

@@ -91,7 +91,7 @@ def mode_rows(mode, state, port, tv, sp, first=0):
     return G, rb, box, hv, bv, dh, db, ok
 
 
-N_ROW_WORK = 31
+N_ROW_WORK = 31 + margins.N_POSE
 """The size of :func:`mode_rows_work`'s scratch."""
 
 
@@ -127,19 +127,21 @@ def mode_rows_work(mode, state, port, tv, sp, rows, vals, ok, first, work, only_
     hv, bv, dh, db = split_values(vals)
     margin = sp[margins.P_MARGIN]
     # scratch: the margin's terms, a gradient, the period's bounds, the barrier's local form
-    diag, g, pb, rel, loc = work[0:8], work[8:11], work[11:20], work[20:24], work[24:31]
+    diag, g, pb, rel, loc, pose = work[0:8], work[8:11], work[11:20], work[20:24], work[24:31], work[31:N_ROW_WORK]
     rx, ry = state[0] - port[0], state[1] - port[1]
     if first == 0:
         mode_box(mode, state, port, sp, box, pb, rel)
     if only_bounds:
         return True
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
+    margins.pose_values(state, port, tv, sp, pose, mode == KEEPOUT)  # shared by the mode's rows
     for i in range(first, 3):
         if mode == CAPTURE and i > 0:
             ok[i] = False
         else:
             kind = kinds[i] if mode == KEEPOUT else margins.DISK
-            b, h, bval, dhi, dbi, oki = margins.row_with_bounds(kind, state, port, tv, box, sp, pb, rel, g, diag, loc)
+            b, h, bval, dhi, dbi, oki = margins.row_with_bounds(kind, state, port, box, sp, pb, rel, pose, g, diag,
+                                                                      loc)
             ok[i] = oki
             hv[i], bv[i], dh[i], db[i] = h, bval, dhi, dbi
             if oki:
