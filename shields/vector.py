@@ -233,7 +233,8 @@ class ShieldedVectorEnv(VectorWrapper):
     def step_info(self, keys: Sequence[str] = SHIELD_KEYS) -> dict[str, np.ndarray]:
         """:class:`shields.ShieldWrapper`'s step keys (or those of them in ``keys``) for every environment, from
         the last period's outputs and the episodes' starts."""
-        return {key: _SHIELD_STEP_INFO[key](self) for key in keys}
+        cols = _Columns(*qp.record_columns(self._res)) if _RECORD_KEYS.intersection(keys) else None
+        return {key: _SHIELD_STEP_INFO[key](self, cols) for key in keys}
 
     def _lock_modes(self) -> np.ndarray:
         """Every environment's lock mode in the last period (int64, ``LockMode``), from the half-angle its rows
@@ -255,27 +256,47 @@ class ShieldedVectorEnv(VectorWrapper):
             base._add_info(infos, {k: values[k] for k in self._keys}, i)
 
 
-def _res(field: str):
-    return lambda env: getattr(qp.result_fields(env._res), field).copy()
+_RECORD_KEYS = frozenset(("shield_u_policy", "shield_u", "shield_intervened", "shield_correction", "shield_h",
+                          "shield_b", "shield_slack", "shield_lock_mode", "shield_theta_v", "shield_lock_certified"))
+"""The step keys read off the result records (one compiled pass, :func:`shields.qp.record_columns`)."""
+
+
+class _Columns(NamedTuple):
+    """:func:`shields.qp.record_columns`' arrays, by name (fresh arrays: the infos take them over)."""
+
+    u: np.ndarray
+    u_policy: np.ndarray
+    slack: np.ndarray
+    h: np.ndarray
+    b: np.ndarray
+    theta_v: np.ndarray
+    correction: np.ndarray
+    lock_certified: np.ndarray
+    intervened: np.ndarray
+
+
+def _col(field: str):
+    return lambda env, cols: getattr(cols, field)
 
 
 _SHIELD_STEP_INFO = {
-    "shield_u_policy": _res("u_policy"),
-    "shield_u": _res("u"),
-    "shield_intervened": lambda env: (qp.result_fields(env._res).u != qp.result_fields(env._res).u_policy).any(axis=1),
-    "shield_correction": _res("correction"),
-    "shield_h": _res("h"),
-    "shield_b": _res("b"),
-    "shield_active": lambda env: env._active.copy(),
-    "shield_slack": _res("slack"),
-    "shield_status": lambda env: env._status.copy(),
-    "shield_mode": lambda env: env._mode.copy(),
-    "shield_lock_mode": lambda env: env._lock_modes(),
-    "shield_theta_v": _res("theta_v"),
-    "shield_lock_certified": lambda env: qp.result_fields(env._res).lock_certified > 0.5,
-    "shield_in_capture": lambda env: env._mode == qp.CAPTURE,
-    "shield_in_envelope": lambda env: env._in_envelope.copy(),
-    "shield_lock_in_envelope": lambda env: env._lock_in_envelope.copy(),
-    "shield_envelope": lambda env: env._envelope.copy(),
+    "shield_u_policy": _col("u_policy"),
+    "shield_u": _col("u"),
+    "shield_intervened": _col("intervened"),
+    "shield_correction": _col("correction"),
+    "shield_h": _col("h"),
+    "shield_b": _col("b"),
+    "shield_active": lambda env, cols: env._active.copy(),
+    "shield_slack": _col("slack"),
+    "shield_status": lambda env, cols: env._status.copy(),
+    "shield_mode": lambda env, cols: env._mode.copy(),
+    "shield_lock_mode": lambda env, cols: (cols.theta_v != env.shield.config.theta_v).astype(np.int64),
+    "shield_theta_v": _col("theta_v"),
+    "shield_lock_certified": _col("lock_certified"),
+    "shield_in_capture": lambda env, cols: env._mode == qp.CAPTURE,
+    "shield_in_envelope": lambda env, cols: env._in_envelope.copy(),
+    "shield_lock_in_envelope": lambda env, cols: env._lock_in_envelope.copy(),
+    "shield_envelope": lambda env, cols: env._envelope.copy(),
 }
-"""How each of :data:`SHIELD_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays, in that order."""
+"""How each of :data:`SHIELD_KEYS` is read off :class:`ShieldedVectorEnv`'s arrays (and the records' columns),
+in that order."""

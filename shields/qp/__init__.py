@@ -33,8 +33,8 @@ from shields.qp.exact import all_finite, norm3
 from shields.qp.ladder import (AUTO_LOCK, FALLBACK, MEM_ALL, MEM_CAPTURE, MEM_KEEPOUT, MEM_LOCK, N_OUTB, N_PROJ_BWORK,
                                N_PROJ_IWORK, N_PROJ_WORK, N_RES, OB_B1, OB_B2, OB_B3, OB_LOCK_CERT, OB_MEMORY, OB_TV,
                                OPTIMAL, RELAXED, RESULT, ResultIndex, STATUS_NAMES, ladder, new_work, project_one,
-                               project_one_work, result_active, result_b_block, result_fields, result_lock_certified,
-                               result_memory, result_u, result_u_policy, set_correction)
+                               project_one_work, record_columns, result_active, result_b_block, result_fields,
+                               result_lock_certified, result_memory, result_u, result_u_policy, set_correction)
 from shields.qp.relaxed import N_QP_BWORK, N_QP_IWORK, N_QP_WORK, _polish_stage2, _solve_mode, moved_rows_in_band
 from shields.qp.rows import (CAPTURE, KEEPOUT, MODE_NAMES, N_MODE_ROWS, N_ROW_VALUES, N_ROW_WORK, fallback_action,
                              lock_certified, mode_box, mode_rows, mode_rows_work, normalized_rows, normalized_rows_work,
@@ -49,7 +49,8 @@ __all__ = [
     "RESULT", "ResultIndex", "SETS_3", "SETS_5", "SIZES_3", "SIZES_5", "STATUS_NAMES",
     "all_finite", "fallback_action", "ladder", "lock_certified", "mode_box", "mode_rows", "mode_rows_work",
     "moved_rows_in_band", "new_work", "norm3", "normalized_rows", "normalized_rows_work", "port_ok", "project_batch",
-    "project_batch_parallel", "project_one", "project_one_work", "project_packed", "project_record", "result_active",
+    "project_batch_parallel", "project_one", "project_one_work", "project_packed", "project_record", "record_columns",
+    "result_active",
     "result_b_block", "result_fields", "result_lock_certified", "result_memory", "result_u", "result_u_policy",
     "row_reachable", "row_violation", "rows_hold", "rows_hold_work", "set_correction", "solve_enumerated",
     "solve_enumerated_work", "split_rows", "split_values",

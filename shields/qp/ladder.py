@@ -141,6 +141,33 @@ def set_correction(res):
     return (res[_R_U] != res[_R_UP]) or (res[_R_U + 1] != res[_R_UP + 1]) or (res[_R_U + 2] != res[_R_UP + 2])
 
 
+@njit(cache=True)
+def record_columns(res):
+    """The fields of N result records ``res`` (N, ``N_RES``) as fresh C-contiguous arrays, in one pass:
+    ``(u, u_policy, slack, h, b, theta_v, correction, lock_certified, intervened)``: (N, 3) float64 each for
+    the first five, (N,) float64 for the half-angle and the correction, (N,) bool for the lock certificate
+    (stored ``> 0.5``) and for whether ``u`` differs from ``u_policy`` in any component. The same values as
+    numpy's copies of :func:`result_fields`' views (for the vector shield's infos, where one pass over the
+    records costs what one strided copy of a field did)."""
+    n = res.shape[0]
+    u, up, slack, h, b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    tv, corr = np.empty(n), np.empty(n)
+    cert, moved = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        r = res[i]
+        for j in range(3):
+            u[i, j] = r[_R_U + j]
+            up[i, j] = r[_R_UP + j]
+            slack[i, j] = r[_R_SLACK + j]
+            h[i, j] = r[_R_H + j]
+            b[i, j] = r[_R_B + j]
+        tv[i] = r[_R_B + OB_TV]
+        corr[i] = r[_R_CORRECTION]
+        cert[i] = r[_R_B + OB_LOCK_CERT] > 0.5
+        moved[i] = (r[_R_U] != r[_R_UP]) or (r[_R_U + 1] != r[_R_UP + 1]) or (r[_R_U + 2] != r[_R_UP + 2])
+    return u, up, slack, h, b, tv, corr, cert, moved
+
+
 # ----------------------------------------------------------------- the ladder
 N_PROJ_WORK = 118 + N_ROW_WORK + N_QP_WORK + 6  # the last 6: the state with a huge heading reduced
 N_PROJ_IWORK = N_QP_IWORK
