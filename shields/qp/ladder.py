@@ -217,7 +217,8 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
         (every call starts them afresh).
     solve : function
         ``solve(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi, wb)`` -> bool: the hard
-        (``relaxed`` False) or relaxed QP on the normalised system, as :func:`shields.qp.relaxed._solve_mode`.
+        (``relaxed`` False) or relaxed QP on the normalised system, as :func:`shields.qp.relaxed._solve_mode`;
+        it leaves ``A``, ``b`` and ``enabled`` as they are (the relaxed QP reuses the hard one's system).
 
     Returns
     -------
@@ -293,8 +294,10 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
     status = FALLBACK
     mode = KEEPOUT
 
+    normal_k = False  # whether A, b, enabled hold the keep-out mode's normalised rows (a solve leaves them as they are)
     if (not inside) or (keep_ok and lock_ok):
         normalized_rows_work(Gk, rbk, boxk, A, b, enabled)
+        normal_k = True
         if solve(A, b, enabled, u_p, sp[margins.P_RHO], boxk, False, u_try, act_try, ws, wi, wbq):
             best = _scaled_cost(u_try, u_p)
             status, mode = OPTIMAL, KEEPOUT
@@ -305,6 +308,7 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
         cap_ok = (hc[0] - dhc[0] >= 0.0 and bc[0] - dbc[0] >= 0.0) or (memory & MEM_CAPTURE) != 0
         if cap_ok:
             normalized_rows_work(Gc, rbc, boxc, A, b, enabled)
+            normal_k = False
             if solve(A, b, enabled, u_p, sp[margins.P_RHO], boxc, False, u_try, act_try, ws, wi, wbq):
                 cost = _scaled_cost(u_try, u_p)
                 if cost < best:
@@ -313,7 +317,8 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
                     for j in range(3):
                         out_u[j], active[j] = u_try[j], act_try[j]
     if status == FALLBACK and ((not inside) or keep_ok):
-        normalized_rows_work(Gk, rbk, boxk, A, b, enabled)
+        if not normal_k:
+            normalized_rows_work(Gk, rbk, boxk, A, b, enabled)
         if solve(A, b, enabled, u_p, sp[margins.P_RHO], boxk, True, u_try, act_try, ws, wi, wbq):
             status, mode = RELAXED, KEEPOUT
             for j in range(3):
