@@ -17,7 +17,8 @@ import math
 import numpy as np
 
 from shields.qp.active_set import (N_CONSTRAINTS, N_ENUM_IWORK, N_ENUM_WORK, PIVOT_TOL, PRIMAL_TOL, SETS_3, SETS_5,
-                                   SIZES_3, SIZES_5, rows_hold_work, solve_enumerated_work)
+                                   SIZES_3, SIZES_5, policy_feasible_work, rows_hold_work,
+                                   solve_enumerated_work)
 from shields.qp.exact import det3_exact, dot3_exact, minor_exact
 from shields.qp.rows import row_reachable
 from slider_gym.jit import kernel
@@ -56,7 +57,9 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
     if not relaxed:
         if not (row_reachable(A, b, 1, box) and row_reachable(A, b, 2, box)):
             return False
-        found = solve_enumerated_work(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act)
+        # the proposed action first (certified feasible at most states): the solver's own first step, alone
+        found = policy_feasible_work(A, b, u_p, z, act) or \
+            solve_enumerated_work(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act)
         if found:
             for j in range(3):
                 out_u[j] = min(max(z[j], box[j]), box[3 + j])  # within CERT_TOL already
