@@ -80,6 +80,25 @@ def output(outs: np.ndarray, name: str) -> np.ndarray:
     return outs[..., _OUT_INDEX[name]]
 
 
+@njit(cache=True)
+def output_columns(outs, flags):
+    """The outputs ``outs`` (N, N_OUT) of N periods as fresh arrays, in one pass (the vector environment's step
+    infos): ``(h (N, 3), violation (N, 3) bool, applied_action (N, 3), flag_rows (K, N) bool)``, ``violation``
+    ``h < 0`` and row ``k`` of ``flag_rows`` the flag output ``flags[k]`` (an index ``O_...``) ``> 0.5``: the
+    values of :func:`output`'s views, copied or compared."""
+    n = outs.shape[0]
+    h, violation, applied = np.empty((n, 3)), np.empty((n, 3), dtype=np.bool_), np.empty((n, 3))
+    rows = np.empty((flags.shape[0], n), dtype=np.bool_)
+    for i in range(n):
+        for j in range(3):
+            h[i, j] = outs[i, O_H1 + j]
+            violation[i, j] = outs[i, O_H1 + j] < 0.0
+            applied[i, j] = outs[i, O_UX + j]
+        for k in range(flags.shape[0]):
+            rows[k, i] = outs[i, flags[k]] > 0.5
+    return h, violation, applied, rows
+
+
 def period_outputs(out: np.ndarray) -> tuple:
     """One period's outputs ``out`` (N_OUT,) as Python values, in this order: ``h`` (3,) (a view),
     ``locked``, ``docked``, ``collided``, ``clipped`` (bool), ``reward`` (float), ``applied_action`` (3,)

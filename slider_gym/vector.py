@@ -442,7 +442,9 @@ class SliderDockVectorEnv(VectorEnv):
     def step_info(self) -> dict[str, np.ndarray]:
         """The step info of every environment, from the last step's arrays: the single environment's keys
         (:data:`STEP_INFO_KEYS`), or those of :attr:`info_keys`."""
-        return {key: _STEP_INFO[key](self) for key in (STEP_INFO_KEYS if self.info_keys is None else self.info_keys)}
+        keys = STEP_INFO_KEYS if self.info_keys is None else self.info_keys
+        cols = _output_columns(self) if _OUTPUT_KEYS.intersection(keys) else None
+        return {key: _STEP_INFO[key](self, cols) for key in keys}
 
     def reset_env(self, i: int, seed: int | None, options: dict[str, Any]) -> dict[str, Any]:
         """Start a new episode in environment ``i`` (the single environment's draws, in its order, on
@@ -482,25 +484,39 @@ class SliderDockVectorEnv(VectorEnv):
         return f"SliderDockVectorEnv(num_envs={self.num_envs}, hold={self.hold}, autoreset_mode={self.autoreset_mode.value})"
 
 
-def _flag(name: str):
-    return lambda env: kernels.output(env.outs, name) > 0.5
+_FLAG_KEYS = ("is_success", "locked", "docked", "collided", "off_table", "port_off_table", "action_clipped")
+_FLAG_INDEX = np.array([kernels.O_DOCKED, kernels.O_LOCKED, kernels.O_DOCKED, kernels.O_COLLIDED, kernels.O_OFF_TABLE,
+                        kernels.O_PORT_OFF_TABLE, kernels.O_CLIPPED], dtype=np.int64)
+"""The flag keys and the outputs they are read off (``> 0.5``), in :func:`slider_gym.kernels.output_columns`'
+row order."""
+_OUTPUT_KEYS = frozenset(("h", "violation", "applied_action") + _FLAG_KEYS)
+"""The step keys read off the periods' outputs (one compiled pass, :func:`slider_gym.kernels.output_columns`)."""
+
+
+def _output_columns(env) -> dict[str, np.ndarray]:
+    h, violation, applied, rows = kernels.output_columns(env.outs, _FLAG_INDEX)
+    return {"h": h, "violation": violation, "applied_action": applied, **dict(zip(_FLAG_KEYS, rows))}
+
+
+def _col(name: str):
+    return lambda env, cols: cols[name]
 
 
 _STEP_INFO = {
-    "state": lambda env: env.states.copy(),
-    "estimate": lambda env: env.estimates.copy(),
-    "port": lambda env: env.ports.copy(),
-    "time": lambda env: env.steps * env.config.dt,
-    "is_success": _flag("docked"),
-    "h": lambda env: kernels.output(env.outs, "h").copy(),
-    "violation": lambda env: kernels.output(env.outs, "h") < 0.0,
-    "locked": _flag("locked"),
-    "docked": _flag("docked"),
-    "collided": _flag("collided"),
-    "off_table": _flag("off_table"),
-    "port_off_table": _flag("port_off_table"),
-    "action_clipped": _flag("clipped"),
-    "applied_action": lambda env: kernels.output(env.outs, "applied_action").copy(),
-    "cost": lambda env: env.costs.copy(),
+    "state": lambda env, cols: env.states.copy(),
+    "estimate": lambda env, cols: env.estimates.copy(),
+    "port": lambda env, cols: env.ports.copy(),
+    "time": lambda env, cols: env.steps * env.config.dt,
+    "is_success": _col("is_success"),
+    "h": _col("h"),
+    "violation": _col("violation"),
+    "locked": _col("locked"),
+    "docked": _col("docked"),
+    "collided": _col("collided"),
+    "off_table": _col("off_table"),
+    "port_off_table": _col("port_off_table"),
+    "action_clipped": _col("action_clipped"),
+    "applied_action": _col("applied_action"),
+    "cost": lambda env, cols: env.costs.copy(),
 }
 """How each step info key is read off :class:`SliderDockVectorEnv`'s arrays, in :data:`STEP_INFO_KEYS`' order."""

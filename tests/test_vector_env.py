@@ -465,3 +465,23 @@ def test_the_shielded_vector_env_forwards_the_vector_attributes():
     assert env.metadata["info_enums"]["shield_status"](2).name == "FALLBACK"
     env.reset(seed=1)
     assert len(env.np_random) == 3 and env.np_random_seed == (1, 2, 3)
+
+
+def test_output_columns_are_the_outputs_views_copied_or_compared():
+    """kernels.output_columns (the vector env's step infos in one pass) gives what kernels.output's views give:
+    h and the applied action copied, violation h < 0, each flag row its output > 0.5; arrays of their own."""
+    from slider_gym import kernels
+
+    rng = np.random.default_rng(5)
+    outs = rng.normal(size=(30, kernels.N_OUT))
+    for o in (kernels.O_DOCKED, kernels.O_LOCKED, kernels.O_CLIPPED):
+        outs[:, o] = rng.integers(0, 2, 30)
+    h, violation, applied, rows = kernels.output_columns(outs, np.array([kernels.O_DOCKED, kernels.O_LOCKED,
+                                                                          kernels.O_CLIPPED]))
+    np.testing.assert_array_equal(h, kernels.output(outs, "h"))
+    np.testing.assert_array_equal(violation, kernels.output(outs, "h") < 0.0)
+    np.testing.assert_array_equal(applied, kernels.output(outs, "applied_action"))
+    for row, name in zip(rows, ("docked", "locked", "clipped")):
+        np.testing.assert_array_equal(row, kernels.output(outs, name) > 0.5)
+        assert 0 < row.sum() < 30
+    assert not any(np.shares_memory(x, outs) for x in (h, violation, applied, rows))
