@@ -122,3 +122,24 @@ def test_no_function_in_the_qp_package_takes_more_than_12_parameters():
             if isinstance(node, ast.FunctionDef) and len(node.args.args) + len(node.args.kwonlyargs) > 12:
                 wide.append(f"{path.name}: {node.name}")
     assert (ROOT / "shields" / "qp" / "ladder.py").is_file() and not wide, wide
+
+
+def test_record_columns_are_fresh_copies_of_the_records_fields():
+    """qp.record_columns (the vector shield's infos) gives the values numpy's copies of result_fields' views
+    give, in arrays of their own; intervened is any component of u differing from u_policy."""
+    rng = np.random.default_rng(3)
+    res = rng.normal(size=(40, qp.N_RES))
+    res[::3, qp.RESULT.u] = res[::3, qp.RESULT.u_policy]  # not intervened
+    res[1::3, qp.RESULT.u] = res[1::3, qp.RESULT.u_policy]
+    at = qp.RESULT.u.start + 2
+    res[1::3, at] = np.nextafter(res[1::3, at], np.inf)  # one component differs, by one ulp
+    res[:, qp.RESULT.lock_certified] = rng.integers(0, 2, 40)
+    u, up, slack, h, b, tv, corr, cert, moved = qp.record_columns(res)
+    f = qp.result_fields(res)
+    for got, want in ((u, f.u), (up, f.u_policy), (slack, f.slack), (h, f.h), (b, f.b), (tv, f.theta_v),
+                      (corr, f.correction)):
+        assert got.flags.c_contiguous and not np.shares_memory(got, res)
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(cert, f.lock_certified > 0.5)
+    np.testing.assert_array_equal(moved, (f.u != f.u_policy).any(axis=1))
+    assert not moved[::3].any() and moved[1::3].all() and moved[2::3].all()
