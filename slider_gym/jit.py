@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import warnings
 
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 
-__all__ = ["NRT_FREE", "kernel"]
+__all__ = ["NRT_FREE", "kernel", "stack_array"]
 
 
 def _nrt_option_known() -> bool:
@@ -51,3 +54,30 @@ def kernel(fn):
     if NRT_FREE:
         return njit(cache=True, _nrt=False)(fn)
     return njit(cache=True)(fn)  # pragma: no cover - see NRT_FREE
+
+
+@intrinsic
+def stack_array(typingctx, n):
+    """A float64 array of ``n`` entries on the stack of the compiled function that calls it: scratch that a
+    :func:`kernel` takes without allocating (a heap allocation and its release cost about a tenth of a
+    projection).
+
+    ``n`` must be an integer known at compile time (a literal or a module constant). The entries are undefined,
+    as ``np.empty``'s; the array lives until the calling function returns, so it must not be returned or kept
+    (it has no owner that numba's runtime could count). Views of it (slices, ``.view(np.int64)``) are the same
+    memory. The room is reserved once per call, in the caller's entry block, however often the call runs.
+    """
+    if not isinstance(n, types.IntegerLiteral) or n.literal_value < 1:
+        return None
+    size = n.literal_value
+    array_type = types.Array(types.float64, 1, "C")
+
+    def codegen(context, builder, signature, args):
+        data = cgutils.alloca_once(builder, context.get_value_type(types.float64), size=size)
+        ary = context.make_array(array_type)(context, builder)
+        itemsize = context.get_constant(types.intp, 8)
+        populate_array(ary, data=data, shape=cgutils.pack_array(builder, [context.get_constant(types.intp, size)]),
+                       strides=cgutils.pack_array(builder, [itemsize]), itemsize=itemsize, meminfo=None)
+        return ary._getvalue()
+
+    return array_type(n), codegen

@@ -41,3 +41,30 @@ def test_the_option_is_named_in_one_module_only():
     named = [p.relative_to(root).as_posix() for d in ("slider_gym", "shields", "agents", "experiments")
              for p in (root / d).rglob("*.py") if "_nrt" in p.read_text()]
     assert named == ["slider_gym/jit.py"]
+
+
+def _stack_scratch(x, out):
+    w = jit.stack_array(40)
+    wi = w[32:40].view(np.int64)
+    for i in range(32):
+        w[i] = x * i
+    for i in range(8):
+        wi[i] = i * i
+    s = 0.0
+    for i in range(32):
+        s += w[i]
+    out[0], out[1] = s, wi[7]
+    return w.shape[0]
+
+
+def test_stack_array_is_scratch_a_kernel_takes_without_allocating():
+    """jit.stack_array gives a kernel (no runtime: an allocation would not compile) an array of the stated size
+    on its stack, writable, its views the same memory; the size must be known at compile time."""
+    f = jit.kernel(_stack_scratch)
+    out = np.zeros(2)
+    assert f(2.0, out) == 40
+    assert out.tolist() == [2.0 * sum(range(32)), 49.0]
+    f(3.0, out)
+    assert out.tolist() == [3.0 * sum(range(32)), 49.0]
+    with pytest.raises(TypingError):
+        jit.kernel(lambda n: jit.stack_array(n).shape[0])(5)

@@ -18,7 +18,7 @@ from numba import njit, prange
 from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one_work,
                                result_active, result_u_policy, set_correction)
 from shields.qp.rows import KEEPOUT, port_ok
-from slider_gym.jit import kernel
+from slider_gym.jit import kernel, stack_array
 
 INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
@@ -62,23 +62,23 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
 
 
 N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
-"""Floats of one checked call's scratch (:func:`_packed_work`): the projection's floats, then room for its
-integers and its bools (and the active rows), viewed as those types: one allocation per call."""
+"""Floats of one checked call's scratch (:func:`_split_work`): the projection's floats, then room for its
+integers and its bools (and the active rows), viewed as those types, in one block on the stack."""
 
 
 @njit(cache=True, inline="always")
-def _packed_work():
-    """The scratch of one checked call in one allocation: ``(wf, wi, wb, active)``, float64, int64 and bool views
-    (``N_PROJ_WORK``, ``N_PROJ_IWORK``, ``N_PROJ_BWORK``, 3) of one float64 block of ``N_PACKED_WORK``."""
-    w = np.empty(N_PACKED_WORK)
+def _split_work(w):
+    """``(wf, wi, wb, active)``: float64, int64 and bool views (``N_PROJ_WORK``, ``N_PROJ_IWORK``,
+    ``N_PROJ_BWORK``, 3) of one float64 block ``w`` of ``N_PACKED_WORK``. Taken inside the kernels below, where
+    a view costs no reference counting."""
     wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)
     return (w[:N_PROJ_WORK], w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64), wb[:N_PROJ_BWORK],
             wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
 
 
 @kernel
-def _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
-    """:func:`project_packed` on the caller's scratch (``wf``, ``wi``, ``wb`` as :func:`project_one_work`'s)."""
+def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
+    """:func:`project_packed` on the caller's scratch ``w`` (``N_PACKED_WORK``; its own active rows unused)."""
     for j in range(6):
         if not math.isfinite(state[j]):
             return INPUT_BAD_STATE, KEEPOUT, False
@@ -89,11 +89,24 @@ def _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
             return INPUT_BAD_ACTION, KEEPOUT, False
     if not port_ok(port, sp):
         return INPUT_BAD_PORT, KEEPOUT, False
+    wf, wi, wb, _ = _split_work(w)
     status, mode = project_one_work(state, port, up, tv, sp, memory, res, active, wf, wi, wb)
     return status, mode, set_correction(res)
 
 
-@njit(cache=True)
+@kernel
+def _record_checked(state, port, u_p, tv, sp, memory, res, w):
+    """:func:`project_record` on the caller's scratch ``w`` (``N_PACKED_WORK``)."""
+    active = _split_work(w)[3]
+    status, mode, _ = _project_checked(state, port, u_p, tv, sp, memory, res, active, w)
+    if status >= 0:
+        act = result_active(res)
+        for j in range(3):
+            act[j] = 1.0 if active[j] else 0.0
+    return status, mode
+
+
+@kernel
 def project_packed(state, port, u_p, tv, sp, memory, res, active):
     """:func:`shields.qp.ladder.project_one` with the input checks, in one call, into ``res`` (``N_RES``) and
     ``active`` (3,).
@@ -107,20 +120,14 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     Returns ``(status, mode, intervened)``: ``status`` as :func:`shields.qp.ladder.ladder`'s, or
     ``INPUT_BAD_STATE`` / ``INPUT_BAD_ACTION`` for a non-finite input, ``INPUT_BAD_PORT`` for a port that
     fails :func:`shields.qp.rows.port_ok`; ``intervened`` whether ``u`` differs from ``u_p`` in any component.
+    No allocation: its scratch is on the stack (:func:`slider_gym.jit.stack_array`).
     """
-    wf, wi, wb, _ = _packed_work()
-    return _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
+    return _project_checked(state, port, u_p, tv, sp, memory, res, active, stack_array(N_PACKED_WORK))
 
 
-@njit(cache=True)
+@kernel
 def project_record(state, port, u_p, tv, sp, memory, res):
     """:func:`project_packed` with the active rows written into ``res`` as well (0.0 / 1.0), so that a
     projection is one record (:class:`shields.ShieldResult` reads its fields from it). Returns ``(status,
-    mode)``. One allocation (its scratch, :func:`_packed_work`)."""
-    wf, wi, wb, active = _packed_work()
-    status, mode, _ = _project_checked(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
-    if status >= 0:
-        act = result_active(res)
-        for j in range(3):
-            act[j] = 1.0 if active[j] else 0.0
-    return status, mode
+    mode)``. No allocation (as :func:`project_packed`)."""
+    return _record_checked(state, port, u_p, tv, sp, memory, res, stack_array(N_PACKED_WORK))
