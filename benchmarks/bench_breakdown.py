@@ -40,7 +40,8 @@ import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from bench_shield import sample
 from shields import Shield, margins, qp
 from shields import vector as shield_vector
-from shields.qp.active_set import PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5, rows_hold_work, solve_enumerated_work
+from shields.qp.active_set import (PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5, policy_feasible_work, rows_hold_work,
+                                   solve_enumerated_work)
 from shields.qp.active_set import _evaluate_set
 from shields.qp.relaxed import _polish_stage2, _solve_mode
 from shields.qp.rows import mode_rows_work, normalized_rows_work
@@ -103,6 +104,17 @@ def replay_enum5(A, b, zp, F, I, z, active):
 
 
 @njit(cache=True)
+def replay_policy(A, b, zp, z, active):
+    """``policy_feasible_work`` (the proposed action's certificate, the hard QP's first step) over recorded
+    calls; returns how many certified it."""
+    n_ok = 0
+    for k in range(A.shape[0]):
+        if policy_feasible_work(A[k], b[k], zp[k], z[k], active[k]):
+            n_ok += 1
+    return n_ok
+
+
+@njit(cache=True)
 def replay_recheck(A, b, u, lock_rows, ex):
     """``rows_hold_work`` (the recheck of an answer's rows, the certificate check) over recorded calls."""
     n_ok = 0
@@ -160,6 +172,12 @@ class Recorder:
         self.counts[f"eval_{self._eval_stage}_{'greedy' if self._greedy else 'table'}"] += 1
         return _evaluate_set(F, I, m, s1, exact, k, full)
 
+    def policy_feasible_work(self, A, b, zp, z, active):
+        self.calls["policy"].append((A.copy(), b.copy(), zp.copy()))  # A: the (9, 5) block, as the solve passes it
+        ok = policy_feasible_work(A, b, zp, z, active)
+        self.counts["policy_certified"] += bool(ok)
+        return ok
+
     def rows_hold_work(self, A, b, u, lock_rows, tol, ex):
         self.calls["recheck"].append((A.copy(), b.copy(), u.copy(), lock_rows))
         return rows_hold_work(A, b, u, lock_rows, tol, ex)
@@ -174,6 +192,7 @@ class Recorder:
                  (ladder_mod, "normalized_rows_work", self.normalized_rows_work),
                  (relaxed_mod, "solve_enumerated_work", self.solve_enumerated_work),
                  (relaxed_mod, "rows_hold_work", self.rows_hold_work),
+                 (relaxed_mod, "policy_feasible_work", self.policy_feasible_work),
                  (relaxed_mod, "_polish_stage2", self.polish),
                  (active_set, "_evaluate_set", self._evaluate_set)]
         saved = [(mod, name, getattr(mod, name)) for mod, name, _ in swaps]
@@ -256,6 +275,15 @@ def leaf_times(rec: Recorder, sp: np.ndarray, rounds: int) -> dict[str, float]:
         z, act = np.zeros((k, n)), np.zeros((k, qp.N_CONSTRAINTS), dtype=np.bool_)
         run = replay_enum5 if stage == "stage1" else replay_enum3
         out["enum_" + stage] = best_of(rounds, run, A, b, zp, F, I, z, act)
+    calls = c["policy"]
+    if calls:
+        k = len(calls)
+        A, b = np.array([x[0] for x in calls]), np.array([x[1] for x in calls])
+        zp = np.array([x[2] for x in calls])
+        z, act = np.zeros((k, 5)), np.zeros((k, qp.N_CONSTRAINTS), dtype=np.bool_)
+        out["policy"] = best_of(rounds, replay_policy, A, b, zp, z, act)
+    else:
+        out["policy"] = 0.0
     calls = c["recheck"]
     if calls:
         A, b = np.array([x[0] for x in calls]), np.array([x[1] for x in calls])
@@ -288,6 +316,9 @@ def projection_table(states, ports, ups, tvs, memories, sp, rounds: int) -> tupl
     rows.append(("  normalisation", ns(t.get("normalize", 0.0)), f"{per(len(c['normalize'])):.2f} calls/state"))
     nh, nr = len(c["qp_hard"]), len(c["qp_relaxed"])
     rows.append(("  hard QPs (_solve_mode)", ns(t["qp_hard"]), f"{per(nh):.2f} QPs/state"))
+    npol = len(c["policy"])
+    rows.append(("    of which: the proposed action's certificate", ns(t["policy"]),
+                 f"{npol} calls, {k['policy_certified']} certified u_p (no enumeration)"))
     eh = len(c["enum_hard"])
     g, tb = k["eval_hard_greedy"], k["eval_hard_table"]
     rows.append(("    of which: enumeration", ns(t["enum_hard"]),

@@ -564,9 +564,10 @@ def policy_feasible_work(A, b, zp, z, active):
     """:func:`solve_enumerated_work`'s first candidate alone, for a 3-variable QP with ``|zp| <= 1``: whether
     ``zp`` itself (the empty active set) is certified feasible, with the same arithmetic as the solver's first
     step (:func:`_evaluate_set` on the empty set, unscaled: ``sigma = 1``). If so, ``z`` and ``active`` are
-    what :func:`solve_enumerated_work` writes (``z = 0.0 + zp``, no active row) and it returns True; otherwise it
-    writes nothing and returns False (the solver is then called, and takes the same first step again). The
-    shield's hard QP calls it first: the proposed action is feasible at most states."""
+    what :func:`solve_enumerated_work` writes (``z = 0.0 + zp``, no active row) and it returns True; at the first
+    row that fails the solver's test it returns False, having written nothing (the solver is then called, and
+    takes the same first step again). The shield's hard QP calls it first: it costs a few row tests where the
+    proposed action is infeasible, and saves the solver's setup where it is certified."""
     big = 0.0
     for j in range(3):
         big = max(big, abs(zp[j]))
@@ -576,18 +577,12 @@ def policy_feasible_work(A, b, zp, z, active):
     if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)):
         return False
     nu = safe_norm3(u0, u1, u2)
-    worst_p = math.inf
     for r in range(A.shape[0]):
         a0, a1, a2 = A[r, 0], A[r, 1], A[r, 2]
         bsr = b[r]
         res = a0 * u0 + a1 * u1 + a2 * u2 - bsr
-        scale = max(1.0, abs(bsr), safe_norm3(a0, a1, a2) * nu)
-        if not res >= -CERT_TOL * scale:
-            rel = res / scale
-            if not rel >= worst_p:
-                worst_p = rel if rel == rel else -math.inf
-    if not worst_p >= -CERT_TOL:
-        return False
+        if not res >= -CERT_TOL * max(1.0, abs(bsr), safe_norm3(a0, a1, a2) * nu):
+            return False  # (the solver decides this case, to the last rounding of its relative residual)
     z[0], z[1], z[2] = u0, u1, u2
     for r in range(A.shape[0]):
         active[r] = False
