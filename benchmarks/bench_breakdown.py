@@ -18,8 +18,10 @@ Method: the projection is first run through its Python source (``shields.qp.ladd
 compiled leaves), which records each leaf call's inputs and counts the QPs per state and the active sets
 each QP evaluates (greedy steps, table sets); the answers are checked equal to the compiled call's. Each
 leaf is then timed compiled, in a loop over its recorded calls in the same order (the sub-entry points
-below), and its total is divided by the number of states. The parts are timed hot and in isolation, so
-the remainder line also holds what they cost more when interleaved (cache, branch history).
+below), and its total is divided by the number of states. The parts are timed hot and in isolation (the
+fastest of ``--rounds`` timings, the least disturbed by other load), so the remainder line also holds what
+they cost more when interleaved (cache, branch history). The Python layers of (a) are timed over whole
+steps (totals, not the fastest), so they move with the machine's load.
 
     PYTHONPATH=. python benchmarks/bench_breakdown.py [--num-envs 1024] [--steps 8] [--calls 3000] [--rounds 7]
 """
@@ -28,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import statistics
 import time
 from collections import Counter, defaultdict
 
@@ -220,9 +221,10 @@ def _timed(fn, *args) -> float:
 
 
 def best_of(rounds: int, fn, *args) -> float:
-    """The median over ``rounds`` calls of ``fn(*args)`` (one warm-up call first) [s]."""
+    """The fastest of ``rounds`` calls of ``fn(*args)`` (one warm-up call first) [s]: the parts are timed hot, so
+    the fastest is the least disturbed by other load (a median moves with it)."""
     fn(*args)
-    return statistics.median(_timed(fn, *args) for _ in range(rounds))
+    return min(_timed(fn, *args) for _ in range(rounds))
 
 
 def leaf_times(rec: Recorder, sp: np.ndarray, rounds: int) -> dict[str, float]:
@@ -329,8 +331,8 @@ def projection_table(states, ports, ups, tvs, memories, sp, rounds: int) -> tupl
         g, tb = k[f"eval_{stage}_greedy"], k[f"eval_{stage}_table"]
         rows.append((f"    of which: enumeration, {label}", ns(t["enum_" + stage]),
                      f"{e} solves, {g / max(e, 1):.2f} greedy + {tb / max(e, 1):.2f} table sets per solve"))
-    rows.append(("  certificate rechecks (rows_hold, all QPs)", ns(t["recheck"]),
-                 f"{per(len(c['recheck'])):.2f} calls/state; polish calls {k['polish']}"))
+    rows.append(("  (within the QPs above) certificate rechecks", ns(t["recheck"]),
+                 f"rows_hold: {per(len(c['recheck'])):.2f} calls/state; relaxed polish calls {k['polish']}"))
     parts = sum(t.get(x, 0.0) for x in ("rows_keepout", "rows_keepout_again", "rows_capture", "normalize", "qp_hard",
                                         "qp_relaxed"))
     rows.append(("  the ladder's own work and interleaving (rest)", ns(full - parts),
@@ -349,7 +351,7 @@ def print_table(title: str, rows: list) -> None:
 
 # ----------------------------------------------------------------- (b) one Shield.project call
 def per_call_ns(fn, args_list, rounds: int) -> float:
-    """The median over ``rounds`` passes of the mean time of ``fn(*args)`` over ``args_list`` [ns]."""
+    """The fastest over ``rounds`` passes of the mean time of ``fn(*args)`` over ``args_list`` [ns]."""
     for a in args_list[:20]:
         fn(*a)
     out = []
@@ -358,7 +360,7 @@ def per_call_ns(fn, args_list, rounds: int) -> float:
         for a in args_list:
             fn(*a)
         out.append((time.perf_counter() - t0) / len(args_list))
-    return 1e9 * statistics.median(out)
+    return 1e9 * min(out)
 
 
 def project_breakdown(label: str, in_view: bool, calls: int, rounds: int) -> dict:
@@ -487,9 +489,9 @@ def vector_breakdown(n: int, steps: int, rounds: int) -> dict:
     t_sh, t_shp, t_bare, t_barep, hook_inputs = 0.0, 0.0, 0.0, 0.0, []
     for (step, envs, res), sh in snaps:
         shield_vector.shielded_step(step, *copy_args((envs, res)), tuple(x.copy() for x in sh))  # warm
-        t_sh += statistics.median(_timed(shield_vector.shielded_step, step, *copy_args((envs, res)),
+        t_sh += min(_timed(shield_vector.shielded_step, step, *copy_args((envs, res)),
                                          tuple(x.copy() for x in sh)) for _ in range(rounds))
-        t_shp += statistics.median(_timed(shield_vector.shielded_step_parallel, step, *copy_args((envs, res)),
+        t_shp += min(_timed(shield_vector.shielded_step_parallel, step, *copy_args((envs, res)),
                                           tuple(x.copy() for x in sh)) for _ in range(rounds))
         # the commands the shield applied (hold 1: the projection's u), through the unshielded loop
         sh2 = tuple(x.copy() for x in sh)
@@ -497,9 +499,9 @@ def vector_breakdown(n: int, steps: int, rounds: int) -> dict:
         applied = np.ascontiguousarray(qp.result_fields(sh2[2]).u)
         bstep = (applied,) + step[1:]
         kernels.vector_step(bstep, *copy_args((envs, res)))
-        t_bare += statistics.median(_timed(kernels.vector_step, bstep, *copy_args((envs, res)))
+        t_bare += min(_timed(kernels.vector_step, bstep, *copy_args((envs, res)))
                                     for _ in range(rounds))
-        t_barep += statistics.median(_timed(kernels.vector_step_parallel, bstep, *copy_args((envs, res)))
+        t_barep += min(_timed(kernels.vector_step_parallel, bstep, *copy_args((envs, res)))
                                      for _ in range(rounds))
         run = step[1]
         hook_inputs.append((envs[1][run].copy(), envs[4][run, :4].copy(), step[0][run].astype(np.float64),
@@ -536,7 +538,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=8, help="snapshots of the vector env's steps (the Python "
                                                               "layers are timed over 25 times as many)")
     parser.add_argument("--calls", type=int, default=3000, help="Shield.project calls per sample")
-    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=9, help="timings per part (the fastest is reported)")
     args = parser.parse_args(argv)
     out = {"vector": vector_breakdown(args.num_envs, args.steps, args.rounds)}
     for label, in_view in (("port in view", True), ("any heading", False)):
