@@ -104,22 +104,40 @@ def shield_params(config: SliderConfig) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- barriers, locally
-N_POSE = 10
+N_POSE = 21
 """The size of a pose block (:func:`pose_values`): :func:`slider_gym.barriers.barrier_kernel`'s eight values
-at the estimate's position relative to the port, then the cosine and the sine of its heading."""
+at the estimate's position relative to the port, the cosine and the sine of its heading, then (with the
+derived margin) the terms of :func:`row_with_bounds` that do not depend on the row: the inertial velocity,
+the velocity relative to the port, their norms, the box's speed bounds, and the distances to the port and to
+the cardioid's centre."""
+(PS_COS, PS_SIN, PS_RDX, PS_RDY, PS_RD, PS_QX, PS_QY, PS_QD, PS_UXY, PS_UW, PS_UQN, PS_R, PS_RA) = range(8, N_POSE)
 
 
 @kernel
-def pose_values(state, port, tv, sp, pose, barriers):
-    """What every row of one state, port and half-angle ``tv`` shares, into ``pose`` (``N_POSE``,): with
+def pose_values(state, port, tv, box, sp, pose, barriers):
+    """What every row of one state, port, box and half-angle ``tv`` shares, into ``pose`` (``N_POSE``,): with
     ``barriers``, :func:`slider_gym.barriers.barrier_kernel` at the position relative to the port (``pose[0:8]``,
-    left as they are without), and ``cos``, ``sin`` of the heading (``pose[8:10]``). Computed once per mode's
-    rows (:func:`row_with_bounds` reads them), the same numbers each row computed for itself before."""
+    left as they are without), the heading's cosine and sine, and with the derived margin the rows' common
+    terms (:data:`N_POSE`). Computed once per mode's rows (:func:`row_with_bounds` reads them), the same
+    numbers each row computed for itself before."""
     th = state[2]
+    rx, ry = state[0] - port[0], state[1] - port[1]
     if barriers:
-        h1, h2, h3, g1x, g1y, px, py, e = barrier_kernel(state[0] - port[0], state[1] - port[1], th, sp[P_A], tv)
+        h1, h2, h3, g1x, g1y, px, py, e = barrier_kernel(rx, ry, th, sp[P_A], tv)
         pose[0], pose[1], pose[2], pose[3], pose[4], pose[5], pose[6], pose[7] = h1, h2, h3, g1x, g1y, px, py, e
-    pose[8], pose[9] = math.cos(th), math.sin(th)
+    cs, sn = math.cos(th), math.sin(th)
+    pose[PS_COS], pose[PS_SIN] = cs, sn
+    if sp[P_MARGIN] > 0.0:
+        vx, vy = state[3], state[4]
+        pvx, pvy = port[2], port[3]
+        rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
+        qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
+        pose[PS_RDX], pose[PS_RDY], pose[PS_RD] = rdx, rdy, hyp(rdx, rdy)
+        pose[PS_QX], pose[PS_QY], pose[PS_QD] = qx, qy, hyp(qx, qy)
+        pose[PS_UXY] = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
+        pose[PS_UW] = max(-box[2], box[5])
+        pose[PS_UQN] = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+        pose[PS_R], pose[PS_RA] = hyp(rx, ry), hyp(rx + sp[P_A], ry)
 
 
 @kernel
@@ -181,9 +199,10 @@ def sym2_norm(hxx, hxy, hyy):
 
 
 @kernel
-def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
+def ball_bounds(kind, dist, g_norm, h_norm, rho):
     """Bounds over the disc ``|r - r_hat| <= rho`` [m]: ``(G, H, T)``, the largest norm of
-    the position gradient, of the Hessian and of the third-derivative tensor.
+    the position gradient, of the Hessian and of the third-derivative tensor. ``dist`` is
+    ``|r_hat + (a, 0)|`` for the cardioid, ``|r_hat|`` otherwise (:func:`hyp`).
 
     - cardioid (a quartic): ``T = sqrt(768) (|r_hat + (a, 0)| + rho)`` (the Frobenius
       norm of the third derivatives is ``sqrt(768) |r + (a, 0)|``, linear in r),
@@ -193,12 +212,12 @@ def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
     - capture disk: ``G = 2 (|r_hat| + rho)``, ``H = 2``, ``T = 0``.
     """
     if kind == CARDIOID:
-        t = SQRT768 * (hyp(rx + a, ry) + rho)
+        t = SQRT768 * (dist + rho)
         hb = h_norm + rho * t
         return g_norm + rho * hb, hb, t
     if kind == DISK:
-        return 2.0 * (hyp(rx, ry) + rho), 2.0, 0.0
-    d = hyp(rx, ry) - rho
+        return 2.0 * (dist + rho), 2.0, 0.0
+    d = dist - rho
     if d <= 0.0:
         return np.inf, np.inf, np.inf
     return 1.0 / d, 1.0 / (d * d), 2.0 / (d * d * d)
@@ -344,7 +363,7 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     """
     pb, rel, loc, pose = np.empty(9), np.empty(4), np.empty(7), np.empty(N_POSE)
     period_box_bounds(state, port, box, sp, pb, rel)
-    pose_values(state, port, tv, sp, pose, kind != DISK)
+    pose_values(state, port, tv, box, sp, pose, kind != DISK)
     return row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc)
 
 
@@ -359,9 +378,9 @@ def period_box_bounds(state, port, box, sp, pb, rel):
 @kernel
 def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc):
     """:func:`derived_row` with the period's bounds ``pb``, ``rel`` and the pose ``pose`` already computed
-    (:func:`period_box_bounds` for this state, port and box, :func:`pose_values` for this state, port and
+    (:func:`period_box_bounds` for this state, port and box, :func:`pose_values` for this state, port, box and
     half-angle, with the barriers unless ``kind`` is the disk); ``loc`` (7,) is scratch."""
-    vx, vy, w = state[3], state[4], state[5]
+    w = state[5]
     rx, ry = state[0] - port[0], state[1] - port[1]
     pvx, pvy = port[2], port[3]
     ok = _local_values(kind, rx, ry, sp[P_A], sp[P_CAPTURE], (pose[0], pose[1], pose[2], pose[3], pose[4], pose[5],
@@ -385,14 +404,10 @@ def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, 
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
     cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
-    cs, sn = pose[8], pose[9]  # the heading's cosine and sine
-    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
-    rd = hyp(rdx, rdy)
-    qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
-    qd = hyp(qx, qy)
-    uxy = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
-    uw = max(-box[2], box[5])
-    uqn = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    cs, sn = pose[PS_COS], pose[PS_SIN]  # the heading's cosine and sine
+    rdx, rdy, rd = pose[PS_RDX], pose[PS_RDY], pose[PS_RD]  # the inertial velocity and its norm
+    qx, qy, qd = pose[PS_QX], pose[PS_QY], pose[PS_QD]  # the velocity relative to the port
+    uxy, uw, uqn = pose[PS_UXY], pose[PS_UW], pose[PS_UQN]
     dt = sp[P_DT]
     pa = sp[P_PORT_A]
 
@@ -401,8 +416,9 @@ def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, 
 
     g_norm = hyp(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
-    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_q)
-    gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
+    dist = pose[PS_RA] if kind == CARDIOID else pose[PS_R]
+    gb, hb, tb = ball_bounds(kind, dist, g_norm, h_norm, rho_q)
+    gbn, hbn, _ = ball_bounds(kind, dist, g_norm, h_norm, sp[P_EPS_R])
     if not (math.isfinite(gb) and math.isfinite(hb) and math.isfinite(tb)):
         out_g[0] = out_g[1] = out_g[2] = 0.0
         return -np.inf, h, np.nan, np.inf, np.inf, False

@@ -134,7 +134,7 @@ def mode_rows_work(mode, state, port, tv, sp, rows, vals, ok, first, work, only_
     if only_bounds:
         return True
     kinds = (margins.CARDIOID, margins.LOCK_LEFT, margins.LOCK_RIGHT)
-    margins.pose_values(state, port, tv, sp, pose, mode == KEEPOUT)  # shared by the mode's rows
+    margins.pose_values(state, port, tv, box, sp, pose, mode == KEEPOUT)  # shared by the mode's rows
     for i in range(first, 3):
         if mode == CAPTURE and i > 0:
             ok[i] = False
