@@ -253,7 +253,8 @@ def leaf_times(rec: Recorder, sp: np.ndarray, rounds: int) -> dict[str, float]:
         rb, box = np.array([x[1] for x in calls]), np.array([x[2] for x in calls])
         A, b, en = np.zeros((k, qp.N_CONSTRAINTS, 5)), np.zeros((k, qp.N_CONSTRAINTS)), np.zeros((k, 3), dtype=np.bool_)
         out["normalize"] = best_of(rounds, replay_normalize, G, rb, box, A, b, en)
-    ws, wi, wbq = np.empty(qp.N_QP_WORK), np.empty(qp.N_QP_IWORK, dtype=np.int64), np.empty(qp.N_QP_BWORK, dtype=np.bool_)
+    ws = np.empty(qp.N_QP_WORK)
+    wi, wbq = np.empty(qp.N_QP_IWORK, dtype=np.int64), np.empty(qp.N_QP_BWORK, dtype=np.bool_)
     for kind in ("qp_hard", "qp_relaxed"):
         calls = c[kind]
         if not calls:

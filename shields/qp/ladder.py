@@ -294,7 +294,7 @@ def ladder(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb, solve):
     status = FALLBACK
     mode = KEEPOUT
 
-    normal_k = False  # whether A, b, enabled hold the keep-out mode's normalised rows (a solve leaves them as they are)
+    normal_k = False  # whether A, b, enabled hold the keep-out mode's normalised rows (a solve leaves them so)
     if (not inside) or (keep_ok and lock_ok):
         normalized_rows_work(Gk, rbk, boxk, A, b, enabled)
         normal_k = True
