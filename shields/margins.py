@@ -104,6 +104,42 @@ def shield_params(config: SliderConfig) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- barriers, locally
+N_POSE = 21
+"""The size of a pose block (:func:`pose_values`): :func:`slider_gym.barriers.barrier_kernel`'s eight values
+at the estimate's position relative to the port, the cosine and the sine of its heading, then (with the
+derived margin) the terms of :func:`row_with_bounds` that do not depend on the row: the inertial velocity,
+the velocity relative to the port, their norms, the box's speed bounds, and the distances to the port and to
+the cardioid's centre."""
+(PS_COS, PS_SIN, PS_RDX, PS_RDY, PS_RD, PS_QX, PS_QY, PS_QD, PS_UXY, PS_UW, PS_UQN, PS_R, PS_RA) = range(8, N_POSE)
+
+
+@kernel
+def pose_values(state, port, tv, box, sp, pose, barriers):
+    """What every row of one state, port, box and half-angle ``tv`` shares, into ``pose`` (``N_POSE``,): with
+    ``barriers``, :func:`slider_gym.barriers.barrier_kernel` at the position relative to the port (``pose[0:8]``,
+    left as they are without), the heading's cosine and sine, and with the derived margin the rows' common
+    terms (:data:`N_POSE`). Computed once per mode's rows (:func:`row_with_bounds` reads them), the same
+    numbers each row computed for itself before."""
+    th = state[2]
+    rx, ry = state[0] - port[0], state[1] - port[1]
+    if barriers:
+        h1, h2, h3, g1x, g1y, px, py, e = barrier_kernel(rx, ry, th, sp[P_A], tv)
+        pose[0], pose[1], pose[2], pose[3], pose[4], pose[5], pose[6], pose[7] = h1, h2, h3, g1x, g1y, px, py, e
+    cs, sn = math.cos(th), math.sin(th)
+    pose[PS_COS], pose[PS_SIN] = cs, sn
+    if sp[P_MARGIN] > 0.0:
+        vx, vy = state[3], state[4]
+        pvx, pvy = port[2], port[3]
+        rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
+        qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
+        pose[PS_RDX], pose[PS_RDY], pose[PS_RD] = rdx, rdy, hyp(rdx, rdy)
+        pose[PS_QX], pose[PS_QY], pose[PS_QD] = qx, qy, hyp(qx, qy)
+        pose[PS_UXY] = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
+        pose[PS_UW] = max(-box[2], box[5])
+        pose[PS_UQN] = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+        pose[PS_R], pose[PS_RA] = hyp(rx, ry), hyp(rx + sp[P_A], ry)
+
+
 @kernel
 def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     """The barrier ``kind`` at the pose ``(rx, ry, th)``: fills ``out`` with
@@ -111,8 +147,16 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     ``(r_x, r_y, theta)`` and the position Hessian (the barriers are linear in theta).
     Returns False where the barrier is not differentiable (the lock at the port).
     """
+    bk = barrier_kernel(rx, ry, th, a, tv) if kind != DISK else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return _local_values(kind, rx, ry, a, rc, bk, out)
+
+
+@njit(cache=True, inline="always")
+def _local_values(kind, rx, ry, a, rc, bk, out):
+    """:func:`barrier_local` from ``bk``, :func:`slider_gym.barriers.barrier_kernel`'s values at the pose (not
+    read for the disk)."""
     if kind == CARDIOID:
-        h1, _, _, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, th, a, tv)
+        h1, g1x, g1y = bk[0], bk[3], bk[4]
         out[0], out[1], out[2], out[3] = h1, g1x, g1y, 0.0
         out[4] = 12.0 * rx * rx + 4.0 * ry * ry + 24.0 * a * rx
         out[5] = 8.0 * rx * ry + 8.0 * a * ry
@@ -127,7 +171,7 @@ def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     r4 = r2 * r2
     if not r4 > 0.0 or not math.isfinite(r4):  # at the port, or so near it (or far) that r^4 under/overflows
         return False
-    _, h2, h3, _, _, px, py, _ = barrier_kernel(rx, ry, th, a, tv)
+    h2, h3, px, py = bk[1], bk[2], bk[5], bk[6]
     sgn = 1.0 if kind == LOCK_LEFT else -1.0
     out[0] = h2 if kind == LOCK_LEFT else h3
     out[1], out[2], out[3] = sgn * px, sgn * py, -sgn
@@ -155,9 +199,10 @@ def sym2_norm(hxx, hxy, hyy):
 
 
 @kernel
-def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
+def ball_bounds(kind, dist, g_norm, h_norm, rho):
     """Bounds over the disc ``|r - r_hat| <= rho`` [m]: ``(G, H, T)``, the largest norm of
-    the position gradient, of the Hessian and of the third-derivative tensor.
+    the position gradient, of the Hessian and of the third-derivative tensor. ``dist`` is
+    ``|r_hat + (a, 0)|`` for the cardioid, ``|r_hat|`` otherwise (:func:`hyp`).
 
     - cardioid (a quartic): ``T = sqrt(768) (|r_hat + (a, 0)| + rho)`` (the Frobenius
       norm of the third derivatives is ``sqrt(768) |r + (a, 0)|``, linear in r),
@@ -167,12 +212,12 @@ def ball_bounds(kind, rx, ry, a, g_norm, h_norm, rho):
     - capture disk: ``G = 2 (|r_hat| + rho)``, ``H = 2``, ``T = 0``.
     """
     if kind == CARDIOID:
-        t = SQRT768 * (hyp(rx + a, ry) + rho)
+        t = SQRT768 * (dist + rho)
         hb = h_norm + rho * t
         return g_norm + rho * hb, hb, t
     if kind == DISK:
-        return 2.0 * (hyp(rx, ry) + rho), 2.0, 0.0
-    d = hyp(rx, ry) - rho
+        return 2.0 * (dist + rho), 2.0, 0.0
+    d = dist - rho
     if d <= 0.0:
         return np.inf, np.inf, np.inf
     return 1.0 / d, 1.0 / (d * d), 2.0 / (d * d * d)
@@ -316,9 +361,10 @@ def derived_row(kind, state, port, tv, box, sp, out_g, out_diag):
     be below them (estimate error), and False if the row is undefined here.
     ``out_diag`` (8,) receives the margin's terms, for reports.
     """
-    pb, rel, loc = np.empty(9), np.empty(4), np.empty(7)
+    pb, rel, loc, pose = np.empty(9), np.empty(4), np.empty(7), np.empty(N_POSE)
     period_box_bounds(state, port, box, sp, pb, rel)
-    return row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc)
+    pose_values(state, port, tv, box, sp, pose, kind != DISK)
+    return row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc)
 
 
 @kernel
@@ -330,13 +376,15 @@ def period_box_bounds(state, port, box, sp, pb, rel):
 
 
 @kernel
-def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, loc):
-    """:func:`derived_row` with the period's bounds ``pb``, ``rel`` already computed (:func:`period_box_bounds`
-    for this state, port and box); ``loc`` (7,) is scratch."""
-    th, vx, vy, w = state[2], state[3], state[4], state[5]
+def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, loc):
+    """:func:`derived_row` with the period's bounds ``pb``, ``rel`` and the pose ``pose`` already computed
+    (:func:`period_box_bounds` for this state, port and box, :func:`pose_values` for this state, port, box and
+    half-angle, with the barriers unless ``kind`` is the disk); ``loc`` (7,) is scratch."""
+    w = state[5]
     rx, ry = state[0] - port[0], state[1] - port[1]
     pvx, pvy = port[2], port[3]
-    ok = barrier_local(kind, rx, ry, th, sp[P_A], tv, sp[P_CAPTURE], loc)
+    ok = _local_values(kind, rx, ry, sp[P_A], sp[P_CAPTURE], (pose[0], pose[1], pose[2], pose[3], pose[4], pose[5],
+                                                             pose[6], pose[7]), loc)
     for i in range(8):
         out_diag[i] = 0.0
     if not ok:
@@ -356,14 +404,10 @@ def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, lo
     c1, c2, c3 = sp[P_C1], sp[P_C2], sp[P_C3]
     cmax, cmin, cdiff = max(c1, c2), min(c1, c2), abs(c1 - c2)
     gvlo, gvhi, gwlo, gwhi = sp[P_GV_LO], sp[P_GV_HI], sp[P_GW_LO], sp[P_GW_HI]
-    cs, sn = math.cos(th), math.sin(th)
-    rdx, rdy = cs * vx - sn * vy, sn * vx + cs * vy  # inertial velocity
-    rd = hyp(rdx, rdy)
-    qx, qy = rdx - pvx, rdy - pvy  # velocity relative to the port
-    qd = hyp(qx, qy)
-    uxy = hyp(max(-box[0], box[3]), max(-box[1], box[4]))
-    uw = max(-box[2], box[5])
-    uqn = hyp(max(abs(box[0] - pvx), abs(box[3] - pvx)), max(abs(box[1] - pvy), abs(box[4] - pvy)))
+    cs, sn = pose[PS_COS], pose[PS_SIN]  # the heading's cosine and sine
+    rdx, rdy, rd = pose[PS_RDX], pose[PS_RDY], pose[PS_RD]  # the inertial velocity and its norm
+    qx, qy, qd = pose[PS_QX], pose[PS_QY], pose[PS_QD]  # the velocity relative to the port
+    uxy, uw, uqn = pose[PS_UXY], pose[PS_UW], pose[PS_UQN]
     dt = sp[P_DT]
     pa = sp[P_PORT_A]
 
@@ -372,8 +416,9 @@ def row_with_bounds(kind, state, port, tv, box, sp, pb, rel, out_g, out_diag, lo
 
     g_norm = hyp(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)
-    gb, hb, tb = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, rho_q)
-    gbn, hbn, _ = ball_bounds(kind, rx, ry, sp[P_A], g_norm, h_norm, sp[P_EPS_R])
+    dist = pose[PS_RA] if kind == CARDIOID else pose[PS_R]
+    gb, hb, tb = ball_bounds(kind, dist, g_norm, h_norm, rho_q)
+    gbn, hbn, _ = ball_bounds(kind, dist, g_norm, h_norm, sp[P_EPS_R])
     if not (math.isfinite(gb) and math.isfinite(hb) and math.isfinite(tb)):
         out_g[0] = out_g[1] = out_g[2] = 0.0
         return -np.inf, h, np.nan, np.inf, np.inf, False

@@ -19,7 +19,7 @@ from numba import njit, prange
 from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one_work,
                                result_active, result_u_policy, set_correction)
 from shields.qp.rows import KEEPOUT, port_ok
-from slider_gym.jit import kernel
+from slider_gym.jit import kernel, stack_array
 
 INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 """``project_packed``'s status for a non-finite state or action, or a port that is not finite or moves faster
@@ -62,6 +62,21 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
             out_mode[n] = md
 
 
+N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
+"""Floats of one checked call's scratch (:func:`_split_work`): the projection's floats, then room for its
+integers and its bools (and the active rows), viewed as those types, in one block on the stack."""
+
+
+@njit(cache=True, inline="always")
+def _split_work(w):
+    """``(wf, wi, wb, active)``: float64, int64 and bool views (``N_PROJ_WORK``, ``N_PROJ_IWORK``,
+    ``N_PROJ_BWORK``, 3) of one float64 block ``w`` of ``N_PACKED_WORK``. Taken inside the kernels below, where
+    a view costs no reference counting."""
+    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)
+    return (w[:N_PROJ_WORK], w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64), wb[:N_PROJ_BWORK],
+            wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
+
+
 @njit(cache=True, inline="always")
 def _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
     """The body of :func:`project_packed` and :func:`project_packed_work`: the checks, the projection
@@ -80,7 +95,26 @@ def _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, w
     return status, mode, set_correction(res)
 
 
-@njit(cache=True)
+@kernel
+def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
+    """:func:`project_packed` on the caller's scratch ``w`` (``N_PACKED_WORK``; its own active rows unused)."""
+    wf, wi, wb, _ = _split_work(w)
+    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
+
+
+@kernel
+def _record_checked(state, port, u_p, tv, sp, memory, res, w):
+    """:func:`project_record` on the caller's scratch ``w`` (``N_PACKED_WORK``)."""
+    active = _split_work(w)[3]
+    status, mode, _ = _project_checked(state, port, u_p, tv, sp, memory, res, active, w)
+    if status >= 0:
+        act = result_active(res)
+        for j in range(3):
+            act[j] = 1.0 if active[j] else 0.0
+    return status, mode
+
+
+@kernel
 def project_packed(state, port, u_p, tv, sp, memory, res, active):
     """:func:`shields.qp.ladder.project_one` with the input checks, in one call, into ``res`` (``N_RES``) and
     ``active`` (3,).
@@ -94,9 +128,9 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     Returns ``(status, mode, intervened)``: ``status`` as :func:`shields.qp.ladder.ladder`'s, or
     ``INPUT_BAD_STATE`` / ``INPUT_BAD_ACTION`` for a non-finite input, ``INPUT_BAD_PORT`` for a port that
     fails :func:`shields.qp.rows.port_ok`; ``intervened`` whether ``u`` differs from ``u_p`` in any component.
+    No allocation: its scratch is on the stack (:func:`slider_gym.jit.stack_array`).
     """
-    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, np.empty(N_PROJ_WORK),
-                               np.empty(N_PROJ_IWORK, dtype=np.int64), np.empty(N_PROJ_BWORK, dtype=np.bool_))
+    return _project_checked(state, port, u_p, tv, sp, memory, res, active, stack_array(N_PACKED_WORK))
 
 
 @kernel
@@ -107,15 +141,9 @@ def project_packed_work(state, port, u_p, tv, sp, memory, res, active, wf, wi, w
     return _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
 
 
-@njit(cache=True)
+@kernel
 def project_record(state, port, u_p, tv, sp, memory, res):
     """:func:`project_packed` with the active rows written into ``res`` as well (0.0 / 1.0), so that a
     projection is one record (:class:`shields.ShieldResult` reads its fields from it). Returns ``(status,
-    mode)``."""
-    active = np.empty(3, dtype=np.bool_)
-    status, mode, _ = project_packed(state, port, u_p, tv, sp, memory, res, active)
-    if status >= 0:
-        act = result_active(res)
-        for j in range(3):
-            act[j] = 1.0 if active[j] else 0.0
-    return status, mode
+    mode)``. No allocation (as :func:`project_packed`)."""
+    return _record_checked(state, port, u_p, tv, sp, memory, res, stack_array(N_PACKED_WORK))
