@@ -104,6 +104,19 @@ def shield_params(config: SliderConfig) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- barriers, locally
+@njit(cache=True, inline="always")
+def estimate_bounds(sp):
+    """The declared bounds of the state estimate's error the shield ``sp`` (:func:`shield_params`) covers:
+    ``(position [m], heading [rad], body velocity [m/s], yaw rate [rad/s])``."""
+    return sp[P_EPS_R], sp[P_EPS_TH], sp[P_EPS_V], sp[P_EPS_W]
+
+
+@njit(cache=True, inline="always")
+def cardioid_a(sp):
+    """The size ``a`` [m] of the keep-out cardioid the shield ``sp`` (:func:`shield_params`) keeps out of."""
+    return sp[P_A]
+
+
 @kernel
 def barrier_local(kind, rx, ry, th, a, tv, rc, out):
     """The barrier ``kind`` at the pose ``(rx, ry, th)``: fills ``out`` with

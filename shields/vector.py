@@ -96,7 +96,7 @@ def _shield_work(sh):
 
 @kernel
 def _shielded_env(i, step, envs, res, sh, work):
-    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook, kernels.generator_estimate)
+    kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook, kernels.generator_estimate, kernels.plant_propagate)
 
 
 @njit(cache=True)

@@ -586,6 +586,19 @@ def propagate_exact6(state, cx, cy, cw, coeffs):
 
 
 @kernel
+def coefficients_exact(coeffs):
+    """Whether the coefficients ``coeffs`` (:func:`period_coefficients`) name the closed form (else RK4)."""
+    return coeffs[X_METHOD] == METHOD_EXACT
+
+
+@kernel
+def coefficients_use_rk4(coeffs):
+    """Make ``coeffs`` (:func:`period_coefficients`) name RK4: for a plant whose parameters changed since they
+    were made (the closed form's coefficients hold every exponential of the old plant)."""
+    coeffs[X_METHOD] = METHOD_RK4
+
+
+@kernel
 def propagate_period6(state, cx, cy, cw, dt, substeps, params, coeffs):
     """One control period of the plant by the integrator ``coeffs`` names (:func:`period_coefficients`):
     :func:`propagate_exact6` when it is ``METHOD_EXACT``, else :func:`propagate_body6` (RK4, ``substeps``

@@ -1,15 +1,20 @@
 """One control period of the docking task, compiled: the plant, the barriers, the reward, the outcome.
 
 The single environment (:class:`slider_gym.env.SliderDockEnv`), the vector
-environment and the falsification harness all step through :func:`task_period`
-(:func:`task_period_port` for a moving station), so there is one definition of the
-reward, of docking and of a collision. Everything the task measures is relative to
+environment, the shielded vector environment and the falsification harness
+(``experiments.falsification``) all step through :func:`hold_loop` and
+:func:`vector_period` (:func:`task_period_with`, :func:`task_period_port`), so there
+is one definition of the control period: the command's hold, the port's motion, the
+plant, the estimate, the reward, docking and a collision. Everything the task measures is relative to
 the port: the barriers, the distance, the docking speed.
 
 The task's parameters travel as one float64 vector (:func:`task_params`, indices
 ``T_*``, which also holds the declared bounds of the state estimate's error and
 whether a collision ends the episode), the plant's as :func:`plant_vector` (the
-layout of :func:`slider_gym.dynamics.propagate_body`).
+layout of :func:`slider_gym.dynamics.propagate_body`). Other modules' kernels read them
+through the compiled accessors (:func:`task_dt`, :func:`task_geometry`, :func:`task_umax`,
+:func:`task_substeps`, :func:`plant_params`, :func:`plant_exact`, :func:`set_plant`,
+:func:`out_barriers`), not by offset.
 
 Around :func:`task_period`:
 
@@ -18,12 +23,16 @@ Around :func:`task_period`:
 - :func:`vector_period` is one period of one environment, on its record of arrays
   (:class:`Envs`), the estimate's error drawn by an estimate hook: from the
   environment's own generator (:mod:`slider_gym.pcg64`) in the vector environment,
-  from draws made in Python in the single one;
+  from draws made in Python in the single one; the plant propagated by a propagation
+  hook: :func:`plant_propagate` (the plant's own integration) in every environment, the
+  same integration checked at the states within the period in the falsification
+  harness;
 - :func:`hold_loop` is the vector loop's one definition of an environment's step
   (``hold`` periods, the end flags, the observation), with a per-period command hook:
   the identity here (:func:`vector_step`, :func:`vector_step_parallel`, and
   :func:`single_step`, the single environment's step, one environment of the same
-  loop), the shield's projection in ``shields.vector``. Every serial and parallel driver comes from
+  loop), the shield's projection in ``shields.vector``, the adversary's choice and the
+  shield's projection in ``experiments.falsification``. Every serial and parallel driver comes from
   :func:`run_serial` and :func:`run_parallel`, with one chunking rule
   (:func:`step_chunk`). These generic functions are inlined into thin cached
   wrappers that pass module-level hooks (numba caches neither closures nor a function
@@ -52,7 +61,8 @@ from numba import njit, prange
 from slider_gym import pcg64, station
 from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wrap_heading
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import N_EXACT, inertial_to_body3, period_coefficients, propagate_period6
+from slider_gym.dynamics import (N_EXACT, coefficients_exact, coefficients_use_rk4, inertial_to_body3,
+                                 period_coefficients, propagate_period6)
 from slider_gym.jit import kernel
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
@@ -90,6 +100,13 @@ def period_outputs(out: np.ndarray) -> tuple:
             bool(out[O_PORT_OFF_TABLE] > 0.5), float(out[O_COST]))
 
 
+@njit(cache=True, inline="always")
+def out_barriers(out):
+    """``(h1 [m^4], h2 [rad], h3 [rad])`` of one period's outputs ``out`` (N_OUT,): the barriers at the new
+    state, relative to the port (compiled, for the kernels of other modules)."""
+    return out[O_H1], out[O_H2], out[O_H3]
+
+
 def task_params(config: SliderConfig) -> np.ndarray:
     """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
     weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
@@ -111,6 +128,31 @@ def noisy(task: np.ndarray) -> bool:
 def task_noisy(task):
     """:func:`noisy`, compiled."""
     return task[T_NOISY] > 0.0
+
+
+@njit(cache=True, inline="always")
+def task_dt(task):
+    """The control period [s] of :func:`task_params`' task."""
+    return task[T_DT]
+
+
+@njit(cache=True, inline="always")
+def task_substeps(task):
+    """The RK4 substeps per period of :func:`task_params`' task (also the times per period a dense check visits)."""
+    return int(task[T_SUBSTEPS])
+
+
+@njit(cache=True, inline="always")
+def task_geometry(task):
+    """``(a [m], theta_v [rad], capture [m])`` of :func:`task_params`' task: the cardioid's size, the view
+    half-angle and the capture radius."""
+    return task[T_A], task[T_THETA_V], task[T_CAPTURE]
+
+
+@njit(cache=True, inline="always")
+def task_umax(task):
+    """``(u_max_x [m/s], u_max_y [m/s], u_max_w [rad/s])`` of :func:`task_params`' task: the box U."""
+    return task[T_UMAX_X], task[T_UMAX_Y], task[T_UMAX_W]
 
 
 def plant_vector(config: SliderConfig, gain_ratio: float = 1.0, mass_ratio: float = 1.0, inertia_ratio: float = 1.0,
@@ -147,7 +189,23 @@ def task_period(state, action, theta_cmd, plant, task, out_state, out):
 
 @kernel
 def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_state, out):
-    """Advance the task by one control period.
+    """Advance the task by one control period: :func:`task_period_with` with the plant's own integration
+    (:func:`plant_propagate`)."""
+    return task_period_with(state, action, theta_cmd, plant, task, port0, port1, out_state, out, plant_propagate, ())
+
+
+@kernel
+def plant_propagate(state, cx, cy, cw, plant, task, port0, port1, hook):
+    """The propagation hook of :func:`task_period_with` that every environment uses: the plant ``plant``
+    (:func:`plant_vector`) over one period by the integrator its coefficients name
+    (:func:`slider_gym.dynamics.propagate_period6`: the closed form or RK4 with the task's substeps), from
+    ``state`` under the held body command ``(cx, cy, cw)``. Returns the new 6-state as a tuple."""
+    return propagate_period6(state, cx, cy, cw, task[T_DT], int(task[T_SUBSTEPS]), plant, plant[N_PLANT_PARAMS:])
+
+
+@njit(cache=True, inline="always")
+def task_period_with(state, action, theta_cmd, plant, task, port0, port1, out_state, out, propagate, hook):
+    """Advance the task by one control period, the plant propagated by the hook ``propagate``.
 
     Parameters
     ----------
@@ -169,6 +227,11 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
         The state at the end of the period (written only when the result is ``OK``).
     out : (N_OUT,) float64
         The outputs of the module docstring, relative to the port.
+    propagate, hook
+        ``propagate(state, cx, cy, cw, plant, task, port0, port1, hook)`` returns the 6-state at the period's
+        end under the held body command ``(cx, cy, cw)``: :func:`plant_propagate` for every environment (the
+        falsification harness's also checks the barriers at states within the period); ``hook`` is its record.
+        Generic, inlined into the caller (as :func:`hold_loop`).
 
     Returns
     -------
@@ -184,8 +247,7 @@ def task_period_port(state, action, theta_cmd, plant, task, port0, port1, out_st
         if u[j] != action[j]:
             clipped = 1.0
     cx, cy, cw = inertial_to_body3(theta_cmd, u[0], u[1], u[2])
-    new = propagate_period6(state, cx, cy, cw, task[T_DT], int(task[T_SUBSTEPS]), plant,
-                            plant[N_PLANT_PARAMS:])
+    new = propagate(state, cx, cy, cw, plant, task, port0, port1, hook)
     for j in range(6):
         if not math.isfinite(new[j]):
             return NONFINITE
@@ -296,6 +358,37 @@ N_PLANT = N_PLANT_PARAMS + N_EXACT
 """Entries of :func:`plant_vector`: the parameters, then the period's integration coefficients."""
 
 
+@njit(cache=True, inline="always")
+def plant_params(plant):
+    """The plant's parameters (a view of the head of :func:`plant_vector`, the layout of
+    :func:`slider_gym.dynamics.propagate_body`)."""
+    return plant[:N_PLANT_PARAMS]
+
+
+@njit(cache=True, inline="always")
+def plant_exact(plant):
+    """Whether the plant :func:`plant_vector` integrates its periods by the closed form (else RK4)."""
+    return coefficients_exact(plant[N_PLANT_PARAMS:])
+
+
+@kernel
+def set_plant(plant, base, fx, fy, tz):
+    """``plant`` (:func:`plant_vector`) becomes ``base``'s parameters with the constant disturbance force
+    ``(fx, fy)`` [N] (inertial) and torque ``tz`` [N m]; its coefficients are kept, except that it integrates
+    by RK4 from then on (the closed form's coefficients were made without this disturbance)."""
+    for j in range(N_PLANT_PARAMS):
+        plant[j] = base[j]
+    plant[7], plant[8], plant[9] = fx, fy, tz
+    coefficients_use_rk4(plant[N_PLANT_PARAMS:])
+
+
+@kernel
+def copy_plant_params(plant, base):
+    """``plant``'s parameters become ``base``'s (both :func:`plant_vector`); the coefficients are kept."""
+    for j in range(N_PLANT_PARAMS):
+        plant[j] = base[j]
+
+
 class Envs(NamedTuple):
     """The vector environments' state, one row per environment (the vector kernels' record)."""
 
@@ -360,44 +453,56 @@ def hook_work(wf):
 
 
 @njit(cache=True, inline="always")
-def vector_period(i, u, task, envs, out, hook, wf, estimate):
+def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
     """One period of environment ``i``, in place on its arrays ``envs`` (:class:`Envs`): the one definition
     of the control period of every loop (the port's motion, the plant and the task, the new estimate).
 
     ``u`` (3,) is the finite command; it is rotated into the body frame with the
     estimate's heading, as the plant's outer loop does. The port moves from
     ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
-    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_state`). On ``OK``, the
-    state and the port are the new ones, ``out`` (N_OUT,) holds :func:`task_period_port`'s
-    outputs, and the estimate is the new state itself when the task's estimate is exact,
-    else ``estimate(i, new, task, envs, hook, wf)``'s, which writes ``envs.estimates[i]``
-    (:func:`generator_estimate`: the error drawn from the environment's own generator);
-    otherwise nothing is changed (``steps`` is the caller's to advance). ``wf``: the
-    loop's float scratch (``N_WORK`` floats at least).
+    end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_advance`: a steered port
+    at its acceleration). The plant is propagated by ``propagate`` (:func:`task_period_with`;
+    :func:`plant_propagate` in every environment). On ``OK``, the state and the port are the
+    new ones, ``out`` (N_OUT,) holds :func:`task_period_port`'s outputs, and the estimate is
+    ``estimate(i, new, task, envs, hook, wf)``'s, which writes ``envs.estimates[i]``
+    (:func:`generator_estimate`: the new state itself when the task's estimate is exact, else
+    the error drawn from the environment's own generator); otherwise nothing is changed
+    (``steps`` is the caller's to advance). ``wf``: the loop's float scratch (``N_WORK``
+    floats at least).
     """
     new = wf[W_NEW:W_NEW + 6]
     port1 = wf[W_PORT:W_PORT + 6]
-    station.port_state(envs.trajs[i], (envs.steps[i] + 1) * task[T_DT], port1)
-    code = task_period_port(envs.states[i], u, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1, new,
-                            out)
+    dt = task[T_DT]
+    station.port_advance(envs.trajs[i], envs.ports[i], (envs.steps[i] + 1) * dt, dt, port1)
+    code = task_period_with(envs.states[i], u, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1, new,
+                            out, propagate, hook)
     if code != OK:
         return code
     for j in range(6):
         envs.states[i, j] = new[j]
         envs.ports[i, j] = port1[j]
-    if task_noisy(task):
-        estimate(i, new, task, envs, hook, wf)
-    else:
-        for j in range(6):
-            envs.estimates[i, j] = new[j]
+    estimate(i, new, task, envs, hook, wf)
     return OK
+
+
+@njit(cache=True, inline="always")
+def exact_estimate(i, new, task, envs):
+    """``envs.estimates[i]`` becomes the new state ``new`` itself (the estimate of a task without an estimate
+    error); returns whether it did (``False``: the task's estimate is noisy, the hook draws it)."""
+    if task_noisy(task):
+        return False
+    for j in range(6):
+        envs.estimates[i, j] = new[j]
+    return True
 
 
 @kernel
 def generator_estimate(i, new, task, envs, hook, wf):
     """The vector environments' estimate hook: :func:`estimate_error` of the new state ``new``, from
     ``N_DRAWS`` doubles drawn from environment ``i``'s PCG64 state ``envs.rngs[i]`` (:mod:`slider_gym.pcg64`),
-    into ``envs.estimates[i]``."""
+    into ``envs.estimates[i]`` (the new state itself when the task's estimate is exact: nothing is drawn)."""
+    if exact_estimate(i, new, task, envs):
+        return
     d = wf[W_DRAWS:W_DRAWS + N_DRAWS]
     row = envs.rngs[i]
     for j in range(N_DRAWS):
@@ -408,7 +513,10 @@ def generator_estimate(i, new, task, envs, hook, wf):
 @kernel
 def drawn_estimate(i, new, task, envs, hook, wf):
     """The single environment's estimate hook: :func:`estimate_error` of ``new`` from the draws ``hook[0]``
-    (``N_DRAWS`` doubles the environment drew from its ``np_random``), into ``envs.estimates[i]``."""
+    (``N_DRAWS`` doubles the environment drew from its ``np_random``), into ``envs.estimates[i]`` (the new state
+    itself when the task's estimate is exact)."""
+    if exact_estimate(i, new, task, envs):
+        return
     estimate_error(new, hook[0], task, envs.estimates[i])
 
 
@@ -424,7 +532,7 @@ def period_end(out, task, steps_i, max_steps):
 
 
 @njit(cache=True, inline="always")
-def hold_loop(i, step, envs, res, hook, work, command, estimate):
+def hold_loop(i, step, envs, res, hook, work, command, estimate, propagate):
     """Environment ``i``'s step, the one definition of the vector loop: ``step.hold`` periods of its action,
     stopping at the first period that terminates or truncates (Gymnasium's ``RepeatAction``); the rewards
     and the costs summed; then the observation of the estimate.
@@ -433,7 +541,8 @@ def hold_loop(i, step, envs, res, hook, work, command, estimate):
     period from the one asked for, at the period's start, and returns ``OK`` (or a code that ends the step
     there): the identity for the vector environment (:func:`identity_command`), the identity on a finite
     command for the single one (:func:`checked_command`), the shield's projection at the estimate for
-    ``shields.vector``. ``estimate`` is :func:`vector_period`'s estimate hook. ``hook`` is the hooks' own
+    ``shields.vector``, the adversary's choice and the shield's projection in the falsification harness.
+    ``estimate`` and ``propagate`` are :func:`vector_period`'s hooks. ``hook`` is the hooks' own
     record, ``work`` the scratch tuple whose first entry holds floats (:data:`N_WORK` of them the loop's).
     Generic over the hooks, compiled into each caller (a function that takes a compiled function as an
     argument would not be cached).
@@ -452,7 +561,7 @@ def hold_loop(i, step, envs, res, hook, work, command, estimate):
         code = command(i, up, u, envs, hook, work)
         if code != OK:
             break
-        code = vector_period(i, u, task, envs, out, hook, wf, estimate)
+        code = vector_period(i, u, task, envs, out, hook, wf, estimate, propagate)
         if code != OK:
             break
         envs.steps[i] += 1
@@ -535,12 +644,12 @@ def _plain_work(hook):
 
 @kernel
 def _plain_env(i, step, envs, res, hook, work):
-    hold_loop(i, step, envs, res, hook, work, identity_command, generator_estimate)
+    hold_loop(i, step, envs, res, hook, work, identity_command, generator_estimate, plant_propagate)
 
 
 @kernel
 def _single_env(i, step, envs, res, hook, work):
-    hold_loop(i, step, envs, res, hook, work, checked_command, drawn_estimate)
+    hold_loop(i, step, envs, res, hook, work, checked_command, drawn_estimate, plant_propagate)
 
 
 @njit(cache=True)

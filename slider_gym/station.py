@@ -16,7 +16,9 @@ bounded speed and a bounded turn rate of its path:
 
 Every trajectory starts at the origin and is closed-form, so the port's position,
 velocity and acceleration are exact at any time. A trajectory is a float64
-vector (:func:`trajectory`, indices ``S_*``); :func:`port_state` evaluates it. The
+vector (:func:`trajectory`, indices ``S_*``); :func:`port_state` evaluates it, and
+:func:`port_advance` moves a port through a period (on its trajectory, or, for a
+steered port, :func:`steered_trajectory`, at the acceleration its state holds). The
 shield is given the port's position and velocity at each sample and the bounds
 ``station_speed`` [m/s] and ``station_speed * station_turn_rate`` [m/s^2] on its
 velocity and acceleration (``docs/safety.md``, "A moving station").
@@ -33,6 +35,9 @@ from slider_gym.config import SliderConfig
 from slider_gym.jit import kernel
 
 FIXED, CONSTANT, CIRCLE, RANDOM = 0, 1, 2, 3
+STEERED = -1
+"""The kind of a steered port (:func:`steered_trajectory`): not a motion a config declares, but a port whose
+acceleration its driver sets each period (the falsification harness's adversarial port)."""
 MOTIONS = {"fixed": FIXED, "constant": CONSTANT, "circle": CIRCLE, "random": RANDOM}
 CHOICES = {"fixed": "fixed", "moving": "random", "constant": "constant", "circle": "circle", "random": "random"}
 """The scripts' ``--station`` choices and the ``station_motion`` each means (``moving``: the random smooth path)."""
@@ -107,6 +112,36 @@ def port_state(traj, t, out):
             out[3] += vel * sd
             out[4] += acc * cd
             out[5] += acc * sd
+
+
+def steered_trajectory() -> np.ndarray:
+    """The trajectory vector of a steered port (kind :data:`STEERED`): through each period it moves at the
+    constant acceleration of its state at the period's start (``port[4:6]``), which its driver sets
+    (:func:`port_advance`); :func:`port_state` knows nothing of it (the origin, at rest)."""
+    out = np.zeros(N_TRAJ)
+    out[S_KIND] = STEERED
+    return out
+
+
+@kernel
+def is_steered(traj):
+    """Whether ``traj`` is a steered port's (:func:`steered_trajectory`)."""
+    return traj[S_KIND] == STEERED
+
+
+@kernel
+def port_advance(traj, port0, t, tau, out):
+    """The port ``tau`` [s] into a period that started with the port ``port0`` (6,), at the time ``t`` [s]
+    (the period's start plus ``tau``): :func:`port_state` at ``t`` on a trajectory; for a steered port, ``port0``
+    moved at its constant acceleration ``port0[4:6]`` for ``tau``. Fills ``out`` (6,) as :func:`port_state`."""
+    if traj[S_KIND] == STEERED:
+        out[0] = port0[0] + port0[2] * tau + 0.5 * port0[4] * tau * tau
+        out[1] = port0[1] + port0[3] * tau + 0.5 * port0[5] * tau * tau
+        out[2] = port0[2] + port0[4] * tau
+        out[3] = port0[3] + port0[5] * tau
+        out[4], out[5] = port0[4], port0[5]
+    else:
+        port_state(traj, t, out)
 
 
 def bounds(config: SliderConfig) -> tuple[float, float]:
