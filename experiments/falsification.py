@@ -26,15 +26,18 @@ measured relative to the port.
 Every period is checked at ``substeps`` times within it (10 by default): at the exact states
 there where the plant has its closed form (``slider_gym.dynamics.dense_coefficients``), at each RK4
 substep where it does not (a mass mismatch, or the disturbance adversary), so a violation between
-samples is caught. The start states, the sweep and the table
-are in ``benchmarks/falsify.py``; the CI-sized run is ``tests/test_falsify.py``.
+samples is caught. Each period, the one played and each one the adversary tries, is the environments'
+own (:func:`slider_gym.kernels.hold_loop`, :func:`slider_gym.kernels.vector_period`): the adversary and the
+shield's projection are its command hook, that check its propagation hook, the estimate its estimate hook.
+The start states, the sweep and the table are in ``benchmarks/falsify.py``; the CI-sized run is
+``tests/test_falsify.py``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -44,8 +47,9 @@ from shields.envelope import envelope
 from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
-from slider_gym.dynamics import (METHOD_EXACT, N_EXACT, X_METHOD, exact_coefficients_into, inertial_to_body,
-                                 propagate_body, propagate_exact6)
+from slider_gym.dynamics import N_EXACT, exact_coefficients_into, propagate_body6, propagate_exact6
+from slider_gym.jit import kernel
+from slider_gym.kernels import Envs, Results, Step  # by name: numba rebuilds a record in a parallel region
 
 GREEDY, CEM = 0, 1
 OBJ_KEEPOUT, OBJ_LOCK = 0, 1
@@ -69,22 +73,126 @@ def action_grid(n_dir: int = 24, magnitudes=(0.35, 1.0), yaw=(-1.0, 0.0, 1.0)) -
     return np.array(out)
 
 
-PORT_ADVERSARIAL = -1.0
-"""The trajectory kind (``traj[station.S_KIND]``) of the adversarial port."""
+PORT_ADVERSARIAL = float(station.STEERED)
+"""The trajectory kind of the adversarial port: a steered port (:func:`slider_gym.station.steered_trajectory`),
+whose acceleration the adversary sets each period."""
+
+# the dense check's statistics of one period (Check.stats)
+C_MIN_H1, C_MIN_DIST, C_MIN_LOCK, C_NONFINITE = range(4)
+N_CHECK = 4
+N_TRACE = 19
+"""Columns of :func:`run_episode`'s trace: the true state (6), the estimate (6), the status, the smallest h1 over
+the period's checked states, the action played (x, y), the port's position (x, y), the action played (yaw)."""
 
 
-@njit(cache=True)
-def _port_at(traj, port0, t0, tau, out):
-    """The port ``tau`` [s] into the period that starts at ``t0`` [s] with the port ``port0`` (6,):
-    on its trajectory, or, adversarial, at the constant acceleration ``port0[4:6]``."""
-    if traj[station.S_KIND] == PORT_ADVERSARIAL:
-        out[0] = port0[0] + port0[2] * tau + 0.5 * port0[4] * tau * tau
-        out[1] = port0[1] + port0[3] * tau + 0.5 * port0[5] * tau * tau
-        out[2] = port0[2] + port0[4] * tau
-        out[3] = port0[3] + port0[5] * tau
-        out[4], out[5] = port0[4], port0[5]
-    else:
-        station.port_state(traj, t0 + tau, out)
+class Episodes(NamedTuple):
+    """The episodes of one case, one row each (:func:`run_batch`'s record)."""
+
+    starts: np.ndarray
+    """(N, 6) the true start states."""
+    plants: np.ndarray
+    """(N, kernels.N_PLANT) the plants (:func:`slider_gym.kernels.plant_vector`)."""
+    trajs: np.ndarray
+    """(N, station.N_TRAJ) the stations' trajectories, or a steered port's (:data:`PORT_ADVERSARIAL`)."""
+    rngs: np.ndarray
+    """(N, 4) uint64 the episodes' PCG64 states (:mod:`slider_gym.pcg64`), advanced by every draw."""
+
+
+class Adversary(NamedTuple):
+    """What plays and against what: the record of :func:`run_batch` and :func:`run_episode`."""
+
+    sp: np.ndarray
+    """The shield's parameters (:func:`shields.margins.shield_params`)."""
+    task: np.ndarray
+    """The task (:func:`slider_gym.kernels.task_params`)."""
+    grid: np.ndarray
+    """(G, 3) the greedy adversary's unit actions (:func:`action_grid`)."""
+    scale: float
+    """Multiplies every action the adversary plays (times ``u_max``)."""
+    kind: int
+    """``GREEDY`` or ``CEM``."""
+    objective: int
+    """``OBJ_KEEPOUT`` or ``OBJ_LOCK``."""
+    flags: int
+    """The adversarial-uncertainty flags (``ADV_FORCE``, ``ADV_NOISE``)."""
+    bounds: np.ndarray
+    """(2,) the disturbance force [N] and torque [N m] the force adversary may use."""
+    port_bounds: np.ndarray
+    """(3,) the adversarial port's speed [m/s] and acceleration [m/s^2] bounds, and whether the shield is told
+    the port's velocity (1.0) or not (0.0, a control)."""
+    steps: int
+    """Periods per episode."""
+    cem: np.ndarray
+    """(4,) int64 the CEM's horizon, population, iterations and re-planning interval [periods]."""
+
+
+class Check(NamedTuple):
+    """The dense check of a period (the propagation hook's arrays)."""
+
+    dense: np.ndarray
+    """(substeps, N_EXACT) the closed form's coefficients at the times within the period
+    (:func:`slider_gym.dynamics.dense_coefficients`), or no rows: RK4 substeps."""
+    clock: np.ndarray
+    """(1,) the period's start [s]."""
+    cur: np.ndarray
+    """(6,) the state within the period."""
+    port: np.ndarray
+    """(6,) the port within the period."""
+    stats: np.ndarray
+    """(N_CHECK,) over the period's checked states: min h1 outside the capture radius, min signed distance,
+    min lock barrier, non-finite (1.0 / 0.0)."""
+
+
+class Plan(NamedTuple):
+    """The CEM's arrays."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    plan: np.ndarray
+    """(horizon, 3) the unit actions planned."""
+    samples: np.ndarray
+    """(population, horizon, 3) the sampled unit actions."""
+    scores: np.ndarray
+    age: np.ndarray
+    """(1,) int64 periods since the plan was made."""
+    told: np.ndarray
+    """(4,) the port as the shield is told it in a simulated period."""
+
+
+class Play(NamedTuple):
+    """One episode's record, shared by the harness's hooks of the period loop (:func:`_adversary_command`,
+    :func:`_drawn_estimate`, :func:`_dense_propagate`)."""
+
+    adversary: Adversary
+    plant0: np.ndarray
+    """(N_PLANT,) the episode's plant, without the force adversary's push."""
+    traj: np.ndarray
+    """The episode's trajectory."""
+    draws: np.ndarray
+    """(N_DRAWS,) the estimate's uniform draws of this period."""
+    told: np.ndarray
+    """(4,) the port as the shield is told it, this period."""
+    memory: np.ndarray
+    """(1,) int64 the shield's certificate memory."""
+    status: np.ndarray
+    """(1,) int64 the shield's status in the period played."""
+    qres: np.ndarray
+    """(qp.N_RES,) the last projection."""
+    active: np.ndarray
+    """(3,) bool the last projection's active rows."""
+    u: np.ndarray
+    """(3,) a candidate's safe command."""
+    up: np.ndarray
+    """(3,) a candidate's action."""
+    check: Check
+    plan: Plan
+    cand: Envs
+    """The greedy candidates' row (the episode's plant and trajectory)."""
+    sim: Envs
+    """The CEM's simulated row (its own plant)."""
+    out: np.ndarray
+    """(N_OUT,) a candidate period's outputs."""
+    trace: np.ndarray
 
 
 @njit(cache=True)
@@ -119,12 +227,12 @@ def _estimate(x, port, sp, task, adv, draws, out):
             for j in range(6):
                 out[j] = x[j]
         return
-    er, eth, ev, ew = sp[margins.P_EPS_R], sp[margins.P_EPS_TH], sp[margins.P_EPS_V], sp[margins.P_EPS_W]
+    er, eth, ev, ew = margins.estimate_bounds(sp)
     for j in range(6):
         out[j] = x[j]
     if er == 0.0 and eth == 0.0 and ev == 0.0 and ew == 0.0:
         return
-    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], sp[margins.P_A], 0.1)
+    _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], margins.cardioid_a(sp), 0.1)
     n = math.hypot(gx, gy)
     if n > 0.0:
         gx, gy = gx / n, gy / n
@@ -146,71 +254,127 @@ def _standard_normal(row):
     return math.sqrt(-2.0 * math.log1p(-u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@njit(cache=True)
-def _worst_force(x, port, plant, a, force_max, torque_max, out_plant):
-    """The plant with the disturbance at its bound, pushing towards the keep-out (along -grad h1)."""
-    for j in range(10):
-        out_plant[j] = plant[j]
+@kernel
+def _push(x, port, plant0, a, bounds, plant):
+    """``plant`` becomes ``plant0`` with the disturbance at its bounds ``bounds`` (force [N], torque [N m]),
+    pushing towards the keep-out (along -grad h1) and turning with the yaw rate
+    (:func:`slider_gym.kernels.set_plant`: then by RK4); without bounds, ``plant0``'s parameters."""
+    force_max, torque_max = bounds[0], bounds[1]
     if force_max == 0.0 and torque_max == 0.0:
+        kernels.copy_plant_params(plant, plant0)
         return
     _, _, _, gx, gy, _, _, _ = barrier_kernel(x[0] - port[0], x[1] - port[1], x[2], a, 0.1)
     n = math.hypot(gx, gy)
+    fx, fy = 0.0, 0.0
     if n > 0.0:
-        out_plant[7] = -force_max * gx / n
-        out_plant[8] = -force_max * gy / n
-    out_plant[9] = torque_max if x[5] >= 0.0 else -torque_max
+        fx, fy = -force_max * gx / n, -force_max * gy / n
+    kernels.set_plant(plant, plant0, fx, fy, torque_max if x[5] >= 0.0 else -torque_max)
 
 
-@njit(cache=True)
-def _period(x, port0, traj, t0, shield_port, u_p, sp, memory, plant, task, substeps, x_hat, u_out, x_new, port1,
-            stats, dense):
-    """One shielded period from the true state ``x`` and the port ``port0`` (6,) at time ``t0`` [s]:
-    the shield at the estimate ``x_hat`` and the port ``shield_port`` (4,) (what it is told), the plant
-    checked relative to the port at the ``substeps`` times ``dt i / substeps``: the exact states there when
-    ``dense`` has ``substeps`` rows (:func:`slider_gym.dynamics.dense_coefficients`, the plant's closed form,
-    each from the period's start), else the states of ``substeps`` RK4 substeps. ``port1`` gets the port at
-    the period's end. ``stats``: (min h1 outside the capture radius, min signed distance, min lock
-    barrier, status, nonfinite, lock certified, memory)."""
-    res = np.empty(qp.N_RES)
-    act = np.zeros(3, dtype=np.bool_)
-    status, _ = qp.project_one(x_hat, shield_port, u_p, qp.AUTO_LOCK, sp, memory, res, act)
-    u_out[:] = qp.result_u(res)
-    cmd = inertial_to_body(x_hat[2], u_out)
-    dt = task[kernels.T_DT]
-    a, capture, tv = task[kernels.T_A], task[kernels.T_CAPTURE], task[kernels.T_THETA_V]
-    h = dt / substeps
-    cur = x.copy()
+@njit(cache=True, inline="always")
+def _dense_propagate(state, cx, cy, cw, plant, task, port0, port1, play):
+    """The harness's propagation hook of the period (:func:`slider_gym.kernels.task_period_with`): the plant
+    from ``state`` under the held body command, checked relative to the port at the ``substeps`` times
+    ``dt i / substeps`` into the period: the exact states there when the plant integrates by its closed
+    form (:func:`slider_gym.kernels.plant_exact`) and ``play.check.dense`` has the rows
+    (:func:`slider_gym.dynamics.propagate_exact6`, each from the period's start), else the states of
+    ``substeps`` RK4 substeps (:func:`slider_gym.dynamics.propagate_body6`). The last is the period's end,
+    the plant's own period bit for bit (:func:`slider_gym.kernels.plant_propagate`), checked at the port
+    ``port1``; the others at the port :func:`slider_gym.station.port_advance` puts there from ``port0`` and the
+    period's start ``play.check.clock[0]``. The statistics go to ``play.check.stats`` (:class:`Check`); a
+    non-finite position or heading stops the check (the state returned is then not finite)."""
+    chk = play.check
+    n = kernels.task_substeps(task)
+    dt = kernels.task_dt(task)
+    a, tv, capture = kernels.task_geometry(task)
+    h = dt / n
+    t0 = chk.clock[0]
+    cur = chk.cur
+    for j in range(6):
+        cur[j] = state[j]
     min_h1, min_d, min_lock = np.inf, np.inf, np.inf
     nonfinite = 0.0
-    exact = dense.shape[0] == substeps
-    for i in range(substeps):
+    exact = chk.dense.shape[0] == n and kernels.plant_exact(plant)
+    for i in range(n):
         if exact:
-            c0, c1, c2, c3, c4, c5 = propagate_exact6(x, cmd[0], cmd[1], cmd[2], dense[i])
-            cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = c0, c1, c2, c3, c4, c5
+            c0, c1, c2, c3, c4, c5 = propagate_exact6(state, cx, cy, cw, chk.dense[i])
         else:
-            cur = propagate_body(cur, cmd, h, 1, plant)
+            c0, c1, c2, c3, c4, c5 = propagate_body6(cur, cx, cy, cw, h, 1, plant)
+        cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = c0, c1, c2, c3, c4, c5
         if not (math.isfinite(cur[0]) and math.isfinite(cur[1]) and math.isfinite(cur[2])):
             nonfinite = 1.0
             break
-        _port_at(traj, port0, t0, dt if i == substeps - 1 else (i + 1) * h, port1)
-        rx, ry = cur[0] - port1[0], cur[1] - port1[1]
+        if i == n - 1:
+            port = port1
+        else:
+            port = chk.port
+            station.port_advance(play.traj, port0, t0 + (i + 1) * h, (i + 1) * h, port)
+        rx, ry = cur[0] - port[0], cur[1] - port[1]
         h1, h2, h3, g1x, g1y, _, _, _ = barrier_kernel(rx, ry, cur[2], a, tv)
         if rx * rx + ry * ry > capture * capture:
             min_h1 = min(min_h1, h1)
-            n = math.hypot(g1x, g1y)  # the signed distance h1 / |grad h1| [m], about the distance to the keep-out
-            min_d = min(min_d, h1 / n if n > 0.0 else h1)
+            g = math.hypot(g1x, g1y)  # the signed distance h1 / |grad h1| [m], about the distance to the keep-out
+            min_d = min(min_d, h1 / g if g > 0.0 else h1)
         min_lock = min(min_lock, min(h2, h3))
-    for j in range(6):
-        x_new[j] = cur[j]
-    stats[0], stats[1], stats[2] = min_h1, min_d, min_lock
-    stats[3] = status
-    stats[4] = nonfinite
-    stats[5] = qp.result_lock_certified(res)
-    stats[6] = qp.result_memory(res)
+    chk.stats[C_MIN_H1], chk.stats[C_MIN_DIST], chk.stats[C_MIN_LOCK] = min_h1, min_d, min_lock
+    chk.stats[C_NONFINITE] = nonfinite
+    return cur[0], cur[1], cur[2], cur[3], cur[4], cur[5]
+
+
+@njit(cache=True, inline="always")
+def _drawn_estimate(i, new, task, envs, play, wf):
+    """The harness's estimate hook of the period played: ``N_DRAWS`` doubles drawn from the episode's PCG64
+    state (every period, the estimate noisy or not: the CEM's samples follow them in the same stream) into
+    ``play.draws``, then :func:`_estimate` of the new state."""
+    row = envs.rngs[i]
+    for j in range(kernels.N_DRAWS):
+        play.draws[j] = pcg64.next_double(row)
+    adv = play.adversary
+    _estimate(new, envs.ports[i], adv.sp, task, adv.flags, play.draws, envs.estimates[i])
+
+
+@njit(cache=True, inline="always")
+def _held_estimate(i, new, task, envs, play, wf):
+    """The estimate hook of the CEM's simulated periods: :func:`_estimate` of the new state from this period's
+    draws ``play.draws`` (nothing drawn)."""
+    adv = play.adversary
+    _estimate(new, envs.ports[i], adv.sp, task, adv.flags, play.draws, envs.estimates[i])
+
+
+@njit(cache=True, inline="always")
+def _no_estimate(i, new, task, envs, play, wf):
+    """The estimate hook of a greedy candidate's period: none (the candidate is scored on its states)."""
+
+
+@kernel
+def _project(x_hat, told, up, u, memory, sp, qres, active, work):
+    """The shield ``sp``: ``u`` (3,) is the projection of ``up`` at the estimate ``x_hat``, the port ``told`` (4,)
+    (:func:`shields.qp.project_one_work`, ``AUTO_LOCK``, the certificate memory ``memory``) into ``qres`` and
+    ``active``; returns the status."""
+    wf, wi, wb = work
+    status, _ = qp.project_one_work(x_hat, told, up, qp.AUTO_LOCK, sp, memory, qres, active, kernels.hook_work(wf), wi,
+                                    wb)
+    ru = qp.result_u(qres)
+    for j in range(3):
+        u[j] = ru[j]
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _shielded_period(envs, told, memory, play, work, estimate):
+    """One shielded period of row 0 of ``envs`` with the action ``play.up``: the shield's projection
+    (:func:`_project`) then the product's period (:func:`slider_gym.kernels.vector_period`) with the dense
+    check (:func:`_dense_propagate`) and the estimate hook ``estimate``; the period's start time is row 0's
+    ``steps``. Returns ``(period code, status)``; ``steps`` is the caller's to advance."""
+    task = play.adversary.task
+    status = _project(envs.estimates[0], told, play.up, play.u, memory, play.adversary.sp, play.qres, play.active,
+                      work)
+    play.check.clock[0] = envs.steps[0] * kernels.task_dt(task)
+    code = kernels.vector_period(0, play.u, task, envs, play.out, play, work[0], estimate, _dense_propagate)
+    return code, status
+
+
+@kernel
 def _score(stats, objective, x_new, port, capture):
     """What the adversary minimises: the signed distance to the keep-out (or the lock barrier); inside
     the capture disk, where neither counts, a value in [1, 2] that falls towards the disk's edge, so
@@ -218,7 +382,165 @@ def _score(stats, objective, x_new, port, capture):
     r = math.hypot(x_new[0] - port[0], x_new[1] - port[1])
     if r <= capture:
         return 2.0 - r / capture
-    return stats[1] if objective == OBJ_KEEPOUT else stats[2]
+    return stats[C_MIN_DIST] if objective == OBJ_KEEPOUT else stats[C_MIN_LOCK]
+
+
+@njit(cache=True, inline="always")
+def _copy_row(src, dst):
+    """Row 0 of ``dst`` (:class:`slider_gym.kernels.Envs`) takes row 0's state, estimate, port and steps of
+    ``src``."""
+    for j in range(6):
+        dst.states[0, j] = src.states[0, j]
+        dst.estimates[0, j] = src.estimates[0, j]
+        dst.ports[0, j] = src.ports[0, j]
+    dst.steps[0] = src.steps[0]
+
+
+@kernel
+def _greedy(envs, play, work):
+    """The greedy adversary's action: every grid action (times ``u_max`` and the scale) played through one
+    shielded period from the episode's row, the worst by :func:`_score` (a period that fails, the worst of
+    all) into ``play.up``."""
+    adv = play.adversary
+    ux, uy, uw = kernels.task_umax(adv.task)
+    _, _, capture = kernels.task_geometry(adv.task)
+    cand = play.cand
+    best, best_k = np.inf, 0
+    for k in range(adv.grid.shape[0]):
+        _copy_row(envs, cand)
+        play.up[0] = adv.grid[k, 0] * ux * adv.scale
+        play.up[1] = adv.grid[k, 1] * uy * adv.scale
+        play.up[2] = adv.grid[k, 2] * uw * adv.scale
+        code, _ = _shielded_period(cand, play.told, play.memory[0], play, work, _no_estimate)
+        if code != kernels.OK:
+            sc = -np.inf
+        else:
+            sc = _score(play.check.stats, adv.objective, cand.states[0], cand.ports[0], capture)
+        if sc < best:
+            best, best_k = sc, k
+    play.up[0] = adv.grid[best_k, 0] * ux * adv.scale
+    play.up[1] = adv.grid[best_k, 1] * uy * adv.scale
+    play.up[2] = adv.grid[best_k, 2] * uw * adv.scale
+
+
+@kernel
+def _simulate(envs, play, work, p):
+    """The CEM's sample ``p`` (``play.plan.samples[p]``, unit actions) played through ``horizon`` shielded
+    periods on ``play.sim`` from the episode's row (the uncertainty playing each period as in the episode, the
+    estimate from this period's draws): the worst :func:`_score` along it (a period that fails, the worst of
+    all)."""
+    adv = play.adversary
+    horizon = adv.cem[0]
+    task = adv.task
+    ux, uy, uw = kernels.task_umax(task)
+    a, _, capture = kernels.task_geometry(task)
+    dt = kernels.task_dt(task)
+    pb = adv.port_bounds
+    steered = station.is_steered(play.traj)
+    samples, sim, told = play.plan.samples, play.sim, play.plan.told
+    _copy_row(envs, sim)
+    memory = play.memory[0]
+    worst = np.inf
+    for j in range(horizon):
+        if steered and j > 0:
+            _adversarial_port(sim.states[0], sim.ports[0], pb[0], pb[1], dt)
+        if adv.flags & ADV_FORCE:
+            _push(sim.states[0], sim.ports[0], play.plant0, a, adv.bounds, sim.plants[0])
+        _told(sim.ports[0], pb, told)
+        play.up[0] = samples[p, j, 0] * ux * adv.scale
+        play.up[1] = samples[p, j, 1] * uy * adv.scale
+        play.up[2] = samples[p, j, 2] * uw * adv.scale
+        code, _ = _shielded_period(sim, told, memory, play, work, _held_estimate)
+        if code != kernels.OK:
+            return -np.inf
+        memory = qp.result_memory(play.qres)
+        sim.steps[0] += 1
+        worst = min(worst, _score(play.check.stats, adv.objective, sim.states[0], sim.ports[0], capture))
+    return worst
+
+
+@njit(cache=True)
+def _cem(envs, play, work):
+    """The CEM adversary's action into ``play.up``: re-planned every ``replan`` periods by the cross-entropy
+    method over the next ``horizon`` periods (each sample simulated through shielded periods on ``play.sim``
+    from the episode's row, scored by its worst :func:`_score`), else the plan's next action."""
+    adv = play.adversary
+    horizon, population, iters, replan = adv.cem[0], adv.cem[1], adv.cem[2], adv.cem[3]
+    ux, uy, uw = kernels.task_umax(adv.task)
+    pl = play.plan
+    rng = envs.rngs[0]
+    if pl.age[0] >= replan:
+        for j in range(horizon):
+            for q in range(3):
+                pl.mean[j, q] = 0.0
+                pl.std[j, q] = 1.0
+        for _ in range(iters):
+            for p in range(population):
+                for j in range(horizon):
+                    for q in range(3):
+                        v = pl.mean[j, q] + pl.std[j, q] * _standard_normal(rng)
+                        pl.samples[p, j, q] = min(max(v, -1.0), 1.0)
+                pl.scores[p] = _simulate(envs, play, work, p)
+            order = np.argsort(pl.scores)
+            n_elite = max(2, population // 8)
+            for j in range(horizon):
+                for q in range(3):
+                    m = 0.0
+                    for e in range(n_elite):
+                        m += pl.samples[order[e], j, q]
+                    m /= n_elite
+                    v = 0.0
+                    for e in range(n_elite):
+                        d = pl.samples[order[e], j, q] - m
+                        v += d * d
+                    pl.mean[j, q] = m
+                    pl.std[j, q] = math.sqrt(v / n_elite) + 0.05
+        for j in range(horizon):
+            for q in range(3):
+                pl.plan[j, q] = pl.mean[j, q]
+        pl.age[0] = 0
+    row = min(pl.age[0], horizon - 1)
+    play.up[0] = pl.plan[row, 0] * ux * adv.scale
+    play.up[1] = pl.plan[row, 1] * uy * adv.scale
+    play.up[2] = pl.plan[row, 2] * uw * adv.scale
+    pl.age[0] += 1
+
+
+@njit(cache=True)
+def _adversary_command(i, up, u, envs, play, work):
+    """The harness's command hook of the period loop (:func:`slider_gym.kernels.hold_loop`): at the period's
+    start, the uncertainty plays (the adversarial port's acceleration, the disturbance's push), the adversary
+    chooses the action ``up`` (:func:`_greedy`, :func:`_cem`) and ``u`` is the shield's projection of it at
+    the estimate; the status and the new certificate memory go to ``play``."""
+    adv = play.adversary
+    task = adv.task
+    dt = kernels.task_dt(task)
+    a, _, _ = kernels.task_geometry(task)
+    x, port = envs.states[i], envs.ports[i]
+    if station.is_steered(envs.trajs[i]):
+        _adversarial_port(x, port, adv.port_bounds[0], adv.port_bounds[1], dt)
+    if adv.flags & ADV_FORCE:
+        _push(x, port, play.plant0, a, adv.bounds, envs.plants[i])
+    _told(port, adv.port_bounds, play.told)
+    if adv.kind == GREEDY:
+        _greedy(envs, play, work)
+    else:
+        _cem(envs, play, work)
+    t = envs.steps[i]
+    if t < play.trace.shape[0]:
+        for j in range(6):
+            play.trace[t, j] = x[j]
+            play.trace[t, 6 + j] = envs.estimates[i, j]
+        play.trace[t, 14], play.trace[t, 15] = play.up[0], play.up[1]
+        play.trace[t, 16], play.trace[t, 17] = port[0], port[1]
+        play.trace[t, 18] = play.up[2]
+    for j in range(3):
+        up[j] = play.up[j]
+    play.status[0] = _project(envs.estimates[i], play.told, up, u, play.memory[0], adv.sp, play.qres, play.active,
+                              work)
+    play.memory[0] = qp.result_memory(play.qres)
+    play.check.clock[0] = t * dt
+    return kernels.OK
 
 
 @njit(cache=True)
@@ -227,7 +549,7 @@ def _initial_port(x, traj, port_bounds, out):
     Slider at its speed bound."""
     for j in range(6):
         out[j] = 0.0
-    if traj[station.S_KIND] == PORT_ADVERSARIAL:
+    if station.is_steered(traj):
         n = math.hypot(x[0], x[1])
         if n > 0.0:
             out[2], out[3] = port_bounds[0] * x[0] / n, port_bounds[0] * x[1] / n
@@ -247,189 +569,126 @@ def _told(port, port_bounds, out):
 
 
 @njit(cache=True)
-def run_episode(x0, plant0, traj, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
-                rng, horizon, population, iters, replan, result, trace):
-    """One adversarial episode from the true state ``x0``; fills ``result`` (N_RESULT,).
+def _row(n):
+    return np.empty((1, n))
 
-    ``traj`` is the station's trajectory (:func:`slider_gym.station.trajectory`, or kind
-    :data:`PORT_ADVERSARIAL`), ``port_bounds`` (3,) the adversarial port's speed [m/s] and
-    acceleration [m/s^2] bounds and whether the shield is told the port's velocity (1.0) or
-    not (0.0, a control). ``kind`` GREEDY or CEM; ``objective`` OBJ_KEEPOUT or OBJ_LOCK;
-    ``adv`` the adversarial-uncertainty flags and ``bounds`` (2,) the disturbance force [N]
-    and torque [N m] it may use; ``scale`` multiplies every action the adversary plays.
-    ``trace`` (T, 18), if it has rows, records each period: the true state, the estimate,
-    the status, the smallest h1 over the period's substeps, the action played (x, y) and
-    the port's position. ``rng`` (4,) uint64 is the episode's PCG64 state (:mod:`slider_gym.pcg64`), advanced
-    by every draw: the estimate's (``kernels.N_DRAWS`` per period) and the CEM's samples.
-    """
-    x = x0.copy()
-    plant = plant0.copy()
-    x_hat, u, x_new, stats = np.empty(6), np.empty(3), np.empty(6), np.empty(7)
-    cand_u, cand_x, cand_stats = np.empty(3), np.empty(6), np.empty(7)
-    port, port1, cand_port, told = np.empty(6), np.empty(6), np.empty(6), np.empty(4)
-    sim_port, sim_told = np.empty(6), np.empty(4)
-    memory = 0
-    noise = np.empty(kernels.N_DRAWS)
-    a = task[kernels.T_A]
-    dt = task[kernels.T_DT]
-    adversarial_port = traj[station.S_KIND] == PORT_ADVERSARIAL
-    umax = np.array([task[kernels.T_UMAX_X], task[kernels.T_UMAX_Y], task[kernels.T_UMAX_W]])
-    fmax, tmax = bounds[0], bounds[1]
+
+@njit(cache=True)
+def _new_play(i, episodes, adversary, envs, trace):
+    """The hooks' record of episode ``i`` whose row is ``envs`` (:class:`Play`)."""
+    task = adversary.task
+    n = kernels.task_substeps(task)
+    dt = kernels.task_dt(task)
+    plant0 = episodes.plants[i]
     # the exact states within the period where the plant has the closed form and keeps its parameters (no
     # disturbance adversary rewrites them); RK4 substeps otherwise
-    disturbed = (adv & ADV_FORCE) != 0 and (fmax > 0.0 or tmax > 0.0)
-    exact = plant0[kernels.N_PLANT_PARAMS + X_METHOD] == METHOD_EXACT and not disturbed
-    dense = np.empty((substeps if exact else 0, N_EXACT))
-    for i in range(dense.shape[0]):
-        exact_coefficients_into(plant0[:kernels.N_PLANT_PARAMS], dt if i == substeps - 1 else dt * (i + 1) / substeps,
-                                dense[i])
-    g = grid.shape[0]
-    mean = np.zeros((horizon, 3))
-    std = np.ones((horizon, 3))
-    plan = np.zeros((horizon, 3))
-    plan_age = replan
-    samples = np.empty((population, horizon, 3))
-    scores = np.empty(population)
+    disturbed = (adversary.flags & ADV_FORCE) != 0 and (adversary.bounds[0] > 0.0 or adversary.bounds[1] > 0.0)
+    exact = kernels.plant_exact(plant0) and not disturbed
+    dense = np.empty((n if exact else 0, N_EXACT))
+    for k in range(dense.shape[0]):
+        exact_coefficients_into(kernels.plant_params(plant0), dt if k == n - 1 else dt * (k + 1) / n, dense[k])
+    check = Check(dense, np.zeros(1), np.empty(6), np.empty(6), np.empty(N_CHECK))
+    horizon, population = adversary.cem[0], adversary.cem[1]
+    plan = Plan(np.zeros((horizon, 3)), np.ones((horizon, 3)), np.zeros((horizon, 3)),
+                np.empty((population, horizon, 3)), np.empty(population), np.full(1, adversary.cem[3]), np.empty(4))
+    cand = Envs(_row(6), _row(6), envs.plants, envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64))
+    sim = Envs(_row(6), _row(6), envs.plants.copy(), envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64))
+    return Play(adversary, plant0, episodes.trajs[i], np.empty(kernels.N_DRAWS), np.empty(4),
+                np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.empty(qp.N_RES),
+                np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3), check, plan, cand, sim,
+                np.empty(kernels.N_OUT), trace)
+
+
+@njit(cache=True)
+def _work():
+    """The scratch of the period loop and the shield's projection (``shields.vector``'s layout)."""
+    return (np.empty(kernels.N_WORK + qp.N_PROJ_WORK), np.empty(qp.N_PROJ_IWORK, dtype=np.int64),
+            np.empty(qp.N_PROJ_BWORK, dtype=np.bool_))
+
+
+@njit(cache=True)
+def run_episode(i, episodes, adversary, result, trace):
+    """Episode ``i`` of ``episodes`` (:class:`Episodes`) against ``adversary`` (:class:`Adversary`); fills
+    ``result`` (N_RESULT,).
+
+    Each period is the product's (:func:`slider_gym.kernels.hold_loop`, one period held): the command hook
+    (:func:`_adversary_command`) lets the uncertainty and the adversary play and projects the action through
+    the shield; the period's plant is checked at the states within it (:func:`_dense_propagate`); the estimate
+    of the new state is drawn (:func:`_drawn_estimate`). The episode runs ``adversary.steps`` periods,
+    whatever the task's flags say (docked, off the table), and stops at a period that fails (non-finite).
+    The greedy adversary plays each of its candidates through the same period (:func:`_greedy`), the CEM its
+    samples (:func:`_cem`).
+
+    ``trace`` (T, N_TRACE), if it has rows, records each period (:data:`N_TRACE`). The
+    episode's PCG64 state ``episodes.rngs[i]`` (:mod:`slider_gym.pcg64`) is advanced by every draw: the
+    estimate's (``kernels.N_DRAWS`` per period) and the CEM's samples.
+    """
+    task = adversary.task
+    a, tv, capture = kernels.task_geometry(task)
+    envs = Envs(_row(6), _row(6), episodes.plants[i:i + 1].copy(), episodes.trajs[i:i + 1], _row(6),
+                episodes.rngs[i:i + 1], np.zeros(1, dtype=np.int64))
+    res = Results(np.zeros(1), np.zeros(1), np.zeros((1, 2), dtype=np.bool_), np.zeros((1, kernels.N_OUT)),
+                  np.zeros((1, 8), dtype=np.float32), np.zeros(1, dtype=np.int64))
+    step = Step(np.zeros((1, 3)), np.ones(1, dtype=np.bool_), 1, 0, task)
+    play = _new_play(i, episodes, adversary, envs, trace)
+    work = _work()
+    x0 = episodes.starts[i]
+    for j in range(6):
+        envs.states[0, j] = x0[j]
+    _initial_port(x0, play.traj, adversary.port_bounds, envs.ports[0])
+    for j in range(kernels.N_DRAWS):
+        play.draws[j] = pcg64.next_double(envs.rngs[0])
+    _estimate(x0, envs.ports[0], adversary.sp, task, adversary.flags, play.draws, envs.estimates[0])
     for j in range(N_RESULT):
         result[j] = 0.0
     result[R_MIN_H1] = np.inf
     result[R_MIN_DIST] = np.inf
     result[R_MIN_LOCK] = np.inf
+    stats = play.check.stats
     held = False
-    sim_x, sim_hat, sim_plant = np.empty(6), np.empty(6), np.empty(10)
-    _initial_port(x, traj, port_bounds, port)
-    for t in range(steps):
-        t0 = t * dt
-        for j in range(kernels.N_DRAWS):
-            noise[j] = pcg64.next_double(rng)
-        if adversarial_port:
-            _adversarial_port(x, port, port_bounds[0], port_bounds[1], dt)
-        if adv & ADV_FORCE:
-            _worst_force(x, port, plant0, a, fmax, tmax, plant)
-        _estimate(x, port, sp, task, adv, noise, x_hat)
-        _told(port, port_bounds, told)
-        if kind == GREEDY:
-            best, best_k = np.inf, 0
-            for k in range(g):
-                up = grid[k] * umax * scale
-                _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, cand_u, cand_x,
-                        cand_port, cand_stats, dense)
-                sc = _score(cand_stats, objective, cand_x, cand_port, task[kernels.T_CAPTURE])
-                if sc < best:
-                    best, best_k = sc, k
-            up = grid[best_k] * umax * scale
-        else:
-            if plan_age >= replan:
-                for j in range(horizon):
-                    for q in range(3):
-                        mean[j, q] = 0.0
-                        std[j, q] = 1.0
-                for it in range(iters):
-                    for p in range(population):
-                        for j in range(horizon):
-                            for q in range(3):
-                                v = mean[j, q] + std[j, q] * _standard_normal(rng)
-                                samples[p, j, q] = min(max(v, -1.0), 1.0)
-                        for j in range(6):
-                            sim_x[j] = x[j]
-                            sim_port[j] = port[j]
-                        sim_mem = memory
-                        worst = np.inf
-                        for j in range(horizon):
-                            if adversarial_port and j > 0:
-                                _adversarial_port(sim_x, sim_port, port_bounds[0], port_bounds[1], dt)
-                            if adv & ADV_FORCE:
-                                _worst_force(sim_x, sim_port, plant0, a, fmax, tmax, sim_plant)
-                            else:
-                                for q in range(10):
-                                    sim_plant[q] = plant[q]
-                            _estimate(sim_x, sim_port, sp, task, adv, noise, sim_hat)
-                            _told(sim_port, port_bounds, sim_told)
-                            _period(sim_x, sim_port, traj, t0 + j * dt, sim_told, samples[p, j] * umax * scale, sp,
-                                    sim_mem, sim_plant, task, substeps, sim_hat, cand_u, cand_x, cand_port, cand_stats,
-                                    dense)
-                            sim_mem = int(cand_stats[6])
-                            worst = min(worst, _score(cand_stats, objective, cand_x, cand_port,
-                                                      task[kernels.T_CAPTURE]))
-                            if cand_stats[4] > 0.0:
-                                break
-                            for q in range(6):
-                                sim_x[q] = cand_x[q]
-                                sim_port[q] = cand_port[q]
-                        scores[p] = worst
-                    order = np.argsort(scores)
-                    n_elite = max(2, population // 8)
-                    for j in range(horizon):
-                        for q in range(3):
-                            m = 0.0
-                            for e in range(n_elite):
-                                m += samples[order[e], j, q]
-                            m /= n_elite
-                            v = 0.0
-                            for e in range(n_elite):
-                                d = samples[order[e], j, q] - m
-                                v += d * d
-                            mean[j, q] = m
-                            std[j, q] = math.sqrt(v / n_elite) + 0.05
-                for j in range(horizon):
-                    for q in range(3):
-                        plan[j, q] = mean[j, q]
-                plan_age = 0
-            up = plan[min(plan_age, horizon - 1)] * umax * scale
-            plan_age += 1
-        status = _period(x, port, traj, t0, told, up, sp, memory, plant, task, substeps, x_hat, u, x_new, port1, stats,
-                         dense)
-        memory = int(stats[6])
+    for t in range(adversary.steps):
+        kernels.hold_loop(0, step, envs, res, play, work, _adversary_command, _drawn_estimate, _dense_propagate)
+        status = play.status[0]
         if t < trace.shape[0]:
-            for j in range(6):
-                trace[t, j] = x[j]
-                trace[t, 6 + j] = x_hat[j]
             trace[t, 12] = status
-            trace[t, 13] = stats[0]
-            trace[t, 14] = up[0]
-            trace[t, 15] = up[1]
-            trace[t, 16] = port[0]
-            trace[t, 17] = port[1]
+            trace[t, 13] = stats[C_MIN_H1]
         result[R_STEPS] += 1.0
-        if stats[4] > 0.0:
+        if res.codes[0] != kernels.OK:
             result[R_NONFINITE] = 1.0
             break
-        if stats[0] < result[R_MIN_H1]:
-            result[R_MIN_H1] = stats[0]
-        if stats[1] < result[R_MIN_DIST]:
-            result[R_MIN_DIST] = stats[1]
-        if stats[0] < 0.0:
+        if stats[C_MIN_H1] < result[R_MIN_H1]:
+            result[R_MIN_H1] = stats[C_MIN_H1]
+        if stats[C_MIN_DIST] < result[R_MIN_DIST]:
+            result[R_MIN_DIST] = stats[C_MIN_DIST]
+        if stats[C_MIN_H1] < 0.0:
             result[R_VIOL_STEPS] += 1.0
         if status == qp.FALLBACK:
             result[R_FALLBACK] += 1.0
         elif status == qp.RELAXED:
             result[R_RELAXED] += 1.0
-        rx, ry = x_new[0] - port1[0], x_new[1] - port1[1]
-        h1, h2, h3, _, _, _, _, _ = barrier_kernel(rx, ry, x_new[2], a, task[kernels.T_THETA_V])
+        _, h2, h3 = kernels.out_barriers(res.outs[0])
         lock_now = min(h2, h3)
         if held:
-            out_cap = rx * rx + ry * ry > task[kernels.T_CAPTURE] ** 2
-            if out_cap and stats[2] < result[R_MIN_LOCK]:
-                result[R_MIN_LOCK] = stats[2]
-            if out_cap and stats[2] < 0.0:
+            rx, ry = envs.states[0, 0] - envs.ports[0, 0], envs.states[0, 1] - envs.ports[0, 1]
+            out_cap = rx * rx + ry * ry > capture ** 2
+            if out_cap and stats[C_MIN_LOCK] < result[R_MIN_LOCK]:
+                result[R_MIN_LOCK] = stats[C_MIN_LOCK]
+            if out_cap and stats[C_MIN_LOCK] < 0.0:
                 result[R_LOCK_LOST] = 1.0
         if lock_now >= 0.0:
             held = True
-        for j in range(6):
-            x[j] = x_new[j]
-            port[j] = port1[j]
     result[R_LOCK_HELD] = 1.0 if held else 0.0
     return result
 
 
 @njit(cache=True, parallel=True)
-def run_batch(x0s, plants, trajs, port_bounds, sp, task, grid, scale, kind, objective, adv, bounds, steps, substeps,
-              rngs, horizon, population, iters, replan, results):
-    """:func:`run_episode` for each row of ``x0s``, ``plants``, ``trajs`` and ``rngs`` (the episodes' PCG64
-    states), in parallel."""
-    for i in prange(x0s.shape[0]):
-        run_episode(x0s[i], plants[i], trajs[i], port_bounds, sp, task, grid, scale, kind, objective, adv, bounds,
-                    steps, substeps, rngs[i], horizon, population, iters, replan, results[i], np.zeros((0, 18)))
+def run_batch(episodes, adversary, results):
+    """:func:`run_episode` for each episode of ``episodes`` (the fields of an :class:`Episodes`) against
+    ``adversary`` (the fields of an :class:`Adversary`), in parallel; ``results`` (N, N_RESULT)."""
+    eps = Episodes(*episodes)
+    adv = Adversary(*adversary)
+    for i in prange(eps.starts.shape[0]):
+        run_episode(i, eps, adv, results[i], np.zeros((0, N_TRACE)))
 
 
 # ----------------------------------------------------------------------------- starts
@@ -572,9 +831,10 @@ def _plant_vectors(case: Case, n: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def run_case(case: Case) -> dict[str, Any]:
-    """Run one :class:`Case`: draw its starts, classify them against the envelope, play the
-    adversary from each, and summarise (violations counted only for in-envelope starts)."""
+def prepare(case: Case) -> tuple[Episodes, Adversary, np.ndarray, np.ndarray]:
+    """The compiled records of one :class:`Case`: its episodes (the starts drawn, the plants, the stations'
+    trajectories, the generators) and its adversary, and which starts are in the envelope (keep-out, lock),
+    (N,) bool each. Validates the case (its shield config certified)."""
     from shields.shield import Shield
 
     rng = np.random.default_rng(case.seed)
@@ -591,8 +851,7 @@ def run_case(case: Case) -> dict[str, Any]:
                          "bounds are the declared ones")
     vmax, amax = station.bounds(cfg)
     if case.port == "adversarial":
-        trajs = np.zeros((n, station.N_TRAJ))
-        trajs[:, station.S_KIND] = PORT_ADVERSARIAL
+        trajs = np.tile(station.steered_trajectory(), (n, 1))
     else:
         trajs = np.array([station.trajectory(cfg, rng) for _ in range(n)]).reshape(n, station.N_TRAJ)
     port_bounds = np.array([vmax, amax, 1.0 if case.port_told else 0.0])
@@ -632,21 +891,39 @@ def run_case(case: Case) -> dict[str, Any]:
     kind = {"greedy": GREEDY, "cem": CEM}[case.adversary]
     objective = {"keepout": OBJ_KEEPOUT, "lock": OBJ_LOCK}[case.objective]
     adv = (ADV_FORCE if "force" in case.adversarial else 0) | (ADV_NOISE if "noise" in case.adversarial else 0)
-    results = np.zeros((n, N_RESULT))
     seeds = rng.integers(0, 2**31 - 1, n)
     rngs = np.zeros((n, 4), dtype=np.uint64)  # each episode's generator, seeded as before, as a PCG64 state
     for i in range(n):
         pcg64.pack(np.random.default_rng(int(seeds[i])), rngs[i])
     bounds = np.array([cfg.uncertainty.force, cfg.uncertainty.torque])
-    run_batch(x0, plants, trajs, port_bounds, sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds,
-              case.steps, int(cfg.substeps), rngs, case.cem["horizon"], case.cem["population"], case.cem["iters"],
-              case.cem["replan"], results)
+    cem = np.array([case.cem[k] for k in ("horizon", "population", "iters", "replan")], dtype=np.int64)
+    adversary = Adversary(sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds, port_bounds,
+                          int(case.steps), cem)
+    return Episodes(x0, plants, trajs, rngs), adversary, in_env, lock_env
+
+
+def trace_episode(case: Case, i: int) -> np.ndarray:
+    """Episode ``i`` of ``case`` played again with its trace (:func:`run_episode`): (periods, N_TRACE), each
+    period's true state and estimate at its start, the shield's status, the smallest h1 over the period's
+    checked states, the action played and the port's position (the rows after a failed period stay zero)."""
+    episodes, adversary, _, _ = prepare(case)
+    trace = np.zeros((adversary.steps, N_TRACE))
+    run_episode(i, episodes, adversary, np.zeros(N_RESULT), trace)
+    return trace
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one :class:`Case`: draw its starts, classify them against the envelope, play the
+    adversary from each, and summarise (violations counted only for in-envelope starts)."""
+    episodes, adversary, in_env, lock_env = prepare(case)
+    results = np.zeros((case.episodes, N_RESULT))
+    run_batch(tuple(episodes), tuple(adversary), results)
     viol = results[:, R_VIOL_STEPS] > 0
     lost_any = results[:, R_LOCK_LOST] > 0
     lock_lost = lost_any & lock_env
     return {
         "case": case.name, "adversary": case.adversary, "objective": case.objective, "starts": case.starts,
-        "episodes": n, "in_envelope": int(in_env.sum()),
+        "episodes": case.episodes, "in_envelope": int(in_env.sum()),
         "min_h1": float(results[in_env, R_MIN_H1].min()) if in_env.any() else math.inf,
         "min_h1_all": float(results[:, R_MIN_H1].min()),
         "violating_episodes": int((viol & in_env).sum()),
@@ -657,5 +934,5 @@ def run_case(case: Case) -> dict[str, Any]:
         "fallback_steps": int(results[:, R_FALLBACK].sum()), "relaxed_steps": int(results[:, R_RELAXED].sum()),
         "nonfinite_episodes": int(results[:, R_NONFINITE].sum()), "steps": int(results[:, R_STEPS].sum()),
         "scale": case.scale, "plant": case.plant, "adversarial": list(case.adversarial),
-        "station": cfg.station_motion, "port": case.port, "port_told": case.port_told,
+        "station": case.config.station_motion, "port": case.port, "port_told": case.port_told,
     }

@@ -38,6 +38,34 @@ SAFE_CASES = {
 }
 
 
+@pytest.mark.parametrize("config", [BASE, BASE.replace(station_motion="circle", station_speed=0.2),
+                                    BASE.replace(integrator="rk4")], ids=["fixed", "circle", "rk4"])
+def test_the_harness_plays_the_shielded_vector_envs_period(config):
+    """A greedy episode of the harness, its actions replayed through ``ShieldedVectorEnv``: the same states,
+    estimates and ports, bit for bit, every period (the harness steps through the product's period: the
+    shield's projection, the plant, the port's motion), and the shield's status is the env's."""
+    import gymnasium as gym
+
+    from experiments.falsification import trace_episode
+    from shields.vector import ShieldedVectorEnv
+
+    case = Case("replay", config, "greedy", "keepout", "mixed", 3, 40, seed=21)
+    trace = trace_episode(case, 1)
+    env = ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=1, config=config))
+    env.reset(seed=0, options={"state": trace[0, :6]})
+    base = env.env
+    moved = 0.0
+    for t in range(trace.shape[0] - 1):
+        assert base.states[0].tobytes() == trace[t, :6].tobytes(), t
+        assert base.estimates[0].tobytes() == trace[t, 6:12].tobytes(), t
+        assert base.ports[0, :2].tobytes() == trace[t, 16:18].tobytes(), t
+        _, _, terminated, truncated, info = env.step(trace[t, [14, 15, 18]][None])
+        assert not (terminated[0] or truncated[0])
+        assert info["shield_status"][0] == trace[t, 12], t
+        moved = max(moved, abs(trace[t + 1, 0] - trace[t, 0]))
+    assert moved > 1e-4  # the adversary moved the Slider: the replay compared something
+
+
 FAST_CASES = ("default, CEM, keep-out", "dt=0.05 k=5, greedy")  # the rest take several seconds each
 
 
