@@ -236,10 +236,11 @@ class ShieldedVectorEnv(VectorWrapper):
         cols = _Columns(*qp.record_columns(self._res)) if _RECORD_KEYS.intersection(keys) else None
         return {key: _SHIELD_STEP_INFO[key](self, cols) for key in keys}
 
-    def _lock_modes(self) -> np.ndarray:
+    def _lock_modes(self, theta_v: np.ndarray | None = None) -> np.ndarray:
         """Every environment's lock mode in the last period (int64, ``LockMode``), from the half-angle its rows
-        used."""
-        theta_v = qp.result_fields(self._res).theta_v
+        used (``theta_v``, read off the result records when not given)."""
+        if theta_v is None:
+            theta_v = qp.result_fields(self._res).theta_v
         return (theta_v != self.shield.config.theta_v).astype(np.int64)
 
     def _reset_shield(self, i: int, infos: dict[str, Any]) -> None:
@@ -290,7 +291,7 @@ _SHIELD_STEP_INFO = {
     "shield_slack": _col("slack"),
     "shield_status": lambda env, cols: env._status.copy(),
     "shield_mode": lambda env, cols: env._mode.copy(),
-    "shield_lock_mode": lambda env, cols: (cols.theta_v != env.shield.config.theta_v).astype(np.int64),
+    "shield_lock_mode": lambda env, cols: env._lock_modes(cols.theta_v),
     "shield_theta_v": _col("theta_v"),
     "shield_lock_certified": _col("lock_certified"),
     "shield_in_capture": lambda env, cols: env._mode == qp.CAPTURE,
