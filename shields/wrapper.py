@@ -18,7 +18,7 @@ _AT = qp.RESULT  # where each field of a result record is
 # the fast step's lookups, hoisted (its Python side costs as much as the projection)
 (_AT_U, _AT_U_POLICY, _AT_SLACK, _AT_H, _AT_B, _AT_THETA_V, _AT_MEMORY, _AT_CORRECTION, _AT_LOCK_CERTIFIED) = (
     _AT.u, _AT.u_policy, _AT.slack, _AT.h, _AT.b, _AT.theta_v, _AT.memory, _AT.correction, _AT.lock_certified)
-_project, _N_RES, _AUTO_LOCK, _STATUS_NAMES, _CAPTURE = (qp.project_packed_work, qp.N_RES, qp.AUTO_LOCK,
+_project, _N_RES, _AUTO_LOCK, _STATUS_NAMES, _CAPTURE = (qp.project_packed, qp.N_RES, qp.AUTO_LOCK,
                                                           qp.STATUS_NAMES, qp.CAPTURE)
 _BOOL = np.dtype(np.bool_)
 _clock = time.perf_counter
@@ -223,7 +223,6 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.shield = Shield(base.config.replace(**overrides) if overrides else base.config, backend=backend,
                              solver_options=solver_options)
         self._fast = backend == "fast"
-        self._work = qp.new_work()  # the fast backend's scratch, reused from step to step
         self._theta_v = self.shield.config.theta_v
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
@@ -252,21 +251,21 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
         if self._fast:
-            # one compiled call (checks, projection, correction) on the wrapper's scratch, its outputs in one buffer
+            # one compiled call (checks, projection, correction), its outputs in one buffer
             res, active = np.empty(_N_RES), np.empty(3, _BOOL)
             a = action if _is_vector(action, 3) else _check("u_policy", action, (3,))
             shield = self.shield
             t0 = _clock()
             port = base.port[:4]
             code, mode_code, intervened = _project(base.estimate, port, a, _AUTO_LOCK, shield.params, self.memory,
-                                                   res, active, *self._work)
+                                                   res, active)
             shield.solve_time += _clock() - t0
             shield.solve_count += 1
             if code < 0:  # a bad input: the checks name it
                 _check("state", base.estimate, (6,))
                 _check("u_policy", action, (3,))
                 shield._port(port)
-                raise AssertionError(f"project_packed_work refused the input (code {code}) that the checks accept")
+                raise AssertionError(f"project_packed refused the input (code {code}) that the checks accept")
             u = res[_AT_U]
             theta_v = float(res[_AT_THETA_V])
             status = _STATUS_NAMES[code]

@@ -901,9 +901,10 @@ def test_project_batch_in_parallel_equals_the_serial_batch():
             assert getattr(serial, name).tobytes() == getattr(par, name).tobytes(), name
 
 
-def test_project_packed_on_reused_scratch_equals_project_packed():
-    """qp.project_packed_work (the ShieldWrapper's allocation-free call, its scratch reused from call to call)
-    gives project_packed's answers bit for bit: every status, both modes, memories, ports, bad inputs."""
+def test_project_packed_on_its_stack_scratch_equals_project_one_work_on_fresh_scratch():
+    """qp.project_packed (the ShieldWrapper's call; its scratch on the stack, not initialised, call after call)
+    gives the answers of project_one_work on fresh scratch bit for bit: every status, both modes, memories,
+    ports; and it names the bad inputs."""
     rng = np.random.default_rng(21)
     for cfg in (CFG0, CFG, CFG.replace(station_motion="random")):
         sp = margins.shield_params(cfg)
@@ -914,7 +915,6 @@ def test_project_packed_on_reused_scratch_equals_project_packed():
         ups = rng.uniform(-1.0, 1.0, (n, 3))
         ups[:50] *= 1e200
         states[1000, 3], ups[1001, 1] = np.inf, np.nan  # bad inputs
-        work = qp.new_work()
         seen = set()
         for i in range(n):
             port = np.zeros(4)
@@ -926,10 +926,16 @@ def test_project_packed_on_reused_scratch_equals_project_packed():
             act_a, act_b = np.zeros(3, np.bool_), np.zeros(3, np.bool_)
             up = ups[i].astype(np.float32) if i % 3 == 0 and i >= 50 else ups[i]  # float32 too
             got_a = qp.project_packed(states[i], port, up, tv, sp, memory, a, act_a)
-            got_b = qp.project_packed_work(states[i], port, up, tv, sp, memory, b, act_b, *work)
-            assert got_a == got_b, i
-            assert a.tobytes() == b.tobytes() and act_a.tobytes() == act_b.tobytes(), i
             seen.add(got_a[:2])
+            if not (np.isfinite(states[i]).all() and np.isfinite(up).all()):
+                assert got_a[0] in (qp.INPUT_BAD_STATE, qp.INPUT_BAD_ACTION), (i, got_a)
+                continue
+            qp.result_u_policy(b)[:] = up
+            status, mode = qp.project_one_work(states[i], port, qp.result_u_policy(b), tv, sp, memory, b, act_b,
+                                               *qp.new_work())
+            intervened = qp.set_correction(b)
+            assert got_a == (status, mode, intervened), i
+            assert a.tobytes() == b.tobytes() and act_a.tobytes() == act_b.tobytes(), i
         statuses = {s for s, _ in seen}
         assert {0, 1, 2, qp.INPUT_BAD_STATE, qp.INPUT_BAD_ACTION} <= statuses, seen
         assert {m for s, m in seen if s >= 0} == {qp.KEEPOUT, qp.CAPTURE}, seen

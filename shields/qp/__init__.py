@@ -28,7 +28,7 @@ from shields.qp.active_set import (CERT_TOL, DUAL_TOL, EXACT_EXPONENT, N_CONSTRA
                                    PIVOT_TOL, PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5, rows_hold, rows_hold_work,
                                    solve_enumerated, solve_enumerated_work)
 from shields.qp.batch import (BATCH_CHUNK, INPUT_BAD_ACTION, INPUT_BAD_PORT, INPUT_BAD_STATE, project_batch,
-                              project_batch_parallel, project_packed, project_packed_work, project_record)
+                              project_batch_parallel, project_packed, project_record)
 from shields.qp.exact import all_finite, norm3
 from shields.qp.ladder import (AUTO_LOCK, FALLBACK, MEM_ALL, MEM_CAPTURE, MEM_KEEPOUT, MEM_LOCK, N_OUTB, N_PROJ_BWORK,
                                N_PROJ_IWORK, N_PROJ_WORK, N_RES, OB_B1, OB_B2, OB_B3, OB_LOCK_CERT, OB_MEMORY, OB_TV,
@@ -49,7 +49,7 @@ __all__ = [
     "RESULT", "ResultIndex", "SETS_3", "SETS_5", "SIZES_3", "SIZES_5", "STATUS_NAMES",
     "all_finite", "fallback_action", "ladder", "lock_certified", "mode_box", "mode_rows", "mode_rows_work",
     "moved_rows_in_band", "new_work", "norm3", "normalized_rows", "normalized_rows_work", "port_ok", "project_batch",
-    "project_batch_parallel", "project_one", "project_one_work", "project_packed", "project_packed_work",
+    "project_batch_parallel", "project_one", "project_one_work", "project_packed",
     "project_record", "record_columns", "result_active", "result_b_block", "result_fields", "result_lock_certified",
     "result_memory", "result_u", "result_u_policy",
     "row_reachable", "row_violation", "rows_hold", "rows_hold_work", "set_correction", "solve_enumerated",

@@ -1,9 +1,8 @@
 """The entry points of the compiled QP: one checked call per projection, and the batch drivers.
 
 The top of :mod:`shields.qp`, above the ladder (:mod:`shields.qp.ladder`): :class:`shields.Shield` makes one
-call of :func:`project_packed` (or :func:`project_record`) per projection, :class:`shields.ShieldWrapper` one of
-:func:`project_packed_work` (the same on its own scratch, reused, allocation-free): the input checks, the
-projection and the figures the result reports in one compiled call (numba's dispatch costs per argument, so
+call of :func:`project_packed` (or :func:`project_record`) per projection, and so does :class:`shields.ShieldWrapper`
+(its scratch on the stack, allocation-free): the input checks, the projection and the figures the result reports in one compiled call (numba's dispatch costs per argument, so
 few arguments), into one result record (``N_RES``, read with :func:`shields.qp.ladder.result_fields`).
 :func:`project_batch` and :func:`project_batch_parallel` project N
 states into N records.
@@ -77,10 +76,10 @@ def _split_work(w):
             wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
 
 
-@njit(cache=True, inline="always")
-def _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
-    """The body of :func:`project_packed` and :func:`project_packed_work`: the checks, the projection
-    (:func:`shields.qp.ladder.project_one_work` on the scratch ``wf``, ``wi``, ``wb``) and the correction."""
+@kernel
+def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
+    """:func:`project_packed` on the caller's scratch ``w`` (``N_PACKED_WORK``; its own active rows unused): the
+    checks, the projection (:func:`shields.qp.ladder.project_one_work`) and the correction."""
     for j in range(6):
         if not math.isfinite(state[j]):
             return INPUT_BAD_STATE, KEEPOUT, False
@@ -91,15 +90,9 @@ def _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, w
             return INPUT_BAD_ACTION, KEEPOUT, False
     if not port_ok(port, sp):
         return INPUT_BAD_PORT, KEEPOUT, False
+    wf, wi, wb, _ = _split_work(w)
     status, mode = project_one_work(state, port, up, tv, sp, memory, res, active, wf, wi, wb)
     return status, mode, set_correction(res)
-
-
-@kernel
-def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
-    """:func:`project_packed` on the caller's scratch ``w`` (``N_PACKED_WORK``; its own active rows unused)."""
-    wf, wi, wb, _ = _split_work(w)
-    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
 
 
 @kernel
@@ -131,14 +124,6 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     No allocation: its scratch is on the stack (:func:`slider_gym.jit.stack_array`).
     """
     return _project_checked(state, port, u_p, tv, sp, memory, res, active, stack_array(N_PACKED_WORK))
-
-
-@kernel
-def project_packed_work(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb):
-    """:func:`project_packed` on the caller's scratch (``wf``, ``wi``, ``wb``: :func:`shields.qp.ladder.new_work`,
-    reused from call to call): allocation-free, the cheapest call numba's dispatcher makes (no runtime), for a
-    caller that projects once per step (:class:`shields.ShieldWrapper`). The same answers."""
-    return _checked_projection(state, port, u_p, tv, sp, memory, res, active, wf, wi, wb)
 
 
 @kernel
