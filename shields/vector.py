@@ -40,7 +40,7 @@ from shields.wrapper import ACQUIRING, LOCKED, SHIELD_FIELDS, SHIELD_KEYS, start
 from shields.wrapper import SHIELD_START_KEYS, SHIELD_STEP_KEYS  # noqa: F401  (re-exported: the vector env's keys)
 from slider_gym import kernels
 from slider_gym.kernels import Envs, Results, Step  # by name: numba rebuilds a record in a parallel region from a global
-from slider_gym.jit import kernel
+from slider_gym.jit import kernel, stack_array
 from slider_gym.vector import SliderDockVectorEnv, add_info_arrays, info_key_subset
 
 
@@ -86,17 +86,26 @@ def _shield_hook(i, up, u, envs, sh, work):
     return kernels.OK
 
 
-@njit(cache=True)
-def _shield_work(sh):
-    """The scratch of one environment's shielded step: the loop's floats then the projection's, its integers and
-    bools."""
-    return (np.empty(kernels.N_WORK + qp.N_PROJ_WORK), np.empty(qp.N_PROJ_IWORK, dtype=np.int64),
-            np.empty(qp.N_PROJ_BWORK, dtype=np.bool_))
+N_SHIELD_WORK = kernels.N_WORK + qp.N_PROJ_WORK + qp.N_PROJ_IWORK + (qp.N_PROJ_BWORK + 7) // 8
+"""Floats of one chunk's scratch (:func:`_shielded_chunk`): the loop's floats then the projection's, then room
+for the projection's integers and bools, viewed as those types."""
+_N_FLOAT_WORK = kernels.N_WORK + qp.N_PROJ_WORK
 
 
 @kernel
 def _shielded_env(i, step, envs, res, sh, work):
     kernels.hold_loop(i, step, envs, res, sh, work, _shield_hook, kernels.generator_estimate, kernels.plant_propagate)
+
+
+@kernel
+def _shielded_chunk(first, stop, step, envs, res, sh):
+    """The shielded vector environment's chunk kernel (:func:`slider_gym.kernels.run_serial`): its environments
+    ``first .. stop - 1``, with one scratch on the stack (the loop's and the projection's floats, the
+    projection's integers and bools)."""
+    w = stack_array(N_SHIELD_WORK)
+    wb = w[_N_FLOAT_WORK + qp.N_PROJ_IWORK:].view(np.bool_)
+    work = (w[:_N_FLOAT_WORK], w[_N_FLOAT_WORK:_N_FLOAT_WORK + qp.N_PROJ_IWORK].view(np.int64), wb[:qp.N_PROJ_BWORK])
+    kernels.run_range(first, stop, step, envs, res, sh, _shielded_env, work)
 
 
 @njit(cache=True)
@@ -110,14 +119,14 @@ def shielded_step(step, envs, res, sh):
     :class:`ShieldArrays` (a record or a plain tuple): its memories are updated, its last period's outputs written, and its
     ``counts`` accumulate the statuses of every period.
     """
-    kernels.run_serial(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
+    kernels.run_serial(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_chunk)
 
 
 @njit(cache=True, parallel=True)
 def shielded_step_parallel(step, envs, res, sh):
     """:func:`shielded_step` with the environments spread over numba's threads
     (:func:`slider_gym.kernels.run_parallel`); the same answers."""
-    kernels.run_parallel(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_env, _shield_work)
+    kernels.run_parallel(Step(*step), Envs(*envs), Results(*res), ShieldArrays(*sh), _shielded_chunk)
 
 
 class ShieldedVectorEnv(VectorWrapper):

@@ -33,7 +33,7 @@ Around :func:`task_period`:
   :func:`single_step`, the single environment's step, one environment of the same
   loop), the shield's projection in ``shields.vector``, the adversary's choice and the
   shield's projection in ``experiments.falsification``. Every serial and parallel driver comes from
-  :func:`run_serial` and :func:`run_parallel`, with one chunking rule
+  :func:`run_serial` and :func:`run_parallel` (each over the loop's chunk kernel), with one chunking rule
   (:func:`step_chunk`). These generic functions are inlined into thin cached
   wrappers that pass module-level hooks (numba caches neither closures nor a function
   whose signature takes a compiled function).
@@ -63,7 +63,7 @@ from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wr
 from slider_gym.config import SliderConfig
 from slider_gym.dynamics import (N_EXACT, coefficients_exact, coefficients_use_rk4, inertial_to_body3,
                                  period_coefficients, propagate_period6)
-from slider_gym.jit import kernel
+from slider_gym.jit import kernel, stack_array
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
  T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
@@ -600,31 +600,39 @@ def step_chunk(n):
 
 
 @njit(cache=True, inline="always")
-def run_serial(step, envs, res, hook, one, new_work):
-    """``one(i, step, envs, res, hook, work)`` for every environment ``i`` that runs (``step.run``), in order,
-    with one scratch ``work = new_work(hook)``. The serial driver of every vector loop; compiled into each
-    caller, as :func:`run_parallel`."""
-    work = new_work(hook)
-    for i in range(step.run.shape[0]):
+def run_range(first, stop, step, envs, res, hook, one, work):
+    """``one(i, step, envs, res, hook, work)`` for every environment ``i`` in ``first .. stop - 1`` that runs
+    (``step.run``), in order, with the one scratch ``work``: the body of every vector loop's chunk kernel."""
+    for i in range(first, stop):
         if step.run[i]:
             one(i, step, envs, res, hook, work)
 
 
 @njit(cache=True, inline="always")
-def run_parallel(step, envs, res, hook, one, new_work):
-    """:func:`run_serial` with the environments spread over numba's threads (``prange``, in chunks of
-    :func:`step_chunk` environments, one scratch each); the same answers. The caller must be compiled with
-    ``parallel=True``. The records (``step``, ``envs``, ``res``, ``hook``) must be flat tuples of arrays
-    and numbers: numba passes a tuple's entries into a parallel region one by one, but not nested tuples;
-    and a record made in the caller must be made by a global name (``Envs(...)``, not ``kernels.Envs(...)``),
-    which numba looks up to rebuild it inside the region."""
+def run_serial(step, envs, res, hook, chunk):
+    """Every environment in one call of the loop's chunk kernel ``chunk(first, stop, step, envs, res, hook)``
+    (a :func:`~slider_gym.jit.kernel` that takes its scratch on the stack and runs :func:`run_range`). The
+    serial driver of every vector loop; compiled into each caller, as :func:`run_parallel`."""
+    chunk(0, step.run.shape[0], step, envs, res, hook)
+
+
+@njit(cache=True, inline="always")
+def run_parallel(step, envs, res, hook, chunk):
+    """:func:`run_serial` with the environments spread over numba's threads (``prange``), one call of ``chunk``
+    per :func:`step_chunk` environments; the same answers. The caller must be compiled with ``parallel=True``.
+
+    The parallel region calls one compiled chunk kernel per task, not the environment's step per
+    environment: the region itself runs with numba's reference counting, which would count every array of
+    the records at each call (about 0.2 us an environment, as much as a bare period), where the chunk
+    kernel, compiled without it (:func:`~slider_gym.jit.kernel`), pays it once per chunk. The records
+    (``step``, ``envs``, ``res``, ``hook``) must be flat tuples of arrays and numbers: numba passes a
+    tuple's entries into a parallel region one by one, but not nested tuples; and a record made in the
+    caller must be made by a global name (``Envs(...)``, not ``kernels.Envs(...)``), which numba looks up
+    to rebuild it inside the region."""
     n = step.run.shape[0]
-    chunk = step_chunk(n)
-    for c in prange((n + chunk - 1) // chunk):
-        work = new_work(hook)
-        for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            if step.run[i]:
-                one(i, step, envs, res, hook, work)
+    size = step_chunk(n)
+    for c in prange((n + size - 1) // size):
+        chunk(c * size, min(n, (c + 1) * size), step, envs, res, hook)
 
 
 @kernel
@@ -646,14 +654,16 @@ def checked_command(i, up, u, envs, hook, work):
     return OK
 
 
-@njit(cache=True)
-def _plain_work(hook):
-    return (np.empty(N_WORK),)
-
-
 @kernel
 def _plain_env(i, step, envs, res, hook, work):
     hold_loop(i, step, envs, res, hook, work, identity_command, generator_estimate, plant_propagate)
+
+
+@kernel
+def _plain_chunk(first, stop, step, envs, res, hook):
+    """The vector environment's chunk kernel (:func:`run_serial`): its environments ``first .. stop - 1``, the
+    loop's scratch on the stack."""
+    run_range(first, stop, step, envs, res, hook, _plain_env, (stack_array(N_WORK),))
 
 
 @kernel
@@ -672,14 +682,14 @@ def vector_step(step, envs, res):
     in C, a NamedTuple's in Python, several microseconds more per call). An environment whose period fails
     keeps its last finite state and its code in ``res.codes``.
     """
-    run_serial(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
+    run_serial(Step(*step), Envs(*envs), Results(*res), (), _plain_chunk)
 
 
 @njit(cache=True, parallel=True)
 def vector_step_parallel(step, envs, res):
     """:func:`vector_step` with the environments spread over numba's threads (:func:`run_parallel`); the same
     answers."""
-    run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_env, _plain_work)
+    run_parallel(Step(*step), Envs(*envs), Results(*res), (), _plain_chunk)
 
 
 (S_STATE, S_EST, S_PLANT) = (0, 6, 12)
@@ -751,11 +761,6 @@ def single_draws(floats: np.ndarray) -> np.ndarray:
     return floats[S_DRAWS:S_DRAWS + N_DRAWS]
 
 
-@njit(cache=True, inline="always")
-def _single_work(hook):
-    return (hook[1],)
-
-
 @kernel
 def single_step(action, state, estimate, port, steps, task, floats, ints, bools, res, obs, violation):
     """The single environment's step (:class:`slider_gym.env.SliderDockEnv`): :func:`vector_step` on one
@@ -783,7 +788,7 @@ def single_step(action, state, estimate, port, steps, task, floats, ints, bools,
                       bools[B_FLAGS:B_FLAGS + 2].reshape((1, 2)), res[R_OUT:N_SINGLE_RES].reshape((1, N_OUT)),
                       obs.reshape((1, 8)), ints[1:2])
     hook = (floats[S_DRAWS:S_DRAWS + N_DRAWS], floats[S_WORK:S_WORK + N_WORK])
-    run_serial(Step(actions, bools[B_RUN:B_RUN + 1], 1, 0, task), envs, results, hook, _single_env, _single_work)
+    run_range(0, 1, Step(actions, bools[B_RUN:B_RUN + 1], 1, 0, task), envs, results, hook, _single_env, (hook[1],))
     for j in range(6):
         res[R_STATE + j] = res[R_INFO_STATE + j] = envs.states[0, j]
         res[R_EST + j] = res[R_INFO_EST + j] = envs.estimates[0, j]

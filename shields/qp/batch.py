@@ -25,23 +25,37 @@ INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 than the parameters' station bound (nothing is solved)."""
 
 
-@njit(cache=True)
-def project_batch(states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode):
-    """:func:`shields.qp.ladder.project_one` over N states: states (N, 6), ports (N, 4), u_ps (N, 3), thetas
-    (N,) half-angles, memories (N,); written: res (N, ``N_RES``) the records (all but ``u_policy`` and
-    ``correction``), active (N, 3) bool, out_status and out_mode (N,) int64."""
-    wf = np.empty(N_PROJ_WORK)
-    wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
-    wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
-    for n in range(states.shape[0]):
+N_BATCH_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 7) // 8
+"""Floats of one batch chunk's scratch (:func:`_project_range`): the projection's floats, then room for its
+integers and bools, viewed as those types."""
+
+
+@kernel
+def _project_range(first, stop, states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode):
+    """The projections of states ``first .. stop - 1`` of :func:`project_batch`'s arrays, with one scratch on the
+    stack: the body of both batch drivers, compiled without reference counting (a parallel region calls it once
+    per chunk, where it would count every array view at each state's call)."""
+    w = stack_array(N_BATCH_WORK)
+    wf = w[:N_PROJ_WORK]
+    wi = w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64)
+    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)[:N_PROJ_BWORK]
+    for n in range(first, stop):
         st, md = project_one_work(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], res[n], active[n], wf,
                                   wi, wb)
         out_status[n] = st
         out_mode[n] = md
 
 
+@njit(cache=True)
+def project_batch(states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode):
+    """:func:`shields.qp.ladder.project_one` over N states: states (N, 6), ports (N, 4), u_ps (N, 3), thetas
+    (N,) half-angles, memories (N,); written: res (N, ``N_RES``) the records (all but ``u_policy`` and
+    ``correction``), active (N, 3) bool, out_status and out_mode (N,) int64."""
+    _project_range(0, states.shape[0], states, ports, u_ps, thetas, sp, memories, res, active, out_status, out_mode)
+
+
 BATCH_CHUNK = 32
-"""States per task of :func:`project_batch_parallel` (one scratch allocation each)."""
+"""States per task of :func:`project_batch_parallel` (one scratch each)."""
 
 
 @njit(cache=True, parallel=True)
@@ -51,14 +65,8 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
     that share one scratch."""
     n_all = states.shape[0]
     for c in prange((n_all + BATCH_CHUNK - 1) // BATCH_CHUNK):
-        wf = np.empty(N_PROJ_WORK)
-        wi = np.empty(N_PROJ_IWORK, dtype=np.int64)
-        wb = np.empty(N_PROJ_BWORK, dtype=np.bool_)
-        for n in range(c * BATCH_CHUNK, min(n_all, (c + 1) * BATCH_CHUNK)):
-            st, md = project_one_work(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], res[n], active[n],
-                                      wf, wi, wb)
-            out_status[n] = st
-            out_mode[n] = md
+        _project_range(c * BATCH_CHUNK, min(n_all, (c + 1) * BATCH_CHUNK), states, ports, u_ps, thetas, sp, memories,
+                       res, active, out_status, out_mode)
 
 
 N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
