@@ -215,3 +215,58 @@ def _same(a, b):
             _same(x, y)
     else:
         np.testing.assert_array_equal(a, b)
+
+
+# ----------------------------------------------------------------------------- the wait policy
+_IDLE_CPU_PROBE = """
+import os, time, numpy as np, gymnasium as gym
+{first}
+import slider_gym
+from slider_gym import threads
+env = gym.make_vec("SliderDock-v0", num_envs=64, parallel=True)
+env.reset(seed=0)
+for _ in range(20):
+    env.step(np.zeros((64, 3)))
+c0 = time.process_time()
+time.sleep(0.2)
+print(threads.omp_wait_policy(), round(1e3 * (time.process_time() - c0), 2))
+"""
+
+
+def _idle_cpu(wait_policy, first=""):
+    """(the policy ``slider_gym.threads`` reports, the process's CPU ms over a 200 ms sleep after parallel steps),
+    in a fresh interpreter whose ``OMP_WAIT_POLICY`` is ``wait_policy`` (``None``: unset)."""
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    if wait_policy is not None:
+        env["OMP_WAIT_POLICY"] = wait_policy
+    out = subprocess.run([sys.executable, "-c", _IDLE_CPU_PROBE.format(first=first)], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    return (None if out[0] == "None" else out[0]), float(out[1])
+
+
+@pytest.mark.skipif(cpu_allotment() < 2, reason="needs 2 CPUs for numba's worker threads")
+def test_importing_slider_gym_makes_idle_workers_sleep():
+    # the default: PASSIVE, and the parallel kernel's workers burn no CPU once the steps stop
+    policy, cpu_ms = _idle_cpu(None)
+    assert policy == threads.WAIT_POLICY == "PASSIVE"
+    assert cpu_ms < 40.0, cpu_ms
+    # the control: a user's ACTIVE is kept, and its workers spin through the same sleep (the probe can fail)
+    policy, cpu_ms = _idle_cpu("active")
+    assert policy == "ACTIVE"
+    assert cpu_ms > 80.0, cpu_ms
+
+
+def test_a_loaded_openmp_runtime_keeps_its_environment():
+    # torch loads an OpenMP runtime at import: setting the policy after it would not apply, so nothing is set
+    pytest.importorskip("torch")
+    code = "import torch, os; from slider_gym import threads; print(threads._openmp_loaded(), threads.omp_wait_policy())"
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    loaded, policy = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                                    text=True).stdout.split()
+    assert policy == ("None" if loaded == "True" else "PASSIVE")
