@@ -725,3 +725,52 @@ def test_the_stage2_polish_returns_only_the_exact_optimum():
         assert z is not None and _rel_err(out, z) <= RTOL, (t, out, z)
     for k in kinds:
         assert found[k] >= 0.9 * posed[k] and posed[k] >= 20, (found, posed)
+
+
+# ----------------------------------------------------------------------------- the infeasibility certificate
+def _random_systems(rng, n):
+    """Normalised 9-row systems (rows 0-2 random unit rows, rows 3-8 a random box) with right sides spread around
+    the edge of feasibility, half of them with rows 1 and 2 near opposite (the visual-lock band)."""
+    from shields.qp.rows import normalized_rows_work
+
+    out = []
+    for k in range(n):
+        G = rng.normal(size=(3, 3))
+        if k % 2:
+            G[2] = -G[1] + rng.normal(scale=0.05, size=3)
+        half = rng.uniform(0.2, 1.5, 3)
+        centre = rng.normal(scale=0.2, size=3)
+        box = np.concatenate([centre - half, centre + half])
+        rb = rng.normal(scale=1.0, size=3) * np.linalg.norm(G, axis=1)
+        A, b, enabled = np.zeros((9, 3)), np.zeros(9), np.zeros(3, dtype=np.bool_)
+        normalized_rows_work(G, rb, box, A, b, enabled)
+        out.append((A, b, box))
+    return out
+
+
+def test_the_infeasibility_certificate_is_sound_and_finds_the_clear_cases():
+    from scipy.optimize import linprog
+
+    from shields.qp import SETS_3, SIZES_3, N_ENUM_IWORK, N_ENUM_WORK, solve_enumerated_work
+    from shields.qp.rows import rows_infeasible
+
+    rng = np.random.default_rng(7)
+    certified = clear = 0
+    F, I = np.empty(N_ENUM_WORK), np.empty(N_ENUM_IWORK, dtype=np.int64)
+    z, act = np.empty(3), np.empty(9, dtype=np.bool_)
+    for A, b, box in _random_systems(rng, 3000):
+        cert = rows_infeasible(A, b, box)
+        # the least uniform loosening t of rows 0-2 that makes them feasible in the box (an LP: min t)
+        lp = linprog(np.r_[0, 0, 0, 1.0], A_ub=np.c_[-A[:3], -np.ones(3)], b_ub=-b[:3],
+                     bounds=list(zip(box[:3], box[3:])) + [(None, None)], method="highs")
+        need = lp.fun
+        if cert:
+            certified += 1
+            assert need > 0.0, (A, b, box)  # sound: certified systems are infeasible
+            # and the solver's table finds no set there (what the certificate saves it from trying)
+            zp = rng.normal(size=3)
+            assert not solve_enumerated_work(A, b, zp, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z, act)
+        if need > 1e-6:
+            clear += 1
+            assert cert, (need, A, b, box)  # complete beyond the margin: every clearly infeasible system
+    assert certified > 500 and clear > 500, (certified, clear)

@@ -20,7 +20,7 @@ from shields.qp.active_set import (N_CONSTRAINTS, N_ENUM_IWORK, N_ENUM_WORK, PIV
                                    SIZES_3, SIZES_5, policy_feasible_work, rows_hold_work,
                                    solve_enumerated_work)
 from shields.qp.exact import det3_exact, dot3_exact, minor_exact
-from shields.qp.rows import row_reachable
+from shields.qp.rows import row_reachable, rows_infeasible
 from slider_gym.jit import kernel
 
 N_QP_WORK = 5 * N_CONSTRAINTS + 5 + N_CONSTRAINTS + 3 + 3 + 32 + N_ENUM_WORK + 5 + 3
@@ -57,9 +57,13 @@ def _solve_mode(A, b, enabled, u_p, rho, box, relaxed, out_u, out_active, ws, wi
     if not relaxed:
         if not (row_reachable(A, b, 1, box) and row_reachable(A, b, 2, box)):
             return False
-        # the proposed action first (certified feasible at most states): the solver's own first step, alone
+        # the proposed action first (certified feasible at most states): the solver's own first step, alone;
+        # then the solver's greedy pass alone (no table); then, unless the rows are certified infeasible
+        # together (where the table would try every set and find none), the solver with its table
         found = policy_feasible_work(A, b, u_p, z, act) or \
-            solve_enumerated_work(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act)
+            solve_enumerated_work(A[:, :3], b, u_p, 0, SETS_3, SIZES_3, F, I, z[:3], act) or \
+            (not rows_infeasible(A, b, box)
+             and solve_enumerated_work(A[:, :3], b, u_p, SETS_3.shape[0], SETS_3, SIZES_3, F, I, z[:3], act))
         if found:
             for j in range(3):
                 out_u[j] = min(max(z[j], box[j]), box[3 + j])  # within CERT_TOL already

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from shields import margins
-from shields.qp.active_set import PRIMAL_TOL
+from shields.qp.active_set import CERT_TOL, PRIMAL_TOL
 from shields.qp.exact import norm3
 from slider_gym.barriers import barrier_kernel
 from slider_gym.jit import kernel
@@ -217,6 +217,78 @@ def row_reachable(A, b, i, box):
     for j in range(3):
         reach += max(A[i, j] * box[j], A[i, j] * box[3 + j])
     return reach >= b[i] - PRIMAL_TOL
+
+
+INFEASIBLE_MARGIN = 100.0 * CERT_TOL
+"""The relative margin by which :func:`rows_infeasible`'s certificate must hold: 100 times the solver's own
+acceptance tolerance, so that no point the solver would accept (each row within ``CERT_TOL``, relative)
+can exist where the certificate holds."""
+
+
+@kernel
+def _farkas_gap(A, b, box, y0, y1, y2):
+    """For weights ``y >= 0`` (summing to 1) on rows 0-2 of ``A u >= b`` (:func:`normalized_rows_work`'s
+    system): ``y . b`` less the most ``y . (A u)`` can be over the box, less the margin (positive: no u in the
+    box satisfies the three rows)."""
+    gap = y0 * b[0] + y1 * b[1] + y2 * b[2]
+    scale = y0 * max(1.0, abs(b[0])) + y1 * max(1.0, abs(b[1])) + y2 * max(1.0, abs(b[2]))
+    big = 1.0
+    for j in range(3):
+        big = max(big, abs(box[j]), abs(box[3 + j]))
+    big *= 2.0  # bounds |u| (<= sqrt(3) x the box's largest bound) and a box bound, for the solver's tolerance
+    reach = 0.0
+    for j in range(3):
+        c = y0 * A[0, j] + y1 * A[1, j] + y2 * A[2, j]
+        reach += max(c * box[j], c * box[3 + j])
+        scale += abs(c) * big
+    return gap - reach - INFEASIBLE_MARGIN * (scale + big)
+
+
+@kernel
+def rows_infeasible(A, b, box):
+    """Whether no u in the box satisfies rows 0-2 of the normalised system together, by a Farkas certificate:
+    weights ``y >= 0`` on the rows with ``max over the box of y . (A u) < y . b`` by more than
+    :data:`INFEASIBLE_MARGIN` (relative). False means not certified (the QP may still be infeasible).
+
+    ``max over the box of y . (A u)`` is a sum of ``max(c_j lo_j, c_j hi_j)`` with ``c = A^T y``, so the gap is
+    concave and piecewise linear in y, linear where no ``c_j`` changes sign; its maximum over the simplex is
+    at a vertex of that subdivision: a simplex vertex (a row alone), a point of an edge where some ``c_j = 0``
+    (two rows), or an interior point where two of the ``c_j`` vanish (three rows). All of them are tried. The
+    margin makes it sound against the solver it saves: a point that the solver accepts (each of the nine rows
+    within ``CERT_TOL`` of holding, relative to ``max(1, |b_i|, |u|)``) bounds the gap at every y by less than
+    the margin, so where the certificate holds the solver's table would find no set."""
+    for i in range(3):
+        if _farkas_gap(A, b, box, 1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0) > 0.0:
+            return True
+    for p in range(3):
+        for q in range(p + 1, 3):
+            for j in range(3):
+                den = A[p, j] - A[q, j]
+                if den == 0.0:
+                    continue
+                t = A[p, j] / den  # (1 - t) A[p, j] + t A[q, j] = 0
+                if not 0.0 < t < 1.0:
+                    continue
+                y0 = 1.0 - t if p == 0 else 0.0
+                y1 = t if q == 1 else (1.0 - t if p == 1 else 0.0)
+                y2 = t if q == 2 else 0.0
+                if _farkas_gap(A, b, box, y0, y1, y2) > 0.0:
+                    return True
+    for j in range(3):
+        for k in range(j + 1, 3):
+            # y orthogonal to the columns j and k of rows 0-2: their cross product
+            y0 = A[1, j] * A[2, k] - A[2, j] * A[1, k]
+            y1 = A[2, j] * A[0, k] - A[0, j] * A[2, k]
+            y2 = A[0, j] * A[1, k] - A[1, j] * A[0, k]
+            total = y0 + y1 + y2
+            if total == 0.0:
+                continue
+            y0, y1, y2 = y0 / total, y1 / total, y2 / total
+            if y0 < 0.0 or y1 < 0.0 or y2 < 0.0:
+                continue
+            if _farkas_gap(A, b, box, y0, y1, y2) > 0.0:
+                return True
+    return False
 
 
 @kernel
