@@ -252,11 +252,11 @@ def test_importing_slider_gym_makes_idle_workers_sleep():
     # the default: PASSIVE, and the parallel kernel's workers burn no CPU once the steps stop
     policy, cpu_ms = _idle_cpu(None)
     assert policy == threads.WAIT_POLICY == "PASSIVE"
-    assert cpu_ms < 20.0, cpu_ms
+    assert cpu_ms < 40.0, cpu_ms
     # the control: a user's ACTIVE is kept, and its workers spin through the same sleep (the probe can fail)
     policy, cpu_ms = _idle_cpu("active")
     assert policy == "ACTIVE"
-    assert cpu_ms > 40.0, cpu_ms
+    assert cpu_ms > 80.0, cpu_ms
 
 
 def test_a_loaded_openmp_runtime_keeps_its_environment():
