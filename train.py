@@ -141,7 +141,6 @@ class TrainConfig:
 
 def main(cfg: TrainConfig) -> dict:
     """Train; return a summary (paths, wall time, last evaluation)."""
-    import slider_gym  # noqa: F401  before torch loads an OpenMP runtime (slider_gym.threads: the wait policy)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList

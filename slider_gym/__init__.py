@@ -8,13 +8,11 @@ environment, :class:`slider_gym.vector.SliderDockVectorEnv` (its ``vector_entry_
 keep-out violation neither ends the episode nor costs reward; it is charged in ``info["cost"]`` only.
 """
 
-# first: the OpenMP wait policy must be in the environment before an OpenMP runtime loads (slider_gym.threads)
-from slider_gym import threads  # noqa: F401  isort: skip
-from gymnasium.envs.registration import register, registry  # noqa: E402
+from gymnasium.envs.registration import register, registry
 
-from slider_gym.config import SliderConfig  # noqa: E402
-from slider_gym.env import SliderDockEnv, validate_state  # noqa: E402
-from slider_gym.vector import SliderDockVectorEnv  # noqa: E402
+from slider_gym.config import SliderConfig
+from slider_gym.env import SliderDockEnv, validate_state
+from slider_gym.vector import SliderDockVectorEnv
 
 ENV_ID = "SliderDock-v0"
 CMDP_ENV_ID = "SliderDockCMDP-v0"

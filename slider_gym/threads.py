@@ -35,15 +35,6 @@ windows in a row), the next probe comes at once. The bookkeeping costs a few hun
 nanoseconds a step: most steps only store their time.
 
 Both kernels give the same answers bit for bit, so the choice changes the speed only.
-
-The wait policy. Between two parallel steps the process runs Python (the step's checks, the
-infos, the caller's own work); OpenMP's default keeps the idle workers spinning through it
-(libgomp: about 3 ms), and spinning workers slow the Python thread and, on a loaded machine,
-take time slices from every other process. So ``import slider_gym`` sets ``OMP_WAIT_POLICY``
-to :data:`WAIT_POLICY` (``PASSIVE``: idle workers sleep) where the process has not set it
-and no OpenMP runtime has loaded yet. A user's own value is kept: ``OMP_WAIT_POLICY=ACTIVE``
-makes the bare vector env's parallel steps faster on a dedicated machine (its Python part is
-short) and loses more on a loaded one. ``docs/performance.md`` has the measurements.
 """
 
 from __future__ import annotations
@@ -56,44 +47,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["KernelChoice", "WAIT_POLICY", "cpu_allotment", "omp_wait_policy"]
-
-WAIT_POLICY = "PASSIVE"
-"""The OpenMP wait policy this package sets where the process has none (``OMP_WAIT_POLICY``): idle workers
-sleep at once instead of spinning (the module docstring, "The wait policy")."""
-
-_OPENMP_LIBRARIES = ("libgomp", "libomp", "libiomp")
-
-
-def _openmp_loaded() -> bool:
-    """Whether an OpenMP runtime is already loaded in this process (Linux: its maps; elsewhere unknown, False).
-    A loaded runtime has read its environment: a wait policy set now would not apply to it."""
-    try:
-        with open("/proc/self/maps") as f:
-            maps = f.read()
-    except OSError:  # pragma: no cover - platforms without /proc
-        return False
-    return any(name in maps for name in _OPENMP_LIBRARIES)
-
-
-def _set_wait_policy() -> None:
-    """``OMP_WAIT_POLICY`` becomes :data:`WAIT_POLICY` where it is unset or empty and no OpenMP runtime has
-    loaded yet (a runtime reads it once, when it loads). A value the user set is kept, and so is the
-    environment of a process whose runtime has loaded (torch imported first loads one): the variable then
-    tells what the runtime does."""
-    if os.environ.get("OMP_WAIT_POLICY", "").strip() or _openmp_loaded():
-        return
-    os.environ["OMP_WAIT_POLICY"] = WAIT_POLICY
-
-
-def omp_wait_policy() -> str | None:
-    """The OpenMP wait policy of this process's environment (``OMP_WAIT_POLICY``, upper case; ``None`` where
-    unset: the runtime's own default, libgomp's spinning for about 3 ms before it sleeps)."""
-    text = os.environ.get("OMP_WAIT_POLICY", "").strip()
-    return text.upper() or None
-
-
-_set_wait_policy()
+__all__ = ["KernelChoice", "cpu_allotment"]
 
 
 def _numba_threads() -> int:
