@@ -24,6 +24,7 @@ they cost more when interleaved (cache, branch history). The Python layers of (a
 steps (totals, not the fastest), so they move with the machine's load.
 
     PYTHONPATH=. python benchmarks/bench_breakdown.py [--num-envs 1024] [--steps 8] [--calls 3000] [--rounds 7]
+    PYTHONPATH=. python benchmarks/bench_breakdown.py --uncertainty "the plant"   # (b) for a declared uncertainty
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from numba import njit
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from bench_shield import sample
+from falsify import DECLARED
 from shields import Shield, margins, qp
 from shields import vector as shield_vector
 from shields.qp.active_set import (PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5, policy_feasible_work, rows_hold_work,
@@ -364,8 +366,8 @@ def per_call_ns(fn, args_list, rounds: int) -> float:
     return 1e9 * min(out)
 
 
-def project_breakdown(label: str, in_view: bool, calls: int, rounds: int) -> dict:
-    cfg = SliderConfig()
+def project_breakdown(label: str, in_view: bool, calls: int, rounds: int, cfg: SliderConfig | None = None) -> dict:
+    cfg = SliderConfig() if cfg is None else cfg
     shield = Shield(cfg)
     x, u = sample(calls, cfg, in_view, seed=1)
     sp, tv = shield.params, cfg.theta_v
@@ -540,7 +542,14 @@ def main(argv: list[str] | None = None) -> dict:
                                                               "layers are timed over 25 times as many)")
     parser.add_argument("--calls", type=int, default=3000, help="Shield.project calls per sample")
     parser.add_argument("--rounds", type=int, default=9, help="timings per part (the fastest is reported)")
+    parser.add_argument("--uncertainty", choices=sorted(DECLARED), default=None,
+                        help="table (b) only, for the shield of a declared uncertainty of the falsification's "
+                             "sweep (benchmarks/falsify.py DECLARED)")
     args = parser.parse_args(argv)
+    if args.uncertainty is not None:
+        cfg = SliderConfig(uncertainty=DECLARED[args.uncertainty])
+        return {label: project_breakdown(f"{label}, {args.uncertainty}", in_view, args.calls, args.rounds, cfg)
+                for label, in_view in (("port in view", True), ("any heading", False))}
     out = {"vector": vector_breakdown(args.num_envs, args.steps, args.rounds)}
     for label, in_view in (("port in view", True), ("any heading", False)):
         out[label] = project_breakdown(label, in_view, args.calls, args.rounds)

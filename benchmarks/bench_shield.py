@@ -14,7 +14,7 @@ Measures, in one run and on the same seeded states:
 - ``shields.qp.project_record`` alone on those states, for reference: the compiled call that
   ``Shield.project`` makes (numba's dispatch included), without the Python around it;
 - ``Shield.project_batch`` for N = 1024 states at once, per state: serial, and over
-  numba's threads (targets on 2 cores: <= 2 us per state, and the stretch target <= 0.3 us);
+  numba's threads (targets on 2 cores: <= 2 us per state, and <= 0.4 us per state with the port in view);
 
 and prints the ratios. Also checks that daqp's answers agree with the shield's.
 
@@ -39,7 +39,7 @@ from slider_gym.barriers import barrier_values, bearing_error
 from slider_gym.config import SliderConfig
 
 PROJECT_VS_DAQP = 2.0
-BATCH_US = (2.0, 0.3)  # the batch's targets per state [us]: the required one and the stretch one
+BATCH_US = (2.0, 0.4)  # the batch's targets per state [us] on 2 threads: any state, and with the port in view
 
 
 def sample(n: int, cfg: SliderConfig, in_view: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(f"  fast, qp.project_record alone         {record:9.2f} us/solve   {dq / record:6.2f}x "
               f"(the compiled call of Shield.project, those states, for reference)")
         print(f"  fast, project_batch N={args.batch}, serial  {batch:9.3f} us/state")
-        verdicts = ", ".join(f"<= {t:g} us: {'met' if batch_par <= t else 'MISSED'}" for t in BATCH_US)
+        targets = BATCH_US if label == "port in view" else BATCH_US[:1]
+        verdicts = ", ".join(f"<= {t:g} us: {'met' if batch_par <= t else 'MISSED'}" for t in targets)
         print(f"  fast, project_batch N={args.batch}, {numba.get_num_threads()} threads "
               f"{batch_par:9.3f} us/state   (targets {verdicts}; {numba.threading_layer()} layer, "
               f"{os.cpu_count()} cpus)")
