@@ -86,10 +86,9 @@ def _shield_hook(i, up, u, envs, sh, work):
     return kernels.OK
 
 
-N_SHIELD_WORK = kernels.N_WORK + qp.N_PROJ_WORK + qp.N_PROJ_IWORK + (qp.N_PROJ_BWORK + 7) // 8
-"""Floats of one chunk's scratch (:func:`_shielded_chunk`): the loop's floats then the projection's, then room
-for the projection's integers and bools, viewed as those types."""
-_N_FLOAT_WORK = kernels.N_WORK + qp.N_PROJ_WORK
+N_SHIELD_WORK = kernels.N_WORK + qp.N_PACKED_WORK
+"""Floats of one chunk's scratch (:func:`_shielded_chunk`): the loop's floats, then a checked projection's block
+(:func:`shields.qp.split_work`), so that the loop's and the projection's floats are contiguous."""
 
 
 @kernel
@@ -103,8 +102,8 @@ def _shielded_chunk(first, stop, step, envs, res, sh):
     ``first .. stop - 1``, with one scratch on the stack (the loop's and the projection's floats, the
     projection's integers and bools)."""
     w = stack_array(N_SHIELD_WORK)
-    wb = w[_N_FLOAT_WORK + qp.N_PROJ_IWORK:].view(np.bool_)
-    work = (w[:_N_FLOAT_WORK], w[_N_FLOAT_WORK:_N_FLOAT_WORK + qp.N_PROJ_IWORK].view(np.int64), wb[:qp.N_PROJ_BWORK])
+    _, wi, wb, _ = qp.split_work(w[kernels.N_WORK:])
+    work = (w[:kernels.N_WORK + qp.N_PROJ_WORK], wi, wb)
     kernels.run_range(first, stop, step, envs, res, sh, _shielded_env, work)
 
 

@@ -25,9 +25,19 @@ INPUT_BAD_STATE, INPUT_BAD_ACTION, INPUT_BAD_PORT = -1, -2, -3
 than the parameters' station bound (nothing is solved)."""
 
 
-N_BATCH_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 7) // 8
-"""Floats of one batch chunk's scratch (:func:`_project_range`): the projection's floats, then room for its
-integers and bools, viewed as those types."""
+N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
+"""Floats of one checked call's scratch (:func:`split_work`): the projection's floats, then room for its
+integers and its bools (and the active rows), viewed as those types, in one block on the stack."""
+
+
+@njit(cache=True, inline="always")
+def split_work(w):
+    """``(wf, wi, wb, active)``: float64, int64 and bool views (``N_PROJ_WORK``, ``N_PROJ_IWORK``,
+    ``N_PROJ_BWORK``, 3) of one float64 block ``w`` of ``N_PACKED_WORK``. Taken inside a kernel, where a view
+    costs no reference counting (the batch's chunks, the checked calls, the shielded vector env's chunks)."""
+    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)
+    return (w[:N_PROJ_WORK], w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64), wb[:N_PROJ_BWORK],
+            wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
 
 
 @kernel
@@ -35,10 +45,7 @@ def _project_range(first, stop, states, ports, u_ps, thetas, sp, memories, res, 
     """The projections of states ``first .. stop - 1`` of :func:`project_batch`'s arrays, with one scratch on the
     stack: the body of both batch drivers, compiled without reference counting (a parallel region calls it once
     per chunk, where it would count every array view at each state's call)."""
-    w = stack_array(N_BATCH_WORK)
-    wf = w[:N_PROJ_WORK]
-    wi = w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64)
-    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)[:N_PROJ_BWORK]
+    wf, wi, wb, _ = split_work(stack_array(N_PACKED_WORK))
     for n in range(first, stop):
         st, md = project_one_work(states[n], ports[n], u_ps[n], thetas[n], sp, memories[n], res[n], active[n], wf,
                                   wi, wb)
@@ -69,21 +76,6 @@ def project_batch_parallel(states, ports, u_ps, thetas, sp, memories, res, activ
                        res, active, out_status, out_mode)
 
 
-N_PACKED_WORK = N_PROJ_WORK + N_PROJ_IWORK + (N_PROJ_BWORK + 3 + 7) // 8
-"""Floats of one checked call's scratch (:func:`_split_work`): the projection's floats, then room for its
-integers and its bools (and the active rows), viewed as those types, in one block on the stack."""
-
-
-@njit(cache=True, inline="always")
-def _split_work(w):
-    """``(wf, wi, wb, active)``: float64, int64 and bool views (``N_PROJ_WORK``, ``N_PROJ_IWORK``,
-    ``N_PROJ_BWORK``, 3) of one float64 block ``w`` of ``N_PACKED_WORK``. Taken inside the kernels below, where
-    a view costs no reference counting."""
-    wb = w[N_PROJ_WORK + N_PROJ_IWORK:].view(np.bool_)
-    return (w[:N_PROJ_WORK], w[N_PROJ_WORK:N_PROJ_WORK + N_PROJ_IWORK].view(np.int64), wb[:N_PROJ_BWORK],
-            wb[N_PROJ_BWORK:N_PROJ_BWORK + 3])
-
-
 @kernel
 def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
     """:func:`project_packed` on the caller's scratch ``w`` (``N_PACKED_WORK``; its own active rows unused): the
@@ -98,7 +90,7 @@ def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
             return INPUT_BAD_ACTION, KEEPOUT, False
     if not port_ok(port, sp):
         return INPUT_BAD_PORT, KEEPOUT, False
-    wf, wi, wb, _ = _split_work(w)
+    wf, wi, wb, _ = split_work(w)
     status, mode = project_one_work(state, port, up, tv, sp, memory, res, active, wf, wi, wb)
     return status, mode, set_correction(res)
 
@@ -106,7 +98,7 @@ def _project_checked(state, port, u_p, tv, sp, memory, res, active, w):
 @kernel
 def _record_checked(state, port, u_p, tv, sp, memory, res, w):
     """:func:`project_record` on the caller's scratch ``w`` (``N_PACKED_WORK``)."""
-    active = _split_work(w)[3]
+    active = split_work(w)[3]
     status, mode, _ = _project_checked(state, port, u_p, tv, sp, memory, res, active, w)
     if status >= 0:
         act = result_active(res)

@@ -226,16 +226,12 @@ can exist where the certificate holds."""
 
 
 @kernel
-def _farkas_gap(A, b, box, y0, y1, y2):
+def _farkas_gap(A, b, box, big, y0, y1, y2):
     """For weights ``y >= 0`` (summing to 1) on rows 0-2 of ``A u >= b`` (:func:`normalized_rows_work`'s
     system): ``y . b`` less the most ``y . (A u)`` can be over the box, less the margin (positive: no u in the
-    box satisfies the three rows)."""
+    box satisfies the three rows). ``big`` bounds ``|u|`` and the box's bounds (:func:`rows_infeasible`)."""
     gap = y0 * b[0] + y1 * b[1] + y2 * b[2]
     scale = y0 * max(1.0, abs(b[0])) + y1 * max(1.0, abs(b[1])) + y2 * max(1.0, abs(b[2]))
-    big = 1.0
-    for j in range(3):
-        big = max(big, abs(box[j]), abs(box[3 + j]))
-    big *= 2.0  # bounds |u| (<= sqrt(3) x the box's largest bound) and a box bound, for the solver's tolerance
     reach = 0.0
     for j in range(3):
         c = y0 * A[0, j] + y1 * A[1, j] + y2 * A[2, j]
@@ -257,8 +253,12 @@ def rows_infeasible(A, b, box):
     margin makes it sound against the solver it saves: a point that the solver accepts (each of the nine rows
     within ``CERT_TOL`` of holding, relative to ``max(1, |b_i|, |u|)``) bounds the gap at every y by less than
     the margin, so where the certificate holds the solver's table would find no set."""
+    big = 1.0
+    for j in range(3):
+        big = max(big, abs(box[j]), abs(box[3 + j]))
+    big *= 2.0  # bounds |u| (<= sqrt(3) x the box's largest bound) and a box bound, for the solver's tolerance
     for i in range(3):
-        if _farkas_gap(A, b, box, 1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0) > 0.0:
+        if _farkas_gap(A, b, box, big, 1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0) > 0.0:
             return True
     for p in range(3):
         for q in range(p + 1, 3):
@@ -272,7 +272,7 @@ def rows_infeasible(A, b, box):
                 y0 = 1.0 - t if p == 0 else 0.0
                 y1 = t if q == 1 else (1.0 - t if p == 1 else 0.0)
                 y2 = t if q == 2 else 0.0
-                if _farkas_gap(A, b, box, y0, y1, y2) > 0.0:
+                if _farkas_gap(A, b, box, big, y0, y1, y2) > 0.0:
                     return True
     for j in range(3):
         for k in range(j + 1, 3):
@@ -286,7 +286,7 @@ def rows_infeasible(A, b, box):
             y0, y1, y2 = y0 / total, y1 / total, y2 / total
             if y0 < 0.0 or y1 < 0.0 or y2 < 0.0:
                 continue
-            if _farkas_gap(A, b, box, y0, y1, y2) > 0.0:
+            if _farkas_gap(A, b, box, big, y0, y1, y2) > 0.0:
                 return True
     return False
 
