@@ -9,7 +9,7 @@ Two tables, each a time split into parts that add up (the last line of each is w
     the projections (``qp.project_batch`` at the same estimates, ports, actions and memories, the finite-time
     lock mode) split as in (b), and the hook's own copies;
 (b) one ``Shield.project`` call (port in view, and any heading, as ``benchmarks/bench_shield.py`` samples
-    them): the Python wrapper, numba's dispatch of ``qp.project_record``, and the compiled projection split
+    them): the Python wrapper, the call of its compiled entry (``qp.project_record_copy``), and the compiled projection split
     into its parts: the mode rows (keep-out, keep-out at the other half-angle, capture), their
     normalisation, the hard QPs, the relaxed QPs (stage 1, stage 2, the polish), each QP's enumeration and
     its certificate recheck, and the ladder's own work (scratch, lock certificates, slacks, memory).
@@ -36,7 +36,7 @@ from collections import Counter, defaultdict
 
 import gymnasium as gym
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from bench_shield import sample
@@ -48,6 +48,7 @@ from shields.qp.active_set import (PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5,
 from shields.qp.active_set import _evaluate_set
 from shields.qp.relaxed import _polish_stage2, _solve_mode
 from shields.qp.rows import mode_rows_work, normalized_rows_work
+from slider_gym.jit import entry_point
 from slider_gym import kernels
 from slider_gym import vector as slider_vector
 from slider_gym.config import SliderConfig
@@ -129,7 +130,7 @@ def replay_recheck(A, b, u, lock_rows, ex):
 
 @njit(cache=True)
 def noop7(state, port, u_p, tv, sp, memory, res):
-    """A compiled function with ``qp.project_record``'s arguments that does nothing: numba's dispatch alone."""
+    """A compiled function with ``qp.project_record``'s arguments that does nothing: the call alone."""
     return 0, 0
 
 
@@ -378,8 +379,11 @@ def project_breakdown(label: str, in_view: bool, calls: int, rounds: int, cfg: S
     t_project = per_call_ns(shield.project, args, rounds)
     buf = np.empty(qp.N_RES)
     pt = margins.NO_PORT
-    t_record = per_call_ns(lambda xi, ui: qp.project_record(xi, pt, ui, tv, sp, 0, buf), args, rounds)
-    t_noop = per_call_ns(lambda xi, ui: noop7(xi, pt, ui, tv, sp, 0, buf), args, rounds)
+    record_entry = shield._record64  # the compiled entry Shield.project calls (slider_gym.jit.entry_point)
+    noop_entry = entry_point(noop7, qp.RECORD_COPY_TYPES[types.float64])
+    t_record = per_call_ns(lambda xi, ui: record_entry(xi, pt, ui, tv, sp, 0, buf), args, rounds)
+    t_noop = per_call_ns(lambda xi, ui: noop_entry(xi, pt, ui, tv, sp, 0, buf), args, rounds)
+    t_noop_dispatch = per_call_ns(lambda xi, ui: noop7(xi, pt, ui, tv, sp, 0, buf), args, rounds)
     t_lambda = per_call_ns(lambda xi, ui: None, args, rounds)  # the lambda's own call, to take off the two above
     t_empty = per_call_ns(lambda xi, ui: np.empty(qp.N_RES), args, rounds) - t_lambda
     from shields.shield import ShieldResult
@@ -393,9 +397,10 @@ def project_breakdown(label: str, in_view: bool, calls: int, rounds: int, cfg: S
               "isinstance/shape/dtype checks, attribute lookups, solve_time/solve_count"),
              ("  Python: np.empty(N_RES) for the result", t_empty, ""),
              ("  Python: ShieldResult._of", t_result, ""),
-             ("  qp.project_record, per call", record, "the compiled call as Shield.project makes it"),
-             ("    numba dispatch (a no-op with the same 7 arguments)", dispatch, "argument unboxing, the tuple back"),
-             ("    project_record's own (active array, checks, correction)", record - dispatch - compiled, ""),
+             ("  qp.project_record_copy's entry, per call", record, "the compiled call as Shield.project makes it"),
+             ("    the entry's call (a no-op with the same 7 arguments)", dispatch,
+              f"argument unboxing, the tuple back (numba's dispatch would add {t_noop_dispatch - t_noop:.0f} ns)"),
+             ("    its own (the copies, active array, checks, correction)", record - dispatch - compiled, ""),
              ("    compiled projection, per state", compiled, "split below")]
     print_table(f"(b) one Shield.project call, {label}: statuses (optimal, relaxed, fallback) {fig['status']}",
                 table + rows[1:])

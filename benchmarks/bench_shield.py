@@ -11,8 +11,9 @@ Measures, in one run and on the same seeded states:
 - the ``fast`` backend through ``Shield.project`` per single call (input validation,
   the row construction, the modes and the result record included; target: >= 2x
   faster than daqp on the solve alone);
-- ``shields.qp.project_record`` alone on those states, for reference: the compiled call that
-  ``Shield.project`` makes (numba's dispatch included), without the Python around it;
+- the compiled call alone on those states, for reference (``shields.qp.project_record_copy`` through the
+  compiled entry ``Shield.project`` calls, ``slider_gym.jit.entry_point``): the compiled call that
+  ``Shield.project`` makes, without the Python around it;
 - ``Shield.project_batch`` for N = 1024 states at once, per state: serial, and over
   numba's threads (targets on 2 cores: <= 2 us per state, and <= 0.4 us per state with the port in view);
 
@@ -127,7 +128,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         single = per_call_us(fast.project, list(zip(x[:m], u[:m])))
         # the compiled call alone (what Shield.project makes, without the Python around it), for reference
         buf, sp, tv = np.empty(qp.N_RES), fast.params, cfg.theta_v
-        record = per_call_us(lambda xi, ui: qp.project_record(xi, margins.NO_PORT, ui, tv, sp, 0, buf),
+        entry = fast._record64
+        record = per_call_us(lambda xi, ui: entry(xi, margins.NO_PORT, ui, tv, sp, 0, buf),
                              [(x[i], u[i]) for i in same_qp])
         xb, ub = x[: args.batch], u[: args.batch]
         serial, par = [], []
@@ -146,7 +148,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
               f"faster than daqp (target >= {PROJECT_VS_DAQP:g}x: {'met' if dq / single_same >= PROJECT_VS_DAQP else 'MISSED'})"
               f"   {cvx / single_same:5.0f}x faster than cvxpy")
         print(f"  fast, Shield.project, every state     {single:9.2f} us/solve")
-        print(f"  fast, qp.project_record alone         {record:9.2f} us/solve   {dq / record:6.2f}x "
+        print(f"  fast, the compiled call alone         {record:9.2f} us/solve   {dq / record:6.2f}x "
               f"(the compiled call of Shield.project, those states, for reference)")
         print(f"  fast, project_batch N={args.batch}, serial  {batch:9.3f} us/state")
         targets = BATCH_US if label == "port in view" else BATCH_US[:1]

@@ -14,16 +14,19 @@ fallback ladder), chosen by name:
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
+from numba import types
 
 from shields import margins, qp
 from shields.certify import certify
 from slider_gym.config import SliderConfig
+from slider_gym.jit import entry_point
 
 BACKENDS = ("fast", "cvxpy")
 
@@ -186,7 +189,14 @@ _clock = time.perf_counter
 _AT = qp.RESULT  # where each field of a result record is
 # Shield.project's globals, looked up once here: a lookup of a module's attribute costs as much per call as a
 # line of the method
-_empty, _N_RES, _MEM_ALL, _NO_PORT, _project_record = np.empty, qp.N_RES, qp.MEM_ALL, margins.NO_PORT, qp.project_record
+_empty, _N_RES, _MEM_ALL, _NO_PORT = np.empty, qp.N_RES, qp.MEM_ALL, margins.NO_PORT
+
+
+@functools.cache
+def _record_entries() -> tuple[Callable, Callable]:
+    """:func:`shields.qp.project_record_copy`'s compiled entries for a float64 and a float32 action (compiled, or
+    loaded from numba's cache, at the first fast shield)."""
+    return tuple(entry_point(qp.project_record_copy, qp.RECORD_COPY_TYPES[t]) for t in (types.float64, types.float32))
 
 
 def _memory(memory) -> int:
@@ -280,6 +290,10 @@ class Shield:
         self.backend = backend
         self.params = margins.shield_params(config)
         self._cvx = _CvxpyQP(config, self.params, solver_options or {}) if backend == "cvxpy" else None
+        # project()'s compiled calls, without numba's dispatch: their argument types are exactly those project()
+        # passes (checked there: float64 one-dimensional state and port of any strides, the action float64 or
+        # float32), so they need no lookup per call (slider_gym.jit.entry_point)
+        self._record64, self._record32 = _record_entries() if backend == "fast" else (None, None)
         self.solve_count = 0
         self.solve_time = 0.0  # total wall-clock seconds spent in project() and project_batch()
 
@@ -320,9 +334,11 @@ class Shield:
             x = state  # the compiled call takes it as it is (and checks that it is finite)
         else:
             x = _check("state", state, (6,))
-        if type(u_policy) is _NDARRAY and u_policy.shape == _SHAPE3 and (u_policy.dtype is _F64
-                                                                        or u_policy.dtype is _F32):
-            up = u_policy  # float32 is converted exactly in the compiled call
+        record = self._record64  # the compiled call's entry for a float64 action
+        if type(u_policy) is _NDARRAY and u_policy.shape == _SHAPE3 and u_policy.dtype is _F64:
+            up = u_policy
+        elif type(u_policy) is _NDARRAY and u_policy.shape == _SHAPE3 and u_policy.dtype is _F32:
+            up, record = u_policy, self._record32  # float32 is converted exactly in the compiled call
         else:
             up = _check("u_policy", u_policy, (3,))
         if port is None:
@@ -338,7 +354,7 @@ class Shield:
         res = _empty(_N_RES)
         if self._cvx is None:
             t0 = _clock()
-            status, mode = _project_record(x, pt, up, tv, self.params, mem, res)
+            status, mode = record(x, pt, up, tv, self.params, mem, res)
             self.solve_time += _clock() - t0
             self.solve_count += 1
             if status < 0:  # a bad input: the checks name it

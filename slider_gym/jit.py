@@ -25,7 +25,7 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
 
-__all__ = ["NRT_FREE", "kernel", "stack_array"]
+__all__ = ["NRT_FREE", "entry_point", "kernel", "stack_array"]
 
 
 def _nrt_option_known() -> bool:
@@ -54,6 +54,27 @@ def kernel(fn):
     if NRT_FREE:
         return njit(cache=True, _nrt=False)(fn)
     return njit(cache=True)(fn)  # pragma: no cover - see NRT_FREE
+
+
+def entry_point(dispatcher, signature: tuple):
+    """The compiled function of ``dispatcher`` (a numba ``njit`` function) for the argument types ``signature``,
+    called without numba's dispatch: ``dispatcher.compile(signature)`` (from the disk cache where it is there),
+    whose return is the compiled code's own Python entry.
+
+    Why: the dispatcher finds the types of every argument and looks the specialization up at each call, about a
+    third of a call's cost with seven arguments (``benchmarks/bench_breakdown.py``, "numba dispatch"). The entry
+    skips that, and so it does not check the types: an argument of another dtype, of another number of dimensions
+    or of non-native byte order is misread, not refused. Call it only with arguments checked to have exactly the
+    types of ``signature``. An array type of layout ``"A"`` reads any strides.
+
+    Where the installed numba's ``compile`` returns no callable, this returns ``dispatcher`` itself (the same
+    answers, with the dispatch's cost).
+    """
+    try:
+        entry = dispatcher.compile(signature)
+    except (AttributeError, TypeError):  # pragma: no cover - a numba whose dispatchers compile otherwise
+        return dispatcher
+    return entry if callable(entry) else dispatcher  # pragma: no branch
 
 
 @intrinsic

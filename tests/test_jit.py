@@ -68,3 +68,18 @@ def test_stack_array_is_scratch_a_kernel_takes_without_allocating():
     assert out.tolist() == [3.0 * sum(range(32)), 49.0]
     with pytest.raises(TypingError):
         jit.kernel(lambda n: jit.stack_array(n).shape[0])(5)
+
+
+def test_an_entry_point_is_the_compiled_function_without_the_dispatch():
+    """jit.entry_point gives a callable other than the dispatcher (numba's compile returns its entry) that computes
+    what the dispatcher does, for the types it was asked for (strided arrays with layout "A")."""
+    from numba import njit, types
+
+    @njit
+    def weighted(x, w):
+        return (x * w).sum(), x.shape[0]
+
+    entry = jit.entry_point(weighted, (types.float64[:], types.float64))
+    assert entry is not weighted and callable(entry)
+    x = np.arange(10.0)[::3]
+    assert entry(x, 0.5) == weighted(x, 0.5) == (9.0, 4)

@@ -96,7 +96,8 @@ def test_both_backends_take_the_ladders_decisions(monkeypatch):
 @pytest.mark.slow
 def test_the_compiled_ladder_is_loaded_from_the_cache_by_a_second_process(tmp_path):
     """numba caches a kernel whose callee (the ladder) is inlined with the solve as an argument: a second
-    process with the same cache directory loads project_one_work rather than compiling it."""
+    process with the same cache directory loads project_one_work, and Shield's compiled entries, rather than
+    compiling them."""
     code = ("import numpy as np\n"
             "from shields import Shield, qp\n"
             "from shields import margins\n"
@@ -105,14 +106,15 @@ def test_the_compiled_ladder_is_loaded_from_the_cache_by_a_second_process(tmp_pa
             "sp = margins.shield_params(Shield().config)\n"
             "qp.project_one_work(x, margins.NO_PORT, up, qp.AUTO_LOCK, sp, 0, res, act, *qp.new_work())\n"
             "Shield().project(x, up)\n"
-            "print(len(qp.project_one_work.stats.cache_hits), len(qp.project_record.stats.cache_hits))\n")
+            "print(len(qp.project_one_work.stats.cache_hits), len(qp.project_record_copy.stats.cache_hits))\n")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
     first = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                            check=True)
     second = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                             check=True)
     assert first.stdout.split() == ["0", "0"]  # a fresh cache: compiled
-    assert second.stdout.split() == ["1", "1"], second.stdout + second.stderr
+    # Shield's entries: project_record_copy for a float64 and a float32 action, both loaded
+    assert second.stdout.split() == ["1", "2"], second.stdout + second.stderr
 
 
 def test_no_function_in_the_qp_package_takes_more_than_12_parameters():

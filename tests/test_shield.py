@@ -941,6 +941,41 @@ def test_project_packed_on_its_stack_scratch_equals_project_one_work_on_fresh_sc
         assert {m for s, m in seen if s >= 0} == {qp.KEEPOUT, qp.CAPTURE}, seen
 
 
+def test_project_through_its_compiled_entry_equals_project_record_for_every_input_layout():
+    """Shield.project calls its compiled entry without numba's dispatch (slider_gym.jit.entry_point), whose
+    arguments are not type-checked: every array layout a caller may pass gives project_record's record bit for
+    bit (strided, read-only, float32, big-endian, lists), and a wrong shape is still refused by name."""
+    rng = np.random.default_rng(22)
+    cfg = CFG.replace(station_motion="random")
+    shield, sp = Shield(cfg), margins.shield_params(cfg)
+    assert shield._record64 is not qp.project_record_copy  # the entry, not the dispatcher, under this numba
+    states = _random_states(rng, 300, vmax=2.0, wmax=2.0, outside=False)
+    ups = rng.uniform(-1.0, 1.0, (300, 3))
+    for i in range(300):
+        port = np.zeros(4)
+        port[:2], port[2:] = rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.7, 0.7, 2) * cfg.station_speed
+        memory = int(rng.integers(0, qp.MEM_ALL + 1))
+        up = ups[i].astype(np.float32) if i % 2 else ups[i]
+        want = np.full(qp.N_RES, np.nan)
+        code = qp.project_record(states[i], port, up, TV, sp, memory, want)
+        wide, wide_up = np.zeros((2, 12)), np.zeros(12, up.dtype)  # strided views of the same numbers
+        wide[0, ::2], wide[1, 1:9:2], wide_up[::4] = states[i], port, up
+        strided = (wide[0, ::2], wide[1, 1:9:2], wide_up[::4])
+        frozen = [v.copy() for v in (states[i], port, up)]
+        for v in frozen:
+            v.flags.writeable = False
+        swapped = [v.astype(v.dtype.newbyteorder(">")) for v in (states[i], port, up)]
+        listed = [v.tolist() for v in (states[i], port, up)]
+        for x, pt, u in ((states[i], port, up), strided, frozen, swapped, listed):
+            got = shield.project(x, u, theta_v=TV, memory=memory, port=pt)
+            assert (qp.STATUS_NAMES[code[0]], qp.MODE_NAMES[code[1]]) == (got.status, got.mode), i
+            assert got._res.tobytes() == want.tobytes(), i
+    with pytest.raises(ValueError, match="state must have shape"):
+        shield.project(states[:1], ups[0], port=np.zeros(4))
+    with pytest.raises(ValueError, match="u_policy must have shape"):
+        shield.project(states[0], ups[:2, :2].ravel()[:2], port=np.zeros(4))
+
+
 def test_project_batch_cvxpy_backend_matches_fast():
     rng = np.random.default_rng(13)
     states = _random_states(rng, 40)

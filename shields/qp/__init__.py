@@ -28,7 +28,8 @@ from shields.qp.active_set import (CERT_TOL, DUAL_TOL, EXACT_EXPONENT, N_CONSTRA
                                    PIVOT_TOL, PRIMAL_TOL, SETS_3, SETS_5, SIZES_3, SIZES_5, rows_hold, rows_hold_work,
                                    solve_enumerated, solve_enumerated_work)
 from shields.qp.batch import (BATCH_CHUNK, INPUT_BAD_ACTION, INPUT_BAD_PORT, INPUT_BAD_STATE, N_PACKED_WORK,
-                              project_batch, project_batch_parallel, project_packed, project_record, split_work)
+                              RECORD_COPY_TYPES, project_batch, project_batch_parallel, project_packed, project_record,
+                              project_record_copy, split_work)
 from shields.qp.exact import all_finite, norm3
 from shields.qp.ladder import (AUTO_LOCK, FALLBACK, MEM_ALL, MEM_CAPTURE, MEM_KEEPOUT, MEM_LOCK, N_OUTB, N_PROJ_BWORK,
                                N_PROJ_IWORK, N_PROJ_WORK, N_RES, OB_B1, OB_B2, OB_B3, OB_LOCK_CERT, OB_MEMORY, OB_TV,
@@ -45,12 +46,13 @@ __all__ = [
     "INPUT_BAD_ACTION", "INPUT_BAD_PORT", "INPUT_BAD_STATE", "KEEPOUT", "MEM_ALL", "MEM_CAPTURE", "MEM_KEEPOUT",
     "MEM_LOCK", "MODE_NAMES", "N_CONSTRAINTS", "N_ENUM_IWORK", "N_ENUM_WORK", "N_MODE_ROWS", "N_OUTB",
     "N_PACKED_WORK", "N_PROJ_BWORK", "N_PROJ_IWORK", "N_PROJ_WORK", "N_QP_BWORK", "N_QP_IWORK", "N_QP_WORK", "N_RES", "N_ROW_VALUES", "N_ROW_WORK",
-    "OB_B1", "OB_B2", "OB_B3", "OB_LOCK_CERT", "OB_MEMORY", "OB_TV", "OPTIMAL", "PIVOT_TOL", "PRIMAL_TOL", "RELAXED",
+    "OB_B1", "OB_B2", "OB_B3", "OB_LOCK_CERT", "OB_MEMORY", "OB_TV", "OPTIMAL", "PIVOT_TOL", "PRIMAL_TOL",
+    "RECORD_COPY_TYPES", "RELAXED",
     "RESULT", "ResultIndex", "SETS_3", "SETS_5", "SIZES_3", "SIZES_5", "STATUS_NAMES",
     "all_finite", "fallback_action", "ladder", "lock_certified", "mode_box", "mode_rows", "mode_rows_work",
     "moved_rows_in_band", "new_work", "norm3", "normalized_rows", "normalized_rows_work", "port_ok", "project_batch",
     "project_batch_parallel", "project_one", "project_one_work", "project_packed",
-    "project_record", "record_columns", "result_active", "result_b_block", "result_fields", "result_lock_certified",
+    "project_record", "project_record_copy", "record_columns", "result_active", "result_b_block", "result_fields", "result_lock_certified",
     "result_memory", "result_u", "result_u_policy",
     "row_reachable", "row_violation", "rows_hold", "rows_hold_work", "set_correction", "solve_enumerated",
     "solve_enumerated_work", "split_rows", "split_values", "split_work",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
 
 from shields.qp.ladder import (N_PROJ_BWORK, N_PROJ_IWORK, N_PROJ_WORK, project_one_work,
                                result_active, result_u_policy, set_correction)
@@ -124,6 +124,34 @@ def project_packed(state, port, u_p, tv, sp, memory, res, active):
     No allocation: its scratch is on the stack (:func:`slider_gym.jit.stack_array`).
     """
     return _project_checked(state, port, u_p, tv, sp, memory, res, active, stack_array(N_PACKED_WORK))
+
+
+N_COPY_WORK = N_PACKED_WORK + 13
+""":func:`project_record_copy`'s scratch: a checked call's, then the copies of the state, the port and the action."""
+
+
+@kernel
+def project_record_copy(state, port, u_p, tv, sp, memory, res):
+    """:func:`project_record` on copies of ``state``, ``port`` and ``u_p`` (made on the stack, ``u_p`` as float64):
+    the same answers, for inputs of any strides. :class:`shields.Shield` calls it through its compiled entry
+    (:func:`slider_gym.jit.entry_point`, with the strided array types of :data:`RECORD_COPY_TYPES`), so that only
+    this copy, not the projection, is compiled for those types."""
+    w = stack_array(N_COPY_WORK)
+    x, pt, up = w[N_PACKED_WORK:N_PACKED_WORK + 6], w[N_PACKED_WORK + 6:N_PACKED_WORK + 10], w[N_PACKED_WORK + 10:]
+    for j in range(6):
+        x[j] = state[j]
+    for j in range(4):
+        pt[j] = port[j]
+    for j in range(3):
+        up[j] = u_p[j]
+    return _record_checked(x, pt, up, tv, sp, memory, res, w[:N_PACKED_WORK])
+
+
+RECORD_COPY_TYPES = {dtype: (types.float64[:], types.float64[:], dtype[:], types.float64, types.float64[::1],
+                             types.int64, types.float64[::1]) for dtype in (types.float64, types.float32)}
+"""The argument types of :func:`project_record_copy`'s compiled entries, by ``u_p``'s dtype: ``state``, ``port``
+and ``u_p`` one-dimensional of any strides (``state`` and ``port`` float64), the parameters and the record
+contiguous float64, the half-angle a float and the memory an integer."""
 
 
 @kernel
