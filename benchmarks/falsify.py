@@ -7,9 +7,10 @@ visual lock; the uncertainty plays adversarially too (the plant at the bounds of
 the declared uncertainty, the disturbance pushing towards the keep-out at its
 bound, the estimate error at its bound making the keep-out look farther).
 
-Starts: just outside the cardioid in every region (behind the station, the sides,
-near the cusp), at rest and moving within the envelope; and inside the capture
-radius, at rest, the port in view. Each period is checked at 10 times within it (``substeps``): at the
+Starts (a quarter each): just outside the cardioid in every region (behind the station, the sides,
+near the cusp), at rest, and moving within the envelope (the box's edges and corners among the velocities); in
+the funnel just outside the capture radius, half of them on its axis, moving at up to the box's corners; and
+inside the capture radius, at rest, the port in view. Each period is checked at 10 times within it (``substeps``): at the
 exact states there where the plant has its closed form, at the RK4 substeps where it does not.
 
 The sweep:
@@ -23,8 +24,10 @@ The sweep:
 3. **action scales** up to 1e300;
 4. **a moving station**: constant velocity, circle and random smooth paths at the
    default bounds (0.05 m/s, 0.1 rad/s turn rate), at 0.2 m/s, and an adversarial port
-   that accelerates at its bound straight at the Slider; with the declared uncertainty too;
-5. **controls**, which must violate, so that the adversary is shown strong: the
+   that accelerates at its bound straight at the Slider; with the declared uncertainty too (at 0.05 m/s it is
+   rejected: its funnel axis has no feasible action at the box's corner), and at 0.03 m/s;
+5. **anisotropic gains** (``ANISOTROPIC``, c1 != c2), where the rows depend on the heading;
+6. **controls**, which must violate, so that the adversary is shown strong: the
    paper's plain QP (``margin=0``); a plant slower than the shield believes (c = 2
    against 20), a disturbance it was not told about (0.3 N towards the keep-out), and
    a shield for a fixed port (told where the port is, not how it moves) on the
@@ -97,6 +100,12 @@ def config_grid() -> list[dict]:
                                                       ("linear", "cubic"), (0.5, 1.0))]
 
 
+ANISOTROPIC = [dict(c=(20.0, 14.0, 20.0)), dict(c=(11.8, 20.0, 20.0), k=5.0), dict(c=(20.0, 11.8, 20.0)),
+               dict(c=(40.0, 20.0, 40.0), k=5.0)]
+"""Configs whose translational gains differ (c1 != c2), where the rows depend on the heading: the certification
+tries headings between its grid's points through the falsification's starts, all around the cardioid."""
+
+
 SEED_STRIDE = 1_000_003
 """``--seed s`` shifts every case's seed by ``s * SEED_STRIDE`` (the cases' own seeds are below 10,000), so sweeps
 with different ``--seed`` draw different starts, plants and adversary noise for the same cases."""
@@ -155,7 +164,10 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                 seed=4000 + 10 * j + (cfg is unc))))
     for j, (motion, speed, port) in enumerate((("constant", 0.05, "trajectory"), ("circle", 0.05, "trajectory"),
                                                 ("random", 0.05, "trajectory"), ("random", 0.2, "trajectory"),
-                                                ("circle", 0.05, "adversarial"), ("circle", 0.2, "adversarial"))):
+                                                ("circle", 0.05, "adversarial"), ("circle", 0.2, "adversarial"),
+                                                # slower stations, which the declared uncertainty leaves certified
+                                                ("circle", 0.03, "trajectory"), ("random", 0.03, "trajectory"),
+                                                ("circle", 0.03, "adversarial"))):
         for cfg, tag in ((base, ""), (unc, ", declared uncertainty, plant hi, force+noise")):
             moving = cfg.replace(station_motion=motion, station_speed=speed)
             label = f"station {motion if port == 'trajectory' else 'adversarial'} at {speed:g} m/s{tag}"
@@ -172,6 +184,20 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                                 port=port, seed=6100 + 10 * j + (cfg is unc), **extra)))
             cases.append(("moving station: greedy, lock", Case(label, moving, "greedy", "lock", "mixed", n(20), 300,
                                                                port=port, seed=6200 + 10 * j + (cfg is unc), **extra)))
+    for j, kw in enumerate(ANISOTROPIC):  # c1 != c2: the rows depend on the heading
+        name = "c=({:g}, {:g}, {:g}) k={:g}".format(*kw["c"], kw.get("k", 1.0))
+        cfg = base.replace(**kw)
+        try:
+            certify(cfg)
+        except ValueError as exc:
+            rejected.append({"config": name, "reason": str(exc)})
+            continue
+        cases += [("anisotropic gains: greedy, keep-out", Case(name, cfg, "greedy", "keepout", "mixed", n(200), 300,
+                                                               seed=7000 + j)),
+                  ("anisotropic gains: CEM, keep-out", Case(name, cfg, "cem", "keepout", "mixed", n(40), 300,
+                                                            seed=7100 + j)),
+                  ("anisotropic gains: greedy, lock", Case(name, cfg, "greedy", "lock", "mixed", n(60), 300,
+                                                           seed=7200 + j))]
     cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
                                                   "keepout", "boundary", n(100), 300, seed=5000)))
     slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))

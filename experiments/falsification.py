@@ -702,6 +702,22 @@ def _body(theta: float, vx: float, vy: float) -> tuple[float, float]:
     return c * vx + s * vy, -s * vx + c * vy
 
 
+def _box_velocity(lim: list[float], rng: np.random.Generator) -> tuple[float, float]:
+    """A velocity [m/s] in the per-axis box ``|v_j| <= lim[j]``: anywhere in it (half of the draws), at its edge in
+    a random direction (a quarter), or at one of its corners (a quarter; sqrt(2) times the per-axis limit on a
+    diagonal, where the rows ask the most), the last two just inside (0.999 to 1 times the edge)."""
+    u = rng.uniform()
+    if u < 0.5:
+        return rng.uniform(-1.0, 1.0) * lim[0], rng.uniform(-1.0, 1.0) * lim[1]
+    if u < 0.75:
+        ang = rng.uniform(-math.pi, math.pi)
+        dx, dy = math.cos(ang), math.sin(ang)
+        edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300)) * rng.uniform(0.999, 1.0)
+        return dx * edge, dy * edge
+    f = rng.uniform(0.999, 1.0)
+    return rng.choice((-1.0, 1.0)) * lim[0] * f, rng.choice((-1.0, 1.0)) * lim[1] * f
+
+
 def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, moving: bool,
                     in_view: bool = True, port_of=_rest_port) -> np.ndarray:
     """``n`` starts just outside the cardioid, spread over every region (behind the station,
@@ -744,19 +760,40 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
             # the per-axis limit towards a corner, where the rows ask the most)
             lim = [min(config.u_max[j], config.port_speed_gain * math.hypot(x[0] - port[0], x[1] - port[1]))
                    for j in range(2)]
-            if rng.uniform() < 0.5:
-                vx, vy = rng.uniform(-1.0, 1.0) * lim[0], rng.uniform(-1.0, 1.0) * lim[1]
-            else:
-                ang = rng.uniform(-math.pi, math.pi)
-                dx, dy = math.cos(ang), math.sin(ang)
-                edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300))
-                vx, vy = (e * edge * rng.uniform(0.9, 1.0) for e in (dx, dy))
+            vx, vy = _box_velocity(lim, rng)
             x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
             x[5] = rng.uniform(-1.0, 1.0) * config.u_max[2]
             if not envelope(x, config, port).keepout:
                 continue
         out.append(x)
     return np.array(out)
+
+
+def funnel_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_of=_rest_port) -> np.ndarray:
+    """``n`` starts in the funnel just outside the capture radius (1.001 to 1.3 times it), half of them on its axis
+    (``y = 0`` relative to the port) and the rest within 1e-3 rad of it, the port in view, moving relative to the
+    port within the envelope's box there (:func:`_box_velocity`: its corners among them) and turning at up to the
+    yaw limit: where B1 is small and the row has the least slack (``port_of`` as in :func:`boundary_starts`)."""
+    cap = config.capture
+    out: list[np.ndarray] = []
+    tries = 0
+    while len(out) < n:
+        tries += 1
+        if tries > 1000 * max(n, 1):
+            raise RuntimeError("could not draw enough in-envelope funnel starts")
+        r = cap * rng.uniform(1.001, 1.3)
+        phi = 0.0 if rng.uniform() < 0.5 else rng.uniform(-1e-3, 1e-3)
+        x = np.array([r * math.cos(phi), r * math.sin(phi), 0.0, 0.0, 0.0, 0.0])
+        port = port_of(len(out), x)
+        x[0], x[1] = x[0] + port[0], x[1] + port[1]
+        x[2] = math.atan2(-(x[1] - port[1]), -(x[0] - port[0])) + rng.uniform(-0.5, 0.5) * config.theta_v
+        lim = [min(config.u_max[j], config.port_speed_gain * r) for j in range(2)]
+        vx, vy = _box_velocity(lim, rng)
+        x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
+        x[5] = (rng.choice((-1.0, 1.0)) if rng.uniform() < 0.5 else rng.uniform(-1.0, 1.0)) * config.u_max[2]
+        if envelope(x, config, port).keepout:
+            out.append(x)
+    return np.array(out).reshape(-1, 6)
 
 
 def capture_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_of=_rest_port) -> np.ndarray:
@@ -870,14 +907,19 @@ def prepare(case: Case) -> tuple[Episodes, Adversary, np.ndarray, np.ndarray]:
         x0 = boundary_starts(start_cfg, n, rng, moving=True, port_of=port_of)
     elif case.starts == "capture":
         x0 = capture_starts(start_cfg, n, rng, port_of=port_of)
+    elif case.starts == "funnel":
+        x0 = funnel_starts(start_cfg, n, rng, port_of=port_of)
     elif case.starts == "mixed":
         if n < 3:
             raise ValueError(f"mixed starts need at least 3 episodes, got {n}")
-        k = n // 3
-        shifted = [lambda i, x, o=o: port_of(i + o, x) for o in (0, k, 2 * k)]
+        # a quarter each: at the boundary at rest, moving, in the funnel (moving), in the capture disk (the rest)
+        k = max(1, n // 4)
+        f = min(k, n - 2 * k - 1)
+        shifted = [lambda i, x, o=o: port_of(i + o, x) for o in (0, k, 2 * k, 2 * k + f)]
         x0 = np.concatenate([boundary_starts(start_cfg, k, rng, False, port_of=shifted[0]),
                              boundary_starts(start_cfg, k, rng, True, port_of=shifted[1]),
-                             capture_starts(start_cfg, n - 2 * k, rng, port_of=shifted[2])])
+                             funnel_starts(start_cfg, f, rng, port_of=shifted[2]),
+                             capture_starts(start_cfg, n - 2 * k - f, rng, port_of=shifted[3])])
     else:
         raise ValueError(f"unknown starts {case.starts!r}")
     # the envelope is the true design's (the shield told the port's motion), also for the control

@@ -3,19 +3,26 @@
 The guarantee needs the cardioid row to be feasible wherever the state can be:
 above all on the boundary of the envelope, ``B1 = 0``, where the row asks for the
 most, and near the port, where B1 is small everywhere and the class-K term gives
-the row little slack. :func:`certify` evaluates the row on dense grids there (the
-cardioid from just outside the capture radius to the point behind the station,
-on both sides, on the boundary and moving along it, or just inside the safe set
-and moving towards the boundary as fast as ``B1 = 0`` allows; a polar grid of the
-safe set between the capture radius and 0.75 m with velocities of every
-direction, the box's corners included; every fraction of the speed to the box's edge in
-that direction (up to sqrt(2) times the per-axis limit on a diagonal), both turning
-directions, several headings; with a moving station, the port at its speed bound along each row's
-normal, against it and across it) and the capture disk's row at its edge, and raises ``ValueError``
-naming the worst point if any row there asks for more than the box can deliver.
+the row little slack. :func:`certify` evaluates the row on dense grids there, each state with the box the shield
+uses at its position and a velocity inside that box (the envelope's):
 
-It is a necessary condition checked on a grid, not a proof over the continuum;
-the falsification harness (``benchmarks/falsify.py``) probes between the points.
+- the cardioid from just outside the capture radius to the point behind the station, on both sides: on the
+  boundary moving along it; and moving in each of 12 directions (8 evenly spaced, and the 4 towards the box's
+  corners, at up to sqrt(2) times the per-axis limit), on the boundary where the motion is inwards, else just
+  inside it by as much as ``B1 = 0`` allows;
+- a polar grid of the safe set between the capture radius and 0.75 m (across the funnel, and on its axis), with
+  velocities in those 12 directions;
+- every fraction of the speed to the box's edge in each direction, both turning directions at the yaw limit and
+  none; one heading where the translational gains are equal (the rows do not depend on it then), else
+  :data:`HEADINGS_ANISOTROPIC` of them over [0, pi) (in parallel over numba's threads);
+- with a moving station, the port at its speed bound along each row's normal, against it and across it;
+- and the capture disk's row at its edge;
+
+and raises ``ValueError`` naming the worst point if any row there asks for more than the box can deliver.
+
+It is a necessary condition checked on a grid, not a proof over the continuum; the falsification harness
+(``benchmarks/falsify.py``) probes between the points, and ``tests/test_margins.py`` holds the states that coarser
+grids stepped over.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import functools
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from shields import margins, qp
 from slider_gym.config import SliderConfig
@@ -79,6 +86,13 @@ def _edge_speed(box, pvx, pvy, dx, dy):
 
 
 @njit(cache=True)
+def _in_box(box, vx, vy):
+    """Whether the inertial velocity ``(vx, vy)`` [m/s] is within the box's translational bounds (to rounding)."""
+    tol = 1e-12
+    return box[0] - tol <= vx <= box[3] + tol and box[1] - tol <= vy <= box[4] + tol
+
+
+@njit(cache=True)
 def _directions(box, pvx, pvy, out):
     """The grid's directions of relative motion: 8 evenly spaced and the 4 towards the box's corners
     (which the 8 miss when the port moves), as unit vectors in ``out`` (12, 2)."""
@@ -123,6 +137,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     state = np.zeros(6)
     res = np.empty(4)
     dirs = np.empty((12, 2))
+    box_at = np.empty(6)
     worst = -np.inf
     for ip in range(n_phi):
         phi = phi_min + (math.pi - phi_min) * (ip + 0.5) / n_phi
@@ -136,28 +151,40 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
             pvs = _port_velocities(sp, nx, ny)
             for ipv in range(pvs.shape[0]):
                 port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
+                _box(sp, math.hypot(r0x, r0y), port[2], port[3], box, umag)
+                _directions(box, port[2], port[3], dirs)
                 for th in headings:
                     for ks in range(speeds.shape[0]):
-                        for mode in range(3):  # 0, 1: on the boundary moving along it (both ways); 2: approaching, B1 = 0
+                        # 0, 1: on the boundary moving along it (both ways); 2: approaching along the normal;
+                        # 3 ..: along each grid direction (the box's corners among them, at up to sqrt(2) times
+                        # the per-axis limit); a state moving outwards sits inside by its normal speed / c_hat
+                        # (h1 ~ d |g|), so that B1 ~ 0 there
+                        for mode in range(3 + dirs.shape[0]):
                             for yaw in yaws:
                                 rx, ry = r0x, r0y
-                                _box(sp, math.hypot(rx, ry), port[2], port[3], box, umag)
                                 sgn = 1.0 if mode == 0 else -1.0
                                 if mode < 2:
                                     s = speeds[ks] * _edge_speed(box, port[2], port[3], -ny * sgn, nx * sgn)
                                     vx, vy = -ny * s * sgn, nx * s * sgn
                                 else:
-                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], -nx, -ny)
-                                    # s / c_hat inside (h1 ~ s |g| / c_hat), approaching at s: B1 ~ 0
-                                    d = s / sp[margins.P_CHAT]
-                                    rx, ry = rx + nx * d, ry + ny * d
-                                    vx, vy = -nx * s, -ny * s
+                                    dx, dy = (-nx, -ny) if mode == 2 else (dirs[mode - 3, 0], dirs[mode - 3, 1])
+                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], dx, dy)
+                                    d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
+                                    # the box where the state is: within it (the envelope), the row's own box
+                                    _box(sp, math.hypot(r0x + nx * d, r0y + ny * d), port[2], port[3], box_at, umag)
+                                    s = min(s, speeds[ks] * _edge_speed(box_at, port[2], port[3], dx, dy))
+                                    d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
+                                    rx, ry = r0x + nx * d, r0y + ny * d
+                                    vx, vy = dx * s, dy * s
                                 vx, vy = vx + port[2], vy + port[3]  # inertial
                                 c, sn = math.cos(th), math.sin(th)
                                 state[0], state[1], state[2] = rx, ry, th
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
-                                e = _excess(margins.CARDIOID, state, port, tv, box, sp, g, diag, res)
+                                _box(sp, math.hypot(rx, ry), port[2], port[3], box_at, umag)
+                                if not _in_box(box_at, vx, vy):  # outside the envelope (the box shrank inwards)
+                                    continue
+                                e = _excess(margins.CARDIOID, state, port, tv, box_at, sp, g, diag, res)
                                 if e > worst:
                                     worst = e
                                     out[0], out[1], out[2], out[3] = e, rx, ry, s
@@ -170,8 +197,8 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     for ir in range(n_r):
         rr = cap * (1.0 + 1e-3) * (0.75 / cap) ** (ir / max(n_r - 1, 1))
         phi_edge = math.acos(max(-1.0, 1.0 - rr / (2.0 * a)))  # the cardioid crosses this circle at +-phi_edge
-        for ia in range(n_r):
-            ph = phi_edge * (2.0 * (ia + 0.5) / n_r - 1.0)
+        for ia in range(n_r + 1):  # n_r midpoints across the funnel, then its axis (y = 0 relative to the port)
+            ph = phi_edge * (2.0 * (ia + 0.5) / n_r - 1.0) if ia < n_r else 0.0
             rx, ry = rr * math.cos(ph), rr * math.sin(ph)
             margins.barrier_local(margins.CARDIOID, rx, ry, 0.0, a, tv, cap, loc)
             gn = math.hypot(loc[1], loc[2])
@@ -221,6 +248,20 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     return worst
 
 
+HEADINGS_ANISOTROPIC = 32
+"""Headings the grid tries, evenly over [0, pi), when the translational gains differ (c1 != c2): 5 of them missed a
+heading where the row leaves the box, between pi/4 and pi/2 (``tests/test_margins.py``)."""
+
+
+@njit(cache=True, parallel=True)
+def _grid_worst_headings(sp, n_phi, speeds, yaws, headings, outs):
+    """:func:`_grid_worst` at each heading separately, over numba's threads: ``outs`` (H, 11) receives each
+    heading's worst point; returns the index of the worst heading."""
+    for j in prange(headings.shape[0]):
+        _grid_worst(sp, n_phi, speeds, yaws, headings[j:j + 1], outs[j])
+    return int(np.argmax(outs[:, 0]))
+
+
 def _changed_fields(config: SliderConfig) -> str:
     """The fields of ``config`` that differ from the paper's defaults, as a sentence for a rejection."""
     default = SliderConfig().to_dict()
@@ -242,9 +283,15 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
     sp = margins.shield_params(config)
     speeds = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
     yaws = np.array([-1.0, 0.0, 1.0])
-    headings = np.array([0.0]) if config.c[0] == config.c[1] else np.linspace(0.0, math.pi, 5)
-    out = np.zeros(11)
-    worst = _grid_worst(sp, n_phi, speeds, yaws, headings, out)
+    # with c1 = c2 the rows do not depend on the heading; otherwise through K = R C R^T, of period pi
+    headings = np.array([0.0]) if config.c[0] == config.c[1] else np.linspace(0.0, math.pi, HEADINGS_ANISOTROPIC + 1)[:-1]
+    outs = np.full((headings.shape[0], 11), -np.inf)
+    if headings.shape[0] == 1:  # serial: an isotropic config starts no threads
+        _grid_worst(sp, n_phi, speeds, yaws, headings, outs[0])
+        out = outs[0]
+    else:
+        out = outs[_grid_worst_headings(sp, n_phi, speeds, yaws, headings, outs)]
+    worst = out[0]
     if worst > qp.PRIMAL_TOL:
         where = ("the keep-out boundary", "the capture disk's edge", "the safe set near the port")[int(out[8])]
         raise ValueError(

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, assume, example, given, settings
+from hypothesis import strategies as st
 
 from shields import Shield, envelope, margins, qp
 from shields.certify import certify
@@ -212,6 +214,109 @@ def test_the_box_corner_speed_near_the_port_is_certified():
             status, _ = qp.project_one(x, margins.NO_PORT.copy(), np.array(up), qp.AUTO_LOCK, sp, memory, res, active)
             assert status == qp.FALLBACK and qp.result_fields(res).slack[0] > 1e-6  # the cardioid row misses the box
     assert certify(cfg.replace(k=5.0)) > 0.0  # a larger k buys the slack back
+
+
+# In-envelope states where no action is feasible, in configs that a coarser certification grid accepted: a
+# velocity towards the box's corner on the boundary (the grid tried the tangent and the normal only), the funnel's
+# axis (the polar grid took midpoints, never y = 0) and a heading between the grid's five when c1 != c2.
+HOLES = {
+    "box corner, k=5": (dict(k=5.0, c=20.0, dt=0.05, u_max=1.0), [-1.0962, -2.0014, 0.0, -0.9999, 0.9999, -1.0]),
+    "box corner, k=20": (dict(k=20.0, c=20.0, dt=0.05, u_max=1.0), [-1.0962, -2.0014, 0.0, -0.9999, 0.9999, -1.0]),
+    "funnel axis": (dict(k=1.0, c=5.0, u_max=1.0), [0.05005, 0.0, 0.0, -0.025024, 0.025024, 1.0]),
+    "c1 != c2 heading": (dict(c=(20.0, 11.8, 20.0)),
+                         [0.05005, -0.0006, 1.7671458676442586, -0.01966342912096729, 0.02942840133620403, -0.5]),
+}
+
+
+def _no_action_is_feasible(x, cfg) -> bool:
+    """Whether the compiled kernel falls back at ``x`` from every certificate memory and several proposals."""
+    sp = margins.shield_params(cfg)
+    for memory in range(qp.MEM_ALL + 1):
+        for up in ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
+            res, active = np.zeros(qp.N_RES), np.zeros(3, dtype=np.bool_)
+            status, _ = qp.project_one(x, margins.NO_PORT.copy(), np.array(up), qp.AUTO_LOCK, sp, memory, res, active)
+            if status != qp.FALLBACK:
+                return False
+    return True
+
+
+@pytest.mark.parametrize("name", sorted(HOLES))
+def test_a_config_with_an_envelope_state_where_no_action_is_feasible_is_rejected(name):
+    """Each hole is in the envelope and no action is feasible there (the kernel, which Shield would refuse to
+    build, falls back from every memory and proposal): the certification now samples it and rejects the config."""
+    kw, x = HOLES[name]
+    cfg, x = SliderConfig(**kw), np.array(x)
+    assert envelope(x, cfg).keepout
+    assert _no_action_is_feasible(x, cfg)
+    with pytest.raises(ValueError, match="config rejected: the derived sampled-data margin leaves no feasible"):
+        Shield(cfg)
+
+
+# configs near the certification's limits (the holes' among them) and the default
+EDGE_CONFIGS = [SliderConfig(), *(SliderConfig(**kw) for kw, _ in HOLES.values()), SliderConfig(k=5.0, c=20.0, dt=0.05),
+                SliderConfig(k=20.0, c=20.0, dt=0.05), SliderConfig(k=5.0, c=5.0, u_max=1.0),
+                SliderConfig(c=(11.8, 20.0, 20.0), k=5.0)]
+
+
+_SHIELDS: dict[SliderConfig, Shield | None] = {}
+
+
+def _accepted(cfg: SliderConfig) -> Shield | None:
+    """``Shield(cfg)``, or None where the certification rejects ``cfg`` (once per config: a rejection is not
+    cached by certify, and takes seconds with c1 != c2)."""
+    if cfg not in _SHIELDS:
+        try:
+            _SHIELDS[cfg] = Shield(cfg)
+        except ValueError:
+            _SHIELDS[cfg] = None
+    return _SHIELDS[cfg]
+
+
+def _edge_state(cfg: SliderConfig, where: str, s: float, gap: float, heading: float, ang: float, frac: float,
+                yaw: float) -> np.ndarray:
+    """A hard state of ``cfg``: on the cardioid at parameter ``s`` (0..1 from the capture radius to behind the
+    station, either side) pushed in by ``gap`` [m] (``where="boundary"``), or in the funnel at radius
+    ``capture * (1 + gap)`` and angle ``s`` across it (``"funnel"``); its velocity at ``frac`` of the box's edge in
+    direction ``ang`` (box corners at sqrt(2) times the per-axis limit), its yaw rate ``yaw * u_max``."""
+    a, cap = cfg.a, cfg.capture
+    if where == "boundary":
+        phi_min = math.acos(max(-1.0, 1.0 - cap / (2.0 * a)))
+        ph = math.copysign(phi_min + (math.pi - phi_min) * abs(s), s)
+        r = 2.0 * a * (1.0 - math.cos(ph)) + gap
+    else:
+        r = cap * (1.0 + gap)
+        ph = s * math.acos(max(-1.0, 1.0 - r / (2.0 * a)))
+    rx, ry = r * math.cos(ph), r * math.sin(ph)
+    lim = [min(cfg.u_max[j], cfg.port_speed_gain * math.hypot(rx, ry)) for j in range(2)]
+    dx, dy = math.cos(ang), math.sin(ang)
+    edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300)) * frac
+    c, sn = math.cos(heading), math.sin(heading)
+    vx, vy = dx * edge, dy * edge
+    return np.array([rx, ry, heading, c * vx + sn * vy, -sn * vx + c * vy, yaw * cfg.u_max[2]])
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(i=st.integers(0, len(EDGE_CONFIGS) - 1), where=st.sampled_from(["boundary", "funnel"]),
+       s=st.floats(-1.0, 1.0), gap=st.floats(0.0, 0.02), heading=st.floats(-math.pi, math.pi),
+       ang=st.sampled_from([k * math.pi / 4 for k in range(-4, 4)]) | st.floats(-math.pi, math.pi),
+       frac=st.sampled_from([1.0]) | st.floats(0.0, 1.0), yaw=st.sampled_from([-1.0, 1.0]) | st.floats(-1.0, 1.0))
+@example(i=1, where="boundary", s=-0.5, gap=0.0, heading=0.0, ang=0.75 * math.pi, frac=1.0, yaw=-1.0)
+@example(i=3, where="funnel", s=0.0, gap=1e-3, heading=0.0, ang=0.75 * math.pi, frac=1.0, yaw=1.0)
+@example(i=4, where="funnel", s=0.0, gap=1e-3, heading=1.7671458676442586, ang=0.75 * math.pi, frac=1.0, yaw=-1.0)
+def test_an_accepted_config_has_a_feasible_action_at_every_hard_envelope_state(i, where, s, gap, heading, ang, frac,
+                                                                               yaw):
+    """Wherever the certification accepts a config, the shield does not fall back at a state of its envelope: on
+    the boundary and in the funnel (its axis too), moving towards the box's corners, at any heading. Until the
+    feasibility is proved over the continuum (docs/safety.md), this is the property the grid must keep; the
+    examples are the states a coarser grid missed (HOLES), whose configs must be rejected or feasible there."""
+    cfg = EDGE_CONFIGS[i]
+    shield = _accepted(cfg)
+    assume(shield is not None)
+    x = _edge_state(cfg, where, s, gap, heading, ang, frac, yaw)
+    assume(envelope(x, cfg).keepout)
+    for memory in (0, qp.MEM_ALL):
+        for up in ((0.0, 0.0, 0.0), (-x[0], -x[1], 0.0)):
+            assert shield.project(x, up, memory=memory).status != "fallback", (cfg, x, memory, up)
 
 
 def test_the_paper_qp_is_not_certified_and_its_envelope_is_empty():
