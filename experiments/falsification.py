@@ -217,9 +217,10 @@ def _estimate(x, port, sp, task, adv, draws, out):
     Without ``adv & ADV_NOISE`` it is the product's estimate, :func:`slider_gym.kernels.estimate_error`
     from the ``N_DRAWS`` uniform draws ``draws`` (the task's declared bounds; ``x`` itself when the task
     declares none). With ``adv & ADV_NOISE`` (the harness's adversarial estimate, not the product's) the
-    error is at the shield's declared bounds, in the direction that makes the keep-out look farther
-    (position along +grad h1, velocity along +grad h1 in the body frame, heading and yaw rate by the sign
-    of ``draws[0] - 0.5``, ``draws[1] - 0.5``)."""
+    error is at the task's bounds (the plant's truth, which is what the shield declares unless a case gives the
+    shield a config of its own), in the direction that makes the keep-out look farther (position along
+    +grad h1, velocity along +grad h1 in the body frame, heading and yaw rate by the sign of ``draws[0] - 0.5``,
+    ``draws[1] - 0.5``)."""
     if not (adv & ADV_NOISE):
         if kernels.task_noisy(task):
             kernels.estimate_error(x, draws, task, out)
@@ -227,7 +228,7 @@ def _estimate(x, port, sp, task, adv, draws, out):
             for j in range(6):
                 out[j] = x[j]
         return
-    er, eth, ev, ew = margins.estimate_bounds(sp)
+    er, eth, ev, ew = kernels.task_estimate_bounds(task)
     for j in range(6):
         out[j] = x[j]
     if er == 0.0 and eth == 0.0 and ev == 0.0 and ew == 0.0:
@@ -831,6 +832,9 @@ class Case:
     declared speed and acceleration bounds; needs a moving ``station_motion``).
     ``port_told=False`` is a control: the shield is told where the port is but not how
     it moves (a shield for a fixed port).
+
+    The starts are drawn in the envelope of ``start_config`` (default ``config``, the plant's): a study of a
+    plant outside the shield's declared bounds draws them in the shield's envelope, where the claim starts.
     """
 
     name: str
@@ -847,6 +851,7 @@ class Case:
     seed: int = 0
     port: str = "trajectory"
     port_told: bool = True
+    start_config: SliderConfig | None = None
     cem: dict[str, int] = field(default_factory=lambda: {"horizon": 12, "population": 24, "iters": 2, "replan": 6})
 
 
@@ -900,7 +905,8 @@ def prepare(case: Case) -> tuple[Episodes, Adversary, np.ndarray, np.ndarray]:
 
     # the starts are the hard starts of the derived design (for the paper's plain QP, whose envelope is
     # empty, those of the same config with the derived margin: the same starts, to compare)
-    start_cfg = cfg if cfg.margin > 0 else cfg.replace(margin=1.0)
+    start_cfg = case.start_config or cfg
+    start_cfg = start_cfg if start_cfg.margin > 0 else start_cfg.replace(margin=1.0)
     if case.starts == "boundary":
         x0 = boundary_starts(start_cfg, n, rng, moving=False, port_of=port_of)
     elif case.starts == "moving":

@@ -3,6 +3,7 @@
 - :func:`upper_bound` is the exact (Clopper-Pearson) one-sided upper confidence bound on
   a per-episode probability after ``k`` events in ``n`` independent episodes: with
   ``k = 0`` it is ``1 - (1 - conf)^(1/n)``, about ``3/n`` at 95% (the "rule of three").
+- :func:`proportion_ci` is the exact two-sided interval on such a probability;
 - :func:`bootstrap_ci` is the percentile bootstrap of the mean over seeds (Efron and
   Tibshirani 1993), the statement rliable (Agarwal et al. 2021) recommends over a
   single seed's figure; with few seeds it is wide, which is the point.
@@ -30,6 +31,16 @@ def upper_bound(k: int, n: int, conf: float = 0.95) -> float:
     if k == 0:
         return -math.expm1(math.log1p(-conf) / n)
     return float(beta.ppf(conf, k + 1, n - k))
+
+
+def proportion_ci(k: int, n: int, conf: float = 0.95) -> tuple[float, float]:
+    """Exact two-sided ``conf`` interval ``(lo, hi)`` on p after ``k`` events in ``n`` Bernoulli(p) trials
+    (Clopper-Pearson: each side at ``(1 - conf) / 2``)."""
+    upper_bound(k, n, conf)  # checks the arguments
+    tail = (1.0 - conf) / 2.0
+    lo = 0.0 if k == 0 else float(beta.ppf(tail, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1.0 - tail, k + 1, n - k))
+    return lo, hi
 
 
 def bootstrap_ci(values: Sequence[float], conf: float = 0.95, resamples: int = 10_000,

@@ -249,8 +249,8 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
 
 
 HEADINGS_ANISOTROPIC = 32
-"""Headings the grid tries, evenly over [0, pi), when the translational gains differ (c1 != c2): 5 of them missed a
-heading where the row leaves the box, between pi/4 and pi/2 (``tests/test_margins.py``)."""
+"""Headings the grid tries, evenly over [0, pi), when the translational gains differ (c1 != c2): with 5 of them,
+in-envelope states at headings between the grid's points had no feasible action (``tests/test_margins.py``)."""
 
 
 @njit(cache=True, parallel=True)

@@ -140,6 +140,13 @@ def task_noisy(task):
 
 
 @njit(cache=True, inline="always")
+def task_estimate_bounds(task):
+    """The estimate's error bounds of :func:`task_params`' task (the environment's truth): ``(position [m],
+    heading [rad], body velocity [m/s], yaw rate [rad/s])``."""
+    return task[T_ERR_R], task[T_ERR_TH], task[T_ERR_V], task[T_ERR_W]
+
+
+@njit(cache=True, inline="always")
 def task_dt(task):
     """The control period [s] of :func:`task_params`' task."""
     return task[T_DT]

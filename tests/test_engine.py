@@ -12,7 +12,7 @@ from scipy.stats import beta, binom
 from experiments.engine import Engine, run_tasks, spawn_seeds
 from experiments.evaluation import Job, run_job
 from experiments.falsification import Case, run_case
-from experiments.stats import bootstrap_ci, upper_bound
+from experiments.stats import bootstrap_ci, proportion_ci, upper_bound
 from slider_gym.config import SliderConfig
 
 
@@ -45,6 +45,23 @@ def test_upper_bound_is_clopper_pearson():
     for args in ((-1, 5), (6, 5), (0, 0), (0, 5, 1.0)):
         with pytest.raises(ValueError):
             upper_bound(*args)
+
+
+def test_proportion_ci_is_the_exact_two_sided_interval():
+    """Each side holds 2.5%: P(X >= k | p_lo) = P(X <= k | p_hi) = 0.025 (scipy's binomtest gives the same)."""
+    from scipy.stats import binomtest
+
+    for k, n in ((0, 6), (1, 10), (8, 100), (900, 1000), (5, 5)):
+        lo, hi = proportion_ci(k, n)
+        want = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+        assert math.isclose(lo, want.low, abs_tol=1e-12) and math.isclose(hi, want.high, rel_tol=1e-9)
+        if 0 < k:
+            assert math.isclose(binom.sf(k - 1, n, lo), 0.025, rel_tol=1e-6)
+        if k < n:
+            assert math.isclose(binom.cdf(k, n, hi), 0.025, rel_tol=1e-6)
+    assert proportion_ci(0, 6)[0] == 0.0 and proportion_ci(5, 5)[1] == 1.0
+    with pytest.raises(ValueError):
+        proportion_ci(7, 6)
 
 
 def test_bootstrap_ci():
