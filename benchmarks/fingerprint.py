@@ -57,7 +57,8 @@ CONFIGS = {
     "cubic": SliderConfig(alpha="cubic", **RK4),
     "cubic_k20_c40": SliderConfig(alpha="cubic", k=20.0, c=40.0, u_max=0.5, **RK4),
     "aniso": SliderConfig(c=(30.0, 40.0, 20.0), k=5.0, **RK4),
-    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.05, **RK4),
+    # at 0.03 m/s: from 0.6.0 the certification rejects this uncertainty on a station moving at 0.05 m/s
+    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.03, **RK4),
     "random_port": SliderConfig(station_motion="random", station_speed=0.2, **RK4),
     "margin2": SliderConfig(margin=2.0, **RK4),
 }
