@@ -150,6 +150,8 @@ FIGURES = {
                                      "path = Path(cfg.out) if cfg.out is not None"),
     "learning_curve_shielded.png": ("python train.py", "train.py", 'out / "learning_curve.png"'),
     "learning_curve_unshielded.png": ("python train.py --no-shield", "train.py", 'out / "learning_curve.png"'),
+    "beyond_bounds.png": ("python benchmarks/beyond_bounds.py", "benchmarks/beyond_bounds.py",
+                          'args.out / "beyond_bounds.png"'),
 }
 
 

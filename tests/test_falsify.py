@@ -30,7 +30,8 @@ SAFE_CASES = {
     "moving station, random path at 0.2 m/s, greedy": Case("m-r", BASE.replace(station_motion="random",
                                                                                 station_speed=0.2),
                                                            "greedy", "keepout", "mixed", 12, 200, seed=12),
-    "adversarial port, declared uncertainty, greedy": Case("m-a", UNC.replace(station_motion="circle"), "greedy",
+    "adversarial port, declared uncertainty, greedy": Case("m-a", UNC.replace(station_motion="circle",
+                                                                              station_speed=0.03), "greedy",
                                                            "keepout", "mixed", 12, 200, port="adversarial",
                                                            plant="hi", adversarial=("force", "noise"), seed=13),
     "adversarial port, CEM": Case("m-c", BASE.replace(station_motion="circle"), "cem", "keepout", "mixed", 6, 100,
@@ -107,7 +108,9 @@ def test_the_sweep_covers_what_it_says():
     # the exact integration simulates every gain of the sweep faithfully, so a config is rejected only where the
     # shield's derived margin leaves no feasible action (the c = 40, dt = 0.05 configs that RK4's 10 substeps
     # could not follow are accepted or rejected by the shield alone)
-    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 39
+    # 36 of the 72 grid configs are certified (39 before the grid sampled the box's corners on the boundary and
+    # the funnel's axis, which rejected three: tests/test_margins.py, HOLES)
+    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 36
     assert not any("substeps" in r["reason"] for r in rejected)
     assert max(c.scale for _, c in cases) >= 1e300
     assert {c.starts for _, c in cases} >= {"mixed", "boundary"}
@@ -188,7 +191,7 @@ def test_the_config_cases_follow_the_config():
                                                                 for c in controls)
     assert all(c.steps == 300 for _, c in plain)  # 3 s at dt = 0.01
 
-    moving = SliderConfig(station_motion="circle", uncertainty=DECLARED["all together"])
+    moving = SliderConfig(station_motion="circle", station_speed=0.03, uncertainty=DECLARED["all together"])
     cases = config_cases(moving, 0.01)
     groups = {g for g, _ in cases}
     assert {"uncertainty: greedy, keep-out", "uncertainty: CEM, keep-out", "moving station: greedy, keep-out",

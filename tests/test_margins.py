@@ -376,7 +376,9 @@ def _psi_along_period_port(cfg, x, x_hat, u, plant, port0, acc):
 MOVING = {
     "circle at 0.05 m/s": SliderConfig(station_motion="circle"),
     "random at 0.2 m/s": SliderConfig(station_motion="random", station_speed=0.2),
-    "circle at 0.05 m/s, declared uncertainty": CASES["declared uncertainty"].replace(station_motion="circle"),
+    # at 0.03 m/s: at 0.05 m/s the funnel's axis has no feasible action with this uncertainty (rejected)
+    "circle at 0.03 m/s, declared uncertainty": CASES["declared uncertainty"].replace(station_motion="circle",
+                                                                                      station_speed=0.03),
 }
 
 

@@ -101,7 +101,8 @@ def _start(env, seed):
 @pytest.mark.parametrize("hold", [1, 10])
 @pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC}),
                                           ("NextStep", {"station_motion": "circle"}),
-                                          ("SameStep", {"station_motion": "random", "uncertainty": UNC})],
+                                          ("SameStep", {"station_motion": "random", "station_speed": 0.03,
+                                                        "uncertainty": UNC})],
                          ids=["exact-next-step", "uncertain-same-step", "circle-station-next-step",
                               "random-station-uncertain-same-step"])
 def test_the_vector_env_is_n_single_envs_bit_for_bit(shield, hold, mode, config):
