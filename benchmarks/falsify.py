@@ -120,6 +120,38 @@ def build_cases(scale: float, sweep_seed: int = 0) -> tuple[list[tuple[str, Case
     return cases, rejected
 
 
+def _rejection(label: str, exc: ValueError) -> dict:
+    """A rejected config's entry: its label and the reason. A certification's rejection
+    (:class:`shields.certify.ConfigRejected`) gives its summary here; :func:`explain` adds the nearest configs
+    that pass, whose search takes seconds each."""
+    from shields.certify import ConfigRejected
+
+    if isinstance(exc, ConfigRejected):
+        return {"config": label, "reason": exc.summary, "rejection": exc}
+    return {"config": label, "reason": str(exc)}
+
+
+def explain(rejected: list[dict]) -> list[dict]:
+    """The entries of ``rejected`` as JSON-ready dicts, each certification's rejection with ``nearest``: the nearest
+    configs that pass, one field changed (:func:`shields.certify.nearest_passing`), as ``{field: value}``."""
+    out = []
+    todo = sum("rejection" in r for r in rejected)
+    t0 = time.perf_counter()
+    for r in rejected:
+        entry = {k: v for k, v in r.items() if k != "rejection"}
+        if "rejection" in r:
+            entry["nearest"] = {name: (None if p is None else {"value": p.value, "slack": p.slack,
+                                                                 "described": p.describe()})
+                                for name, p in r["rejection"].nearest}
+            done = sum("nearest" in e for e in out) + 1
+            print(f"\r  nearest passing configs: {done} of {todo} rejections ({time.perf_counter() - t0:.0f} s)",
+                  end="", flush=True)
+        out.append(entry)
+    if todo:
+        print()
+    return out
+
+
 def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     from shields.certify import certify
 
@@ -132,7 +164,7 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
             cfg = base.replace(**kw)  # SliderConfig rejects a config its integrator cannot follow
             certify(cfg)
         except ValueError as exc:
-            rejected.append({"config": name, "reason": str(exc)})
+            rejected.append(_rejection(name, exc))
             continue
         steps = 300 if kw["dt"] == 0.01 else 100
         cases += [("configs: greedy, keep-out", Case(name, cfg, "greedy", "keepout", "mixed", n(200), steps, seed=i)),
@@ -143,7 +175,7 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
         try:
             certify(unc)
         except ValueError as exc:
-            rejected.append({"config": f"default, declared uncertainty: {what}", "reason": str(exc)})
+            rejected.append(_rejection(f"default, declared uncertainty: {what}", exc))
             continue
         for j, (plant, adv) in enumerate(itertools.product(("lo", "hi", "random"), ((), ("force",), ("noise",),
                                                                                  ("force", "noise")))):
@@ -174,7 +206,7 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
             try:
                 certify(moving)
             except ValueError as exc:
-                rejected.append({"config": label, "reason": str(exc)})
+                rejected.append(_rejection(label, exc))
                 continue
             extra = dict(plant="hi", adversarial=("force", "noise")) if cfg is unc else {}
             cases.append(("moving station: greedy, keep-out", Case(label, moving, "greedy", "keepout", "mixed", n(100),
@@ -190,7 +222,7 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
         try:
             certify(cfg)
         except ValueError as exc:
-            rejected.append({"config": name, "reason": str(exc)})
+            rejected.append(_rejection(name, exc))
             continue
         cases += [("anisotropic gains: greedy, keep-out", Case(name, cfg, "greedy", "keepout", "mixed", n(200), 300,
                                                                seed=7000 + j)),
@@ -412,6 +444,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     if args.config is None:
         cases, rejected = build_cases(args.scale, args.seed)
+        rejected = explain(rejected)
     else:
         rejected = []
     tasks = [case for _, case in cases]
@@ -473,6 +506,9 @@ def report(run: dict, out: Path) -> dict:
               f"at construction (the derived margin leaves no feasible action):")
         for r in rejected:
             print(f"  {r['config']}: {r['reason'].split(': ', 1)[1][:160]}")
+            if r.get("nearest") is not None:
+                passing = [p["described"] for p in r["nearest"].values() if p is not None]
+                print(f"    nearest passing: {'; '.join(passing) if passing else 'none found changing one field'}")
     bad = [r for r in results if not r["group"].startswith("controls") and r["violating_episodes"]]
     weak = [r for r in results if r["group"].startswith("controls") and not r["violating_episodes_all"]]
     (out / "falsify.json").write_text(json.dumps({**run, "table": table}, indent=1))

@@ -27,16 +27,26 @@ grids stepped over.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from typing import Any, Callable
 
 import numpy as np
 from numba import njit, prange
 
 from shields import margins, qp
-from slider_gym.config import SliderConfig
+from slider_gym.config import SliderConfig, Uncertainty
 
 TERMS = ("command's coefficient", "lag mismatch", "curvature", "rotation", "class-K shrink", "disturbance")
+"""The margin's terms, in :func:`shields.margins.derived_row`'s ``out_diag`` order (``d_au``, ``d_res``, ``d_curv``,
+``d_cor``, the class-K shrink, ``e_bar``)."""
+
+N_OUT = 13
+"""The size of a worst-point record (:func:`_grid_worst`)."""
+(O_EXCESS, O_RX, O_RY, O_SPEED, O_YAW, O_HEADING, O_NEED, O_REACH, O_KIND, O_PVX, O_PVY, O_VBX, O_VBY) = range(N_OUT)
+WHERE = ("the keep-out boundary", "the capture disk's edge", "the safe set near the port")
+"""The grid's families, by a record's ``kind``."""
 
 
 @njit(cache=True)
@@ -124,8 +134,8 @@ def _port_velocities(sp, nx, ny):
 @njit(cache=True)
 def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     """The largest ``(need - reach)`` [m/s, normalised] of the cardioid row over the grid; fills
-    ``out`` with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind, port v_x, port v_y) of the
-    worst point. Positions and velocities are relative to the port (at the origin)."""
+    ``out`` (:data:`N_OUT`) with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind, port v_x, port v_y,
+    body v_x, body v_y) of the worst point. Positions and velocities are relative to the port (at the origin)."""
     a, cap, tv = sp[margins.P_A], sp[margins.P_CAPTURE], sp[margins.P_THETA_V]
     phi_min = math.acos(max(-1.0, 1.0 - cap / (2.0 * a)))
     loc = np.empty(7)
@@ -189,7 +199,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                     worst = e
                                     out[0], out[1], out[2], out[3] = e, rx, ry, s
                                     out[4], out[5], out[6], out[7], out[8] = state[5], th, res[0], res[1], 0.0
-                                    out[9], out[10] = port[2], port[3]
+                                    out[9], out[10], out[11], out[12] = port[2], port[3], state[3], state[4]
     # the safe set near the port, where B1 is small everywhere (h1 ~ 4 a x^3 in the funnel) and the row has the
     # least class-K slack: a polar grid from the capture radius outwards, each position with velocities of
     # every direction and speed in the box that keep it in the envelope (B1 >= 0)
@@ -225,7 +235,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                     worst = e
                                     out[0], out[1], out[2], out[3] = e, rx, ry, s
                                     out[4], out[5], out[6], out[7], out[8] = state[5], th, res[0], res[1], 2.0
-                                    out[9], out[10] = port[2], port[3]
+                                    out[9], out[10], out[11], out[12] = port[2], port[3], state[3], state[4]
     # the capture disk at its edge, moving along it at the capture box's speed
     for ip in range(4 * n_phi):
         ph = 2.0 * math.pi * ip / (4 * n_phi)
@@ -244,22 +254,257 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                     worst = e
                     out[0], out[1], out[2], out[3] = e, rx, ry, s
                     out[4], out[5], out[6], out[7], out[8] = 0.0, 0.0, res[0], res[1], 1.0
-                    out[9], out[10] = port[2], port[3]
+                    out[9], out[10], out[11], out[12] = port[2], port[3], state[3], state[4]
     return worst
+
+
 
 
 HEADINGS_ANISOTROPIC = 32
 """Headings the grid tries, evenly over [0, pi), when the translational gains differ (c1 != c2): with 5 of them,
 in-envelope states at headings between the grid's points had no feasible action (``tests/test_margins.py``)."""
 
+SPEEDS = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+"""The grid's speeds, as fractions of the speed to the box's edge in each direction."""
+YAWS = np.array([-1.0, 0.0, 1.0])
+"""The grid's yaw rates, as fractions of the box's yaw limit."""
+
+SEARCH_N_PHI = 48
+"""The boundary grid's resolution while a rejection's search for the nearest passing configs screens candidates
+(about a fortieth of the certification's points); every config it names is then certified at full resolution."""
+SEARCH_POINTS = 10
+"""Candidates per screening pass along one field (two passes: a bracket, then within it)."""
+SEARCH_CONFIRMS = 3
+"""How many screened candidates along one field are certified in full before the search gives the field up."""
+
+
+def _headings(config: SliderConfig) -> np.ndarray:
+    """The headings [rad] the grid tries: one where c1 = c2 (the rows do not depend on the heading), else
+    :data:`HEADINGS_ANISOTROPIC` over [0, pi) (they depend on it through ``K = R C R^T``, of period pi)."""
+    if config.c[0] == config.c[1]:
+        return np.array([0.0])
+    return np.linspace(0.0, math.pi, HEADINGS_ANISOTROPIC + 1)[:-1]
+
 
 @njit(cache=True, parallel=True)
-def _grid_worst_headings(sp, n_phi, speeds, yaws, headings, outs):
-    """:func:`_grid_worst` at each heading separately, over numba's threads: ``outs`` (H, 11) receives each
-    heading's worst point; returns the index of the worst heading."""
-    for j in prange(headings.shape[0]):
-        _grid_worst(sp, n_phi, speeds, yaws, headings[j:j + 1], outs[j])
-    return int(np.argmax(outs[:, 0]))
+def _grid_worst_many(sps, n_phi, speeds, yaws, headings, outs):
+    """:func:`_grid_worst` for each parameter vector of ``sps`` (M, N_PARAMS) at each heading separately,
+    over numba's threads: row ``i * H + j`` of ``outs`` (M * H, N_OUT) receives vector i's worst point at
+    heading j."""
+    nh = headings.shape[0]
+    for t in prange(sps.shape[0] * nh):
+        i, j = t // nh, t % nh
+        _grid_worst(sps[i], n_phi, speeds, yaws, headings[j:j + 1], outs[t])
+
+
+def _worst(sps: np.ndarray, headings: np.ndarray, n_phi: int) -> np.ndarray:
+    """The worst point (:data:`N_OUT` record) of each parameter vector of ``sps`` (M, N_PARAMS) over the grid
+    at ``headings``, as an (M, N_OUT) array. A single vector at a single heading runs serially (no threads)."""
+    m, nh = sps.shape[0], headings.shape[0]
+    outs = np.full((m * nh, N_OUT), -np.inf)
+    if m * nh == 1:
+        _grid_worst(sps[0], n_phi, SPEEDS, YAWS, headings, outs[0])
+    else:
+        _grid_worst_many(np.ascontiguousarray(sps), n_phi, SPEEDS, YAWS, headings, outs)
+    outs = outs.reshape(m, nh, N_OUT)
+    return outs[np.arange(m), np.argmax(outs[:, :, O_EXCESS], axis=1)]
+
+
+@functools.lru_cache(maxsize=1024)
+def _check(config: SliderConfig, n_phi: int) -> tuple[float, ...]:
+    """The worst point of ``config``'s grid, as a tuple (a cached :data:`N_OUT` record); its excess
+    ``need - reach`` [m/s] is ``<= qp.PRIMAL_TOL`` where the config passes."""
+    rec = _worst(margins.shield_params(config)[None, :], _headings(config), n_phi)[0]
+    return tuple(float(v) for v in rec)
+
+
+def _passes(rec) -> bool:
+    return rec[O_EXCESS] <= qp.PRIMAL_TOL
+
+
+# ----------------------------------------------------------------------------- a rejection, explained
+def terms_at(config: SliderConfig, rec) -> dict[str, float]:
+    """The margin's terms at a grid point (a worst-point record), in m/s along the row's normal: how much of the
+    row's need each of :data:`TERMS` makes up (the row divides its need by the command's coefficient,
+    ``gamma_v_lo |K g| / c_hat``, as the shield's row does)."""
+    sp = margins.shield_params(config)
+    kind = margins.DISK if int(rec[O_KIND]) == 1 else margins.CARDIOID
+    state = np.array([rec[O_RX], rec[O_RY], rec[O_HEADING], rec[O_VBX], rec[O_VBY], rec[O_YAW]])
+    port = np.array([0.0, 0.0, rec[O_PVX], rec[O_PVY]])
+    box, umag = np.empty(6), np.empty(3)
+    _box(sp, math.hypot(rec[O_RX], rec[O_RY]), port[2], port[3], box, umag)
+    g, diag = np.empty(3), np.empty(8)
+    margins.derived_row(kind, state, port, sp[margins.P_THETA_V], box, sp, g, diag)
+    n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+    if not n > 0.0:
+        return {name: math.nan for name in TERMS}
+    scale = 1.0 / (sp[margins.P_GV_LO] * n)
+    m = sp[margins.P_MARGIN]
+    values = (m * diag[0], m * diag[1], m * diag[2], m * diag[3], diag[4], m * diag[5])
+    return {name: float(v * scale) for name, v in zip(TERMS, values)}
+
+
+def _box_limit(config: SliderConfig, rec) -> str:
+    """What sets the box at a grid point: the near-port limit ``port_speed_gain x distance``, or ``u_max``."""
+    dist = math.hypot(rec[O_RX], rec[O_RY])
+    lim = config.port_speed_gain * dist
+    if lim < min(config.u_max[0], config.u_max[1]):
+        return (f"the box there is the near-port limit, port_speed_gain x distance = {config.port_speed_gain:g} x "
+                f"{dist:.4g} m = {lim:.3g} m/s per axis about the port's velocity")
+    return f"the box there is u_max = {config.u_max}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Passing:
+    """A config that passes, nearest to a rejected one along one field (the rest as given)."""
+
+    field: str
+    """The field changed (``"uncertainty"``: every declared bound scaled by one factor)."""
+    value: Any
+    """Its value in :attr:`config`."""
+    config: SliderConfig
+    slack: float
+    """:func:`certify`'s smallest slack for :attr:`config` [m/s]."""
+
+    def describe(self) -> str:
+        if self.field == "uncertainty":
+            return f"uncertainty scaled by {self.value:g} ({_short_uncertainty(self.config)})"
+        return f"{self.field} = {self.value!r}"
+
+
+def _short_uncertainty(config: SliderConfig) -> str:
+    default = Uncertainty().to_dict()
+    return ", ".join(f"{k} = {v!r}" for k, v in config.uncertainty.to_dict().items() if v != default[k])
+
+
+def _sig(x: float, up: bool) -> float:
+    """``x`` rounded to 3 significant digits, up or down."""
+    if x == 0.0:
+        return 0.0
+    e = math.floor(math.log10(abs(x))) - 2
+    n = math.ceil(x / 10.0 ** e - 1e-9) if up else math.floor(x / 10.0 ** e + 1e-9)
+    return float(f"{n}e{e}")
+
+
+def _scaled_uncertainty(un: Uncertainty, f: float) -> Uncertainty:
+    """``un`` with every deviation from the exact plant scaled by ``f`` (the ratios about 1)."""
+    ratio = lambda r: (round(1.0 + f * (r[0] - 1.0), 12), round(1.0 + f * (r[1] - 1.0), 12))  # noqa: E731
+    return Uncertainty(gain_ratio=ratio(un.gain_ratio), mass_ratio=ratio(un.mass_ratio),
+                       inertia_ratio=ratio(un.inertia_ratio), force=_sig(un.force * f, False),
+                       torque=_sig(un.torque * f, False), position_error=_sig(un.position_error * f, False),
+                       heading_error=_sig(un.heading_error * f, False),
+                       velocity_error=_sig(un.velocity_error * f, False),
+                       yaw_rate_error=_sig(un.yaw_rate_error * f, False))
+
+
+def _fields(config: SliderConfig) -> list[tuple[str, Callable[[float], tuple[Any, dict]], float]]:
+    """The fields a rejection's search moves, one at a time, each the way that relaxes the margin: ``(name,
+    change, far)`` with ``change(f)`` giving the reported value and the config's change at the factor ``f`` (1:
+    the config as given) and ``far`` the factor where the search stops."""
+    out = [("dt", lambda f: (v := _sig(config.dt * f, False), dict(dt=v)), 1.0 / 32.0),
+           ("u_max", lambda f: (v := tuple(_sig(u * f, False) for u in config.u_max), dict(u_max=v)), 1.0 / 16.0)]
+    if config.uncertainty != Uncertainty():
+        out.append(("uncertainty", lambda f: (v := _sig(f, False),
+                                              dict(uncertainty=_scaled_uncertainty(config.uncertainty, v))), 0.0))
+    if config.station_motion != "fixed":
+        out.append(("station_speed", lambda f: (v := _sig(config.station_speed * f, False), dict(station_speed=v)),
+                    0.0))
+    out.append(("port_speed_gain", lambda f: (v := _sig(config.port_speed_gain * f, False),
+                                              dict(port_speed_gain=v)), 1.0 / 8.0))
+    out.append(("capture_radius", lambda f: (v := _sig(config.capture * f, True), dict(capture_radius=v)), 8.0))
+    return out
+
+
+def _factors(lo: float, hi: float, n: int, geometric: bool) -> list[float]:
+    """``n`` factors from just past ``lo`` to ``hi`` (``lo`` excluded), evenly in log or in value."""
+    t = np.arange(1, n + 1) / n
+    fs = lo * (hi / lo) ** t if geometric and lo > 0.0 and hi > 0.0 else lo + (hi - lo) * t
+    return [float(f) for f in fs]
+
+
+def _screen(config: SliderConfig, spans: list, headings: np.ndarray, n_phi: int) -> list[list]:
+    """One screening pass over several fields at once (one parallel grid call): ``spans`` holds, per field,
+    ``(change, factors)`` or None; returns per field a list of ``(factor, value, config, excess)``, the excess
+    [m/s] on the screening grid."""
+    todo, sps = [], []
+    for k, span in enumerate(spans):
+        if span is None:
+            continue
+        change, factors = span
+        for f in factors:
+            value, kw = change(f)
+            try:
+                cand = config.replace(**kw)
+            except ValueError:  # not a valid config (say, dt too small for its substeps): not a candidate
+                continue
+            todo.append((k, f, value, cand))
+            sps.append(margins.shield_params(cand))
+    out = [[] for _ in spans]
+    if todo:
+        recs = _worst(np.array(sps), headings, n_phi)
+        for (k, f, value, cand), rec in zip(todo, recs):
+            out[k].append((f, value, cand, float(rec[O_EXCESS])))
+    return out
+
+
+def nearest_passing(config: SliderConfig) -> tuple[tuple[str, Passing | None], ...]:
+    """For a rejected ``config``, the nearest config along each field that relaxes the margin (``dt``, ``u_max``,
+    the declared uncertainty, the station's speed, ``port_speed_gain``, ``capture_radius``), one field at a time and each certified
+    by :func:`certify`'s full grid: ``(field, Passing or None)`` pairs, None where none passes within the
+    search's limits (dt / 32, u_max / 16, no uncertainty, a station at rest, port_speed_gain / 8, 8 times the capture radius).
+
+    Two screening passes on a coarser grid (:data:`SEARCH_N_PHI`, and every fourth heading plus the worst one
+    where c1 != c2) bracket each field's change, then the nearest screened candidate that passes is certified
+    in full; if it fails there, the next one screened is (:data:`SEARCH_CONFIRMS` at most per field). Where
+    c1 != c2 a full check takes seconds: the search stops at the nearest field that passes (by relative change),
+    and the others are None.
+    """
+    headings = _headings(config)
+    full = _check(config, 360)
+    if headings.shape[0] > 1:
+        step = headings[1]
+        headings = np.unique(np.concatenate([headings[::4], np.mod([full[O_HEADING] + d for d in (-step, 0.0, step)],
+                                                                   math.pi)]))
+    # how far the screening grid underestimates the excess, here; a candidate is certified only where its screened
+    # excess is below minus this gap (raised each time a certified check fails)
+    gap = max(0.0, full[O_EXCESS] - float(_worst(margins.shield_params(config)[None, :], headings, SEARCH_N_PHI)[0,
+                                                                                                      O_EXCESS]))
+    fields = _fields(config)
+    first = _screen(config, [(ch, _factors(1.0, far, SEARCH_POINTS, far > 0.0)) for _, ch, far in fields],
+                    headings, SEARCH_N_PHI)
+    spans = []
+    for (_, ch, far), cands in zip(fields, first):
+        j = next((i for i, c in enumerate(cands) if c[3] <= -gap), None)
+        spans.append(None if j is None else
+                     (ch, _factors(1.0 if j == 0 else cands[j - 1][0], cands[j][0], SEARCH_POINTS, far > 0.0)))
+    fine = _screen(config, spans, headings, SEARCH_N_PHI)
+    # nearest first: each field's screened candidates, the fields in the order of their nearest one's change
+    queue = []
+    for (name, _, _), cands, refined in zip(fields, first, fine):
+        passing = sorted((c for c in refined + cands if c[3] <= qp.PRIMAL_TOL), key=lambda c: abs(math.log(c[0]))
+                         if c[0] > 0.0 else math.inf)
+        if passing:
+            queue.append((abs(math.log(passing[0][0])) if passing[0][0] > 0.0 else math.inf, name, passing))
+    queue.sort(key=lambda q: q[0])
+    anisotropic = config.c[0] != config.c[1]
+    found: dict[str, Passing] = {}
+    for _, name, passing in queue:
+        if anisotropic and found:  # a full check costs seconds there: the nearest field that passes is enough
+            break
+        field_gap, tried = gap, 0
+        while tried < SEARCH_CONFIRMS:
+            cand = next((c for c in passing if c[3] <= -field_gap), None)
+            if cand is None:
+                break
+            passing.remove(cand)
+            tried += 1
+            rec = _check(cand[2], 360)
+            if _passes(rec):
+                found[name] = Passing(name, cand[1], cand[2], -rec[O_EXCESS])
+                break
+            field_gap = max(field_gap, rec[O_EXCESS] - cand[3])
+    out = [(name, found.get(name)) for name, _, _ in fields]
+    return tuple(out)
 
 
 def _changed_fields(config: SliderConfig) -> str:
@@ -270,41 +515,80 @@ def _changed_fields(config: SliderConfig) -> str:
             else "The config is the default.")
 
 
+_POINT_KEYS = ("excess", "r_x", "r_y", "speed", "yaw_rate", "heading", "need", "reach", "kind", "port_v_x",
+               "port_v_y", "body_v_x", "body_v_y")
+
+
 @functools.lru_cache(maxsize=256)
+def _nearest_text(config: SliderConfig) -> tuple[tuple, str]:
+    """:func:`nearest_passing` and its sentence for a rejection (cached: the search is a rejection's slow part)."""
+    nearest = nearest_passing(config)
+    found = [p.describe() + f" (slack {p.slack:.2g} m/s)" for _, p in nearest if p is not None]
+    none = [name for name, p in nearest if p is None]
+    if not found:
+        return nearest, "The search found no config that passes by changing one field, within its limits."
+    if config.c[0] != config.c[1]:  # the search stopped at the nearest field that passes (nearest_passing)
+        return nearest, f"The nearest config that passes, changing one field (certified): {found[0]}."
+    return nearest, (f"The nearest configs that pass, changing one field (each certified): {'; '.join(found)}."
+                     + (f" The search found none changing only {', '.join(none)}, within its limits." if none else ""))
+
+
+class ConfigRejected(ValueError):
+    """A config whose derived margin leaves no feasible action somewhere on the certification's grid.
+
+    Attributes: ``config``; ``where`` (the grid's family); ``point`` (the worst point, as a dict of the
+    record's fields); ``need`` and ``reach`` [m/s] of the row there; ``terms`` (:func:`terms_at`) and
+    ``binding`` (the largest of them); ``summary``, the message without the nearest configs; and
+    ``nearest`` (:func:`nearest_passing`).
+
+    The message names the nearest configs that pass. Their search takes seconds (a minute where c1 != c2), so
+    it runs when the message is first read (``str``, a printed traceback) or ``nearest`` is, once per config:
+    code that catches the rejection and moves on does not pay for it.
+    """
+
+    def __init__(self, config: SliderConfig, rec: tuple):
+        self.config = config
+        self.point = dict(zip(_POINT_KEYS, rec))
+        self.terms = terms_at(config, rec)
+        self.binding = max(self.terms, key=lambda k: self.terms[k] if math.isfinite(self.terms[k]) else -math.inf)
+        self.where = WHERE[int(rec[O_KIND])]
+        self.need, self.reach = rec[O_NEED], rec[O_REACH]
+        share = ", ".join(f"{k} {v:.3g}" for k, v in sorted(self.terms.items(), key=lambda kv: -abs(kv[1])))
+        self.summary = (
+            f"config rejected: the derived sampled-data margin leaves no feasible action at {self.where}: at r = "
+            f"({rec[O_RX]:.4g}, {rec[O_RY]:.4g}) m relative to the port, moving at {rec[O_SPEED]:.3g} m/s (yaw rate "
+            f"{rec[O_YAW]:.3g} rad/s, heading {rec[O_HEADING]:.3g} rad)"
+            + (f" with the port moving at ({rec[O_PVX]:.3g}, {rec[O_PVY]:.3g}) m/s"
+               if config.station_motion != "fixed" else "")
+            + f", the row needs {rec[O_NEED]:.4g} m/s along its normal but the box delivers {rec[O_REACH]:.4g} m/s "
+            f"(limit: need <= reach). Binding there: the {self.binding} term of the margin (the terms, in m/s of the "
+            f"need: {share}); {_box_limit(config, rec)}. {_changed_fields(config)}"
+            + (" With alpha='cubic' the class-K term vanishes near the port (h1 ~ 4 a x^3 in the funnel, alpha ~ "
+               "x^9) and absorbs nothing there; alpha='linear' keeps k h1 of slack." if config.alpha == "cubic" else ""))
+        super().__init__(self.summary)
+
+    @property
+    def nearest(self) -> tuple[tuple[str, Passing | None], ...]:
+        return _nearest_text(self.config)[0]
+
+    def __str__(self) -> str:
+        return f"{self.summary} {_nearest_text(self.config)[1]}"
+
+    def __reduce__(self):
+        return (type(self), (self.config, tuple(self.point.values())))
+
+
 def certify(config: SliderConfig, n_phi: int = 360) -> float:
     """Check that the derived margin leaves a feasible action at the envelope's boundary.
 
     Returns the smallest slack found, ``reach - need`` [m/s] (normalised rows); raises
-    ``ValueError`` naming the worst point and the limit otherwise. A config with
-    ``margin = 0`` (the paper's plain QP) is not checked: it claims nothing on the plant.
+    :class:`ConfigRejected` (a ``ValueError``) naming the worst point, the margin's binding term there and
+    the nearest configs that pass otherwise. A config with ``margin = 0`` (the paper's plain QP) is not
+    checked: it claims nothing on the plant. The grid's answer is cached per config, a rejection's too.
     """
     if config.margin == 0.0:
         return math.inf
-    sp = margins.shield_params(config)
-    speeds = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
-    yaws = np.array([-1.0, 0.0, 1.0])
-    # with c1 = c2 the rows do not depend on the heading; otherwise through K = R C R^T, of period pi
-    headings = np.array([0.0]) if config.c[0] == config.c[1] else np.linspace(0.0, math.pi, HEADINGS_ANISOTROPIC + 1)[:-1]
-    outs = np.full((headings.shape[0], 11), -np.inf)
-    if headings.shape[0] == 1:  # serial: an isotropic config starts no threads
-        _grid_worst(sp, n_phi, speeds, yaws, headings, outs[0])
-        out = outs[0]
-    else:
-        out = outs[_grid_worst_headings(sp, n_phi, speeds, yaws, headings, outs)]
-    worst = out[0]
-    if worst > qp.PRIMAL_TOL:
-        where = ("the keep-out boundary", "the capture disk's edge", "the safe set near the port")[int(out[8])]
-        raise ValueError(
-            f"config rejected: the derived sampled-data margin leaves no feasible action at {where}: at "
-            f"r = ({out[1]:.4g}, {out[2]:.4g}) m moving at {out[3]:.3g} m/s (yaw rate {out[4]:.3g} rad/s)"
-            + (f" with the port moving at ({out[9]:.3g}, {out[10]:.3g}) m/s" if config.station_motion != "fixed" else "")
-            + f" the row needs "
-            f"{out[6]:.4g} m/s along its normal but the box delivers {out[7]:.4g} m/s. The margin grows with dt "
-            f"(now {config.dt}), with k*dt (k = {config.k}), with the box u_max (now {config.u_max}), the "
-            f"port_speed_gain (now {config.port_speed_gain}), the safety factor margin (now {config.margin}), the "
-            f"station's speed and acceleration and the declared uncertainty, and the slack near the port shrinks "
-            f"with the capture_radius (now {config.capture}); reduce them, or enlarge capture_radius "
-            f"(limit: need <= reach). {_changed_fields(config)}"
-            + (". With alpha='cubic' the class-K term vanishes near the port (h1 ~ 4 a x^3 in the funnel, alpha ~ "
-               "x^9) and absorbs nothing there; alpha='linear' keeps k h1 of slack" if config.alpha == "cubic" else ""))
-    return -worst
+    rec = _check(config, n_phi)
+    if not _passes(rec):
+        raise ConfigRejected(config, rec)
+    return -rec[O_EXCESS]

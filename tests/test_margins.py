@@ -19,6 +19,7 @@ finds psi < 0.
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from shields import Shield, envelope, margins, qp
-from shields.certify import certify
+from shields.certify import TERMS, ConfigRejected, _nearest_text, certify
 from slider_gym import kernels
 from slider_gym.config import SliderConfig, Uncertainty
 from slider_gym.dynamics import inertial_to_body, propagate_body
@@ -178,16 +179,49 @@ def test_the_default_config_is_certified_with_slack():
 
 
 @pytest.mark.parametrize("kw, words", [
-    ({"dt": 0.05, "c": 5.0, "u_max": 1.0}, ["dt", "keep-out boundary", "needs", "delivers"]),
+    ({"dt": 0.05, "c": 5.0, "u_max": 1.0}, ["keep-out boundary", "needs", "delivers"]),
     ({"alpha": "cubic", "c": 5.0}, ["alpha='cubic'", "near the port"]),
-    ({"uncertainty": {"gain_ratio": (0.5, 2.0)}}, ["declared uncertainty", "needs"]),
+    ({"uncertainty": {"gain_ratio": (0.5, 2.0)}}, ["uncertainty scaled by", "needs"]),
 ])
 def test_a_config_without_a_feasible_action_is_rejected_naming_the_limit(kw, words):
+    """A rejection names the worst point, the margin's largest term there, and the nearest configs that pass,
+    one field changed: each of them is certified, differs from the config in that field alone, and lies
+    close to the limit (a tenth of the way back along dt is rejected again)."""
     cfg = SliderConfig(**kw)
-    with pytest.raises(ValueError) as err:
+    with pytest.raises(ConfigRejected) as err:
         Shield(cfg)
+    rej = err.value
+    text = str(rej)
     for w in words:
-        assert w in str(err.value), (w, str(err.value))
+        assert w in text, (w, text)
+    assert rej.binding in TERMS and f"the {rej.binding} term" in text
+    assert rej.terms[rej.binding] == max(rej.terms.values()) > 0.0
+    assert rej.need > rej.reach
+    found = [(name, p) for name, p in rej.nearest if p is not None]
+    assert found, text
+    base = cfg.to_dict()
+    for name, p in found:
+        assert p.describe() in text
+        assert certify(p.config) == pytest.approx(p.slack) and p.slack >= 0.0
+        changed = {k for k, v in p.config.to_dict().items() if v != base[k]}
+        assert changed == {name}, (name, changed)
+    dt = dict(found).get("dt")
+    if dt is not None:
+        with pytest.raises(ConfigRejected):
+            certify(cfg.replace(dt=min(cfg.dt, dt.value * 1.1)))
+
+
+def test_a_rejection_is_cached_and_its_search_runs_only_when_read():
+    cfg = SliderConfig(dt=0.05, k=(5.0, 5.0, 5.0), u_max=(1.0, 1.0, 1.0))
+    _nearest_text.cache_clear()
+    for _ in range(2):
+        with pytest.raises(ConfigRejected) as err:
+            certify(cfg)
+        assert "leaves no feasible action" in err.value.summary
+        assert _nearest_text.cache_info().currsize == 0  # raising it did not search
+    first = str(err.value)
+    assert "The nearest configs that pass" in first and _nearest_text.cache_info().currsize == 1
+    assert str(pickle.loads(pickle.dumps(err.value))) == first
 
 
 @pytest.mark.slow
@@ -345,6 +379,83 @@ def test_envelope_classifies_states():
     noisy = cfg.replace(uncertainty={"position_error": 0.01})
     assert not envelope([0.0, 1.505, -math.pi / 2, 0, 0, 0], noisy).keepout  # 5 mm out, 1 cm error: not certain
     assert envelope([0.0, 1.6, -math.pi / 2, 0, 0, 0], noisy).keepout
+
+
+NOISY = SliderConfig(uncertainty={"position_error": 0.004, "heading_error": 0.01, "velocity_error": 0.004,
+                                   "yaw_rate_error": 0.004})
+
+
+def _edge_state(cfg, phi, speed, turn, heading):
+    """A true state on the envelope's edge: outwards from the cardioid's point at polar angle ``phi`` until the
+    envelope covers it, moving along the boundary at ``speed`` [m/s] (relative to the normal: ``turn`` rad)."""
+    a = cfg.a
+    r0 = 2 * a * (1 - math.cos(phi))
+    p0 = np.array([r0 * math.cos(phi), r0 * math.sin(phi)])
+    g = np.array([4 * (p0 @ p0) * p0[0] + 4 * a * (p0 @ p0) + 8 * a * p0[0] ** 2,
+                  4 * (p0 @ p0) * p0[1] + 8 * a * p0[0] * p0[1] - 8 * a * a * p0[1]])
+    n = g / np.linalg.norm(g)
+    t = np.array([-n[1], n[0]])
+    vel = speed * (math.cos(turn) * t + math.sin(turn) * n)
+    c, s_ = math.cos(heading), math.sin(heading)
+    body = np.array([c * vel[0] + s_ * vel[1], -s_ * vel[0] + c * vel[1]])
+
+    def state(d):
+        q = p0 + d * n
+        return np.array([q[0], q[1], heading, body[0], body[1], 0.3 * cfg.u_max[2]])
+
+    lo, hi = 0.0, 0.5
+    assert envelope(state(hi), cfg).keepout
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if envelope(state(mid), cfg).keepout else (mid, hi)
+    return state(hi)
+
+
+@given(phi=st.floats(0.6, 3.0), side=st.sampled_from([-1.0, 1.0]), speed=st.floats(0.0, 0.3),
+       turn=st.floats(-0.5, 0.5), heading=st.floats(-math.pi, math.pi), ang=st.floats(0.0, 2 * math.pi),
+       signs=st.tuples(*[st.sampled_from([-1.0, 1.0])] * 3), frac=st.floats(0.0, 1.0))
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_the_shield_certifies_the_keep_out_from_every_estimate_of_an_envelope_state(phi, side, speed, turn, heading,
+                                                                                    ang, signs, frac):
+    """The envelope's allowance is argued at the estimate (shields.envelope.allowance_params): from a true state on
+    the envelope's edge, every estimate within the declared error certifies the keep-out's set (h_hat - dh >= 0,
+    B_hat - dB >= 0 at the estimate, with the allowances the shield computes there)."""
+    cfg = NOISY
+    un = cfg.uncertainty
+    x = _edge_state(cfg, side * phi, speed, turn, heading)
+    err = np.array([un.position_error * math.cos(ang), un.position_error * math.sin(ang)])
+    x_hat = x.copy()
+    x_hat[:2] += err * frac + (1 - frac) * un.position_error * -_unit_grad(x[:2], cfg.a)  # towards the keep-out
+    x_hat[2] += signs[0] * un.heading_error
+    vdir = np.array([math.cos(ang + 1.0), math.sin(ang + 1.0)])
+    x_hat[3:5] += signs[1] * un.velocity_error * vdir
+    x_hat[5] += signs[2] * un.yaw_rate_error
+    sp = margins.shield_params(cfg)
+    box = np.r_[-np.asarray(cfg.u_max), np.asarray(cfg.u_max)]
+    g, diag = np.empty(3), np.empty(8)
+    _, h, b, dh, db, ok = margins.derived_row(margins.CARDIOID, x_hat, margins.NO_PORT, cfg.theta_v, box, sp, g, diag)
+    assert ok and h - dh >= 0.0 and b - db >= 0.0, (x, x_hat, h - dh, b - db)
+
+
+def _unit_grad(p, a):
+    g = np.array([4 * (p @ p) * p[0] + 4 * a * (p @ p) + 8 * a * p[0] ** 2,
+                  4 * (p @ p) * p[1] + 8 * a * p[0] * p[1] - 8 * a * a * p[1]])
+    return g / np.linalg.norm(g)
+
+
+def test_the_envelope_allowance_is_wider_than_the_estimate_error_alone():
+    """At the envelope's edge with an estimate error, the true h1 exceeds twice the estimate-side allowance: the
+    widened allowance (doubled ball) is what the envelope asks, and without any error the edge is h1 = 0."""
+    x = _edge_state(NOISY, 1.5, 0.0, 0.0, 0.0)
+    sp = margins.shield_params(NOISY)
+    box = np.r_[-np.asarray(NOISY.u_max), np.asarray(NOISY.u_max)]
+    g, diag = np.empty(3), np.empty(8)
+    _, h, _, dh, _, _ = margins.derived_row(margins.CARDIOID, x, margins.NO_PORT, NOISY.theta_v, box, sp, g, diag)
+    assert h >= 2 * dh > 0.0
+    exact = _edge_state(SliderConfig(), 1.5, 0.0, 0.0, 0.0)
+    _, h0, b0, dh0, db0, _ = margins.derived_row(margins.CARDIOID, exact, margins.NO_PORT, NOISY.theta_v, box,
+                                                 margins.shield_params(SliderConfig()), g, diag)
+    assert dh0 == db0 == 0.0 and 0.0 <= h0 < 1e-9
 
 
 # ----------------------------------------------------------------- a moving port

@@ -93,8 +93,8 @@ def _prange_sites():
 def test_every_parallel_environment_loop_is_the_one_driver():
     # kernels.run_parallel is the environments' parallel driver (the vector and the shielded vector env, with
     # kernels.step_chunk); the QP's batch projection has its own, of states, not of environments; the
-    # falsification harness's episode batch is listed as it stands; the certification spreads its headings
-    assert _prange_sites() == ["experiments/falsification.py:run_batch", "shields/certify.py:_grid_worst_headings",
+    # falsification harness's episode batch is listed as it stands; the certification spreads its headings and a rejection's candidate configs
+    assert _prange_sites() == ["experiments/falsification.py:run_batch", "shields/certify.py:_grid_worst_many",
                                "shields/qp/batch.py:project_batch_parallel", "slider_gym/kernels.py:run_parallel"]
 
 
