@@ -6,8 +6,8 @@ certifies nothing on the sampled plant):
 - h1 >= 0 and its second-order form B1 = h1 + grad h1 . qdot / c_hat >= 0 (the
   stopping point, roughly, is outside the keep-out too), or, inside the capture
   disk, the disk's h_d >= 0 and B_d >= 0; with a declared estimate error, each by at
-  least twice the error's bound on it (so the shield certifies the set from its
-  first estimate);
+  least the allowance the shield computes with the error doubled (:func:`allowance_params`: then the shield
+  certifies the set from any first estimate within the error);
 - the velocity within the box the shield confines its command to there: each
   inertial component within ``u_max``, and within ``port_speed_gain * |r|`` of the
   port's velocity near the port (``port_speed_gain * capture_radius`` inside the
@@ -48,17 +48,36 @@ class Envelope:
     flags: EnvelopeFlag = EnvelopeFlag.NONE
 
 
+def allowance_params(sp: np.ndarray) -> np.ndarray:
+    """The shield's parameters ``sp`` with the estimate's error bounds widened so that the allowance the
+    derived row computes at the TRUE state bounds the sum of the true error's effect and the allowance the
+    shield computes at ANY estimate within the error (``docs/safety.md``, "The envelope").
+
+    The shield certifies a set where ``h_hat - dh(x_hat) >= 0``. With ``|h_hat - h| <= dh(x)`` and every
+    term of ``dh``, ``dB`` increasing in the errors and in the state's own speeds, ``dh(x_hat)`` is at most
+    ``dh`` at ``x`` over the doubled ball: position, heading and yaw-rate errors doubled, and the velocity
+    error by ``2 + e_th`` (the estimated inertial velocity's error ``e_v + e_th |v_hat|`` at the estimate,
+    with ``|v_hat| <= |v| + e_v``, adds ``e_th e_v``). Then ``dh(x; widened) >= dh(x) + dh(x_hat)``."""
+    out = sp.copy()
+    eth = sp[margins.P_EPS_TH]
+    out[margins.P_EPS_R] = 2.0 * sp[margins.P_EPS_R]
+    out[margins.P_EPS_TH] = 2.0 * eth
+    out[margins.P_EPS_V] = (2.0 + eth) * sp[margins.P_EPS_V]
+    out[margins.P_EPS_W] = 2.0 * sp[margins.P_EPS_W]
+    return out
+
+
 def _certified(kind: int, state: np.ndarray, port: np.ndarray, config: SliderConfig,
-               sp: np.ndarray) -> tuple[float, float, bool]:
-    """``(h, B, holds)``: the barrier and its second-order form at the true state, and whether both are
-    at least twice their estimate-error bounds above zero (so that the shield, from any estimate within
-    the declared error, certifies the set at once: ``h_hat - dh >= h - 2 dh``)."""
+               sp_allow: np.ndarray) -> tuple[float, float, bool]:
+    """``(h, B, holds)``: the barrier and its second-order form at the true state, and whether both exceed
+    the widened allowance (:func:`allowance_params`), so that the shield, from any estimate within the
+    declared error, certifies the set at once."""
     box = np.concatenate([-np.asarray(config.u_max, dtype=np.float64), np.asarray(config.u_max, dtype=np.float64)])
     g, diag = np.empty(3), np.empty(8)
-    _, h, b, dh, db, ok = margins.derived_row(kind, state, port, config.theta_v, box, sp, g, diag)
+    _, h, b, dh, db, ok = margins.derived_row(kind, state, port, config.theta_v, box, sp_allow, g, diag)
     if not ok:
         return h, math.nan, False
-    return h, b, bool(h - 2.0 * dh >= 0.0 and b - 2.0 * db >= 0.0)
+    return h, b, bool(h - dh >= 0.0 and b - db >= 0.0)
 
 
 def envelope(state, config: SliderConfig, port=None) -> Envelope:
@@ -82,8 +101,9 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
                                       f"declares ({sp[margins.P_PORT_V]:.3g} m/s)", EnvelopeFlag.PORT_TOO_FAST)
     dist = math.hypot(x[0] - pt[0], x[1] - pt[1])
     inside = dist <= config.capture
-    h1, b1, keep_region = _certified(margins.CARDIOID, x, pt, config, sp)
-    hd, bd, capture_region = _certified(margins.DISK, x, pt, config, sp)
+    sp_allow = allowance_params(sp)
+    h1, b1, keep_region = _certified(margins.CARDIOID, x, pt, config, sp_allow)
+    hd, bd, capture_region = _certified(margins.DISK, x, pt, config, sp_allow)
     capture_region = capture_region and inside
     c, s = math.cos(x[2]), math.sin(x[2])
     rd = (c * x[3] - s * x[4] - pt[2], s * x[3] + c * x[4] - pt[3])  # relative to the port
@@ -107,10 +127,59 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
         flags |= EnvelopeFlag.YAW_RATE
         reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds u_max ({config.u_max[2]:.3g})")
     keepout = not reasons
-    lock = keepout and all(_certified(k, x, pt, config, sp)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
+    lock = keepout and all(_certified(k, x, pt, config, sp_allow)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
     return Envelope(keepout, lock, "; ".join(reasons), flags)
 
 
 def in_envelope(state, config: SliderConfig, port=None) -> bool:
     """Whether the keep-out guarantee covers the true 6-state ``state`` (:func:`envelope`)."""
     return envelope(state, config, port).keepout
+
+
+def lock_time_bound(config: SliderConfig, h_bar: float, b_bar: float, allowance: float = 0.0) -> float:
+    """How long [s] the lock mode can take to certify the visual lock (``docs/safety.md``, "The visual lock
+    mode, and how long it takes").
+
+    ``h_bar`` and ``b_bar`` [rad] are the smaller of the true ``h2, h3`` and of ``B2, B3`` at ``theta_v_bar``
+    at the start. If from then on the Slider stays outside the capture disk and every period is ``optimal``
+    in the keep-out mode (the lock rows at ``theta_v_bar`` hard), then by the returned time the true ``h2, h3,
+    B2, B3`` at ``theta_v`` are all at least ``allowance`` (the envelope's allowance on them,
+    :func:`allowance_params`, lets the estimate certify it): each exceeds its value at ``theta_v_bar`` by
+    ``delta = theta_v - theta_v_bar``, and
+
+    - the rows keep ``dB/dt >= -k alpha(B)`` with ``k`` the smaller lock gain, so ``B(t) >= -beta(t)`` with
+      ``beta(t) = |B_0| exp(-k t)`` (linear ``alpha``) or ``|B_0| / sqrt(1 + 2 k B_0^2 t)`` (cubic);
+    - ``dh/dt = c_hat (B - h)`` (Lemma 1's identity), so splitting its solution's integral at ``t / 2``,
+      ``h(t) >= -|h_0| exp(-c_hat t) - |B_0| exp(-c_hat t / 2) - beta(t / 2)``;
+
+    both bounds increase with ``t``, and the time is where both reach ``allowance - delta`` (0 if they start
+    there). ``inf`` if ``allowance >= delta``.
+    """
+    delta = config.theta_v - config.theta_v_bar - allowance
+    if not delta > 0.0:
+        return math.inf
+    if not (math.isfinite(h_bar) and math.isfinite(b_bar)):
+        raise ValueError(f"h_bar and b_bar must be finite, got {h_bar!r} and {b_bar!r}")
+    k = min(config.k[1], config.k[2])
+    c_hat = float(margins.shield_params(config)[margins.P_CHAT])
+    h0, b0 = max(0.0, -h_bar), max(0.0, -b_bar)
+    cubic = config.alpha == "cubic"
+
+    def beta(t):
+        return b0 / math.sqrt(1.0 + 2.0 * k * b0 * b0 * t) if cubic else b0 * math.exp(-k * t)
+
+    def deficit(t):  # the larger of the two bounds' distances below zero
+        return max(beta(t), h0 * math.exp(-c_hat * t) + b0 * math.exp(-0.5 * c_hat * t) + beta(0.5 * t))
+
+    if deficit(0.0) <= delta:
+        return 0.0
+    hi = 1.0
+    while deficit(hi) > delta:
+        hi *= 2.0
+    lo = 0.0
+    for _ in range(200):  # bisection of a decreasing function, to a relative 1e-12
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if deficit(mid) > delta else (lo, mid)
+        if hi - lo <= 1e-12 * hi:
+            break
+    return hi

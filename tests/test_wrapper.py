@@ -22,7 +22,7 @@ from gymnasium.wrappers import RepeatAction
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from agents import AdversarialAgent, NominalController, nominal_command
 from shields import Shield, ShieldWrapper, qp
-from shields.envelope import envelope
+from shields.envelope import envelope, lock_time_bound
 from shields.infos import INFO_ENUMS, EnvelopeFlag, LockMode, Mode, Status
 from shields.wrapper import SHIELD_START_KEYS
 from slider_gym.barriers import barrier_values
@@ -245,6 +245,43 @@ def test_repeat_action_reprojects_every_period():
 
 
 # ----------------------------------------------------------------- finite-time lock
+@pytest.mark.parametrize("proposal", ["zero", "nominal", "away"])
+@pytest.mark.parametrize("start", [(2.5, 0.0, 1.0), (1.5, 1.5, -2.0), (0.5, 3.0, 2.8), (-1.0, 3.5, -0.3)])
+def test_the_lock_is_certified_within_the_derived_time(start, proposal):
+    """From the first period after which every period is ``optimal`` (the lock rows at theta_v_bar hard), the
+    shield certifies the lock within ``lock_time_bound`` of that period's h and B (docs/safety.md): whatever
+    the policy proposes, here nothing, the nominal command, or turning away at the yaw limit."""
+    x, y, off = start
+    heading = math.atan2(-y, -x) + off  # the port off the view by ``off`` rad
+    env = ShieldWrapper(_make(terminate_on_collision=False))
+    obs, info = env.reset(seed=0, options={"state": [x, y, heading, 0.0, 0.0, 0.0]})
+    assert info["shield_in_envelope"] and not info["shield_lock_certified"]
+    ctrl = NominalController()
+    rows, first_cert = [], None
+    for step in range(3000):
+        state = env.unwrapped.state
+        if proposal == "zero":
+            a = np.zeros(3)
+        elif proposal == "nominal":
+            a, _ = ctrl.predict(obs)
+        else:
+            bearing = math.atan2(-state[1], -state[0])
+            a = np.array([0.0, 0.0, -math.copysign(CFG.u_max[2], math.remainder(bearing - state[2], math.tau))])
+        obs, _, terminated, truncated, info = env.step(a)
+        if info["shield_lock_certified"]:
+            first_cert = step
+            break
+        assert math.hypot(*state[:2]) > CFG.capture and not (terminated or truncated)
+        ok = info["shield_status"] == Status.OPTIMAL and info["shield_mode"] == Mode.KEEPOUT
+        assert info["shield_theta_v"] == CFG.theta_v_bar
+        rows.append((ok, float(min(info["shield_h"][1:])), float(min(info["shield_b"][1:]))))
+    assert first_cert is not None, "the lock was never certified"
+    i0 = max([i + 1 for i, (ok, _, _) in enumerate(rows) if not ok], default=0)
+    assert i0 < len(rows), "no optimal period before the certificate: the bound says nothing here"
+    bound = lock_time_bound(CFG, rows[i0][1], rows[i0][2])
+    assert first_cert - i0 <= math.ceil(bound / CFG.dt) + 1, (i0, first_cert, bound)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_finite_time_lock_from_out_of_view(seed):
     env = ExactState(ShieldWrapper(_make(start_view="out_of_view")))
