@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit, prange
 
 from shields import margins, qp
-from shields.envelope import envelope
+from shields.envelope import envelope, velocity_set
 from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
 from slider_gym.config import SliderConfig
@@ -756,14 +756,15 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
         if not moving and not envelope(x, config, port).keepout:
             continue
         if moving:
-            # relative to the port, within the per-axis box the envelope allows here (u_max, and the port speed
-            # limit near the port): anywhere in it, or at its edge in a random direction (up to sqrt(2) times
-            # the per-axis limit towards a corner, where the rows ask the most)
-            lim = [min(config.u_max[j], config.port_speed_gain * math.hypot(x[0] - port[0], x[1] - port[1]))
-                   for j in range(2)]
+            # relative to the port, within the envelope's velocity set here (the shield's box, u_max and the port
+            # speed limit near the port, enlarged to what the lagged plant keeps): anywhere in it, or at its edge in
+            # a random direction (up to sqrt(2) times the per-axis limit towards a corner, where the rows ask the
+            # most)
+            vset = velocity_set(config)
+            lim = vset.limits(config, math.hypot(x[0] - port[0], x[1] - port[1]))
             vx, vy = _box_velocity(lim, rng)
             x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
-            x[5] = rng.uniform(-1.0, 1.0) * config.u_max[2]
+            x[5] = rng.uniform(-1.0, 1.0) * (config.u_max[2] + vset.delta_w)
             if not envelope(x, config, port).keepout:
                 continue
         out.append(x)
@@ -773,7 +774,7 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
 def funnel_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_of=_rest_port) -> np.ndarray:
     """``n`` starts in the funnel just outside the capture radius (1.001 to 1.3 times it), half of them on its axis
     (``y = 0`` relative to the port) and the rest within 1e-3 rad of it, the port in view, moving relative to the
-    port within the envelope's box there (:func:`_box_velocity`: its corners among them) and turning at up to the
+    port within the envelope's velocity set there (:func:`_box_velocity`: its corners among them) and turning at up to the
     yaw limit: where B1 is small and the row has the least slack (``port_of`` as in :func:`boundary_starts`)."""
     cap = config.capture
     out: list[np.ndarray] = []
@@ -788,10 +789,11 @@ def funnel_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_o
         port = port_of(len(out), x)
         x[0], x[1] = x[0] + port[0], x[1] + port[1]
         x[2] = math.atan2(-(x[1] - port[1]), -(x[0] - port[0])) + rng.uniform(-0.5, 0.5) * config.theta_v
-        lim = [min(config.u_max[j], config.port_speed_gain * r) for j in range(2)]
-        vx, vy = _box_velocity(lim, rng)
+        vset = velocity_set(config)
+        vx, vy = _box_velocity(vset.limits(config, r), rng)
         x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
-        x[5] = (rng.choice((-1.0, 1.0)) if rng.uniform() < 0.5 else rng.uniform(-1.0, 1.0)) * config.u_max[2]
+        x[5] = (rng.choice((-1.0, 1.0)) if rng.uniform() < 0.5 else rng.uniform(-1.0, 1.0)) * (config.u_max[2]
+                                                                                               + vset.delta_w)
         if envelope(x, config, port).keepout:
             out.append(x)
     return np.array(out).reshape(-1, 6)

@@ -4,7 +4,8 @@ The guarantee needs the cardioid row to be feasible wherever the state can be:
 above all on the boundary of the envelope, ``B1 = 0``, where the row asks for the
 most, and near the port, where B1 is small everywhere and the class-K term gives
 the row little slack. :func:`certify` evaluates the row on dense grids there, each state with the box the shield
-uses at its position and a velocity inside that box (the envelope's):
+uses at its position and a velocity in the envelope's velocity set there (:func:`shields.envelope.velocity_set`:
+the box enlarged to what the lagged plant keeps):
 
 - the cardioid from just outside the capture radius to the point behind the station, on both sides: on the
   boundary moving along it; and moving in each of 12 directions (8 evenly spaced, and the 4 towards the box's
@@ -12,8 +13,8 @@ uses at its position and a velocity inside that box (the envelope's):
   inside it by as much as ``B1 = 0`` allows;
 - a polar grid of the safe set between the capture radius and 0.75 m (across the funnel, and on its axis), with
   velocities in those 12 directions;
-- every fraction of the speed to the box's edge in each direction, both turning directions at the yaw limit and
-  none; one heading where the translational gains are equal (the rows do not depend on it then), else
+- every fraction of the speed to the velocity set's edge in each direction, both turning directions at its yaw
+  limit and none; one heading where the translational gains are equal (the rows do not depend on it then), else
   :data:`HEADINGS_ANISOTROPIC` of them over [0, pi) (in parallel over numba's threads);
 - with a moving station, the port at its speed bound along each row's normal, against it and across it;
 - and the capture disk's row at its edge;
@@ -36,6 +37,7 @@ import numpy as np
 from numba import njit, prange
 
 from shields import margins, qp
+from shields.envelope import velocity_set
 from slider_gym.config import SliderConfig, Uncertainty
 
 TERMS = ("command's coefficient", "lag mismatch", "curvature", "rotation", "class-K shrink", "disturbance")
@@ -62,6 +64,22 @@ def _box(sp, dist, pvx, pvy, box, umag):
     box[2], box[5] = -umax[2], umax[2]
     for j in range(3):
         umag[j] = max(-box[j], box[3 + j])
+
+
+@njit(cache=True)
+def _vbox(sp, vs, dist, pvx, pvy, box):
+    """The envelope's velocity set at distance ``dist`` [m] from a port moving at ``(pvx, pvy)`` [m/s]
+    (:class:`shields.envelope.VelocitySet` ``vs = (lam, delta, delta_w)``): ``box`` (6,) the lower then upper
+    bounds of the inertial velocity [m/s] and the yaw rate [rad/s]."""
+    lam, delta = vs[0], vs[1]
+    lim = lam * sp[margins.P_KAPPA] * dist + delta
+    umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y])
+    pv = (pvx, pvy)
+    for j in range(2):
+        box[j] = max(-(lam * umax[j] + delta), pv[j] - lim)
+        box[3 + j] = min(lam * umax[j] + delta, pv[j] + lim)
+    box[5] = sp[margins.P_UMAX_W] + vs[2]
+    box[2] = -box[5]
 
 
 @njit(cache=True)
@@ -132,8 +150,9 @@ def _port_velocities(sp, nx, ny):
 
 
 @njit(cache=True)
-def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
-    """The largest ``(need - reach)`` [m/s, normalised] of the cardioid row over the grid; fills
+def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
+    """The largest ``(need - reach)`` [m/s, normalised] of the cardioid row over the grid, with velocities in the
+    envelope's velocity set ``vs`` (:func:`_vbox`) and each row in the shield's command box there; fills
     ``out`` (:data:`N_OUT`) with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind, port v_x, port v_y,
     body v_x, body v_y) of the worst point. Positions and velocities are relative to the port (at the origin)."""
     a, cap, tv = sp[margins.P_A], sp[margins.P_CAPTURE], sp[margins.P_THETA_V]
@@ -148,6 +167,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
     res = np.empty(4)
     dirs = np.empty((12, 2))
     box_at = np.empty(6)
+    cbox = np.empty(6)  # the shield's command box where the state is
     worst = -np.inf
     for ip in range(n_phi):
         phi = phi_min + (math.pi - phi_min) * (ip + 0.5) / n_phi
@@ -161,7 +181,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
             pvs = _port_velocities(sp, nx, ny)
             for ipv in range(pvs.shape[0]):
                 port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
-                _box(sp, math.hypot(r0x, r0y), port[2], port[3], box, umag)
+                _vbox(sp, vs, math.hypot(r0x, r0y), port[2], port[3], box)
                 _directions(box, port[2], port[3], dirs)
                 for th in headings:
                     for ks in range(speeds.shape[0]):
@@ -181,7 +201,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                     s = speeds[ks] * _edge_speed(box, port[2], port[3], dx, dy)
                                     d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
                                     # the box where the state is: within it (the envelope), the row's own box
-                                    _box(sp, math.hypot(r0x + nx * d, r0y + ny * d), port[2], port[3], box_at, umag)
+                                    _vbox(sp, vs, math.hypot(r0x + nx * d, r0y + ny * d), port[2], port[3], box_at)
                                     s = min(s, speeds[ks] * _edge_speed(box_at, port[2], port[3], dx, dy))
                                     d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
                                     rx, ry = r0x + nx * d, r0y + ny * d
@@ -191,10 +211,11 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                 state[0], state[1], state[2] = rx, ry, th
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
-                                _box(sp, math.hypot(rx, ry), port[2], port[3], box_at, umag)
-                                if not _in_box(box_at, vx, vy):  # outside the envelope (the box shrank inwards)
+                                _vbox(sp, vs, math.hypot(rx, ry), port[2], port[3], box_at)
+                                if not _in_box(box_at, vx, vy):  # outside the envelope (the set shrank inwards)
                                     continue
-                                e = _excess(margins.CARDIOID, state, port, tv, box_at, sp, g, diag, res)
+                                _box(sp, math.hypot(rx, ry), port[2], port[3], cbox, umag)
+                                e = _excess(margins.CARDIOID, state, port, tv, cbox, sp, g, diag, res)
                                 if e > worst:
                                     worst = e
                                     out[0], out[1], out[2], out[3] = e, rx, ry, s
@@ -216,7 +237,8 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
             pvs = _port_velocities(sp, nx, ny)
             for ipv in range(pvs.shape[0]):
                 port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
-                _box(sp, rr, port[2], port[3], box, umag)
+                _vbox(sp, vs, rr, port[2], port[3], box)
+                _box(sp, rr, port[2], port[3], cbox, umag)
                 _directions(box, port[2], port[3], dirs)
                 for th in headings:
                     for ks in range(speeds.shape[0]):
@@ -228,7 +250,7 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
                                 state[0], state[1], state[2] = rx, ry, th
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
-                                e = _excess(margins.CARDIOID, state, port, tv, box, sp, g, diag, res)
+                                e = _excess(margins.CARDIOID, state, port, tv, cbox, sp, g, diag, res)
                                 if not (res[2] >= 0.0 and res[3] >= 0.0):
                                     continue
                                 if e > worst:
@@ -243,13 +265,14 @@ def _grid_worst(sp, n_phi, speeds, yaws, headings, out):
         pvs = _port_velocities(sp, math.cos(ph), math.sin(ph))
         for ipv in range(pvs.shape[0]):
             port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
-            _box(sp, cap, port[2], port[3], box, umag)
+            _vbox(sp, vs, cap, port[2], port[3], box)
+            _box(sp, cap, port[2], port[3], cbox, umag)
             smax = _edge_speed(box, port[2], port[3], -math.sin(ph), math.cos(ph))
             for ks in range(speeds.shape[0]):
                 s = speeds[ks] * smax
                 state[0], state[1], state[2] = rx, ry, 0.0
                 state[3], state[4], state[5] = -math.sin(ph) * s + port[2], math.cos(ph) * s + port[3], 0.0
-                e = _excess(margins.DISK, state, port, tv, box, sp, g, diag, res)
+                e = _excess(margins.DISK, state, port, tv, cbox, sp, g, diag, res)
                 if e > worst:
                     worst = e
                     out[0], out[1], out[2], out[3] = e, rx, ry, s
@@ -287,25 +310,35 @@ def _headings(config: SliderConfig) -> np.ndarray:
 
 
 @njit(cache=True, parallel=True)
-def _grid_worst_many(sps, n_phi, speeds, yaws, headings, outs):
-    """:func:`_grid_worst` for each parameter vector of ``sps`` (M, N_PARAMS) at each heading separately,
+def _grid_worst_many(sps, vss, n_phi, speeds, yaws, headings, outs):
+    """:func:`_grid_worst` for each parameter vector of ``sps`` (M, N_PARAMS) and velocity set of ``vss`` (M, 3) at
+    each heading separately,
     over numba's threads: row ``i * H + j`` of ``outs`` (M * H, N_OUT) receives vector i's worst point at
     heading j."""
     nh = headings.shape[0]
     for t in prange(sps.shape[0] * nh):
         i, j = t // nh, t % nh
-        _grid_worst(sps[i], n_phi, speeds, yaws, headings[j:j + 1], outs[t])
+        _grid_worst(sps[i], vss[i], n_phi, speeds, yaws, headings[j:j + 1], outs[t])
 
 
-def _worst(sps: np.ndarray, headings: np.ndarray, n_phi: int) -> np.ndarray:
-    """The worst point (:data:`N_OUT` record) of each parameter vector of ``sps`` (M, N_PARAMS) over the grid
-    at ``headings``, as an (M, N_OUT) array. A single vector at a single heading runs serially (no threads)."""
+def _params(config: SliderConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The shield's parameter vector and the envelope's velocity set ``(lam, delta, delta_w)`` of ``config``
+    (a ``ValueError`` where the lag keeps no velocity set: :func:`shields.envelope.velocity_set`)."""
+    vs = velocity_set(config)
+    return margins.shield_params(config), np.array([vs.lam, vs.delta, vs.delta_w])
+
+
+def _worst(params: list[tuple[np.ndarray, np.ndarray]], headings: np.ndarray, n_phi: int) -> np.ndarray:
+    """The worst point (:data:`N_OUT` record) of each config's :func:`_params` over the grid at ``headings``, as
+    an (M, N_OUT) array. A single config at a single heading runs serially (no threads)."""
+    sps = np.array([p[0] for p in params])
+    vss = np.array([p[1] for p in params])
     m, nh = sps.shape[0], headings.shape[0]
     outs = np.full((m * nh, N_OUT), -np.inf)
     if m * nh == 1:
-        _grid_worst(sps[0], n_phi, SPEEDS, YAWS, headings, outs[0])
+        _grid_worst(sps[0], vss[0], n_phi, SPEEDS, YAWS, headings, outs[0])
     else:
-        _grid_worst_many(np.ascontiguousarray(sps), n_phi, SPEEDS, YAWS, headings, outs)
+        _grid_worst_many(sps, vss, n_phi, SPEEDS, YAWS, headings, outs)
     outs = outs.reshape(m, nh, N_OUT)
     return outs[np.arange(m), np.argmax(outs[:, :, O_EXCESS], axis=1)]
 
@@ -314,7 +347,7 @@ def _worst(sps: np.ndarray, headings: np.ndarray, n_phi: int) -> np.ndarray:
 def _check(config: SliderConfig, n_phi: int) -> tuple[float, ...]:
     """The worst point of ``config``'s grid, as a tuple (a cached :data:`N_OUT` record); its excess
     ``need - reach`` [m/s] is ``<= qp.PRIMAL_TOL`` where the config passes."""
-    rec = _worst(margins.shield_params(config)[None, :], _headings(config), n_phi)[0]
+    rec = _worst([_params(config)], _headings(config), n_phi)[0]
     return tuple(float(v) for v in rec)
 
 
@@ -426,7 +459,7 @@ def _screen(config: SliderConfig, spans: list, headings: np.ndarray, n_phi: int)
     """One screening pass over several fields at once (one parallel grid call): ``spans`` holds, per field,
     ``(change, factors)`` or None; returns per field a list of ``(factor, value, config, excess)``, the excess
     [m/s] on the screening grid."""
-    todo, sps = [], []
+    todo, params = [], []
     for k, span in enumerate(spans):
         if span is None:
             continue
@@ -435,13 +468,13 @@ def _screen(config: SliderConfig, spans: list, headings: np.ndarray, n_phi: int)
             value, kw = change(f)
             try:
                 cand = config.replace(**kw)
-            except ValueError:  # not a valid config (say, dt too small for its substeps): not a candidate
+                params.append(_params(cand))
+            except ValueError:  # not a valid config (say, dt too small for its substeps), or no velocity set
                 continue
             todo.append((k, f, value, cand))
-            sps.append(margins.shield_params(cand))
     out = [[] for _ in spans]
     if todo:
-        recs = _worst(np.array(sps), headings, n_phi)
+        recs = _worst(params, headings, n_phi)
         for (k, f, value, cand), rec in zip(todo, recs):
             out[k].append((f, value, cand, float(rec[O_EXCESS])))
     return out
@@ -467,8 +500,7 @@ def nearest_passing(config: SliderConfig) -> tuple[tuple[str, Passing | None], .
                                                                    math.pi)]))
     # how far the screening grid underestimates the excess, here; a candidate is certified only where its screened
     # excess is below minus this gap (raised each time a certified check fails)
-    gap = max(0.0, full[O_EXCESS] - float(_worst(margins.shield_params(config)[None, :], headings, SEARCH_N_PHI)[0,
-                                                                                                      O_EXCESS]))
+    gap = max(0.0, full[O_EXCESS] - float(_worst([_params(config)], headings, SEARCH_N_PHI)[0, O_EXCESS]))
     fields = _fields(config)
     first = _screen(config, [(ch, _factors(1.0, far, SEARCH_POINTS, far > 0.0)) for _, ch, far in fields],
                     headings, SEARCH_N_PHI)

@@ -8,10 +8,10 @@ certifies nothing on the sampled plant):
   disk, the disk's h_d >= 0 and B_d >= 0; with a declared estimate error, each by at
   least the allowance the shield computes with the error doubled (:func:`allowance_params`: then the shield
   certifies the set from any first estimate within the error);
-- the velocity within the box the shield confines its command to there: each
-  inertial component within ``u_max``, and within ``port_speed_gain * |r|`` of the
-  port's velocity near the port (``port_speed_gain * capture_radius`` inside the
-  capture disk), and the yaw rate within ``u_max``.
+- the velocity within the velocity set (:func:`velocity_set`), the box the shield confines its command to there
+  enlarged so that the lagged plant stays in it: each inertial component within ``lam u_max + delta``, and within
+  ``lam port_speed_gain |r| + delta`` of the port's velocity near the port (``port_speed_gain * capture_radius``
+  inside the capture disk), and the yaw rate within ``u_max + delta_w``.
 
 With a moving station everything is relative to the port (position and velocity,
 ``port``), whose speed must lie within the config's station bound.
@@ -24,6 +24,7 @@ The conditions are on the true state; a heading of any finite size is reduced ex
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -46,6 +47,100 @@ class Envelope:
     lock: bool
     reason: str
     flags: EnvelopeFlag = EnvelopeFlag.NONE
+
+
+@dataclass(frozen=True)
+class VelocitySet:
+    """The envelope's velocity set, forward invariant under the shielded plant (:func:`velocity_set`): each inertial
+    component of the velocity within ``lam * U_j + delta`` [m/s], and relative to the port within ``lam *
+    port_speed_gain * d + delta`` (``d`` [m] the distance to the port; inside the capture disk the capture
+    radius); the yaw rate within ``u_max_w + delta_w`` [rad/s]."""
+
+    lam: float
+    """The factor [-] on the shield's command box."""
+    delta: float
+    """What the disturbance, the port's acceleration and the estimate's error add [m/s]."""
+    delta_w: float
+    """What the disturbance torque adds to the yaw rate [rad/s]."""
+
+    def limits(self, config: SliderConfig, dist: float) -> tuple[float, float]:
+        """The per-axis half-widths [m/s] of the set relative to the port at distance ``dist`` [m] (the tighter
+        of the absolute and the relative bound, for a port at rest)."""
+        near = self.lam * config.port_speed_gain * max(dist, config.capture) + self.delta
+        return tuple(min(self.lam * config.u_max[j] + self.delta, near) for j in range(2))
+
+
+@functools.lru_cache(maxsize=256)
+def velocity_set(config: SliderConfig) -> VelocitySet:
+    """The smallest velocity set of the envelope's form that the shielded plant keeps (``docs/safety.md``, "The
+    velocity set"), or a ``ValueError`` if there is none.
+
+    The shield holds each command within its box at the estimate's distance: ``|u_j - p_j| <= kappa (d + e_r)``
+    near the port (``kappa = port_speed_gain``), ``|u_j| <= U_j`` everywhere. Over a period the body velocity
+    lags towards the command held in the body frame, so the inertial velocity is
+    ``R(phi_t) [(I - K_E) R(psi) u + K_E rdot_0]`` plus the residual's integral, with ``K_E = R E R^T`` (``E`` the
+    lag's decay, between ``exp(-gamma_hi c_max t)`` and ``exp(-gamma_lo c_min t)``), ``psi`` the heading error at
+    the sample and ``phi_t`` the heading's motion. Per component, with ``m`` and ``s`` the mean and half the
+    spread of ``E``'s decays,
+
+        |q_j(t)| <= (1 - m)(kappa (d_0 + e_r) + e_th |u|) + m |q_j(0)| + s |q(0) - (u - p)|
+                    + W t |w| + (e_v + A) t,
+
+    and the set's bound shrinks with ``d(t) >= d_0 - sqrt(2) (lam kappa d_0 + delta) t``. With ``(1 - m) / t >= q``
+    and ``s / t <= sigma`` over the period, the set is kept if its coefficient of ``d_0`` and its constant both
+    hold: ``sqrt(2) kappa lam^2 + (sqrt(2) (sigma + W) - q) lam + q (1 + sqrt(2) e_th) + sqrt(2) (sigma + W [c1
+    != c2]) <= 0`` (the smallest root), and ``delta`` from the constant terms. Far from the port (``|u_j| <=
+    U_j``) the same inequality without the shrinking term holds for that ``lam``. ``W`` is the yaw rate's bound,
+    ``u_max_w + delta_w`` with ``delta_w = eps_w / q_w`` from the yaw lag.
+    """
+    sp = margins.shield_params(config)
+    dt = config.dt
+    c1, c2, c3 = config.c
+    kappa = config.port_speed_gain
+    eth, er = sp[margins.P_EPS_TH], sp[margins.P_EPS_R]
+    slow, fast = sp[margins.P_GV_LO] * min(c1, c2), sp[margins.P_GV_HI] * max(c1, c2)
+    # (1 - m(t)) / t is smallest at t = dt; m averages the slowest decays the plant can have
+    q = (1.0 - 0.5 * (math.exp(-slow * dt) + math.exp(-sp[margins.P_GV_LO] * max(c1, c2) * dt))) / dt
+    sigma = 0.0 if c1 == c2 else 0.5 * sp[margins.P_GV_HI] * abs(c1 - c2)
+    q_w = -math.expm1(-sp[margins.P_GW_LO] * c3 * dt) / dt
+    delta_w = sp[margins.P_ACC_W] / q_w
+    w_max = config.u_max[2] + delta_w
+    s2 = math.sqrt(2.0)
+    pv, pa = sp[margins.P_PORT_V], sp[margins.P_PORT_A]
+    e_v = sp[margins.P_CORIOLIS] * w_max * config.max_speed + sp[margins.P_ACC_V]
+    u_lo, u_hi = min(config.u_max[:2]), max(config.u_max[:2])
+    where = (f"(c = {config.c}, dt = {dt}, port_speed_gain = {kappa}, u_max = {config.u_max}, the declared "
+             f"uncertainty)")
+    if c1 == c2:
+        # a rotation by phi moves each component of a vector with per-axis bound L by at most L phi (1 + phi / 2)
+        eth_r, w_r = eth * (1.0 + 0.5 * eth), w_max * (1.0 + 0.5 * w_max * dt)
+        a, b, c = s2 * kappa, w_r - q, q * (1.0 + eth_r)
+        den_far = q - (u_hi / u_lo) * w_r
+        lam_far = q * (1.0 + (u_hi / u_lo) * eth_r) / den_far if den_far > 0.0 else math.inf
+        den_of = lambda lam: q - s2 * lam * kappa - w_r  # noqa: E731
+        num = (q * kappa * er + q * eth_r * (pv + kappa * er) + w_r * (1.0 + eth_r) * (pv + kappa * er) + e_v + pa)
+    else:
+        # the lag's decays differ per body axis: K_E = m I + M with |M| <= s; the rotation bounded by the norms
+        a, b = s2 * kappa, s2 * (sigma + w_max) - q
+        c = q * (1.0 + s2 * eth) + s2 * (sigma + w_max)
+        rho = math.hypot(u_lo, u_hi) / u_lo
+        den_far = q - rho * (sigma + w_max)
+        lam_far = (q * (1.0 + rho * eth) + rho * (sigma + w_max)) / den_far if den_far > 0.0 else math.inf
+        den_of = lambda lam: q - s2 * (2.0 * sigma + lam * kappa + w_max)  # noqa: E731
+        num = (q * kappa * er + q * eth * (pv + s2 * kappa * er) + s2 * sigma * kappa * er
+               + w_max * (2.0 * pv + s2 * kappa * er) + e_v + pa)
+    disc = b * b - 4.0 * a * c
+    if not (disc >= 0.0 and math.isfinite(lam_far)):
+        raise ValueError(f"config rejected: no velocity set of the envelope's form is kept by the lag {where}: the "
+                         f"box shrinks towards the port, or the heading turns the velocity, faster than the inner "
+                         f"loop pulls it in (lag rate {q:.4g} 1/s over the period, spread {sigma:.4g} 1/s, yaw rate "
+                         f"{w_max:.4g} rad/s)")
+    lam = max((-b - math.sqrt(disc)) / (2.0 * a), lam_far, 1.0)
+    den = den_of(lam)
+    if not den > 0.0:
+        raise ValueError(f"config rejected: no velocity set of the envelope's form is kept by the lag {where}: the "
+                         f"disturbance and the estimate's error leave the inner loop no pull near the port")
+    return VelocitySet(float(lam), float(num / den), float(delta_w))
 
 
 def allowance_params(sp: np.ndarray) -> np.ndarray:
@@ -114,18 +209,26 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
         reasons.append(f"h1 = {h1:.3g}, B1 = {b1:.3g}" + (f", h_d = {hd:.3g}, B_d = {bd:.3g}" if inside else "")
                        + ": outside the keep-out's safe set (with the estimate's error), or moving into it faster "
                          "than the lag allows")
-    lim = config.port_speed_gain * (config.capture if capture_region else dist)
+    try:
+        vs = velocity_set(config)
+    except ValueError as exc:
+        return Envelope(False, False, str(exc), flags | EnvelopeFlag.SPEED)
+    lim = vs.lam * config.port_speed_gain * (config.capture if capture_region else dist) + vs.delta
     for j, name in ((0, "vbar_x"), (1, "vbar_y")):
-        if abs(ad[j]) > config.u_max[j]:
+        top = vs.lam * config.u_max[j] + vs.delta
+        if abs(ad[j]) > top:
             flags |= EnvelopeFlag.SPEED
-            reasons.append(f"|{name}| = {abs(ad[j]):.3g} m/s exceeds u_max ({config.u_max[j]:.3g} m/s)")
+            reasons.append(f"|{name}| = {abs(ad[j]):.3g} m/s exceeds the velocity set's {top:.3g} m/s ({vs.lam:.4g} "
+                           f"u_max + {vs.delta:.3g})")
         if abs(rd[j]) > lim:
             flags |= EnvelopeFlag.PORT_SPEED
-            reasons.append(f"|{name}| relative to the port = {abs(rd[j]):.3g} m/s exceeds the port speed limit "
-                           f"there ({lim:.3g} m/s)")
-    if abs(x[5]) > config.u_max[2]:
+            reasons.append(f"|{name}| relative to the port = {abs(rd[j]):.3g} m/s exceeds the velocity set there "
+                           f"({lim:.3g} m/s: {vs.lam:.4g} times the port speed limit, + {vs.delta:.3g})")
+    top_w = config.u_max[2] + vs.delta_w
+    if abs(x[5]) > top_w:
         flags |= EnvelopeFlag.YAW_RATE
-        reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds u_max ({config.u_max[2]:.3g})")
+        reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds the velocity set's {top_w:.3g} rad/s (u_max + "
+                       f"{vs.delta_w:.3g})")
     keepout = not reasons
     lock = keepout and all(_certified(k, x, pt, config, sp_allow)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
     return Envelope(keepout, lock, "; ".join(reasons), flags)

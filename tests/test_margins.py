@@ -27,6 +27,7 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from shields import Shield, envelope, margins, qp
+from shields.envelope import velocity_set
 from shields.certify import TERMS, ConfigRejected, _nearest_text, certify
 from slider_gym import kernels
 from slider_gym.config import SliderConfig, Uncertainty
@@ -310,8 +311,9 @@ def _edge_state(cfg: SliderConfig, where: str, s: float, gap: float, heading: fl
                 yaw: float) -> np.ndarray:
     """A hard state of ``cfg``: on the cardioid at parameter ``s`` (0..1 from the capture radius to behind the
     station, either side) pushed in by ``gap`` [m] (``where="boundary"``), or in the funnel at radius
-    ``capture * (1 + gap)`` and angle ``s`` across it (``"funnel"``); its velocity at ``frac`` of the box's edge in
-    direction ``ang`` (box corners at sqrt(2) times the per-axis limit), its yaw rate ``yaw * u_max``."""
+    ``capture * (1 + gap)`` and angle ``s`` across it (``"funnel"``); its velocity at ``frac`` of the velocity set's
+    edge in direction ``ang`` (its corners at sqrt(2) times the per-axis limit), its yaw rate at ``yaw`` of the set's
+    (``shields.envelope.velocity_set``)."""
     a, cap = cfg.a, cfg.capture
     if where == "boundary":
         phi_min = math.acos(max(-1.0, 1.0 - cap / (2.0 * a)))
@@ -321,12 +323,13 @@ def _edge_state(cfg: SliderConfig, where: str, s: float, gap: float, heading: fl
         r = cap * (1.0 + gap)
         ph = s * math.acos(max(-1.0, 1.0 - r / (2.0 * a)))
     rx, ry = r * math.cos(ph), r * math.sin(ph)
-    lim = [min(cfg.u_max[j], cfg.port_speed_gain * math.hypot(rx, ry)) for j in range(2)]
+    vset = velocity_set(cfg)
+    lim = vset.limits(cfg, math.hypot(rx, ry))
     dx, dy = math.cos(ang), math.sin(ang)
     edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300)) * frac
     c, sn = math.cos(heading), math.sin(heading)
     vx, vy = dx * edge, dy * edge
-    return np.array([rx, ry, heading, c * vx + sn * vy, -sn * vx + c * vy, yaw * cfg.u_max[2]])
+    return np.array([rx, ry, heading, c * vx + sn * vy, -sn * vx + c * vy, yaw * (cfg.u_max[2] + vset.delta_w)])
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
