@@ -261,6 +261,20 @@ def period_bounds(state, ubox, sp, out):
     gives the distance travelled, ``|v_0| (1 - e^{-l dt}) / l + |u| (dt - (1 - e^{-L dt}) / L)``.
     The velocity moves towards the command by at most the fraction
     ``1 - exp(-gamma_hi c_max dt)`` of the gap ``|u| + |v_0|``, and turns with the heading.
+
+    The residual acceleration is needed at every instant of the period, not at the sample:
+    ``|r(t)| <= P |w(t)| |v(t)| + A`` with ``P = max |1 - 1/mass_ratio|`` and ``A`` the disturbance
+    force's acceleration. With ``|w(t)| <= W`` (the yaw rate's bound, which the residual does not
+    enter) and ``S(t) = max_{tau <= t} |v(tau)|``: ``v(t)`` is the lag's convex combination of its start and the
+    command (norm ``<= s0``) plus ``int_0^t Phi(t, tau) r(tau) dtau`` with ``|Phi| <= 1`` (the per-axis
+    decays), so ``S(t) <= s0 + t (P W S(t) + A)``. Where ``P W dt < 1`` this gives
+    ``S(t) <= (s0 + dt A) / (1 - P W dt) = s0 + dt e_v`` with the fixed point
+
+        e_v = (P W s0 + A) / (1 - P W dt)  (= P W (s0 + dt e_v) + A),
+
+    which then bounds ``|r(t)|`` over the whole period. Where ``P W dt >= 1`` there is no such
+    bound: ``e_v`` is ``inf``, and so are ``S``, ``rho_r`` and ``rho_rd`` (:func:`row_with_bounds` makes
+    every row there infeasible: the shield certifies no command). With ``P = 0`` it is ``A``, bit for bit.
     """
     vx, vy, w = state[3], state[4], state[5]
     ux, uy, uw = ubox[0], ubox[1], ubox[2]
@@ -272,17 +286,23 @@ def period_bounds(state, ubox, sp, out):
     wn = abs(w) + ew
     s0 = max(vn, uxy) if c1 == c2 else hyp(max(abs(vx) + ev, uxy), max(abs(vy) + ev, uxy))
     w0 = max(wn, uw)
-    e_v = sp[P_CORIOLIS] * w0 * s0 + sp[P_ACC_V]
     e_w = sp[P_ACC_W]
+    rho_w = ew + sp[P_STEP_W] * (uw + wn) + dt * e_w
+    wb = min(w0 + dt * e_w, abs(w) + rho_w)  # the largest |w| in the period
+    # the residual acceleration at every instant (docstring): the fixed point of e_v = P W (s0 + dt e_v) + A
+    pw = sp[P_CORIOLIS] * wb
+    if pw * dt >= 1.0:
+        e_v = np.inf  # no bound: the speed's growth through the mass mismatch is not bounded this way
+    else:
+        e_v = (pw * s0 + sp[P_ACC_V]) / (1.0 - pw * dt)
     # the lag integrals of the slowest and fastest rates are constants of the config (shield_params)
     rho_th = eth + wn * sp[P_LAG_W] + uw * sp[P_RISE_W] + 0.5 * dt * dt * e_w
     rho_r = sp[P_EPS_R] + vn * sp[P_LAG_V] + uxy * sp[P_RISE_V] + 0.5 * dt * dt * e_v
     e_rd = ev + eth * (vn - ev)
     rho_rd = e_rd + sp[P_STEP_V] * (uxy + vn) + dt * e_v + (rho_th - eth) * vn
-    rho_w = ew + sp[P_STEP_W] * (uw + wn) + dt * e_w
     rd = hyp(vx, vy)  # |rdot_hat|
     out[0] = min(s0 + dt * e_v, rd + rho_rd)
-    out[1] = min(w0 + dt * e_w, abs(w) + rho_w)
+    out[1] = wb
     out[2], out[3], out[4], out[5] = rho_r, rho_th, rho_rd, rho_w
     out[6], out[7], out[8] = e_v, e_w, e_rd
 
@@ -313,9 +333,21 @@ def relative_bounds(state, port, box, sp, pb, out):
     towards the relative command (bounded by the box around the port's velocity) exactly
     as it pulls the absolute one towards the command, plus the rotation of the command
     and of the velocity with the heading (they rotate about the origin, not about
-    ``pdot_0``) and ``A dt``. For a fixed port the relative bounds are the absolute ones.
+    ``pdot_0``) and ``A dt``. For a fixed port the relative bounds are the absolute ones. Where
+    :func:`period_bounds` has no bound (``e_v`` infinite), all four are ``inf``.
+
+    With ``c1 != c2`` the lag acts per body axis, so the start is bounded per body axis: the true
+    relative velocity in the true body frame is ``R(th)^T q = v - R(th)^T pdot_0``, the estimate's
+    ``R(th_hat)^T q_hat = v_hat - R(th_hat)^T pdot_0`` (``v`` the body velocity, estimated directly), so
+    each component differs by at most ``|v - v_hat| + |R(th) - R(th_hat)| |pdot_0| <= ev + e_th |pdot_0|``
+    (``ev``, ``e_th``: the declared velocity and heading errors)
+    (``|R(a) - R(b)| = 2 |sin((a - b) / 2)| <= |a - b|``; smaller than ``e_rd + e_th |q_hat|``, the error of
+    rotating ``q_hat`` with the estimated heading, since ``|pdot_0| <= |rdot_hat| + |q_hat|``).
     """
     s, rho_r, rho_th, rho_rd, e_v, e_rd = pb[0], pb[2], pb[3], pb[4], pb[6], pb[8]
+    if e_v == np.inf:
+        out[0] = out[1] = out[2] = out[3] = np.inf
+        return
     pvx, pvy = port[2], port[3]
     pa = sp[P_PORT_A]
     dt = sp[P_DT]
@@ -335,9 +367,10 @@ def relative_bounds(state, port, box, sp, pb, out):
     vq0 = min(hyp(qx, qy) + e_rd, vn + vp)  # the true relative velocity at the sample
     if c1 == c2:
         s0q = max(vq0, uq_c)
-    else:  # per body axis, as period_bounds
+    else:  # per body axis, as period_bounds; each true body component is within ev + e_th |pdot_0| (docstring)
         qbx, qby = cs * qx + sn * qy, -sn * qx + cs * qy
-        s0q = hyp(max(abs(qbx) + e_rd, uq_c), max(abs(qby) + e_rd, uq_c))
+        e_qb = ev + eth * vp
+        s0q = hyp(max(abs(qbx) + e_qb, uq_c), max(abs(qby) + e_qb, uq_c))
     rot = rho_th - eth  # the heading's motion within the period
     out[0] = min(uqn + rho_th * uxy, uxy + vp) + pa * dt
     out[1] = min(s0q + dt * e_v + rot * s, s + vp) + pa * dt
@@ -426,6 +459,12 @@ def row_with_bounds(kind, state, port, box, sp, pb, rel, pose, out_g, out_diag, 
 
     s, wb, rho_r, rho_th, rho_rd, rho_w, e_v, e_w, e_rd = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6], pb[7], pb[8]
     uq, sq, rho_q, rho_qd = rel[0], rel[1], rel[2], rel[3]
+    if e_v == np.inf:
+        # the period has no bound on the residual acceleration (period_bounds: P W dt >= 1), so no command is
+        # certified: the row asks for +inf along the barrier's gradient (infeasible, qp.normalized_rows_work;
+        # the certification's need), and neither h nor B is certified (dh, dB infinite)
+        out_g[0], out_g[1], out_g[2] = gx, gy, gth
+        return np.inf, h, h + (gx * qx + gy * qy + gth * w) / c_hat, np.inf, np.inf, True
 
     g_norm = hyp(gx, gy)
     h_norm = sym2_norm(hxx, hxy, hyy)

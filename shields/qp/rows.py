@@ -182,7 +182,8 @@ def normalized_rows_work(G, rb, box, A, b, enabled):
 
     Rows 0-2 are ``G_i / |G_i| . u >= rb_i / |G_i|``; a row that is off (``rb_i =
     -inf``) or has a zero gradient and ``rb_i <= 0`` becomes ``0 . u >= -1``, always
-    satisfied and never active; a zero gradient with ``rb_i > 0`` becomes ``0 . u >= 1``,
+    satisfied and never active; a zero gradient with ``rb_i > 0``, or ``rb_i = +inf`` (a row that no command
+    satisfies, :func:`shields.margins.row_with_bounds` where the period has no bound), becomes ``0 . u >= 1``,
     which no command satisfies. Rows 3-8 are the box ``box[:3] <= u <= box[3:]``. Writes which barrier
     rows are enabled into ``enabled`` (3,) bool.
     """
@@ -191,14 +192,14 @@ def normalized_rows_work(G, rb, box, A, b, enabled):
         nrm = norm3(G[i, 0], G[i, 1], G[i, 2])
         for j in range(3):
             A[i, j] = 0.0
-        if nrm > 0.0 and rb[i] > -np.inf:
+        if nrm > 0.0 and -np.inf < rb[i] < np.inf:
             enabled[i] = True
             for j in range(3):
                 A[i, j] = G[i, j] / nrm
             b[i] = rb[i] / nrm
-        elif nrm == 0.0 and rb[i] > 0.0:
-            # a zero gradient that must be raised (e.g. the cusp, or the capture disk's centre, moving):
-            # no command can, so the row is infeasible: 0 . u >= 1, never reachable
+        elif (nrm == 0.0 and rb[i] > 0.0) or rb[i] == np.inf:
+            # a zero gradient that must be raised (e.g. the cusp, or the capture disk's centre, moving), or a row
+            # that asks for +inf: no command can, so the row is infeasible: 0 . u >= 1, never reachable
             enabled[i] = True
             b[i] = 1.0
         else:
