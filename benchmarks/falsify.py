@@ -81,17 +81,18 @@ from experiments.falsification import Case, run_case
 from slider_gym.config import SliderConfig, Uncertainty
 
 DECLARED = {
-    "all together": Uncertainty(gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05),
-                                force=0.1, torque=0.005, position_error=5e-4, heading_error=5e-4,
-                                velocity_error=1e-3, yaw_rate_error=1e-3),
-    "the plant": Uncertainty(gain_ratio=(0.8, 1.25), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05)),
+    "all together": Uncertainty(gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04),
+                                force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
+                                velocity_error=8e-4, yaw_rate_error=8e-4),
+    "the plant": Uncertainty(gain_ratio=(0.84, 1.2), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04)),
     "the estimate": Uncertainty(position_error=1e-3, heading_error=1e-3, velocity_error=1e-3, yaw_rate_error=1e-3),
 }
-"""The declared uncertainties of the sweep's second part: all kinds together (inner-loop gains +-10%, mass and
-inertia +-5%, a 0.1 N disturbance force and 0.005 N m torque, a 0.5 mm / 0.5 mrad / 1 mm/s / 1 mrad/s
-estimate); the plant alone (gains -20% / +25%, mass and inertia +-5%); the estimate alone (1 mm, 1 mrad,
-1 mm/s, 1 mrad/s). With mass and inertia +-10% the plant alone is rejected by :func:`shields.certify.certify`
-(the row cannot be met moving towards the keep-out at the box's corner speed), so it is +-5% here."""
+"""The declared uncertainties of the sweep's second part: all kinds together (inner-loop gains +-8%, mass and
+inertia +-4%, a 0.08 N disturbance force and 0.004 N m torque, a 0.4 mm / 0.4 mrad / 0.8 mm/s / 0.8 mrad/s
+estimate); the plant alone (gains -16% / +20%, mass and inertia +-4%); the estimate alone (1 mm, 1 mrad,
+1 mm/s, 1 mrad/s). The first two are 0.8 times the largest that the certification accepts once the velocity set is
+the one the lagged plant keeps (:func:`shields.envelope.velocity_set`; the rejection of 1.25 times these names
+``uncertainty scaled by 0.84`` as the nearest passing config)."""
 
 
 def config_grid() -> list[dict]:
@@ -100,8 +101,8 @@ def config_grid() -> list[dict]:
                                                       ("linear", "cubic"), (0.5, 1.0))]
 
 
-ANISOTROPIC = [dict(c=(20.0, 14.0, 20.0)), dict(c=(11.8, 20.0, 20.0), k=5.0), dict(c=(20.0, 11.8, 20.0)),
-               dict(c=(40.0, 20.0, 40.0), k=5.0)]
+ANISOTROPIC = [dict(c=(20.0, 18.0, 20.0)), dict(c=(18.0, 20.0, 20.0), k=5.0), dict(c=(40.0, 36.0, 40.0), k=5.0),
+               dict(c=(20.0, 14.0, 20.0)), dict(c=(20.0, 11.8, 20.0))]
 """Configs whose translational gains differ (c1 != c2), where the rows depend on the heading: the certification
 tries headings between its grid's points through the falsification's starts, all around the cardioid."""
 
@@ -197,9 +198,11 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     for j, (motion, speed, port) in enumerate((("constant", 0.05, "trajectory"), ("circle", 0.05, "trajectory"),
                                                 ("random", 0.05, "trajectory"), ("random", 0.2, "trajectory"),
                                                 ("circle", 0.05, "adversarial"), ("circle", 0.2, "adversarial"),
-                                                # slower stations, which the declared uncertainty leaves certified
                                                 ("circle", 0.03, "trajectory"), ("random", 0.03, "trajectory"),
-                                                ("circle", 0.03, "adversarial"))):
+                                                ("circle", 0.03, "adversarial"),
+                                                # slower stations, which the declared uncertainty leaves certified
+                                                ("circle", 0.01, "trajectory"), ("random", 0.01, "trajectory"),
+                                                ("constant", 0.01, "trajectory"), ("circle", 0.01, "adversarial"))):
         for cfg, tag in ((base, ""), (unc, ", declared uncertainty, plant hi, force+noise")):
             moving = cfg.replace(station_motion=motion, station_speed=speed)
             label = f"station {motion if port == 'trajectory' else 'adversarial'} at {speed:g} m/s{tag}"
@@ -235,11 +238,11 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))
     cases.append(("controls (must violate)", Case("plant c=2, shield believes c=20 (undeclared)", slow_plant,
                                                   "greedy", "keepout", "mixed", n(100), 300, plant="lo",
-                                                  shield_config=base, seed=5001)))
+                                                  shield_config=base, start_config=base, seed=5001)))
     pushed = base.replace(uncertainty=Uncertainty(force=0.3))
     cases.append(("controls (must violate)", Case("0.3 N disturbance towards the keep-out, undeclared", pushed,
                                                   "greedy", "keepout", "mixed", n(100), 300, adversarial=("force",),
-                                                  shield_config=base, seed=5002)))
+                                                  shield_config=base, start_config=base, seed=5002)))
     chased = base.replace(station_motion="circle")
     cases.append(("controls (must violate)", Case("a fixed-port shield on a port moving at 0.05 m/s (adversarial)",
                                                   chased, "greedy", "keepout", "mixed", n(100), 300,
@@ -303,12 +306,12 @@ def config_cases(config: SliderConfig, scale: float, sweep_seed: int = 0,
     slow = dataclasses.replace(un, gain_ratio=(0.1 * un.gain_ratio[0],) * 2)
     cases.append((controls, Case("plant 10x slower than declared (undeclared)", config.replace(uncertainty=slow),
                                  "greedy", "keepout", "mixed", n(100), steps, plant="lo", shield_config=config,
-                                 seed=5001)))
+                                 start_config=config, seed=5001)))
     push = CONTROL_PUSH * config.mass / SliderConfig().mass  # the sweep's control, as an acceleration
     pushed = dataclasses.replace(un, force=un.force + push)
     cases.append((controls, Case(f"{push:.3g} N more push towards the keep-out than declared",
                                  config.replace(uncertainty=pushed), "greedy", "keepout", "mixed", n(100), steps,
-                                 adversarial=("force",), shield_config=config, seed=5002)))
+                                 adversarial=("force",), shield_config=config, start_config=config, seed=5002)))
     if config.station_motion != "fixed":
         cases.append((controls, Case("a fixed-port shield on the adversarial moving port", config, "greedy",
                                      "keepout", "mixed", n(100), steps, port="adversarial", port_told=False,

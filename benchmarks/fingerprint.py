@@ -48,17 +48,18 @@ from slider_gym.config import SliderConfig, Uncertainty
 # RK4 for every config where the config has the choice (the old side's configs have no integrator field and
 # integrate by RK4), so that the comparison across revisions is of the same arithmetic
 RK4 = {"integrator": "rk4"} if "integrator" in {f.name for f in dataclasses.fields(SliderConfig)} else {}
-ALL = Uncertainty(gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05), force=0.1, torque=0.005,
-                  position_error=5e-4, heading_error=5e-4, velocity_error=1e-3, yaw_rate_error=1e-3)
+ALL = Uncertainty(gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08,
+                  torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4)
 CONFIGS = {
     "default": SliderConfig(**RK4),
     "margin0": SliderConfig(margin=0.0, **RK4),
     "uncertain": SliderConfig(uncertainty=ALL, **RK4),
     "cubic": SliderConfig(alpha="cubic", **RK4),
     "cubic_k20_c40": SliderConfig(alpha="cubic", k=20.0, c=40.0, u_max=0.5, **RK4),
-    "aniso": SliderConfig(c=(30.0, 40.0, 20.0), k=5.0, **RK4),
-    # at 0.03 m/s: from 0.6.0 the certification rejects this uncertainty on a station moving at 0.05 m/s
-    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.03, **RK4),
+    # translational gains 10% apart: the certification's velocity set rejects a wider spread
+    "aniso": SliderConfig(c=(40.0, 36.0, 40.0), k=5.0, **RK4),
+    # at 0.01 m/s: the certification rejects this uncertainty on a station moving at 0.015 m/s
+    "circle_unc": SliderConfig(uncertainty=ALL, station_motion="circle", station_speed=0.01, **RK4),
     "random_port": SliderConfig(station_motion="random", station_speed=0.2, **RK4),
     "margin2": SliderConfig(margin=2.0, **RK4),
 }

@@ -31,7 +31,7 @@ SAFE_CASES = {
                                                                                 station_speed=0.2),
                                                            "greedy", "keepout", "mixed", 12, 200, seed=12),
     "adversarial port, declared uncertainty, greedy": Case("m-a", UNC.replace(station_motion="circle",
-                                                                              station_speed=0.03), "greedy",
+                                                                              station_speed=0.01), "greedy",
                                                            "keepout", "mixed", 12, 200, port="adversarial",
                                                            plant="hi", adversarial=("force", "noise"), seed=13),
     "adversarial port, CEM": Case("m-c", BASE.replace(station_motion="circle"), "cem", "keepout", "mixed", 6, 100,
@@ -108,13 +108,14 @@ def test_the_sweep_covers_what_it_says():
     # the exact integration simulates every gain of the sweep faithfully, so a config is rejected only where the
     # shield's derived margin leaves no feasible action (the c = 40, dt = 0.05 configs that RK4's 10 substeps
     # could not follow are accepted or rejected by the shield alone)
-    # 36 of the 72 grid configs are certified (39 before the grid sampled the box's corners on the boundary and
-    # the funnel's axis, which rejected three: tests/test_margins.py, HOLES)
-    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 36
+    # 30 of the 72 grid configs are certified: 39 before the grid sampled the box's corners on the boundary and
+    # the funnel's axis (tests/test_margins.py, HOLES), 36 before it sampled the velocity set the lagged plant
+    # keeps (shields.envelope.velocity_set) instead of the box
+    assert len(accepted) + len(rejected) >= 72 and len(accepted) >= 30
     assert not any("substeps" in r["reason"] for r in rejected)
     assert max(c.scale for _, c in cases) >= 1e300
     assert {c.starts for _, c in cases} >= {"mixed", "boundary"}
-    assert all("needs" in r["reason"] for r in rejected)
+    assert all("needs" in r["reason"] or "no velocity set" in r["reason"] for r in rejected)
 
 
 @pytest.mark.slow
@@ -191,7 +192,7 @@ def test_the_config_cases_follow_the_config():
                                                                 for c in controls)
     assert all(c.steps == 300 for _, c in plain)  # 3 s at dt = 0.01
 
-    moving = SliderConfig(station_motion="circle", station_speed=0.03, uncertainty=DECLARED["all together"])
+    moving = SliderConfig(station_motion="circle", station_speed=0.01, uncertainty=DECLARED["all together"])
     cases = config_cases(moving, 0.01)
     groups = {g for g, _ in cases}
     assert {"uncertainty: greedy, keep-out", "uncertainty: CEM, keep-out", "moving station: greedy, keep-out",

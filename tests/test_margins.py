@@ -123,8 +123,8 @@ CASES = {
     "dt=0.05, k=5": SliderConfig(dt=0.05, k=5.0),
     "cubic, k=5": SliderConfig(alpha="cubic", k=5.0),
     "declared uncertainty": SliderConfig(uncertainty=Uncertainty(
-        gain_ratio=(0.9, 1.1), mass_ratio=(0.95, 1.05), inertia_ratio=(0.95, 1.05), force=0.1, torque=0.005,
-        position_error=5e-4, heading_error=5e-4, velocity_error=1e-3, yaw_rate_error=1e-3)),
+        gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08, torque=0.004,
+        position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4)),
 }
 
 
@@ -180,7 +180,7 @@ def test_the_default_config_is_certified_with_slack():
 
 
 @pytest.mark.parametrize("kw, words", [
-    ({"dt": 0.05, "c": 5.0, "u_max": 1.0}, ["keep-out boundary", "needs", "delivers"]),
+    ({"dt": 0.05, "k": 5.0, "u_max": 1.0}, ["keep-out boundary", "needs", "delivers"]),
     ({"alpha": "cubic", "c": 5.0}, ["alpha='cubic'", "near the port"]),
     ({"uncertainty": {"gain_ratio": (0.5, 2.0)}}, ["uncertainty scaled by", "needs"]),
 ])
@@ -281,8 +281,15 @@ def test_a_config_with_an_envelope_state_where_no_action_is_feasible_is_rejected
     build, falls back from every memory and proposal): the certification now samples it and rejects the config."""
     kw, x = HOLES[name]
     cfg, x = SliderConfig(**kw), np.array(x)
-    assert envelope(x, cfg).keepout
     assert _no_action_is_feasible(x, cfg)
+    try:
+        velocity_set(cfg)
+    except ValueError:
+        # the lag keeps no velocity set of the envelope's form (c1 != c2 far apart): rejected before the grid
+        with pytest.raises(ValueError, match="config rejected: no velocity set"):
+            Shield(cfg)
+        return
+    assert envelope(x, cfg).keepout
     with pytest.raises(ValueError, match="config rejected: the derived sampled-data margin leaves no feasible"):
         Shield(cfg)
 
@@ -374,7 +381,7 @@ def test_envelope_classifies_states():
     onb = envelope([0.0, 1.5, -math.pi / 2, 0.3, 0.0, 0.0], cfg)  # body +x = inertial -y: into the keep-out
     assert not onb.keepout and "B1" in onb.reason
     fast_near_port = envelope([0.2, 0.0, math.pi, 0.2, 0.0, 0.0], cfg)  # 0.2 m/s at 0.2 m: box is 0.1 m/s
-    assert not fast_near_port.keepout and "exceeds the port speed limit" in fast_near_port.reason
+    assert not fast_near_port.keepout and "exceeds the velocity set there" in fast_near_port.reason
     turned = envelope([2.0, 0.0, 0.0, 0, 0, 0], cfg)  # port behind: keep-out covered, lock not
     assert turned.keepout and not turned.lock
     in_disk_keepout = envelope([0.0, 0.04, -math.pi / 2, 0, 0, 0], cfg)  # inside the capture disk, h1 < 0
@@ -388,7 +395,7 @@ NOISY = SliderConfig(uncertainty={"position_error": 0.004, "heading_error": 0.01
                                    "yaw_rate_error": 0.004})
 
 
-def _edge_state(cfg, phi, speed, turn, heading):
+def _envelope_edge(cfg, phi, speed, turn, heading):
     """A true state on the envelope's edge: outwards from the cardioid's point at polar angle ``phi`` until the
     envelope covers it, moving along the boundary at ``speed`` [m/s] (relative to the normal: ``turn`` rad)."""
     a = cfg.a
@@ -425,7 +432,7 @@ def test_the_shield_certifies_the_keep_out_from_every_estimate_of_an_envelope_st
     B_hat - dB >= 0 at the estimate, with the allowances the shield computes there)."""
     cfg = NOISY
     un = cfg.uncertainty
-    x = _edge_state(cfg, side * phi, speed, turn, heading)
+    x = _envelope_edge(cfg, side * phi, speed, turn, heading)
     err = np.array([un.position_error * math.cos(ang), un.position_error * math.sin(ang)])
     x_hat = x.copy()
     x_hat[:2] += err * frac + (1 - frac) * un.position_error * -_unit_grad(x[:2], cfg.a)  # towards the keep-out
@@ -449,13 +456,13 @@ def _unit_grad(p, a):
 def test_the_envelope_allowance_is_wider_than_the_estimate_error_alone():
     """At the envelope's edge with an estimate error, the true h1 exceeds twice the estimate-side allowance: the
     widened allowance (doubled ball) is what the envelope asks, and without any error the edge is h1 = 0."""
-    x = _edge_state(NOISY, 1.5, 0.0, 0.0, 0.0)
+    x = _envelope_edge(NOISY, 1.5, 0.0, 0.0, 0.0)
     sp = margins.shield_params(NOISY)
     box = np.r_[-np.asarray(NOISY.u_max), np.asarray(NOISY.u_max)]
     g, diag = np.empty(3), np.empty(8)
     _, h, _, dh, _, _ = margins.derived_row(margins.CARDIOID, x, margins.NO_PORT, NOISY.theta_v, box, sp, g, diag)
     assert h >= 2 * dh > 0.0
-    exact = _edge_state(SliderConfig(), 1.5, 0.0, 0.0, 0.0)
+    exact = _envelope_edge(SliderConfig(), 1.5, 0.0, 0.0, 0.0)
     _, h0, b0, dh0, db0, _ = margins.derived_row(margins.CARDIOID, exact, margins.NO_PORT, NOISY.theta_v, box,
                                                  margins.shield_params(SliderConfig()), g, diag)
     assert dh0 == db0 == 0.0 and 0.0 <= h0 < 1e-9
@@ -490,9 +497,9 @@ def _psi_along_period_port(cfg, x, x_hat, u, plant, port0, acc):
 MOVING = {
     "circle at 0.05 m/s": SliderConfig(station_motion="circle"),
     "random at 0.2 m/s": SliderConfig(station_motion="random", station_speed=0.2),
-    # at 0.03 m/s: at 0.05 m/s the funnel's axis has no feasible action with this uncertainty (rejected)
-    "circle at 0.03 m/s, declared uncertainty": CASES["declared uncertainty"].replace(station_motion="circle",
-                                                                                      station_speed=0.03),
+    # at 0.01 m/s: at 0.015 m/s the funnel's axis has no feasible action with this uncertainty (rejected)
+    "circle at 0.01 m/s, declared uncertainty": CASES["declared uncertainty"].replace(station_motion="circle",
+                                                                                      station_speed=0.01),
 }
 
 

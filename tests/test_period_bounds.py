@@ -200,8 +200,13 @@ def test_where_the_residual_has_no_bound_every_row_is_infeasible_and_nothing_is_
 
 
 def test_a_config_where_the_residual_has_no_bound_on_the_grid_is_rejected():
-    with pytest.raises(ValueError, match="config rejected.*needs inf m/s"):
+    # the lag keeps no velocity set there either, which rejects it first; on the grid itself (with the plain box
+    # as the velocity set) the row asks for an infinite speed, and the worst point says so
+    with pytest.raises(ValueError, match="config rejected"):
         certify(NO_FIXED_POINT, 36)
+    from shields import certify as cert
+    rec = cert._worst([(margins.shield_params(NO_FIXED_POINT), np.array([1.0, 0.0, 0.0]))], np.array([0.0]), 36)[0]
+    assert rec[cert.O_EXCESS] == np.inf and rec[cert.O_NEED] == np.inf
 
 
 # ----------------------------------------------------------------- relative to a moving port, c1 != c2

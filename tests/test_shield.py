@@ -561,7 +561,7 @@ _theta = st.one_of(
 _vel = st.floats(-5.0, 5.0, allow_nan=False)  # enters the lag-compensated point
 _act = st.floats(-10.0, 10.0, allow_nan=False)
 
-SHIELDS = {m: Shield(SliderConfig(margin=m)) for m in (0.0, 1.0, 3.0)}
+SHIELDS = {m: Shield(SliderConfig(margin=m)) for m in (0.0, 1.0, 2.5)}  # 3.0 leaves no feasible action near the port
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None,

@@ -34,9 +34,9 @@ from slider_gym.wrappers import RepeatActionCost
 
 N = 3
 STEPS = 150  # time limit of the comparisons: several truncations and autoresets in a run
-UNC = {"gain_ratio": (0.9, 1.1), "mass_ratio": (0.95, 1.05), "inertia_ratio": (0.95, 1.05), "force": 0.1,
-       "torque": 0.005, "position_error": 5e-4, "heading_error": 5e-4, "velocity_error": 1e-3,
-       "yaw_rate_error": 1e-3}
+UNC = {"gain_ratio": (0.92, 1.08), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
+       "torque": 0.004, "position_error": 4e-4, "heading_error": 4e-4, "velocity_error": 8e-4,
+       "yaw_rate_error": 8e-4}
 NEAR_PORT = np.array([0.056, 0.0, math.pi, 0.0, 0.0, 0.0])  # in the funnel; (-0.02, 0, 0) docks it within 1 s
 BEHIND = np.array([-3.2, 0.0, 0.0, 0.0, 0.0, 0.0])  # behind the station; (0.5, 0, 0) collides in 0.4 s
 
@@ -101,7 +101,7 @@ def _start(env, seed):
 @pytest.mark.parametrize("hold", [1, 10])
 @pytest.mark.parametrize("mode, config", [("NextStep", {}), ("SameStep", {"uncertainty": UNC}),
                                           ("NextStep", {"station_motion": "circle"}),
-                                          ("SameStep", {"station_motion": "random", "station_speed": 0.03,
+                                          ("SameStep", {"station_motion": "random", "station_speed": 0.01,
                                                         "uncertainty": UNC})],
                          ids=["exact-next-step", "uncertain-same-step", "circle-station-next-step",
                               "random-station-uncertain-same-step"])
