@@ -401,7 +401,7 @@ class Passing:
 
     def describe(self) -> str:
         if self.field == "uncertainty":
-            return f"uncertainty scaled by {self.value:g} ({_short_uncertainty(self.config)})"
+            return f"uncertainty scaled by {self.value:g} ({_short_uncertainty(self.config) or 'none declared'})"
         return f"{self.field} = {self.value!r}"
 
 
