@@ -88,17 +88,20 @@ def velocity_set(config: SliderConfig) -> VelocitySet:
 
     and the set's bound shrinks with ``d(t) >= d_0 - sqrt(2) (lam kappa d_0 + delta) t``. With ``(1 - m) / t >= q``
     and ``s / t <= sigma`` over the period, the set is kept if its coefficient of ``d_0`` and its constant both
-    hold: ``sqrt(2) kappa lam^2 + (sqrt(2) (sigma + W) - q) lam + q (1 + sqrt(2) e_th) + sqrt(2) (sigma + W [c1
-    != c2]) <= 0`` (the smallest root), and ``delta`` from the constant terms. Far from the port (``|u_j| <=
-    U_j``) the same inequality without the shrinking term holds for that ``lam``. ``W`` is the yaw rate's bound,
-    ``u_max_w + delta_w`` with ``delta_w = eps_w / q_w`` from the yaw lag.
+    hold. For ``c1 = c2`` (``s = 0``; a rotation by ``phi`` moves each component of a vector with per-axis bound
+    ``L`` by at most ``L phi (1 + phi / 2)``, so ``e_th |u|`` and ``W t |w|`` take per-axis bounds) the first is
+    ``sqrt(2) kappa lam^2 + (W' - q) lam + q (1 + e_th') <= 0``; for ``c1 != c2`` (the rotation bounded by the
+    norms) ``sqrt(2) kappa lam^2 + (sqrt(2) (sigma + W) - q) lam + q (1 + sqrt(2) e_th) + sqrt(2) (sigma + W)
+    <= 0``. ``lam`` is the smaller root and ``delta`` comes from the constant terms. Far from the port (``|u_j| <=
+    U_j``) the same balance without the shrinking term gives a second lower bound on ``lam``. ``W`` is the yaw
+    rate's bound, ``u_max_w + delta_w`` with ``delta_w = eps_w / q_w`` from the yaw lag.
     """
     sp = margins.shield_params(config)
     dt = config.dt
     c1, c2, c3 = config.c
     kappa = config.port_speed_gain
     eth, er = sp[margins.P_EPS_TH], sp[margins.P_EPS_R]
-    slow, fast = sp[margins.P_GV_LO] * min(c1, c2), sp[margins.P_GV_HI] * max(c1, c2)
+    slow = sp[margins.P_GV_LO] * min(c1, c2)
     # (1 - m(t)) / t is smallest at t = dt; m averages the slowest decays the plant can have
     q = (1.0 - 0.5 * (math.exp(-slow * dt) + math.exp(-sp[margins.P_GV_LO] * max(c1, c2) * dt))) / dt
     sigma = 0.0 if c1 == c2 else 0.5 * sp[margins.P_GV_HI] * abs(c1 - c2)
