@@ -442,6 +442,10 @@ def _fields(config: SliderConfig) -> list[tuple[str, Callable[[float], tuple[Any
     if config.station_motion != "fixed":
         out.append(("station_speed", lambda f: (v := _sig(config.station_speed * f, False), dict(station_speed=v)),
                     0.0))
+    if config.c[0] != config.c[1]:
+        mid = 0.5 * (config.c[0] + config.c[1])
+        out.append(("c", lambda f: (v := (_sig(mid + f * (config.c[0] - mid), False),
+                                          _sig(mid + f * (config.c[1] - mid), False), config.c[2]), dict(c=v)), 0.0))
     out.append(("port_speed_gain", lambda f: (v := _sig(config.port_speed_gain * f, False),
                                               dict(port_speed_gain=v)), 1.0 / 8.0))
     out.append(("capture_radius", lambda f: (v := _sig(config.capture * f, True), dict(capture_radius=v)), 8.0))
@@ -482,7 +486,8 @@ def _screen(config: SliderConfig, spans: list, headings: np.ndarray, n_phi: int)
 
 def nearest_passing(config: SliderConfig) -> tuple[tuple[str, Passing | None], ...]:
     """For a rejected ``config``, the nearest config along each field that relaxes the margin (``dt``, ``u_max``,
-    the declared uncertainty, the station's speed, ``port_speed_gain``, ``capture_radius``), one field at a time and each certified
+    the declared uncertainty, the station's speed, the translational gains' spread where ``c1 != c2``,
+    ``port_speed_gain``, ``capture_radius``), one field at a time and each certified
     by :func:`certify`'s full grid: ``(field, Passing or None)`` pairs, None where none passes within the
     search's limits (dt / 32, u_max / 16, no uncertainty, a station at rest, port_speed_gain / 8, 8 times the capture radius).
 
@@ -493,14 +498,18 @@ def nearest_passing(config: SliderConfig) -> tuple[tuple[str, Passing | None], .
     and the others are None.
     """
     headings = _headings(config)
-    full = _check(config, 360)
+    try:
+        full = _check(config, 360)
+    except ValueError:  # no velocity set: no grid to compare with
+        full = None
     if headings.shape[0] > 1:
         step = headings[1]
-        headings = np.unique(np.concatenate([headings[::4], np.mod([full[O_HEADING] + d for d in (-step, 0.0, step)],
-                                                                   math.pi)]))
+        extra = [] if full is None else [full[O_HEADING] + d for d in (-step, 0.0, step)]
+        headings = np.unique(np.concatenate([headings[::4], np.mod(extra, math.pi)]))
     # how far the screening grid underestimates the excess, here; a candidate is certified only where its screened
     # excess is below minus this gap (raised each time a certified check fails)
-    gap = max(0.0, full[O_EXCESS] - float(_worst([_params(config)], headings, SEARCH_N_PHI)[0, O_EXCESS]))
+    gap = 0.0 if full is None else max(0.0, full[O_EXCESS] - float(_worst([_params(config)], headings,
+                                                                              SEARCH_N_PHI)[0, O_EXCESS]))
     fields = _fields(config)
     first = _screen(config, [(ch, _factors(1.0, far, SEARCH_POINTS, far > 0.0)) for _, ch, far in fields],
                     headings, SEARCH_N_PHI)
@@ -566,7 +575,9 @@ def _nearest_text(config: SliderConfig) -> tuple[tuple, str]:
 
 
 class ConfigRejected(ValueError):
-    """A config whose derived margin leaves no feasible action somewhere on the certification's grid.
+    """A config whose derived margin leaves no feasible action somewhere on the certification's grid, or whose
+    lag keeps no velocity set of the envelope's form (:func:`shields.envelope.velocity_set`: then ``point`` is
+    None, ``binding`` is ``"velocity set"`` and the summary is that function's reason).
 
     Attributes: ``config``; ``where`` (the grid's family); ``point`` (the worst point, as a dict of the
     record's fields); ``need`` and ``reach`` [m/s] of the row there; ``terms`` (:func:`terms_at`) and
@@ -578,8 +589,14 @@ class ConfigRejected(ValueError):
     code that catches the rejection and moves on does not pay for it.
     """
 
-    def __init__(self, config: SliderConfig, rec: tuple):
+    def __init__(self, config: SliderConfig, rec: tuple | None, reason: str = ""):
         self.config = config
+        if rec is None:  # the lag keeps no velocity set of the envelope's form: rejected before the grid
+            self.point, self.terms, self.binding, self.where = None, {}, "velocity set", "the velocity set"
+            self.need = self.reach = math.nan
+            self.summary = reason
+            super().__init__(self.summary)
+            return
         self.point = dict(zip(_POINT_KEYS, rec))
         self.terms = terms_at(config, rec)
         self.binding = max(self.terms, key=lambda k: self.terms[k] if math.isfinite(self.terms[k]) else -math.inf)
@@ -607,6 +624,8 @@ class ConfigRejected(ValueError):
         return f"{self.summary} {_nearest_text(self.config)[1]}"
 
     def __reduce__(self):
+        if self.point is None:
+            return (type(self), (self.config, None, self.summary))
         return (type(self), (self.config, tuple(self.point.values())))
 
 
@@ -620,7 +639,10 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
     """
     if config.margin == 0.0:
         return math.inf
-    rec = _check(config, n_phi)
+    try:
+        rec = _check(config, n_phi)
+    except ValueError as exc:  # no velocity set (shields.envelope.velocity_set): the reason is its message
+        raise ConfigRejected(config, None, str(exc)) from None
     if not _passes(rec):
         raise ConfigRejected(config, rec)
     return -rec[O_EXCESS]

@@ -141,8 +141,11 @@ def velocity_set(config: SliderConfig) -> VelocitySet:
     lam = max((-b - math.sqrt(disc)) / (2.0 * a), lam_far, 1.0)
     den = den_of(lam)
     if not den > 0.0:
-        raise ValueError(f"config rejected: no velocity set of the envelope's form is kept by the lag {where}: the "
-                         f"disturbance and the estimate's error leave the inner loop no pull near the port")
+        raise ValueError(f"config rejected: no velocity set of the envelope's form is kept by the lag {where}: near "
+                         f"the port the inner loop's pull (lag rate {q:.4g} 1/s over the period) does not exceed "
+                         f"what the box's shrinking, the heading's turn (yaw rate {w_max:.4g} rad/s) and the gains' "
+                         f"spread ({sigma:.4g} 1/s) take from it, so nothing is left for the disturbance and the "
+                         f"estimate's error")
     return VelocitySet(float(lam), float(num / den), float(delta_w))
 
 

@@ -212,6 +212,22 @@ def test_a_config_without_a_feasible_action_is_rejected_naming_the_limit(kw, wor
             certify(cfg.replace(dt=min(cfg.dt, dt.value * 1.1)))
 
 
+def test_a_config_with_no_velocity_set_is_rejected_naming_what_passes():
+    """Where the lag keeps no velocity set (gains 41% apart), the rejection says so and names the nearest config
+    that passes: here by bringing the translational gains closer, or another field, each certified."""
+    cfg = SliderConfig(c=(20.0, 11.8, 20.0))
+    with pytest.raises(ConfigRejected) as err:
+        certify(cfg)
+    rej = err.value
+    assert rej.point is None and rej.binding == "velocity set" and "no velocity set" in rej.summary
+    found = [(name, p) for name, p in rej.nearest if p is not None]
+    assert len(found) == 1 and found[0][1].describe() in str(rej)  # c1 != c2: the nearest field only
+    name, p = found[0]
+    assert certify(p.config) == pytest.approx(p.slack) and p.slack >= 0.0
+    assert {k for k, v in p.config.to_dict().items() if v != cfg.to_dict()[k]} == {name}
+    assert str(pickle.loads(pickle.dumps(rej))) == str(rej)
+
+
 def test_a_rejection_is_cached_and_its_search_runs_only_when_read():
     cfg = SliderConfig(dt=0.05, k=(5.0, 5.0, 5.0), u_max=(1.0, 1.0, 1.0))
     _nearest_text.cache_clear()
