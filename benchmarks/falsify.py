@@ -137,6 +137,7 @@ def explain(rejected: list[dict]) -> list[dict]:
     configs that pass, one field changed (:func:`shields.certify.nearest_passing`), as ``{field: value}``."""
     out = []
     todo = sum("rejection" in r for r in rejected)
+    done = 0
     t0 = time.perf_counter()
     for r in rejected:
         entry = {k: v for k, v in r.items() if k != "rejection"}
@@ -144,7 +145,7 @@ def explain(rejected: list[dict]) -> list[dict]:
             entry["nearest"] = {name: (None if p is None else {"value": p.value, "slack": p.slack,
                                                                  "described": p.describe()})
                                 for name, p in r["rejection"].nearest}
-            done = sum("nearest" in e for e in out) + 1
+            done += 1
             print(f"\r  nearest passing configs: {done} of {todo} rejections ({time.perf_counter() - t0:.0f} s)",
                   end="", flush=True)
         out.append(entry)

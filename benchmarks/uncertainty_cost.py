@@ -28,7 +28,8 @@ from experiments.metrics import summary
 KINDS: dict[str, tuple[str, str, tuple[float, ...]]] = {
     # name: (Uncertainty field, unit, sizes); a ratio interval of half-width w is (1 - w, 1 + w)
     "inner-loop gain": ("gain_ratio", "ratio half-width", (0.05, 0.1, 0.2)),
-    "mass and inertia": ("mass_ratio+inertia_ratio", "ratio half-width", (0.05, 0.1, 0.2)),
+    # +-20% mass and inertia: the certification rejects it (the velocity set the lagged plant keeps)
+    "mass and inertia": ("mass_ratio+inertia_ratio", "ratio half-width", (0.05, 0.1, 0.15)),
     "disturbance force": ("force", "N", (0.05, 0.1, 0.2)),
     "position error": ("position_error", "m", (5e-4, 1e-3, 2e-3)),
     "heading error": ("heading_error", "rad", (5e-4, 1e-3, 2e-3)),

@@ -764,7 +764,7 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
             lim = vset.limits(config, math.hypot(x[0] - port[0], x[1] - port[1]))
             vx, vy = _box_velocity(lim, rng)
             x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
-            x[5] = rng.uniform(-1.0, 1.0) * (config.u_max[2] + vset.delta_w)
+            x[5] = rng.uniform(-1.0, 1.0) * vset.yaw_rate(config)
             if not envelope(x, config, port).keepout:
                 continue
         out.append(x)
@@ -792,8 +792,7 @@ def funnel_starts(config: SliderConfig, n: int, rng: np.random.Generator, port_o
         vset = velocity_set(config)
         vx, vy = _box_velocity(vset.limits(config, r), rng)
         x[3], x[4] = _body(x[2], vx + port[2], vy + port[3])
-        x[5] = (rng.choice((-1.0, 1.0)) if rng.uniform() < 0.5 else rng.uniform(-1.0, 1.0)) * (config.u_max[2]
-                                                                                               + vset.delta_w)
+        x[5] = (rng.choice((-1.0, 1.0)) if rng.uniform() < 0.5 else rng.uniform(-1.0, 1.0)) * vset.yaw_rate(config)
         if envelope(x, config, port).keepout:
             out.append(x)
     return np.array(out).reshape(-1, 6)

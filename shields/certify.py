@@ -584,7 +584,7 @@ class ConfigRejected(ValueError):
     ``binding`` (the largest of them); ``summary``, the message without the nearest configs; and
     ``nearest`` (:func:`nearest_passing`).
 
-    The message names the nearest configs that pass. Their search takes seconds (a minute where c1 != c2), so
+    The message names the nearest configs that pass. Their search takes seconds (half a minute where c1 != c2), so
     it runs when the message is first read (``str``, a printed traceback) or ``nearest`` is, once per config:
     code that catches the rejection and moves on does not pay for it.
     """

@@ -63,11 +63,24 @@ class VelocitySet:
     delta_w: float
     """What the disturbance torque adds to the yaw rate [rad/s]."""
 
+    def absolute(self, config: SliderConfig, j: int) -> float:
+        """The bound [m/s] on the inertial velocity's component ``j`` (0: x, 1: y)."""
+        return self.lam * config.u_max[j] + self.delta
+
+    def relative(self, config: SliderConfig, dist: float) -> float:
+        """The per-axis bound [m/s] on the velocity relative to the port, at distance ``dist`` [m] from it."""
+        return self.lam * config.port_speed_gain * dist + self.delta
+
+    def yaw_rate(self, config: SliderConfig) -> float:
+        """The bound [rad/s] on the yaw rate."""
+        return config.u_max[2] + self.delta_w
+
     def limits(self, config: SliderConfig, dist: float) -> tuple[float, float]:
         """The per-axis half-widths [m/s] of the set relative to the port at distance ``dist`` [m] (the tighter
-        of the absolute and the relative bound, for a port at rest)."""
-        near = self.lam * config.port_speed_gain * max(dist, config.capture) + self.delta
-        return tuple(min(self.lam * config.u_max[j] + self.delta, near) for j in range(2))
+        of the absolute and the relative bound, for a port at rest; the capture radius inside the disk).
+        :func:`shields.certify._vbox` is the same set, compiled, for a moving port."""
+        near = self.relative(config, max(dist, config.capture))
+        return tuple(min(self.absolute(config, j), near) for j in range(2))
 
 
 @functools.lru_cache(maxsize=256)
@@ -219,9 +232,9 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
         vs = velocity_set(config)
     except ValueError as exc:
         return Envelope(False, False, str(exc), flags | EnvelopeFlag.SPEED)
-    lim = vs.lam * config.port_speed_gain * (config.capture if capture_region else dist) + vs.delta
+    lim = vs.relative(config, config.capture if capture_region else dist)
     for j, name in ((0, "vbar_x"), (1, "vbar_y")):
-        top = vs.lam * config.u_max[j] + vs.delta
+        top = vs.absolute(config, j)
         if abs(ad[j]) > top:
             flags |= EnvelopeFlag.SPEED
             reasons.append(f"|{name}| = {abs(ad[j]):.3g} m/s exceeds the velocity set's {top:.3g} m/s ({vs.lam:.4g} "
@@ -230,7 +243,7 @@ def envelope(state, config: SliderConfig, port=None) -> Envelope:
             flags |= EnvelopeFlag.PORT_SPEED
             reasons.append(f"|{name}| relative to the port = {abs(rd[j]):.3g} m/s exceeds the velocity set there "
                            f"({lim:.3g} m/s: {vs.lam:.4g} times the port speed limit, + {vs.delta:.3g})")
-    top_w = config.u_max[2] + vs.delta_w
+    top_w = vs.yaw_rate(config)
     if abs(x[5]) > top_w:
         flags |= EnvelopeFlag.YAW_RATE
         reasons.append(f"|w_z| = {abs(x[5]):.3g} rad/s exceeds the velocity set's {top_w:.3g} rad/s (u_max + "

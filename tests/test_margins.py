@@ -352,7 +352,7 @@ def _edge_state(cfg: SliderConfig, where: str, s: float, gap: float, heading: fl
     edge = min(lim[0] / max(abs(dx), 1e-300), lim[1] / max(abs(dy), 1e-300)) * frac
     c, sn = math.cos(heading), math.sin(heading)
     vx, vy = dx * edge, dy * edge
-    return np.array([rx, ry, heading, c * vx + sn * vy, -sn * vx + c * vy, yaw * (cfg.u_max[2] + vset.delta_w)])
+    return np.array([rx, ry, heading, c * vx + sn * vy, -sn * vx + c * vy, yaw * vset.yaw_rate(cfg)])
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])

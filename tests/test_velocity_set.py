@@ -59,7 +59,7 @@ def _run(cfg: SliderConfig, seed: int, plant=None, start: str = "set"):
             bound = vs.limits(cfg, dist)
             plain = [min(cfg.u_max[j], cfg.port_speed_gain * max(dist, cfg.capture)) for j in range(2)]
             worst_set = max(worst_set, *(abs(rd[j]) / bound[j] for j in range(2)),
-                            abs(cur[5]) / (cfg.u_max[2] + vs.delta_w))
+                            abs(cur[5]) / vs.yaw_rate(cfg))
             worst_box = max(worst_box, *(abs(rd[j]) / plain[j] for j in range(2)))
         x = cur
         if math.hypot(x[0], x[1]) < 0.5 * cfg.capture:
