@@ -34,6 +34,7 @@ from shields import margins
 from shields.infos import EnvelopeFlag
 from slider_gym.barriers import WRAP_DIRECT, wrap_heading
 from slider_gym.config import SliderConfig
+from slider_gym.kernels import plant_vector as kernels_plant
 
 
 @dataclass(frozen=True)
@@ -194,9 +195,84 @@ def _certified(kind: int, state: np.ndarray, port: np.ndarray, config: SliderCon
     return h, b, bool(h - dh >= 0.0 and b - db >= 0.0)
 
 
-def envelope(state, config: SliderConfig, port=None) -> Envelope:
+def envelope(state, config: SliderConfig, port=None, pending=None) -> Envelope:
     """Classify the true 6-state ``state`` against the guarantee's envelope (module docstring);
-    ``port`` (4,) is the port's ``(p_x, p_y, v_x, v_y)`` [m, m/s] (default fixed at the origin)."""
+    ``port`` (4,) is the port's ``(p_x, p_y, v_x, v_y)`` [m, m/s] (default fixed at the origin).
+
+    With an actuation delay of ``d`` periods, ``pending`` (d, 3) are the commands in flight at ``state``
+    (default zeros, the environment's at a reset), and the start is covered where, besides the conditions
+    above (with the design config's errors, :func:`shields.delay.design_config`), the flight is certified
+    (:func:`_flight`)."""
+    cover = _envelope(state, config, port)
+    if config.uncertainty.delay == 0 or config.margin == 0.0:
+        if pending is not None and np.size(pending):
+            raise ValueError(f"pending must be empty without an actuation delay, got {pending!r}")
+        return cover
+    d = config.uncertainty.delay
+    p = np.zeros((d, 3)) if pending is None else np.asarray(pending, dtype=np.float64)
+    if p.shape != (d, 3) or not np.all(np.isfinite(p)):
+        raise ValueError(f"pending must be the {d} commands in flight, finite, shape ({d}, 3), got {pending!r}")
+    reason, lock = _flight(np.asarray(state, dtype=np.float64), config,
+                           margins.NO_PORT if port is None else np.asarray(port, dtype=np.float64), p)
+    if not reason:
+        return Envelope(cover.keepout, cover.lock and lock, cover.reason, cover.flags)
+    return Envelope(False, False, "; ".join(r for r in (cover.reason, reason) if r), cover.flags | EnvelopeFlag.DELAY)
+
+
+def _flight(x: np.ndarray, config: SliderConfig, port: np.ndarray, pending: np.ndarray) -> tuple[str, bool]:
+    """Whether the commands in flight are certified from the true state ``x`` (``docs/safety.md``, "An actuation
+    delay"): ``(reason, lock)``, the reason empty where they are.
+
+    Each pending command must lie in the box and keep the keep-out's row at the model's prediction of the true
+    state (within the prediction's error from the true state, which the design config's errors bound), or, for a
+    start in the capture disk's set, keep the disk's row at every one of them; and at the prediction after them the
+    shield's first projection must certify the keep-out's set (or the disk's), with the allowance for the distance
+    from the model's prediction of the true state to the shield's prediction of its estimate. ``lock``: the lock's
+    sets too."""
+    from shields import delay, qp  # the delay's design reads this module's velocity set
+
+    d = config.uncertainty.delay
+    sp = margins.shield_params(config)
+    plant = kernels_plant(config)
+    umax = np.asarray(config.u_max, dtype=np.float64)
+    rows = {}
+    for mode, kind in ((qp.KEEPOUT, margins.CARDIOID), (qp.CAPTURE, margins.DISK)):
+        xj, held = x.copy(), True
+        for j in range(d):
+            if j:
+                delay.predict_into(x, pending, j, plant, config.dt, config.substeps, umax, xj)
+            box, pb, rel = np.empty(6), np.empty(9), np.empty(4)
+            qp.mode_box(mode, xj, port, sp, box, pb, rel)
+            u = pending[j]
+            g, diag = np.empty(3), np.empty(8)
+            b, _, _, _, _, ok = margins.derived_row(kind, xj, port, config.theta_v, box, sp, g, diag)
+            inside = all(box[k] <= u[k] <= box[3 + k] for k in range(3))
+            if not (ok and inside and g[0] * u[0] + g[1] * u[1] + g[2] * u[2] >= b):
+                held = False
+                break
+        rows[mode] = held
+    capture_start = (math.hypot(x[0] - port[0], x[1] - port[1]) <= config.capture
+                     and _certified(margins.DISK, x, port, config, allowance_params(sp))[2])
+    if not (rows[qp.KEEPOUT] or (rows[qp.CAPTURE] and capture_start)):
+        return (f"the {d} command(s) in flight do not keep the keep-out's row (nor, from the capture disk, the disk's) "
+                f"at the model's prediction", False)
+    # the first projection: at the shield's prediction, within (model's prediction error from the true state) +
+    # (the design's errors) of the model's prediction from the true state
+    xd = np.empty(6)
+    delay.predict_into(x, pending, d, plant, config.dt, config.substeps, umax, xd)
+    wide = delay.first_projection_config(config)
+    sp_allow = allowance_params(margins.shield_params(wide))
+    keep = _certified(margins.CARDIOID, xd, port, wide, sp_allow)[2]
+    cap = _certified(margins.DISK, xd, port, wide, sp_allow)[2] and math.hypot(xd[0] - port[0], xd[1] - port[1]) \
+        <= config.capture
+    if not (keep or cap):
+        return ("at the prediction after the commands in flight the shield's first projection does not certify the "
+                "keep-out's set (nor the disk's)", False)
+    lock = keep and all(_certified(k, xd, port, wide, sp_allow)[2] for k in (margins.LOCK_LEFT, margins.LOCK_RIGHT))
+    return "", lock
+
+
+def _envelope(state, config: SliderConfig, port=None) -> Envelope:
     x = np.asarray(state, dtype=np.float64)
     if x.shape != (6,) or not np.all(np.isfinite(x)):
         raise ValueError(f"state must be 6 finite numbers, got {state!r}")

@@ -61,6 +61,8 @@ class EnvelopeFlag(enum.IntFlag):
     """A velocity component relative to the port exceeds the port speed limit there."""
     YAW_RATE = 32
     """The yaw rate exceeds ``u_max``."""
+    DELAY = 64
+    """With an actuation delay: the commands in flight are not certified from this start."""
 
 
 INFO_ENUMS: dict[str, type[enum.IntEnum] | type[enum.IntFlag]] = {

@@ -69,7 +69,14 @@ def shield_params(config: SliderConfig) -> np.ndarray:
       accelerations ``force / (m mass_lo)`` [m/s^2], ``torque / (I_zz inertia_lo)`` [rad/s^2];
     - the bounds on the port's speed [m/s] and acceleration [m/s^2]
       (:func:`slider_gym.station.bounds`; both 0 for the paper's fixed port).
+
+    With an actuation delay (``uncertainty.delay > 0``) the parameters are those of the design config
+    (:func:`shields.delay.design_config`): the estimate's errors are the prediction's through the delay.
     """
+    if config.uncertainty.delay:
+        from shields.delay import design_config  # it reads the envelope's velocity set, built on this module
+
+        config = design_config(config)
     c, un = config, config.uncertainty
     gv = (un.gain_ratio[0] / un.mass_ratio[1], un.gain_ratio[1] / un.mass_ratio[0])
     gw = (un.gain_ratio[0] / un.inertia_ratio[1], un.gain_ratio[1] / un.inertia_ratio[0])

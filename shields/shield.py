@@ -23,8 +23,9 @@ from typing import Any, Callable
 import numpy as np
 from numba import types
 
-from shields import margins, qp
+from shields import delay, margins, qp
 from shields.certify import certify
+from slider_gym import kernels
 from slider_gym.config import SliderConfig
 from slider_gym.jit import entry_point
 
@@ -288,7 +289,13 @@ class Shield:
         self._theta_v = config.theta_v
         self._fixed = config.station_motion == "fixed"  # project() may then default the port to NO_PORT
         self.backend = backend
-        self.params = margins.shield_params(config)
+        self.params = margins.shield_params(config)  # with a delay, the design config's (shields.delay)
+        self.delay = config.uncertainty.delay
+        self._plant = kernels.plant_vector(config)  # the model, which the prediction through the delay integrates
+        self._umax = np.asarray(config.u_max, dtype=np.float64)
+        if self.delay and backend != "fast":
+            raise ValueError(f"the 'cvxpy' backend does not predict through an actuation delay (uncertainty.delay = "
+                             f"{self.delay}); use backend='fast'")
         self._cvx = _CvxpyQP(config, self.params, solver_options or {}) if backend == "cvxpy" else None
         # project()'s compiled calls, without numba's dispatch: their argument types are exactly those project()
         # passes (checked there: float64 one-dimensional state and port of any strides, the action float64 or
@@ -297,7 +304,21 @@ class Shield:
         self.solve_count = 0
         self.solve_time = 0.0  # total wall-clock seconds spent in project() and project_batch()
 
-    def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0, port=None) -> ShieldResult:
+    def predict(self, state, pending) -> np.ndarray:
+        """The state the shield projects at, with an actuation delay of ``d`` periods: the estimate ``state``
+        (6,) carried by the model through ``pending`` (d, 3), the commands sent and not yet applied (oldest
+        first; :func:`shields.delay.predict_into`). Its error bounds are the design config's
+        (:func:`shields.delay.design_config`). Without a delay, ``state`` itself (``pending`` must be empty)."""
+        x = _check("state", state, (6,))
+        p = _check("pending", np.zeros((0, 3)) if pending is None and self.delay == 0 else pending, (self.delay, 3))
+        if self.delay == 0:
+            return x.copy()
+        out = np.empty(6)
+        delay.predict_into(x, p, self.delay, self._plant, self.config.dt, self.config.substeps, self._umax, out)
+        return out
+
+    def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0, port=None,
+                pending=None) -> ShieldResult:
         """The safe action for one state.
 
         Parameters
@@ -322,6 +343,10 @@ class Shield:
             Its speed must be within the config's station bound (0 for
             ``station_motion="fixed"``): the rows bound the port's motion within the
             period by it.
+        pending : (d, 3) array_like, required with an actuation delay of ``d`` periods
+            The commands sent and not yet applied, oldest first (:meth:`predict`): the
+            shield projects at the state predicted through them, and its answer is the
+            command for the period after them.
 
         Raises
         ------
@@ -330,7 +355,13 @@ class Shield:
             not finite, the port moves faster than the config declares, or the config's
             station moves and no ``port`` is given.
         """
-        if type(state) is _NDARRAY and state.dtype is _F64 and state.shape == _SHAPE6:
+        if self.delay or pending is not None:
+            if pending is None:
+                raise ValueError(f"pending is required: the config declares an actuation delay of {self.delay} "
+                                 f"period(s), so the shield projects at the state predicted through the commands "
+                                 f"sent and not yet applied, (d, 3) oldest first")
+            x = self.predict(state, pending)
+        elif type(state) is _NDARRAY and state.dtype is _F64 and state.shape == _SHAPE6:
             x = state  # the compiled call takes it as it is (and checks that it is finite)
         else:
             x = _check("state", state, (6,))

@@ -32,7 +32,7 @@ import numpy as np
 from gymnasium.vector import VectorWrapper
 from numba import njit
 
-from shields import qp
+from shields import delay, qp
 from shields.envelope import envelope
 from shields.infos import INFO_ENUMS
 from shields.shield import Shield
@@ -61,6 +61,18 @@ class ShieldArrays(NamedTuple):
     """(N,) int64 the last period's mode."""
     counts: np.ndarray
     """(N, 3) int64 the periods per status (accumulated)."""
+    delay: int
+    """The actuation delay the shield is designed for [periods] (``shield.delay``)."""
+    pending: np.ndarray
+    """(N, max(delay, 1), 3) the commands each environment's shield sent and its plant has not applied yet, oldest
+    first (updated)."""
+    predicted: np.ndarray
+    """(N, 6) the states the last period's projections were made at (the estimates, predicted through the
+    delay)."""
+    plant: np.ndarray
+    """The model's plant vector (:func:`slider_gym.kernels.plant_vector`), which the prediction integrates."""
+    motion: np.ndarray
+    """``(dt [s], substeps, u_max_x, u_max_y, u_max_w)``: the prediction's period and box."""
 
 
 @kernel
@@ -74,7 +86,14 @@ def _shield_hook(i, up, u, envs, sh, work):
     rup = qp.result_u_policy(r)
     for j in range(3):
         rup[j] = up[j]
-    st, md = qp.project_one_work(envs.estimates[i], envs.ports[i, :4], up, qp.AUTO_LOCK, sh.params, sh.memory[i], r,
+    x = sh.predicted[i]
+    if sh.delay > 0:
+        delay.predict_into(envs.estimates[i], sh.pending[i], sh.delay, sh.plant, sh.motion[0], int(sh.motion[1]),
+                           sh.motion[2:5], x)
+    else:
+        for j in range(6):
+            x[j] = envs.estimates[i, j]
+    st, md = qp.project_one_work(x, envs.ports[i, :4], up, qp.AUTO_LOCK, sh.params, sh.memory[i], r,
                                  sh.active[i], kernels.hook_work(wf), wi, wb)
     sh.status[i], sh.mode[i] = st, md
     sh.memory[i] = qp.result_memory(r)
@@ -82,6 +101,13 @@ def _shield_hook(i, up, u, envs, sh, work):
     ru = qp.result_u(r)
     for j in range(3):
         u[j] = ru[j]
+    if sh.delay > 0:  # u is applied d periods from now; the oldest command in flight is applied now
+        q = sh.pending[i]
+        for k in range(sh.delay - 1):
+            for j in range(3):
+                q[k, j] = q[k + 1, j]
+        for j in range(3):
+            q[sh.delay - 1, j] = ru[j]
     qp.set_correction(r)
     return kernels.OK
 
@@ -186,8 +212,14 @@ class ShieldedVectorEnv(VectorWrapper):
         self._active = np.zeros((n, 3), dtype=np.bool_)
         self._status = np.zeros(n, dtype=np.int64)
         self._mode = np.zeros(n, dtype=np.int64)
+        self.delay = self.shield.delay
+        self.pending = np.zeros((n, max(self.delay, 1), 3))
+        self.predicted = np.zeros((n, 6))
+        cfg = self.shield.config
+        motion = np.array([cfg.dt, cfg.substeps, *cfg.u_max], dtype=np.float64)
         self._arrays = tuple(ShieldArrays(self.shield.params, self.memory, self._res, self._active, self._status,
-                                          self._mode, self.status_counts))  # a plain tuple: numba types it faster
+                                          self._mode, self.status_counts, self.delay, self.pending, self.predicted,
+                                          self.shield._plant, motion))  # a plain tuple: numba types it faster
 
     def reset(self, *, seed=None, options=None):
         mask = None if options is None else options.get("reset_mask")
@@ -255,7 +287,9 @@ class ShieldedVectorEnv(VectorWrapper):
         """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
         and :class:`shields.ShieldWrapper`'s reset keys are added to ``infos``."""
         base: SliderDockVectorEnv = self.env
-        cover = envelope(base.states[i], self.shield.config, base.ports[i, :4])
+        self.pending[i] = 0.0  # the environment's at a reset
+        cover = envelope(base.states[i], self.shield.config, base.ports[i, :4],
+                         self.pending[i, :self.delay] if self.delay else None)
         self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING
         self.memory[i] = 0
         self._in_envelope[i], self._lock_in_envelope[i], self._envelope[i] = cover.keepout, cover.lock, int(cover.flags)

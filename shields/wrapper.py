@@ -138,6 +138,11 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``theta_v``; elsewhere (``ACQUIRING``) they use the narrower ``theta_v_bar``,
     which drives the port towards the centre of the view.
 
+    With an actuation delay of ``d`` periods (``config.uncertainty.delay``, as the shield
+    believes it) it keeps the ``d`` commands it sent and the plant has not applied yet
+    (:attr:`pending`, zeros at a reset, or ``reset(options={"pending": ...})``), and
+    projects at the state predicted through them (:meth:`shields.Shield.predict`).
+
     It must sit directly on the plant's action path: an action wrapper (or
     ``RepeatAction``) between it and the plant would change the command after the
     shield certified it, so the constructor refuses one and says where it belongs
@@ -226,6 +231,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._theta_v = self.shield.config.theta_v
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
+        self.delay = self.shield.delay
+        self.pending = np.zeros((self.delay, 3))  # the commands sent and not yet applied, oldest first
         self._start: dict[str, Any] = {}  # the episode's SHIELD_START_KEYS
         self.metadata = {**env.metadata, "info_enums": INFO_ENUMS}
         self.status_counts = {"optimal": 0, "relaxed": 0, "fallback": 0}
@@ -238,7 +245,11 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4])
+        self.pending = np.zeros((self.delay, 3))  # the environment's at a reset
+        if self.delay and options and options.get("pending") is not None:
+            self.pending = _check("pending", options["pending"], (self.delay, 3)).copy()
+        cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4],
+                         self.pending if self.delay else None)
         self.lock_mode = LOCKED if cover.lock else ACQUIRING
         self.memory = 0
         self._start = envelope_info(cover)
@@ -257,7 +268,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             shield = self.shield
             t0 = _clock()
             port = base.port[:4]
-            code, mode_code, intervened = _project(base.estimate, port, a, _AUTO_LOCK, shield.params, self.memory,
+            at = shield.predict(base.estimate, self.pending) if self.delay else base.estimate
+            code, mode_code, intervened = _project(at, port, a, _AUTO_LOCK, shield.params, self.memory,
                                                    res, active)
             shield.solve_time += _clock() - t0
             shield.solve_count += 1
@@ -289,7 +301,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 **self._start,
             }
         else:
-            r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory, port=base.port[:4])
+            r = self.shield.project(base.estimate, action, theta_v="auto", memory=self.memory, port=base.port[:4],
+                                    pending=self.pending if self.delay else None)
             u, status, memory = r.u, r.status, r.memory
             lock_mode = LOCKED if r.theta_v == self._theta_v else ACQUIRING
             shield_info = {
@@ -301,6 +314,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             }
         self.lock_mode = lock_mode
         self.memory = memory
+        if self.delay:  # u is applied d periods from now; the oldest command in flight is applied now
+            self.pending = np.concatenate([self.pending[1:], np.asarray(u, dtype=np.float64)[None, :]])
         # float64 on purpose: a float32 cast would move a boundary-exact action.
         obs, reward, terminated, truncated, info = self.env.step(u)
         self.status_counts[status] += 1

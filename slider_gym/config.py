@@ -189,6 +189,7 @@ class Uncertainty:
     heading_error: float = 0.0
     velocity_error: float = 0.0
     yaw_rate_error: float = 0.0
+    delay: int = 0
 
     def __post_init__(self) -> None:
         for name in ("gain_ratio", "mass_ratio", "inertia_ratio"):
@@ -200,6 +201,10 @@ class Uncertainty:
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"uncertainty {name} must be finite and >= 0, got {v!r}")
             object.__setattr__(self, name, float(v))
+        if isinstance(self.delay, (bool, np.bool_)) or not isinstance(self.delay, (int, np.integer)) \
+                or not 0 <= self.delay <= 4:
+            raise ValueError(f"uncertainty delay must be an integer number of periods in [0, 4], got {self.delay!r}")
+        object.__setattr__(self, "delay", int(self.delay))
         if self.heading_error >= 0.5:
             raise ValueError(f"uncertainty heading_error must be < 0.5 rad, got {self.heading_error!r}")
 
