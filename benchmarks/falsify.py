@@ -95,6 +95,19 @@ the one the lagged plant keeps (:func:`shields.envelope.velocity_set`; the rejec
 ``uncertainty scaled by 0.84`` as the nearest passing config)."""
 
 
+DELAYED = {
+    1: Uncertainty(gain_ratio=(0.99, 1.01), mass_ratio=(0.99, 1.01), inertia_ratio=(0.99, 1.01), force=0.08,
+                   torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4,
+                   delay=1),
+    2: Uncertainty(gain_ratio=(0.99, 1.01), force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
+                   velocity_error=8e-4, yaw_rate_error=8e-4, delay=2),
+}
+"""The declared uncertainties of the actuation-delay group: the estimate and the disturbance of "all together",
+with the inner-loop gains known to 1% (and, for one period, the mass and inertia too). A delay carries the gains'
+error into the prediction at the lag's rate (``docs/safety.md``, "An actuation delay"): "all together"'s +-8%
+leaves no design."""
+
+
 def config_grid() -> list[dict]:
     return [dict(k=k, c=c, dt=dt, alpha=al, u_max=um)
             for k, c, dt, al, um in itertools.product((1.0, 5.0, 20.0), (5.0, 20.0, 40.0), (0.01, 0.05),
@@ -234,6 +247,28 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                             seed=7100 + j)),
                   ("anisotropic gains: greedy, lock", Case(name, cfg, "greedy", "lock", "mixed", n(60), 300,
                                                            seed=7200 + j))]
+    for d, declared in DELAYED.items():  # the shield predicts through the delay (shields.delay)
+        for what, un in (("exact model", Uncertainty(delay=d)), ("declared uncertainty", declared)):
+            cfg = base.replace(uncertainty=un)
+            label = f"delay {d}, {what}"
+            try:
+                certify(cfg)
+            except ValueError as exc:
+                rejected.append(_rejection(label, exc))
+                continue
+            plants = (("nominal", ()),) if what == "exact model" else tuple(
+                (p, ("force", "noise")) for p in ("lo", "hi", "random"))
+            for j, (plant, adv) in enumerate(plants):
+                tag = label + (f", plant {plant}, adversarial force+noise" if adv else "")
+                seed = 8000 + 100 * d + 10 * j + (what != "exact model") * 50
+                big = 1 if adv else 3  # the exact model's rows are one plant; the uncertain ones three
+                cases += [("actuation delay: greedy, keep-out", Case(tag, cfg, "greedy", "keepout", "mixed",
+                                                                     n(70 * big), 300, plant=plant, adversarial=adv,
+                                                                     seed=seed)),
+                          ("actuation delay: CEM, keep-out", Case(tag, cfg, "cem", "keepout", "mixed", n(14 * big),
+                                                                  300, plant=plant, adversarial=adv, seed=seed + 1)),
+                          ("actuation delay: greedy, lock", Case(tag, cfg, "greedy", "lock", "mixed", n(20 * big),
+                                                                 300, plant=plant, adversarial=adv, seed=seed + 2))]
     cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
                                                   "keepout", "boundary", n(100), 300, seed=5000)))
     slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))
@@ -244,6 +279,10 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     cases.append(("controls (must violate)", Case("0.3 N disturbance towards the keep-out, undeclared", pushed,
                                                   "greedy", "keepout", "mixed", n(100), 300, adversarial=("force",),
                                                   shield_config=base, start_config=base, seed=5002)))
+    late = base.replace(uncertainty=Uncertainty(delay=2))
+    cases.append(("controls (must violate)", Case("a 2-period delay, the shield told none (undeclared)", late,
+                                                  "greedy", "keepout", "mixed", n(100), 300, shield_config=base,
+                                                  start_config=base, seed=5004)))
     chased = base.replace(station_motion="circle")
     cases.append(("controls (must violate)", Case("a fixed-port shield on a port moving at 0.05 m/s (adversarial)",
                                                   chased, "greedy", "keepout", "mixed", n(100), 300,
