@@ -27,6 +27,9 @@ from slider_gym.dynamics import INTEGRATORS
 START_VIEWS = ("in_view", "out_of_view", "any")
 ALPHA_KINDS = ("linear", "cubic")
 STATION_MOTIONS = ("fixed", "constant", "circle", "random")
+MAX_DELAY = 4
+"""The longest actuation delay [control periods] an :class:`Uncertainty` may declare (``delay``): the
+compiled loop keeps this many commands in flight per environment (:class:`slider_gym.kernels.Envs`)."""
 
 
 def _tuple3(name: str, value: Any) -> tuple[float, float, float]:
@@ -178,6 +181,14 @@ class Uncertainty:
       (Euclidean, body frame) and ``yaw_rate_error`` [rad/s]: bounds on the error
       of the state estimate. The outer loop rotates its command into the body
       frame with the estimated heading.
+    - ``delay`` [control periods]: an actuation delay of ``delay`` whole periods, an int
+      ``0 <= delay <= MAX_DELAY`` (4): the command chosen at sample ``k`` is applied by the
+      inner loop over period ``k + delay`` (rotated into the body frame with the estimate's
+      heading at the start of that period, clipped to U then); the commands in flight at a
+      reset are zeros (the platform is told to stop) unless ``reset(options={"pending": ...})``
+      gives them. A delay is a declared difference from the model, so :attr:`exact` is False
+      for it; it changes neither the plant nor the estimate (:attr:`plant_and_estimate_exact`,
+      :attr:`noisy`), and no plant is drawn for it.
     """
 
     gain_ratio: tuple[float, float] = (1.0, 1.0)
@@ -189,8 +200,15 @@ class Uncertainty:
     heading_error: float = 0.0
     velocity_error: float = 0.0
     yaw_rate_error: float = 0.0
+    delay: int = 0
 
     def __post_init__(self) -> None:
+        d = self.delay
+        if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, np.integer)):
+            raise ValueError(f"uncertainty delay must be an int number of control periods, got {d!r}")
+        if not 0 <= d <= MAX_DELAY:
+            raise ValueError(f"uncertainty delay must be in [0, {MAX_DELAY}] control periods (MAX_DELAY), got {d!r}")
+        object.__setattr__(self, "delay", int(d))
         for name in ("gain_ratio", "mass_ratio", "inertia_ratio"):
             object.__setattr__(self, name, _interval(name, getattr(self, name)))
         for name in ("force", "torque", "position_error", "heading_error", "velocity_error", "yaw_rate_error"):
@@ -205,8 +223,14 @@ class Uncertainty:
 
     @property
     def exact(self) -> bool:
-        """Whether this is the exact model (no declared uncertainty at all)."""
+        """Whether this is the exact model (no declared uncertainty at all; a ``delay`` is one)."""
         return self == Uncertainty()
+
+    @property
+    def plant_and_estimate_exact(self) -> bool:
+        """Whether the plant and the state estimate are the model's: :attr:`exact` but for ``delay`` (a delay
+        alone draws no plant at a reset, so a seeded episode's draws do not depend on it)."""
+        return all(getattr(self, f.name) == f.default for f in dataclasses.fields(self) if f.name != "delay")
 
     @property
     def noisy(self) -> bool:
