@@ -181,7 +181,7 @@ def kernels_obs(state: np.ndarray) -> np.ndarray:
 # these functions, on the environment's own generator and in this order (start, plant, the station's
 # trajectory, estimate), so
 # that the same seed gives the same episode in both.
-RESET_OPTIONS = ("state", "plant")
+RESET_OPTIONS = ("state", "plant", "pending")
 
 
 def check_reset_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -189,8 +189,33 @@ def check_reset_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
     options = dict(options or {})
     unknown = set(options) - set(RESET_OPTIONS)
     if unknown:
-        raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are 'state' and 'plant'")
+        raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are "
+                         f"{', '.join(map(repr, RESET_OPTIONS))}")
     return options
+
+
+def validate_pending(pending, delay: int) -> np.ndarray:
+    """The commands in flight at a reset under an actuation delay of ``delay`` periods
+    (:attr:`slider_gym.config.Uncertainty.delay`), as a float64 ``(delay, 3)`` copy, oldest first (row ``k`` is
+    applied over period ``k``): ``pending`` must be ``delay`` finite inertial commands ``(vbar_x, vbar_y, w_z)``
+    [m/s, m/s, rad/s] (real numbers; clipped to U when applied), else ``ValueError`` naming it."""
+    p = _real_array(pending, "reset option 'pending'", f"{delay} commands (vbar_x, vbar_y, w_z), shape ({delay}, 3)")
+    if p.shape != (delay, 3):
+        raise ValueError(f"reset option 'pending' must have shape ({delay}, 3), one command per period of the "
+                         f"declared delay (uncertainty.delay = {delay}), oldest first; got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"reset option 'pending' must be finite, got {p.tolist()}")
+    return p
+
+
+def pending_start(config: SliderConfig, options: Mapping[str, Any]) -> np.ndarray:
+    """The commands in flight at a new episode's start, ``(delay, 3)`` float64, oldest first:
+    ``options["pending"]`` (:func:`validate_pending`), else zeros (the platform has been told to stop).
+    Nothing is drawn."""
+    delay = config.uncertainty.delay
+    if "pending" in options:
+        return validate_pending(options["pending"], delay)
+    return np.zeros((delay, 3))
 
 
 def sample_start(config: SliderConfig, rng: np.random.Generator) -> np.ndarray:
@@ -235,7 +260,8 @@ def episode_start(config: SliderConfig, rng: np.random.Generator, options: dict[
                   task: np.ndarray) -> tuple[np.ndarray, "PlantDraw", np.ndarray, np.ndarray]:
     """``(state, plant, trajectory, estimate)`` of a new episode: the start (``options["state"]``,
     validated, or :func:`sample_start`), the plant (``options["plant"]``, :func:`draw_plant` under a
-    declared uncertainty, else ``plant`` unchanged), the station's trajectory (a new
+    declared uncertainty of the plant or the estimate, else ``plant`` unchanged: a declared delay alone
+    draws none), the station's trajectory (a new
     :func:`slider_gym.station.trajectory` for ``station_motion="random"``, else ``trajectory``
     unchanged) and the first estimate (:func:`draw_estimate`), drawn in that order from ``rng``.
     ``options`` has passed :func:`check_reset_options`."""
@@ -249,7 +275,7 @@ def episode_start(config: SliderConfig, rng: np.random.Generator, options: dict[
             raise ValueError(f"reset option 'plant' must be a mapping with keys from {PlantDraw.FIELDS}, "
                              f"got {spec!r}")
         plant = PlantDraw(config, **spec)
-    elif not config.uncertainty.exact:
+    elif not config.uncertainty.plant_and_estimate_exact:  # a delay alone draws no plant
         plant = draw_plant(config, rng)
     if config.station_motion == "random":
         trajectory = station.trajectory(config, rng)
@@ -302,6 +328,14 @@ class SliderDockEnv(gym.Env):
     observation is computed from the estimate, and the command is rotated into the
     body frame with the estimated heading. With the exact model nothing is drawn,
     so seeded runs are unchanged.
+
+    **An actuation delay** of `d` whole periods (`Uncertainty(delay=d)`, 0 to
+    `slider_gym.config.MAX_DELAY` = 4) is simulated: the command of step `k` is applied
+    by the inner loop over period `k + d` (clipped to U then, and rotated into the body
+    frame with the estimated heading at that period's start). The `d` commands in flight
+    are `env.unwrapped.pending` (oldest first); at `reset` they are zeros (the platform has
+    been told to stop), or `reset(options={"pending": array of shape (d, 3)})`. A delay
+    draws nothing, so a seeded episode's start, plant and estimate are those without it.
 
     **A moving station** is an option of this environment (not a separate id):
     `station_motion="constant"`, `"circle"` or `"random"` (a seeded smooth path drawn
@@ -444,7 +478,9 @@ class SliderDockEnv(gym.Env):
     the end of an episode), `collided`, `off_table` (the new state is off the table;
     False at `reset`), `port_off_table` (the port is off the table; False at `reset`
     and always for the fixed port), `action_clipped`, `applied_action` (the float64 command actually
-    applied, after clipping; zeros at `reset`), `port` (float64 (6,), the port's position,
+    applied in this period, after clipping: with an actuation delay of `d` periods, the command of
+    `d` steps before, or a pending command of the reset; zeros at `reset`; `action_clipped` is its
+    clipping), `port` (float64 (6,), the port's position,
     velocity and acceleration; zeros for the fixed port), and `cost` (float, the control
     periods since the last step whose new state violates the keep-out: `h1 < 0` outside the
     capture radius, `slider_gym.barriers.keepout_violated`, the violation `evaluate.py` counts;
@@ -562,14 +598,25 @@ class SliderDockEnv(gym.Env):
         """Simulated time since the reset [s]: control periods x dt (not a running sum)."""
         return self.steps * self.config.dt
 
+    @property
+    def pending(self) -> np.ndarray:
+        """The commands in flight under the declared actuation delay ``d = config.uncertainty.delay``: a float64
+        ``(d, 3)`` copy, oldest first (row ``k`` is applied over the ``k``-th period from now; ``(0, 3)``
+        without a delay), as commanded (clipped to U when applied). Set at a reset: zeros, or
+        ``options["pending"]``."""
+        return self._rows.pending[0, :self.config.uncertainty.delay].copy()
+
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = check_reset_options(options)
+        pending = pending_start(self.config, options)
         self.state, self.plant, self.trajectory, self.estimate = episode_start(
             self.config, self.np_random, options, self.plant, self.trajectory, self._task)
         self._rows.plants[0] = self.plant.vector
         self._rows.trajs[0] = self.trajectory
+        self._rows.pending[0] = 0.0
+        self._rows.pending[0, :len(pending)] = pending
         self.port = np.zeros(6)
         station.port_state(self.trajectory, 0.0, self.port)
         self.steps = 0

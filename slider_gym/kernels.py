@@ -13,7 +13,7 @@ The task's parameters travel as one float64 vector (:func:`task_params`, indices
 whether a collision ends the episode), the plant's as :func:`plant_vector` (the
 layout of :func:`slider_gym.dynamics.propagate_body`). Other modules' kernels read them
 through the compiled accessors (:func:`task_dt`, :func:`task_geometry`, :func:`task_umax`,
-:func:`task_substeps`, :func:`plant_params`, :func:`plant_exact`, :func:`set_plant`,
+:func:`task_substeps`, :func:`task_delay`, :func:`plant_params`, :func:`plant_exact`, :func:`set_plant`,
 :func:`out_barriers`), not by offset.
 
 Around :func:`task_period`:
@@ -60,15 +60,15 @@ from numba import njit, prange
 
 from slider_gym import pcg64, station
 from slider_gym.barriers import angle_diff, barrier_kernel, keepout_violated, wrap_heading
-from slider_gym.config import SliderConfig
+from slider_gym.config import MAX_DELAY, SliderConfig
 from slider_gym.dynamics import (N_EXACT, coefficients_exact, coefficients_use_rk4, inertial_to_body3,
                                  period_coefficients, propagate_period6)
 from slider_gym.jit import kernel, stack_array
 
 (T_DT, T_SUBSTEPS, T_A, T_THETA_V, T_UMAX_X, T_UMAX_Y, T_UMAX_W, T_DOCK_R, T_DOCK_HEADING, T_DOCK_SPEED,
  T_CAPTURE, T_W_PROGRESS, T_W_HEADING, T_W_TIME, T_W_LOCK, T_W_DOCK, T_W_COLLISION,
- T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W, T_TABLE_X, T_TABLE_Y) = range(25)
-N_TASK = 25
+ T_TERMINATE, T_NOISY, T_ERR_R, T_ERR_TH, T_ERR_V, T_ERR_W, T_TABLE_X, T_TABLE_Y, T_DELAY) = range(26)
+N_TASK = 26
 (O_H1, O_H2, O_H3, O_BEARING, O_LOCKED, O_DOCKED, O_COLLIDED, O_CLIPPED, O_REWARD,
  O_UX, O_UY, O_UW, O_OFF_TABLE, O_PORT_OFF_TABLE, O_COST) = range(15)
 N_OUT = 15
@@ -119,12 +119,14 @@ def out_barriers(out):
 def task_params(config: SliderConfig) -> np.ndarray:
     """The task's parameters as the float64 vector :func:`task_period` reads (and, after the reward
     weights, whether a collision terminates, whether the estimate is noisy, and the estimate's error
-    bounds, for :func:`vector_period`)."""
+    bounds, for :func:`vector_period`; then the table, and last the actuation delay in periods,
+    :func:`task_delay`)."""
     c, un = config, config.uncertainty
     return np.array([c.dt, c.substeps, c.a, c.theta_v, *c.u_max, c.dock_radius, c.dock_heading_tol, c.dock_speed_tol,
                      c.capture, c.reward_progress, c.reward_heading, c.reward_time, c.reward_lock, c.reward_dock,
                      c.reward_collision, float(c.terminate_on_collision), float(un.noisy), un.position_error,
-                     un.heading_error, un.velocity_error, un.yaw_rate_error, c.table_half_x, c.table_half_y],
+                     un.heading_error, un.velocity_error, un.yaw_rate_error, c.table_half_x, c.table_half_y,
+                     float(un.delay)],
                     dtype=np.float64)
 
 
@@ -144,6 +146,13 @@ def task_estimate_bounds(task):
     """The estimate's error bounds of :func:`task_params`' task (the environment's truth): ``(position [m],
     heading [rad], body velocity [m/s], yaw rate [rad/s])``."""
     return task[T_ERR_R], task[T_ERR_TH], task[T_ERR_V], task[T_ERR_W]
+
+
+@njit(cache=True, inline="always")
+def task_delay(task):
+    """The actuation delay of :func:`task_params`' task: the whole control periods (0 to ``MAX_DELAY``) between
+    the sample at which a command is chosen and the period over which the inner loop applies it."""
+    return int(task[T_DELAY])
 
 
 @njit(cache=True, inline="always")
@@ -422,6 +431,10 @@ class Envs(NamedTuple):
     """(N, 4) uint64 the PCG64 states the estimates' errors are drawn from (:mod:`slider_gym.pcg64`)."""
     steps: np.ndarray
     """(N,) int64 periods since each episode's start."""
+    pending: np.ndarray
+    """(N, MAX_DELAY, 3) the commands in flight under an actuation delay ``d`` (:func:`task_delay`), oldest
+    first: row ``k < d`` is applied ``k`` periods from now (the rows from ``d`` on are unused); as commanded,
+    clipped to U when applied (:func:`vector_period`)."""
 
 
 class Results(NamedTuple):
@@ -457,9 +470,11 @@ class Step(NamedTuple):
 
 
 (W_UP, W_U, W_NEW, W_PORT, W_DRAWS) = (0, 3, 6, 12, 18)
-N_WORK = W_DRAWS + N_DRAWS
-"""Floats of the loop's own scratch at the start of ``work[0]`` (the command asked for, the command applied,
-the new state, the new port, the estimate's draws); a hook's float scratch follows (:func:`hook_work`)."""
+W_DUE = W_DRAWS + N_DRAWS
+N_WORK = W_DUE + 3
+"""Floats of the loop's own scratch at the start of ``work[0]`` (the command asked for, the command chosen,
+the new state, the new port, the estimate's draws, the delayed command due this period); a hook's float
+scratch follows (:func:`hook_work`)."""
 
 
 @njit(cache=True, inline="always")
@@ -473,8 +488,12 @@ def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
     """One period of environment ``i``, in place on its arrays ``envs`` (:class:`Envs`): the one definition
     of the control period of every loop (the port's motion, the plant and the task, the new estimate).
 
-    ``u`` (3,) is the finite command; it is rotated into the body frame with the
-    estimate's heading, as the plant's outer loop does. The port moves from
+    ``u`` (3,) is the finite command chosen at the period's start. Without an actuation delay
+    (:func:`task_delay` 0) it is the command applied; with a delay ``d`` the command applied is the oldest
+    in flight, ``envs.pending[i, 0]``, and on ``OK`` the queue moves up by one and ``u`` joins it last
+    (applied ``d`` periods from now). The command applied is clipped to U and rotated into the body frame
+    with the estimate's heading at this period's start, as the plant's outer loop does (so a delayed
+    command is rotated with the heading of the period that applies it). The port moves from
     ``envs.ports[i]`` to its place on the trajectory ``envs.trajs[i]`` at the period's
     end, ``(steps[i] + 1) dt`` (:func:`slider_gym.station.port_advance`: a steered port
     at its acceleration). The plant is propagated by ``propagate`` (:func:`task_period_with`;
@@ -490,13 +509,26 @@ def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
     port1 = wf[W_PORT:W_PORT + 6]
     dt = task[T_DT]
     station.port_advance(envs.trajs[i], envs.ports[i], (envs.steps[i] + 1) * dt, dt, port1)
-    code = task_period_with(envs.states[i], u, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1, new,
-                            out, propagate, hook)
+    delay = int(task[T_DELAY])
+    applied = u
+    if delay > 0:
+        applied = wf[W_DUE:W_DUE + 3]
+        for j in range(3):
+            applied[j] = envs.pending[i, 0, j]
+    code = task_period_with(envs.states[i], applied, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1,
+                            new, out, propagate, hook)
     if code != OK:
         return code
     for j in range(6):
         envs.states[i, j] = new[j]
         envs.ports[i, j] = port1[j]
+    if delay > 0:
+        queue = envs.pending[i]
+        for k in range(delay - 1):
+            for j in range(3):
+                queue[k, j] = queue[k + 1, j]
+        for j in range(3):
+            queue[delay - 1, j] = u[j]
     estimate(i, new, task, envs, hook, wf)
     return OK
 
@@ -705,9 +737,11 @@ S_PORT = S_TRAJ + station.N_TRAJ
 (S_REWARD, S_COST, S_ACTION) = (S_PORT + 6, S_PORT + 7, S_PORT + 8)
 S_DRAWS = S_ACTION + 3
 S_WORK = S_DRAWS + N_DRAWS
-N_SINGLE = S_WORK + N_WORK
+S_PENDING = S_WORK + N_WORK
+N_SINGLE = S_PENDING + MAX_DELAY * 3
 """Floats of the single environment's row buffer (:func:`single_buffers`): its :class:`Envs` row, the
-results' reward and cost, the command, the estimate's draws and the loop's scratch."""
+results' reward and cost, the command, the estimate's draws, the loop's scratch and the row's commands in
+flight (``Envs.pending``)."""
 (B_FLAGS, B_RUN) = (0, 2)
 N_SINGLE_BOOLS = 3
 """Bools of the single environment's row buffer: the results' (terminated, truncated), then ``run`` (True)."""
@@ -754,12 +788,14 @@ def single_buffers() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @njit(cache=True, inline="always")
 def single_envs(floats, ints):
     """One environment's :class:`Envs` (N = 1) as views of the buffers of :func:`single_buffers`: the
-    single environment sets its plant and trajectory through them at a reset, and :func:`single_step`
-    runs the loop on them. It draws its estimate's errors in Python, so its ``rngs`` is an empty row
+    single environment sets its plant, trajectory and commands in flight through them at a reset, and
+    :func:`single_step` runs the loop on them (the commands in flight stay in the buffer between steps,
+    as the plant does). It draws its estimate's errors in Python, so its ``rngs`` is an empty row
     (no generator state; its estimate hook, :func:`drawn_estimate`, reads none)."""
     return Envs(floats[S_STATE:S_STATE + 6].reshape((1, 6)), floats[S_EST:S_EST + 6].reshape((1, 6)),
                 floats[S_PLANT:S_TRAJ].reshape((1, N_PLANT)), floats[S_TRAJ:S_PORT].reshape((1, S_PORT - S_TRAJ)),
-                floats[S_PORT:S_PORT + 6].reshape((1, 6)), ints[0:0].view(np.uint64).reshape((1, 0)), ints[0:1])
+                floats[S_PORT:S_PORT + 6].reshape((1, 6)), ints[0:0].view(np.uint64).reshape((1, 0)), ints[0:1],
+                floats[S_PENDING:N_SINGLE].reshape((1, MAX_DELAY, 3)))
 
 
 def single_draws(floats: np.ndarray) -> np.ndarray:

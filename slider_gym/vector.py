@@ -11,8 +11,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from slider_gym import kernels, pcg64, station
-from slider_gym.config import SliderConfig
-from slider_gym.env import PlantDraw, SliderDockEnv, check_reset_options, episode_start, reset_info
+from slider_gym.config import MAX_DELAY, SliderConfig
+from slider_gym.env import (PlantDraw, SliderDockEnv, check_reset_options, episode_start, pending_start, reset_info,
+                            validate_pending)
 from slider_gym.threads import KernelChoice
 
 PARALLEL_MIN_PERIODS = 32
@@ -165,8 +166,9 @@ class SliderDockVectorEnv(VectorEnv):
     `workqueue` layer (its workers sleep) with `numba.config.THREADING_LAYER` before the first
     parallel call, as `benchmarks/bench_env.py --threading-layer workqueue` does); and, as for the
     single environment, `config=` or any `slider_gym.SliderConfig` field as a keyword. Reset options: `state` ((6,) for
-    every environment, or (num_envs, 6)), `plant` (a mapping, for every environment)
-    and `reset_mask`. `render_mode`: `None` or `"rgb_array"` (below).
+    every environment, or (num_envs, 6)), `plant` (a mapping, for every environment), `pending` (the commands
+    in flight under an actuation delay `d`: (d, 3) for every environment, or (num_envs, d, 3); `pending` is
+    the (num_envs, d, 3) copy of them now) and `reset_mask`. `render_mode`: `None` or `"rgb_array"` (below).
 
     ## Rendering
 
@@ -242,6 +244,7 @@ class SliderDockVectorEnv(VectorEnv):
         self.ports = np.zeros((n, 6))
         self.rng_rows = np.zeros((n, 4), dtype=np.uint64)
         self.steps = np.zeros(n, dtype=np.int64)
+        self._pending = np.zeros((n, MAX_DELAY, 3))  # the commands in flight (kernels.Envs.pending), see pending
         self.rewards = np.zeros(n)
         self.costs = np.zeros(n)  # the periods in violation over the last step's hold
         self.flags = np.zeros((n, 2), dtype=np.bool_)  # terminated, truncated of the last step
@@ -250,7 +253,7 @@ class SliderDockVectorEnv(VectorEnv):
         self.codes = np.zeros(n, dtype=np.int64)
         # the same arrays as the compiled loop's records (kernels.Envs, kernels.Results)
         self.arrays = kernels.Envs(self.states, self.estimates, self.plants, self.trajectories, self.ports,
-                                   self.rng_rows, self.steps)
+                                   self.rng_rows, self.steps, self._pending)
         self.results = kernels.Results(self.rewards, self.costs, self.flags, self.outs, self.observations, self.codes)
         self._records = (tuple(self.arrays), tuple(self.results))  # as plain tuples: numba types them faster
         self._ended = np.zeros(n, dtype=np.bool_)  # the episode ended in the last step (not yet reset)
@@ -286,11 +289,23 @@ class SliderDockVectorEnv(VectorEnv):
         if per_env and len(states) != n:
             raise ValueError(f"reset option 'state' must be one state (6,) or one per environment ({n}, 6), "
                              f"got {len(states)} states")
+        pending = options.pop("pending", None)
+        if pending is not None:  # checked before any environment is reset
+            d = self.config.uncertainty.delay
+            if np.ndim(pending) == 3:
+                if len(pending) != n:
+                    raise ValueError(f"reset option 'pending' must be one queue ({d}, 3) or one per environment "
+                                     f"({n}, {d}, 3), got {len(pending)} queues")
+                pending = [validate_pending(p, d) for p in pending]
+            else:
+                pending = [validate_pending(pending, d)] * n
         infos: dict[str, Any] = {}
         for i in np.flatnonzero(mask):
             opts = dict(options)
             if states is not None:
                 opts["state"] = states[i] if per_env else states
+            if pending is not None:
+                opts["pending"] = pending[i]
             info = self.reset_env(int(i), seeds[i], opts)
             infos = self._add_info(infos, info, int(i))
         self._has_reset = True
@@ -342,6 +357,12 @@ class SliderDockVectorEnv(VectorEnv):
         """Whether the last step ran the parallel kernel (before the first step: whether the first will);
         :attr:`kernel_choice` (a :class:`slider_gym.threads.KernelChoice`) holds how it chooses."""
         return self.kernel_choice.parallel
+
+    @property
+    def pending(self) -> np.ndarray:
+        """The commands in flight under the declared actuation delay ``d = config.uncertainty.delay``: a float64
+        ``(num_envs, d, 3)`` copy, oldest first, as the single environment's ``pending`` per environment."""
+        return self._pending[:, :self.config.uncertainty.delay].copy()
 
     @property
     def np_random(self) -> tuple[np.random.Generator, ...]:
@@ -450,6 +471,7 @@ class SliderDockVectorEnv(VectorEnv):
         """Start a new episode in environment ``i`` (the single environment's draws, in its order, on
         its generator), write its arrays and observation; return its reset info."""
         gen = self._generator(i, seed)
+        pending = pending_start(self.config, options)
         state, plant, trajectory, estimate = episode_start(self.config, gen, options, self.plant_draws[i],
                                                            self.trajectories[i], self.task)
         if self.noisy:
@@ -460,6 +482,8 @@ class SliderDockVectorEnv(VectorEnv):
         self.plants[i] = plant.vector
         self.trajectories[i] = trajectory
         station.port_state(self.trajectories[i], 0.0, self.ports[i])
+        self._pending[i] = 0.0
+        self._pending[i, :len(pending)] = pending
         self.steps[i] = 0
         self.flags[i] = False
         self._ended[i] = False
