@@ -46,7 +46,7 @@ from shields import margins, qp
 from shields.envelope import envelope, velocity_set
 from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
-from slider_gym.config import SliderConfig
+from slider_gym.config import MAX_DELAY, SliderConfig
 from slider_gym.dynamics import N_EXACT, exact_coefficients_into, propagate_body6, propagate_exact6
 from slider_gym.jit import kernel
 from slider_gym.kernels import Envs, Results, Step  # by name: numba rebuilds a record in a parallel region
@@ -388,13 +388,16 @@ def _score(stats, objective, x_new, port, capture):
 
 @njit(cache=True, inline="always")
 def _copy_row(src, dst):
-    """Row 0 of ``dst`` (:class:`slider_gym.kernels.Envs`) takes row 0's state, estimate, port and steps of
-    ``src``."""
+    """Row 0 of ``dst`` (:class:`slider_gym.kernels.Envs`) takes row 0's state, estimate, port, steps and
+    commands in flight of ``src``."""
     for j in range(6):
         dst.states[0, j] = src.states[0, j]
         dst.estimates[0, j] = src.estimates[0, j]
         dst.ports[0, j] = src.ports[0, j]
     dst.steps[0] = src.steps[0]
+    for k in range(src.pending.shape[1]):
+        for j in range(3):
+            dst.pending[0, k, j] = src.pending[0, k, j]
 
 
 @kernel
@@ -575,6 +578,13 @@ def _row(n):
 
 
 @njit(cache=True)
+def _pending_row():
+    """One row's commands in flight (:class:`slider_gym.kernels.Envs`), zeros: an episode starts with the
+    platform told to stop."""
+    return np.zeros((1, MAX_DELAY, 3))
+
+
+@njit(cache=True)
 def _new_play(i, episodes, adversary, envs, trace):
     """The hooks' record of episode ``i`` whose row is ``envs`` (:class:`Play`)."""
     task = adversary.task
@@ -592,8 +602,10 @@ def _new_play(i, episodes, adversary, envs, trace):
     horizon, population = adversary.cem[0], adversary.cem[1]
     plan = Plan(np.zeros((horizon, 3)), np.ones((horizon, 3)), np.zeros((horizon, 3)),
                 np.empty((population, horizon, 3)), np.empty(population), np.full(1, adversary.cem[3]), np.empty(4))
-    cand = Envs(_row(6), _row(6), envs.plants, envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64))
-    sim = Envs(_row(6), _row(6), envs.plants.copy(), envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64))
+    cand = Envs(_row(6), _row(6), envs.plants, envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64),
+                _pending_row())
+    sim = Envs(_row(6), _row(6), envs.plants.copy(), envs.trajs, _row(6), envs.rngs, np.zeros(1, dtype=np.int64),
+               _pending_row())
     return Play(adversary, plant0, episodes.trajs[i], np.empty(kernels.N_DRAWS), np.empty(4),
                 np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.empty(qp.N_RES),
                 np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3), check, plan, cand, sim,
@@ -627,7 +639,7 @@ def run_episode(i, episodes, adversary, result, trace):
     task = adversary.task
     a, tv, capture = kernels.task_geometry(task)
     envs = Envs(_row(6), _row(6), episodes.plants[i:i + 1].copy(), episodes.trajs[i:i + 1], _row(6),
-                episodes.rngs[i:i + 1], np.zeros(1, dtype=np.int64))
+                episodes.rngs[i:i + 1], np.zeros(1, dtype=np.int64), _pending_row())
     res = Results(np.zeros(1), np.zeros(1), np.zeros((1, 2), dtype=np.bool_), np.zeros((1, kernels.N_OUT)),
                   np.zeros((1, 8), dtype=np.float32), np.zeros(1, dtype=np.int64))
     step = Step(np.zeros((1, 3)), np.ones(1, dtype=np.bool_), 1, 0, task)
