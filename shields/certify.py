@@ -635,8 +635,15 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
     Returns the smallest slack found, ``reach - need`` [m/s] (normalised rows); raises
     :class:`ConfigRejected` (a ``ValueError``) naming the worst point, the margin's binding term there and
     the nearest configs that pass otherwise. A config with ``margin = 0`` (the paper's plain QP) is not
-    checked: it claims nothing on the plant. The grid's answer is cached per config, a rejection's too.
+    checked: it claims nothing on the plant. The grid's answer is cached per config, a rejection's too. A config
+    that declares an actuation delay (``uncertainty.delay > 0``) is rejected, whatever its margin, with a
+    ``ValueError`` naming the delay: the shield does not yet predict through it.
     """
+    if config.uncertainty.delay > 0:  # until the shield predicts through the delay, it must not ignore one
+        raise ValueError(
+            f"config rejected: uncertainty.delay = {config.uncertainty.delay} control periods (an actuation delay) "
+            f"is declared, but the shield does not yet predict through an actuation delay, so it could certify "
+            f"nothing on this plant (with any margin); the environments simulate the delay unshielded")
     if config.margin == 0.0:
         return math.inf
     try:
