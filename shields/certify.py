@@ -635,7 +635,9 @@ def certify(config: SliderConfig, n_phi: int = 360) -> float:
     Returns the smallest slack found, ``reach - need`` [m/s] (normalised rows); raises
     :class:`ConfigRejected` (a ``ValueError``) naming the worst point, the margin's binding term there and
     the nearest configs that pass otherwise. A config with ``margin = 0`` (the paper's plain QP) is not
-    checked: it claims nothing on the plant. The grid's answer is cached per config, a rejection's too.
+    checked: it claims nothing on the plant. The grid's answer is cached per config, a rejection's too. With an
+    actuation delay the grid is the design config's (:func:`shields.delay.design_config`: the shield projects at
+    the prediction through the delay); a delay that leaves no design is rejected with the reason, naming it.
     """
     if config.margin == 0.0:
         return math.inf
