@@ -42,7 +42,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from shields import margins, qp
+from shields import delay, margins, qp
 from shields.envelope import envelope, velocity_set
 from slider_gym import kernels, pcg64, station
 from slider_gym.barriers import barrier_kernel
@@ -124,6 +124,13 @@ class Adversary(NamedTuple):
     """Periods per episode."""
     cem: np.ndarray
     """(4,) int64 the CEM's horizon, population, iterations and re-planning interval [periods]."""
+    delay: int
+    """The actuation delay the shield is designed for [periods]: 0, or the plant's (its commands in flight are
+    then the row's, ``Envs.pending``)."""
+    model: np.ndarray
+    """The shield's model plant (:func:`slider_gym.kernels.plant_vector`), which its prediction integrates."""
+    motion: np.ndarray
+    """``(dt [s], substeps, u_max_x, u_max_y, u_max_w)``: the prediction's period and box."""
 
 
 class Check(NamedTuple):
@@ -193,6 +200,8 @@ class Play(NamedTuple):
     out: np.ndarray
     """(N_OUT,) a candidate period's outputs."""
     trace: np.ndarray
+    at: np.ndarray
+    """(6,) where the shield projects (:func:`_shield_state`)."""
 
 
 @njit(cache=True)
@@ -347,11 +356,24 @@ def _no_estimate(i, new, task, envs, play, wf):
     """The estimate hook of a greedy candidate's period: none (the candidate is scored on its states)."""
 
 
+@njit(cache=True, inline="always")
+def _shield_state(envs, i, adv, out):
+    """Where the shield projects for row ``i`` of ``envs``: its estimate, carried through the commands in flight
+    when the shield is designed for a delay (:func:`shields.delay.predict_into`, the shield's model), into
+    ``out`` (6,)."""
+    if adv.delay > 0:
+        delay.predict_into(envs.estimates[i], envs.pending[i], adv.delay, adv.model, adv.motion[0],
+                           int(adv.motion[1]), adv.motion[2:5], out)
+    else:
+        for j in range(6):
+            out[j] = envs.estimates[i, j]
+
+
 @kernel
 def _project(x_hat, told, up, u, memory, sp, qres, active, work):
-    """The shield ``sp``: ``u`` (3,) is the projection of ``up`` at the estimate ``x_hat``, the port ``told`` (4,)
-    (:func:`shields.qp.project_one_work`, ``AUTO_LOCK``, the certificate memory ``memory``) into ``qres`` and
-    ``active``; returns the status."""
+    """The shield ``sp``: ``u`` (3,) is the projection of ``up`` at the estimate ``x_hat`` (with a delay, the
+    prediction, :func:`_shield_state`), the port ``told`` (4,) (:func:`shields.qp.project_one_work`, ``AUTO_LOCK``,
+    the certificate memory ``memory``) into ``qres`` and ``active``; returns the status."""
     wf, wi, wb = work
     status, _ = qp.project_one_work(x_hat, told, up, qp.AUTO_LOCK, sp, memory, qres, active, kernels.hook_work(wf), wi,
                                     wb)
@@ -368,7 +390,8 @@ def _shielded_period(envs, told, memory, play, work, estimate):
     check (:func:`_dense_propagate`) and the estimate hook ``estimate``; the period's start time is row 0's
     ``steps``. Returns ``(period code, status)``; ``steps`` is the caller's to advance."""
     task = play.adversary.task
-    status = _project(envs.estimates[0], told, play.up, play.u, memory, play.adversary.sp, play.qres, play.active,
+    _shield_state(envs, 0, play.adversary, play.at)
+    status = _project(play.at, told, play.up, play.u, memory, play.adversary.sp, play.qres, play.active,
                       work)
     play.check.clock[0] = envs.steps[0] * kernels.task_dt(task)
     code = kernels.vector_period(0, play.u, task, envs, play.out, play, work[0], estimate, _dense_propagate)
@@ -540,7 +563,8 @@ def _adversary_command(i, up, u, envs, play, work):
         play.trace[t, 18] = play.up[2]
     for j in range(3):
         up[j] = play.up[j]
-    play.status[0] = _project(envs.estimates[i], play.told, up, u, play.memory[0], adv.sp, play.qres, play.active,
+    _shield_state(envs, i, adv, play.at)
+    play.status[0] = _project(play.at, play.told, up, u, play.memory[0], adv.sp, play.qres, play.active,
                               work)
     play.memory[0] = qp.result_memory(play.qres)
     play.check.clock[0] = t * dt
@@ -609,7 +633,7 @@ def _new_play(i, episodes, adversary, envs, trace):
     return Play(adversary, plant0, episodes.trajs[i], np.empty(kernels.N_DRAWS), np.empty(4),
                 np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.empty(qp.N_RES),
                 np.zeros(3, dtype=np.bool_), np.empty(3), np.empty(3), check, plan, cand, sim,
-                np.empty(kernels.N_OUT), trace)
+                np.empty(kernels.N_OUT), trace, np.empty(6))
 
 
 @njit(cache=True)
@@ -898,6 +922,10 @@ def prepare(case: Case) -> tuple[Episodes, Adversary, np.ndarray, np.ndarray]:
     if not case.port_told:
         shield_cfg = shield_cfg.replace(station_motion="fixed")
     Shield(shield_cfg)  # validates (and certifies) the shield's config
+    shield_delay = shield_cfg.uncertainty.delay
+    if shield_delay not in (0, cfg.uncertainty.delay):
+        raise ValueError(f"the shield's declared delay ({shield_delay} periods) must be the plant's "
+                         f"({cfg.uncertainty.delay}) or none: its commands in flight are the plant's")
     n = case.episodes
     if case.port not in ("trajectory", "adversarial"):
         raise ValueError(f"unknown port {case.port!r}; choose 'trajectory' or 'adversarial'")
@@ -958,8 +986,9 @@ def prepare(case: Case) -> tuple[Episodes, Adversary, np.ndarray, np.ndarray]:
         pcg64.pack(np.random.default_rng(int(seeds[i])), rngs[i])
     bounds = np.array([cfg.uncertainty.force, cfg.uncertainty.torque])
     cem = np.array([case.cem[k] for k in ("horizon", "population", "iters", "replan")], dtype=np.int64)
+    motion = np.array([shield_cfg.dt, shield_cfg.substeps, *shield_cfg.u_max], dtype=np.float64)
     adversary = Adversary(sp, task, action_grid(), float(case.scale), kind, objective, adv, bounds, port_bounds,
-                          int(case.steps), cem)
+                          int(case.steps), cem, shield_delay, kernels.plant_vector(shield_cfg), motion)
     return Episodes(x0, plants, trajs, rngs), adversary, in_env, lock_env
 
 

@@ -4,8 +4,8 @@ The reference is the undelayed environment itself: a delay draws nothing (no pla
 with the same seed a delay-``d`` environment fed ``a_0, a_1, ...`` must be, bit for bit, the delay-0 environment
 fed ``d`` zero commands first (the queue's default at a reset), then ``a_0, a_1, ...``: the same plant, the same
 estimate draws, the same heading to rotate each applied command with. Then: the native vector env against N
-single envs (hold, autoreset, the parallel kernel), the reset option ``pending``, the validation, the shield's
-refusal, the falsification harness's row copy, and delay 0 unchanged.
+single envs (hold, autoreset, the parallel kernel), the reset option ``pending``, the validation, the shields'
+commands in flight, the falsification harness's row copy, and delay 0 unchanged.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import pytest
 
 import slider_gym  # noqa: F401  (registers SliderDock-v0)
 from shields import Shield, ShieldWrapper
-from shields.certify import certify
 from shields.vector import ShieldedVectorEnv
 from slider_gym import kernels, station
 from slider_gym.config import MAX_DELAY, SliderConfig, Uncertainty
@@ -225,18 +224,36 @@ def test_the_config_file_carries_the_delay(tmp_path):
     assert SliderConfig.from_file(path) == cfg
 
 
-def test_the_shield_refuses_a_declared_delay_naming_it():
-    for margin in (1.0, 0.0, 2.0):
-        cfg = _config(2, margin=margin)
-        with pytest.raises(ValueError, match=r"uncertainty\.delay = 2 control periods"):
-            certify(cfg)
-        with pytest.raises(ValueError, match="delay"):
-            Shield(cfg)
-        with pytest.raises(ValueError, match="delay"):
-            ShieldWrapper(gym.make("SliderDock-v0", config=cfg))
+def test_the_shields_keep_the_plants_commands_in_flight_and_project_at_the_prediction():
+    """ShieldWrapper on a delayed env: its commands in flight are the env's at every step, each command is
+    applied ``d`` steps after the shield chose it, and the shield's answer is the undelayed shield's at the
+    prediction through them. ShieldedVectorEnv does the same, bit for bit."""
+    d = 2
+    cfg = _config(d)
+    env = ShieldWrapper(gym.make("SliderDock-v0", config=cfg))
+    plain = Shield(SliderConfig())
+    env.reset(seed=3)
+    base = env.unwrapped
+    chosen, vec_states = [], []
+    for t, a in enumerate(_actions(60, seed=5)):
+        at = env.shield.predict(base.estimate, env.pending)
+        np.testing.assert_array_equal(env.pending, base.pending)
+        memory = env.memory
+        _, _, term, trunc, info = env.step(np.asarray(a, dtype=np.float64))
+        ref = plain.project(at, np.asarray(a, dtype=np.float64), theta_v="auto", memory=memory)
+        np.testing.assert_array_equal(info["shield_u"], ref.u)
+        chosen.append(info["shield_u"].copy())
+        expected = chosen[t - d] if t >= d else np.zeros(3)
+        np.testing.assert_array_equal(info["applied_action"], np.clip(expected, -0.5, 0.5))
+        vec_states.append(info["state"].copy())
+        assert not (term or trunc)
+    venv = ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=1, config=cfg))
+    venv.reset(seed=3)
+    for t, a in enumerate(_actions(60, seed=5)):
+        _, _, _, _, info = venv.step(np.asarray(a, dtype=np.float64)[None, :])
+        np.testing.assert_array_equal(info["state"][0], vec_states[t])
     with pytest.raises(ValueError, match="delay"):
-        ShieldedVectorEnv(gym.make_vec("SliderDock-v0", num_envs=2, config=_config(1)))
-    assert certify(_config(0)) > 0.0  # no delay: certified as before
+        Shield(cfg, backend="cvxpy")
 
 
 # ---------------------------------------------------------------------------- (d) the reset option 'pending'
@@ -332,18 +349,22 @@ def test_the_harness_copies_the_commands_in_flight_with_a_row():
 
 
 def test_the_harness_runs_a_delayed_plant():
-    """The falsification harness plays a delayed plant against a shield told no delay (``shield_config``; a shield
-    told the delay is refused): the episode runs, its trace differs from the undelayed plant's, and it is
-    reproducible."""
+    """The falsification harness plays a delayed plant against a shield told no delay (``shield_config``) and
+    against one told the delay: the episodes run, their traces differ from the undelayed plant's, and they are
+    reproducible; a shield told another delay than the plant's is refused."""
     from experiments import falsification as fz
 
     def trace(delay):
-        case = fz.Case(name="d", config=_config(delay), shield_config=_config(0), episodes=2, steps=30, seed=1)
+        case = fz.Case(name="d", config=_config(delay), shield_config=_config(0), start_config=_config(0), episodes=2,
+                       steps=30, seed=1)
         return fz.trace_episode(case, 0)
 
     t0, t2 = trace(0), trace(2)
     assert np.all(np.isfinite(t2)) and not np.array_equal(t0[:, :6], t2[:, :6])
     assert np.array_equal(t0[0, :6], t2[0, :6])  # the same start
     assert np.array_equal(trace(2), t2)
+    told = fz.trace_episode(fz.Case(name="d", config=_config(2), episodes=2, steps=30, seed=1), 0)
+    assert np.all(np.isfinite(told)) and not np.array_equal(told[:, :6], t2[:, :6])
     with pytest.raises(ValueError, match="delay"):
-        fz.trace_episode(fz.Case(name="d", config=_config(2), episodes=2, steps=30, seed=1), 0)
+        fz.trace_episode(fz.Case(name="d", config=_config(2), shield_config=_config(1), episodes=2, steps=30,
+                                 seed=1), 0)
