@@ -1,7 +1,8 @@
 """Falsification harness: the strongest adversaries we have, against the shield, across the configs.
 
 Adversaries (``experiments.falsification``): greedy (the worst of 145 grid actions
-each period, judged by the predicted shielded next state) and CEM (the
+each period, judged by the predicted shielded next state; with an actuation delay of
+``d`` periods, each action held through the ``d + 1`` periods it takes to act) and CEM (the
 cross-entropy method over the next 12 periods), aiming at the keep-out or at the
 visual lock; the uncertainty plays adversarially too (the plant at the bounds of
 the declared uncertainty, the disturbance pushing towards the keep-out at its
@@ -27,9 +28,13 @@ The sweep:
    that accelerates at its bound straight at the Slider; with the declared uncertainty too (at 0.05 m/s it is
    rejected: its funnel axis has no feasible action at the box's corner), and at 0.03 m/s;
 5. **anisotropic gains** (``ANISOTROPIC``, c1 != c2), where the rows depend on the heading;
-6. **controls**, which must violate, so that the adversary is shown strong: the
+6. **an actuation delay** of 1 and 2 periods (``DELAYED``): the exact model, and a declared
+   uncertainty with the plant at its bounds and the disturbance and estimate error adversarial;
+   and a 20 Hz loop at k = 20 with a 2-period delay (100 ms);
+7. **controls**, which must violate, so that the adversary is shown strong: the
    paper's plain QP (``margin=0``); a plant slower than the shield believes (c = 2
-   against 20), a disturbance it was not told about (0.3 N towards the keep-out), and
+   against 20), a disturbance it was not told about (0.3 N towards the keep-out), a
+   2-period delay it was not told about (the 20 Hz loop at k = 20), and
    a shield for a fixed port (told where the port is, not how it moves) on the
    adversarial moving port.
 
@@ -269,6 +274,24 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
                                                                   300, plant=plant, adversarial=adv, seed=seed + 1)),
                           ("actuation delay: greedy, lock", Case(tag, cfg, "greedy", "lock", "mixed", n(20 * big),
                                                                  300, plant=plant, adversarial=adv, seed=seed + 2))]
+    # a 20 Hz loop at k = 20: a 2-period delay is 100 ms there, which the undelayed shield does not absorb (the
+    # control below); told the delay, the shield keeps it. Moving boundary starts with zero commands in flight are
+    # rare in its envelope, so the starts are drawn per kind.
+    slow = base.replace(dt=0.05, k=20.0)
+    late20 = slow.replace(uncertainty=Uncertainty(delay=2))
+    label = "20 Hz, k=20, delay 2, exact model"
+    try:
+        certify(late20)
+    except ValueError as exc:
+        rejected.append(_rejection(label, exc))
+    else:
+        for j, starts in enumerate(("boundary", "funnel", "capture")):
+            cases += [("actuation delay: greedy, keep-out", Case(f"{label}, {starts} starts", late20, "greedy",
+                                                                 "keepout", starts, n(60), 100, seed=8500 + 10 * j)),
+                      ("actuation delay: CEM, keep-out", Case(f"{label}, {starts} starts", late20, "cem", "keepout",
+                                                              starts, n(12), 100, seed=8501 + 10 * j)),
+                      ("actuation delay: greedy, lock", Case(f"{label}, {starts} starts", late20, "greedy", "lock",
+                                                             starts, n(16), 100, seed=8502 + 10 * j))]
     cases.append(("controls (must violate)", Case("paper's plain QP (margin=0)", base.replace(margin=0.0), "greedy",
                                                   "keepout", "boundary", n(100), 300, seed=5000)))
     slow_plant = base.replace(uncertainty=Uncertainty(gain_ratio=(0.1, 0.1)))
@@ -279,10 +302,9 @@ def _build_cases(scale: float) -> tuple[list[tuple[str, Case]], list[dict]]:
     cases.append(("controls (must violate)", Case("0.3 N disturbance towards the keep-out, undeclared", pushed,
                                                   "greedy", "keepout", "mixed", n(100), 300, adversarial=("force",),
                                                   shield_config=base, start_config=base, seed=5002)))
-    late = base.replace(uncertainty=Uncertainty(delay=2))
-    cases.append(("controls (must violate)", Case("a 2-period delay, the shield told none (undeclared)", late,
-                                                  "greedy", "keepout", "mixed", n(100), 300, shield_config=base,
-                                                  start_config=base, seed=5004)))
+    cases.append(("controls (must violate)", Case("20 Hz, k=20: a 2-period delay, the shield told none "
+                                                  "(undeclared)", late20, "greedy", "keepout", "boundary", n(100),
+                                                  100, shield_config=slow, start_config=slow, seed=5004)))
     chased = base.replace(station_motion="circle")
     cases.append(("controls (must violate)", Case("a fixed-port shield on a port moving at 0.05 m/s (adversarial)",
                                                   chased, "greedy", "keepout", "mixed", n(100), 300,

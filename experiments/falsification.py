@@ -427,10 +427,13 @@ def _copy_row(src, dst):
 def _greedy(envs, play, work):
     """The greedy adversary's action: every grid action (times ``u_max`` and the scale) played through one
     shielded period from the episode's row, the worst by :func:`_score` (a period that fails, the worst of
-    all) into ``play.up``."""
+    all) into ``play.up``. With an actuation delay of ``d`` periods the action's projection is applied only
+    ``d`` periods later, so each action is held through ``d + 1`` shielded periods (the estimate following the
+    state, from this period's draws) and scored by the worst of them."""
     adv = play.adversary
     ux, uy, uw = kernels.task_umax(adv.task)
     _, _, capture = kernels.task_geometry(adv.task)
+    lookahead = kernels.task_delay(adv.task) + 1
     cand = play.cand
     best, best_k = np.inf, 0
     for k in range(adv.grid.shape[0]):
@@ -438,11 +441,19 @@ def _greedy(envs, play, work):
         play.up[0] = adv.grid[k, 0] * ux * adv.scale
         play.up[1] = adv.grid[k, 1] * uy * adv.scale
         play.up[2] = adv.grid[k, 2] * uw * adv.scale
-        code, _ = _shielded_period(cand, play.told, play.memory[0], play, work, _no_estimate)
-        if code != kernels.OK:
-            sc = -np.inf
-        else:
-            sc = _score(play.check.stats, adv.objective, cand.states[0], cand.ports[0], capture)
+        sc = np.inf
+        memory = play.memory[0]
+        for t in range(lookahead):
+            if lookahead == 1:
+                code, _ = _shielded_period(cand, play.told, memory, play, work, _no_estimate)
+            else:
+                code, _ = _shielded_period(cand, play.told, memory, play, work, _held_estimate)
+                memory = qp.result_memory(play.qres)
+                cand.steps[0] += 1
+            if code != kernels.OK:
+                sc = -np.inf
+                break
+            sc = min(sc, _score(play.check.stats, adv.objective, cand.states[0], cand.ports[0], capture))
         if sc < best:
             best, best_k = sc, k
     play.up[0] = adv.grid[best_k, 0] * ux * adv.scale
@@ -772,8 +783,10 @@ def boundary_starts(config: SliderConfig, n: int, rng: np.random.Generator, movi
         return np.zeros((0, 6))
     while len(out) < n:
         tries += 1
-        if tries > 200 * n:
-            raise RuntimeError("could not draw enough in-envelope moving starts")
+        # with an actuation delay most moving starts on the boundary coast in on the zero commands in flight: the
+        # envelope leaves them out, so more draws are needed
+        if tries > 200 * n * (20 if config.uncertainty.delay else 1):
+            raise RuntimeError(f"could not draw {n} in-envelope moving starts in {tries - 1} tries")
         i = len(out)
         phi = rng.uniform(phi_min, math.pi) * rng.choice((-1.0, 1.0))
         r0 = 2 * a * (1 - math.cos(phi))
