@@ -483,6 +483,26 @@ def hook_work(wf):
     return wf[N_WORK:]
 
 
+@kernel
+def due_command(queue, out):
+    """``out`` (3,) becomes the oldest command in flight, ``queue[0]`` (``queue``: one row of ``Envs.pending``).
+    Called, as :func:`enqueue_command`, out of line from :func:`vector_period` only under a delay, so that the
+    delay-free period's inlined code stays small."""
+    for j in range(3):
+        out[j] = queue[0, j]
+
+
+@kernel
+def enqueue_command(queue, delay, u):
+    """The queue of ``delay`` commands in flight ``queue[:delay]`` (one row of ``Envs.pending``, oldest first)
+    moves up by one and ``u`` (3,) joins it last."""
+    for k in range(delay - 1):
+        for j in range(3):
+            queue[k, j] = queue[k + 1, j]
+    for j in range(3):
+        queue[delay - 1, j] = u[j]
+
+
 @njit(cache=True, inline="always")
 def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
     """One period of environment ``i``, in place on its arrays ``envs`` (:class:`Envs`): the one definition
@@ -513,8 +533,7 @@ def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
     applied = u
     if delay > 0:
         applied = wf[W_DUE:W_DUE + 3]
-        for j in range(3):
-            applied[j] = envs.pending[i, 0, j]
+        due_command(envs.pending[i], applied)
     code = task_period_with(envs.states[i], applied, envs.estimates[i, 2], envs.plants[i], task, envs.ports[i], port1,
                             new, out, propagate, hook)
     if code != OK:
@@ -523,12 +542,7 @@ def vector_period(i, u, task, envs, out, hook, wf, estimate, propagate):
         envs.states[i, j] = new[j]
         envs.ports[i, j] = port1[j]
     if delay > 0:
-        queue = envs.pending[i]
-        for k in range(delay - 1):
-            for j in range(3):
-                queue[k, j] = queue[k + 1, j]
-        for j in range(3):
-            queue[delay - 1, j] = u[j]
+        enqueue_command(envs.pending[i], delay, u)
     estimate(i, new, task, envs, hook, wf)
     return OK
 
