@@ -6,6 +6,8 @@
     python evaluate.py --station moving --ignore-model-config station_motion
                                        # the same comparison docking onto a moving station (the shipped
                                        # PPO models, trained at the fixed port, allowed to differ)
+    python evaluate.py --preset realistic   # the same under a realistic table: 1% gains, a 0.08 N disturbance,
+                                       # a 0.4 mm motion-capture estimate and a 10 ms actuation delay
     python evaluate.py --model logs/ppo/SliderDock-v0_1   # also an rl-zoo3 run (or --model m.zip --hold 10)
     python evaluate.py maps            # feasibility and time-to-dock maps over the start space
     python evaluate.py animate         # a GIF of one shielded docking episode (--station moving too)
@@ -40,6 +42,7 @@ from experiments.metrics import format_table, summarise, summary
 from experiments.outputs import check_out
 from experiments.stats import bootstrap_ci
 from slider_gym import station
+from slider_gym.config import PRESETS
 from slider_gym.config import SliderConfig
 
 
@@ -70,6 +73,10 @@ class EvaluateConfig:
     station: Literal["fixed", "moving", "constant", "circle", "random"] = "fixed"
     """The docking station: fixed at the origin (the paper), or moving (``moving`` is the seeded random smooth
     path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
+    preset: Literal["paper", "realistic"] = "paper"
+    """The declared uncertainty of the plant and of the shield: the paper's exact model, or ``realistic``
+    (``slider_gym.config.REALISTIC``: gains, mass and inertia to 1%, a 0.08 N disturbance, a 0.4 mm / 0.4 mrad
+    motion-capture estimate and a one-period actuation delay), each episode's plant drawn within it."""
     workers: Annotated[int, tyro.conf.arg(help_behavior_hint=lambda n: f"(default: the number of CPUs, {n} here)")] = (
         field(default_factory=lambda: os.cpu_count() or 1))
     """Worker processes for the episodes (with --engine ray and no --address: the local Ray's CPUs)."""
@@ -317,6 +324,8 @@ def main(cfg: EvaluateConfig) -> dict:
     agents = list(cfg.agents) or available_agents(cfg.models_dir)
     env_kwargs = (("start_view", cfg.start_view), ("terminate_on_collision", False),
                   ("station_motion", station.CHOICES[cfg.station]))
+    if cfg.preset != "paper":
+        env_kwargs += (("uncertainty", PRESETS[cfg.preset]),)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     # each job runs its seeds together in one vector environment: one job per worker and row (the 8 rows balance
     # the load; smaller chunks for balance cost more in per-step overhead than they win)
@@ -369,7 +378,8 @@ def main(cfg: EvaluateConfig) -> dict:
 
     print(format_table(table, EVALUATE_COLUMNS))
     print(f"\n{len(everything)} episodes in {wall:.0f} s; seeds {cfg.seed}..{cfg.seed + cfg.episodes - 1}, "
-          f"start_view={cfg.start_view}, station={cfg.station}, backend={cfg.backend}; safety counted outside the "
+          f"start_view={cfg.start_view}, station={cfg.station}, preset={cfg.preset}, backend={cfg.backend}; safety "
+          f"counted outside the "
           f"capture radius, relative to the port")
 
     if across:

@@ -83,7 +83,7 @@ from pathlib import Path
 from experiments.checkpoint import ChunkLog, guard, resume_command
 from experiments.engine import ENGINES, Engine, run_tasks
 from experiments.falsification import Case, run_case
-from slider_gym.config import SliderConfig, Uncertainty
+from slider_gym.config import REALISTIC, SliderConfig, Uncertainty
 
 DECLARED = {
     "all together": Uncertainty(gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04),
@@ -101,14 +101,13 @@ the one the lagged plant keeps (:func:`shields.envelope.velocity_set`; the rejec
 
 
 DELAYED = {
-    1: Uncertainty(gain_ratio=(0.99, 1.01), mass_ratio=(0.99, 1.01), inertia_ratio=(0.99, 1.01), force=0.08,
-                   torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4,
-                   delay=1),
+    1: REALISTIC,
     2: Uncertainty(gain_ratio=(0.99, 1.01), force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
                    velocity_error=8e-4, yaw_rate_error=8e-4, delay=2),
 }
 """The declared uncertainties of the actuation-delay group: the estimate and the disturbance of "all together",
-with the inner-loop gains known to 1% (and, for one period, the mass and inertia too). A delay carries the gains'
+with the inner-loop gains known to 1% (and, for one period, the mass and inertia too: the realistic preset,
+:data:`slider_gym.config.REALISTIC`). A delay carries the gains'
 error into the prediction at the lag's rate (``docs/safety.md``, "An actuation delay"): "all together"'s +-8%
 leaves no design."""
 
