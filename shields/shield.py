@@ -445,19 +445,26 @@ class Shield:
         return tv
 
     def project_batch(self, states, u_policies, theta_v=None, memory=None, ports=None,
-                      parallel: bool | None = None) -> BatchResult:
+                      parallel: bool | None = None, pending=None) -> BatchResult:
         """:meth:`project` for N states at once: ``states`` (N, 6), ``u_policies`` (N, 3).
 
         ``theta_v`` is a half-angle [rad], an (N,) array of them, or ``"auto"``;
         ``memory`` an (N,) array of certificate memories (default none); ``ports`` (N, 4)
         the ports (default fixed at the origin). ``parallel`` spreads the states over
         numba's threads (``qp.project_batch_parallel``; default: from
-        :data:`PARALLEL_MIN_STATES` states on; the fast backend only). The answers are those
-        of :meth:`project`, state by state, either way.
+        :data:`PARALLEL_MIN_STATES` states on; the fast backend only). With an actuation delay of
+        ``d`` periods, ``pending`` (N, d, 3) is required: each state's commands in flight
+        (:meth:`predict`). The answers are those of :meth:`project`, state by state, either way.
         """
         raw = np.asarray(states)
         n = raw.shape[0] if raw.ndim == 2 else -1
         x = _check("states", raw, (n, 6))
+        if self.delay or pending is not None:
+            if pending is None:
+                raise ValueError(f"pending is required: the config declares an actuation delay of {self.delay} "
+                                 f"period(s); give each state's commands in flight, (N, d, 3) oldest first")
+            p = _check("pending", pending, (n, self.delay, 3))
+            x = np.array([self.predict(x[i], p[i]) for i in range(n)]).reshape(n, 6)
         up = _check("u_policies", u_policies, (n, 3))
         if ports is None:
             self._need_port("ports")

@@ -140,8 +140,14 @@ def test_the_delayed_shield_needs_the_commands_in_flight_and_projects_at_the_pre
         sh.project(x, [-0.3, 0.0, 0.0])
     with pytest.raises(ValueError, match="pending"):
         sh.project(x, [-0.3, 0.0, 0.0], pending=pending[:1])
+    with pytest.raises(ValueError, match="pending is required"):
+        sh.project_batch(x[None, :], np.array([[-0.3, 0.0, 0.0]]))
     plain = Shield(SliderConfig())
     at = sh.predict(x, pending)
+    batch = sh.project_batch(np.array([x, x]), np.array([[-0.5, 0.5, 0.5]] * 2), theta_v=np.full(2, cfg.theta_v),
+                             pending=np.array([pending, pending]))
+    single = sh.project(x, [-0.5, 0.5, 0.5], pending=pending)
+    assert np.array_equal(batch.u[0], single.u) and np.array_equal(batch.u[1], single.u)
     assert not np.array_equal(at, x)
     r, r0 = sh.project(x, [-0.5, 0.5, 0.5], pending=pending), plain.project(at, [-0.5, 0.5, 0.5])
     assert np.array_equal(r.u, r0.u) and r.status == r0.status  # the exact model: the undelayed shield at it
@@ -159,3 +165,16 @@ def test_the_envelope_leaves_out_starts_whose_flight_breaks_the_keepout():
         out = [c for c in covers if not c.keepout]
         assert 10 <= len(out) <= 95
         assert all("in flight" in c.reason and c.flags & EnvelopeFlag.DELAY for c in out)
+
+
+def test_the_realistic_preset_is_certified_with_its_delay():
+    """``slider_gym.config.REALISTIC`` (``evaluate.py --preset realistic``): its design carries the estimate's
+    errors through one period, larger than declared, and the certification accepts it."""
+    from shields.certify import certify
+    from slider_gym.config import PRESETS, REALISTIC
+
+    assert PRESETS["realistic"] is REALISTIC and REALISTIC.delay == 1 and PRESETS["paper"] == Uncertainty()
+    cfg = SliderConfig(uncertainty=REALISTIC)
+    un = design_config(cfg).uncertainty
+    assert un.position_error > REALISTIC.position_error and un.velocity_error > REALISTIC.velocity_error
+    assert certify(cfg) > 0.0

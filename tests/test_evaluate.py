@@ -125,3 +125,25 @@ def test_out_options_are_checked_in_the_configs(tmp_path):
     AnimateConfig(agent="nominal", out=tmp_path / "a.gif")
     with pytest.raises(ValueError, match="is a folder"):
         AnimateConfig(agent="nominal", out=tmp_path)
+
+
+@pytest.mark.slow
+def test_the_realistic_preset_runs_the_table_under_its_declared_uncertainty_and_delay(tmp_path):
+    """``--preset realistic``: the environment and the shield take ``slider_gym.config.REALISTIC`` (its one-period
+    delay included), and the shielded nominal controller still docks without a violation, later than on the
+    exact model (the estimate's allowance, the prediction's errors)."""
+    from slider_gym.config import REALISTIC
+
+    runs = {}
+    for preset in ("paper", "realistic"):
+        out = tmp_path / preset
+        main(EvaluateConfig(agents=("nominal",), episodes=4, workers=1, out=out, trajectories=1, preset=preset))
+        runs[preset] = json.loads((out / "summary.json").read_text())
+    data = runs["realistic"]
+    assert data["config"]["preset"] == "realistic"
+    assert data["env_config"]["uncertainty"] == json.loads(json.dumps(REALISTIC.to_dict()))
+    assert data["env_config"]["uncertainty"]["delay"] == 1
+    on = row(data, "nominal", True)
+    assert on["success_rate"] == 1.0 and on["violation_episode_rate"] == 0.0 and on["fallback_solves"] == 0
+    assert row(data, "nominal", False)["violation_episode_rate"] > 0.0
+    assert on["median_time_to_dock"] != row(runs["paper"], "nominal", True)["median_time_to_dock"]
