@@ -317,8 +317,30 @@ class Shield:
         delay.predict_into(x, p, self.delay, self._plant, self.config.dt, self.config.substeps, self._umax, out)
         return out
 
+    def check_port_step(self, port_prev, port) -> None:
+        """Check the port's motion over one period against the config's declared acceleration bound ``a``
+        [m/s^2] (``slider_gym.station.bounds``), which the rows assume within the period: from ``port_prev`` (the
+        previous sample's ``(p_x, p_y, v_x, v_y)``) to ``port`` (this one's), the velocity may change by at most
+        ``a dt`` and the position may differ from the previous velocity's straight line by at most ``a dt^2 / 2``.
+        Raises ``ValueError`` naming the excess otherwise (a port that broke its bound: the rows certified
+        nothing about the period); a relative ``1e-9`` (and ``1e-12`` absolute) is allowed for rounding.
+
+        ``project(..., port_prev=...)`` calls it; :class:`ShieldWrapper` checks every period of a moving station.
+        """
+        p0, p1 = _check("port_prev", port_prev, (4,)), _check("port", port, (4,))
+        amax, dt = self.params[margins.P_PORT_A], self.config.dt
+        dv = math.hypot(p1[2] - p0[2], p1[3] - p0[3])
+        dp = math.hypot(p1[0] - p0[0] - p0[2] * dt, p1[1] - p0[1] - p0[3] * dt)
+        for what, got, bound in (("velocity changed by", dv, amax * dt),
+                                 ("position left the previous velocity's line by", dp, 0.5 * amax * dt * dt)):
+            if got > bound * (1.0 + 1e-9) + 1e-12:
+                raise ValueError(
+                    f"the port's {what} {got!r} in one period ({dt!r} s), beyond the config's declared acceleration "
+                    f"bound ({amax!r} m/s^2 allows {bound!r}; station_motion={self.config.station_motion!r}): the "
+                    f"shield's rows bound the port's motion within the period by it, so they certified nothing here")
+
     def project(self, state, u_policy, theta_v: float | None = None, memory: int = 0, port=None,
-                pending=None) -> ShieldResult:
+                pending=None, port_prev=None) -> ShieldResult:
         """The safe action for one state.
 
         Parameters
@@ -343,6 +365,9 @@ class Shield:
             Its speed must be within the config's station bound (0 for
             ``station_motion="fixed"``): the rows bound the port's motion within the
             period by it.
+        port_prev : (4,) array_like, optional
+            The port at the previous sample: the step from it to ``port`` is checked against
+            the declared acceleration bound (:meth:`check_port_step`).
         pending : (d, 3) array_like, required with an actuation delay of ``d`` periods
             The commands sent and not yet applied, oldest first (:meth:`predict`): the
             shield projects at the state predicted through them, and its answer is the
@@ -352,9 +377,12 @@ class Shield:
         ------
         ValueError
             If the state, the action or the port has the wrong shape, is not real or
-            not finite, the port moves faster than the config declares, or the config's
-            station moves and no ``port`` is given.
+            not finite, the port moves faster than the config declares (or, with
+            ``port_prev``, accelerated beyond its bound), or the config's station moves
+            and no ``port`` is given.
         """
+        if port_prev is not None:
+            self.check_port_step(port_prev, _NO_PORT if port is None else port)
         if self.delay or pending is not None:
             if pending is None:
                 raise ValueError(f"pending is required: the config declares an actuation delay of {self.delay} "

@@ -232,6 +232,8 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.lock_mode = LOCKED
         self.memory = 0  # the shield's certificate memory (which sets the true state is known to be in)
         self.delay = self.shield.delay
+        self._moving = self.shield.config.station_motion != "fixed"
+        self._port_prev = None  # the port at the previous step's sample (a moving station's)
         self.pending = np.zeros((self.delay, 3))  # the commands sent and not yet applied, oldest first
         self._start: dict[str, Any] = {}  # the episode's SHIELD_START_KEYS
         self.metadata = {**env.metadata, "info_enums": INFO_ENUMS}
@@ -246,6 +248,7 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.pending = np.zeros((self.delay, 3))  # the environment's at a reset
+        self._port_prev = None
         if self.delay and options and options.get("pending") is not None:
             self.pending = _check("pending", options["pending"], (self.delay, 3)).copy()
         cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4],
@@ -261,6 +264,11 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         base = self._base
         if base.state is None:
             raise gym.error.ResetNeeded("ShieldWrapper: call reset() before step()")
+        if self._moving:  # the rows assume the port's declared acceleration bound within the period
+            port_now = base.port[:4]
+            if self._port_prev is not None:
+                self.shield.check_port_step(self._port_prev, port_now)
+            self._port_prev = port_now.copy()
         if self._fast:
             # one compiled call (checks, projection, correction), its outputs in one buffer
             res, active = np.empty(_N_RES), np.empty(3, _BOOL)
