@@ -287,7 +287,11 @@ class ShieldedVectorEnv(VectorWrapper):
         """Environment ``i`` starts an episode: its memory is cleared, its lock mode set from the envelope,
         and :class:`shields.ShieldWrapper`'s reset keys are added to ``infos``."""
         base: SliderDockVectorEnv = self.env
-        self.pending[i] = 0.0  # the environment's at a reset
+        # the environment's commands in flight at the reset (zeros, or its reset option), where the shield is told
+        # the plant's delay; zeros otherwise (a study of a shield told another delay)
+        self.pending[i] = 0.0
+        if self.delay and self.delay == base.config.uncertainty.delay:
+            self.pending[i, :self.delay] = base._pending[i, :self.delay]
         cover = envelope(base.states[i], self.shield.config, base.ports[i, :4],
                          self.pending[i, :self.delay] if self.delay else None)
         self.lock_mode[i] = LOCKED if cover.lock else ACQUIRING

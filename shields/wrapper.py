@@ -247,10 +247,12 @@ class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.pending = np.zeros((self.delay, 3))  # the environment's at a reset
+        # the environment's commands in flight at the reset (zeros, or its reset option), where the shield is told
+        # the plant's delay; zeros otherwise (a study of a shield told another delay)
+        self.pending = np.zeros((self.delay, 3))
+        if self.delay and self.delay == self._base.config.uncertainty.delay:
+            self.pending = np.asarray(self._base.pending, dtype=np.float64).copy()
         self._port_prev = None
-        if self.delay and options and options.get("pending") is not None:
-            self.pending = _check("pending", options["pending"], (self.delay, 3)).copy()
         cover = envelope(info["state"], self.shield.config, self.env.unwrapped.port[:4],
                          self.pending if self.delay else None)
         self.lock_mode = LOCKED if cover.lock else ACQUIRING

@@ -254,6 +254,12 @@ def test_the_shields_keep_the_plants_commands_in_flight_and_project_at_the_predi
         np.testing.assert_array_equal(info["state"][0], vec_states[t])
     with pytest.raises(ValueError, match="delay"):
         Shield(cfg, backend="cvxpy")
+    # the reset option's commands in flight are the shields' too
+    given = np.array([[-0.1, 0.05, 0.0], [0.2, 0.0, -0.1]])
+    env.reset(seed=4, options={"pending": given})
+    np.testing.assert_array_equal(env.pending, given)
+    venv.reset(seed=4, options={"pending": given})
+    np.testing.assert_array_equal(venv.pending[0, :d], given)
 
 
 # ---------------------------------------------------------------------------- (d) the reset option 'pending'
