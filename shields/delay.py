@@ -48,10 +48,10 @@ def _ratio_spread(values) -> float:
     return max(abs(v - 1.0) for v in values)
 
 
-def prediction_errors(config: SliderConfig, speed: float, yaw_rate: float, from_estimate: bool = True,
-                      periods: int | None = None) -> PredictionErrors:
-    """Bounds on how far the true state after ``periods`` (default the config's delay) periods is from the
-    model's prediction through the same commands (``docs/safety.md``, "An actuation delay").
+def prediction_errors(config: SliderConfig, speed: float, yaw_rate: float,
+                      from_estimate: bool = True) -> PredictionErrors:
+    """Bounds on how far the true state after the config's delay of ``d`` periods is from the model's
+    prediction through the same commands (``docs/safety.md``, "An actuation delay").
 
     ``speed`` [m/s] and ``yaw_rate`` [rad/s] bound the true speed and yaw rate over those periods (the
     envelope's velocity set); every command is within the box ``u_max``. With ``from_estimate`` the
@@ -71,8 +71,7 @@ def prediction_errors(config: SliderConfig, speed: float, yaw_rate: float, from_
     error grows at ``|e| + e_th(t) V``.
     """
     un = config.uncertainty
-    d = un.delay if periods is None else periods
-    tau = d * config.dt
+    tau = un.delay * config.dt
     c1, c2, c3 = config.c
     cmin, cmax = min(c1, c2), max(c1, c2)
     g_lo, g_hi = un.gain_ratio
@@ -108,7 +107,7 @@ def prediction_errors(config: SliderConfig, speed: float, yaw_rate: float, from_
 
 def _speeds(config: SliderConfig) -> tuple[float, float]:
     """The envelope's velocity set of ``config`` as a speed bound [m/s] and a yaw-rate bound [rad/s]."""
-    from shields.envelope import velocity_set  # the envelope imports this module
+    from shields.envelope import velocity_set  # the envelope imports this module at its top
 
     vs = velocity_set(config)
     return math.hypot(vs.absolute(config, 0), vs.absolute(config, 1)), vs.yaw_rate(config)

@@ -30,11 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shields import margins
+from shields import delay, margins, qp
 from shields.infos import EnvelopeFlag
+from slider_gym import kernels
 from slider_gym.barriers import WRAP_DIRECT, wrap_heading
 from slider_gym.config import SliderConfig
-from slider_gym.kernels import plant_vector as kernels_plant
 
 
 @dataclass(frozen=True)
@@ -229,11 +229,9 @@ def _flight(x: np.ndarray, config: SliderConfig, port: np.ndarray, pending: np.n
     shield's first projection must certify the keep-out's set (or the disk's), with the allowance for the distance
     from the model's prediction of the true state to the shield's prediction of its estimate. ``lock``: the lock's
     sets too."""
-    from shields import delay, qp  # the delay's design reads this module's velocity set
-
     d = config.uncertainty.delay
     sp = margins.shield_params(config)
-    plant = kernels_plant(config)
+    plant = kernels.plant_vector(config)
     umax = np.asarray(config.u_max, dtype=np.float64)
     rows = {}
     for mode, kind in ((qp.KEEPOUT, margins.CARDIOID), (qp.CAPTURE, margins.DISK)):

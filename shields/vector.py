@@ -67,8 +67,8 @@ class ShieldArrays(NamedTuple):
     """(N, max(delay, 1), 3) the commands each environment's shield sent and its plant has not applied yet, oldest
     first (updated)."""
     predicted: np.ndarray
-    """(N, 6) the states the last period's projections were made at (the estimates, predicted through the
-    delay)."""
+    """(N, 6) with a delay, the states the last period's projections were made at (the estimates, predicted
+    through it); unused without one."""
     plant: np.ndarray
     """The model's plant vector (:func:`slider_gym.kernels.plant_vector`), which the prediction integrates."""
     motion: np.ndarray
@@ -86,13 +86,11 @@ def _shield_hook(i, up, u, envs, sh, work):
     rup = qp.result_u_policy(r)
     for j in range(3):
         rup[j] = up[j]
-    x = sh.predicted[i]
+    x = envs.estimates[i]
     if sh.delay > 0:
+        x = sh.predicted[i]
         delay.predict_into(envs.estimates[i], sh.pending[i], sh.delay, sh.plant, sh.motion[0], int(sh.motion[1]),
                            sh.motion[2:5], x)
-    else:
-        for j in range(6):
-            x[j] = envs.estimates[i, j]
     st, md = qp.project_one_work(x, envs.ports[i, :4], up, qp.AUTO_LOCK, sh.params, sh.memory[i], r,
                                  sh.active[i], kernels.hook_work(wf), wi, wb)
     sh.status[i], sh.mode[i] = st, md

@@ -23,6 +23,8 @@ from slider_gym import kernels, station
 from slider_gym.config import MAX_DELAY, SliderConfig, Uncertainty
 from slider_gym.env import SliderDockEnv
 
+import test_vector_env  # its bitwise comparison (pytest puts tests/ on the path)
+
 UNC = {"gain_ratio": (0.92, 1.08), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
        "torque": 0.004, "position_error": 4e-4, "heading_error": 4e-4, "velocity_error": 8e-4,
        "yaw_rate_error": 8e-4}
@@ -106,26 +108,7 @@ def test_the_delay_changes_the_trajectory():
 
 
 # ---------------------------------------------------------------------------- (b) the native vector env
-def _same(x, y, path=()):
-    """Equal in type, keys, dtype, shape and value, bit for bit."""
-    assert type(x) is type(y), (path, type(x), type(y))
-    if isinstance(x, (tuple, list)):
-        assert len(x) == len(y), path
-        for i, (p, q) in enumerate(zip(x, y)):
-            _same(p, q, path + (i,))
-    elif isinstance(x, dict):
-        assert x.keys() == y.keys(), (path, sorted(set(x) ^ set(y)))
-        for k in x:
-            _same(x[k], y[k], path + (k,))
-    elif isinstance(x, np.ndarray):
-        assert x.dtype == y.dtype and x.shape == y.shape, (path, x.dtype, y.dtype, x.shape, y.shape)
-        if x.dtype == object:
-            for i, (p, q) in enumerate(zip(x, y)):
-                _same(p, q, path + (i,))
-        else:
-            assert x.tobytes() == y.tobytes(), (path, x, y)
-    else:
-        assert x == y or (x != x and y != y), (path, x, y)
+_same = test_vector_env._same  # bit for bit, NaN equal to NaN
 
 
 N = 3
