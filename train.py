@@ -4,6 +4,8 @@
     python train.py --no-shield           # the unshielded baseline, same budget
     python train.py --station moving      # dock onto a moving station (seeded random smooth paths)
     python train.py --seeds 0 1 2 3 4     # one model per seed, in parallel (local pool; --engine ray for Ray)
+    python train.py --method lagrangian   # a safe-RL method's preset (experiments.training.METHODS):
+                                          # penalty, lagrangian, teacher, shielded, unshielded
     python train.py --help                # every option, with its help text
 
 The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
@@ -40,6 +42,23 @@ class TrainConfig:
 
     shield: bool = True
     """Train under the CBF shield (--no-shield for the unshielded baseline)."""
+    algo: Literal["ppo", "ppo-lagrangian"] = "ppo"
+    """SB3's PPO, or PPO-Lagrangian on info["cost"] (experiments.lagrangian.PPOLagrangian: a cost critic and a
+    Lagrange multiplier, OmniSafe's PPOLag formulation)."""
+    cmdp: bool = False
+    """Train on the constrained-RL preset (slider_gym.CMDP_KWARGS, as SliderDockCMDP-v0): a keep-out violation
+    neither ends the episode nor costs reward; it is charged in info["cost"] only."""
+    cost_penalty: float = 0.0
+    """Reward charged per control period in violation (info["cost"]): the penalty method of constrained RL."""
+    correction_penalty: float = 0.0
+    """Reward charged per unit of the shield's correction |u - u_policy| [m/s, rad/s] of each step's last period:
+    the shield as a teacher (needs the shield)."""
+    cost_limit: float = 5.0
+    """PPO-Lagrangian's cost budget per episode [control periods in violation]."""
+    lagrangian_init: float = 0.001
+    """PPO-Lagrangian's initial multiplier (OmniSafe's default)."""
+    lagrangian_lr: float = 0.035
+    """PPO-Lagrangian's Adam step size on the multiplier (OmniSafe's default)."""
     total_timesteps: int = 600_000
     """Policy steps to train for (each is `hold` control periods)."""
     seed: int = 0
@@ -137,6 +156,33 @@ class TrainConfig:
                              "has none (its checkpoints are in <out>/checkpoints)")
         if self.retries < 0:
             raise ValueError(f"retries must be >= 0, got {self.retries}")
+        for name in ("cost_penalty", "correction_penalty", "cost_limit", "lagrangian_init", "lagrangian_lr"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value == value and abs(value) != float("inf") and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.correction_penalty > 0 and not self.shield:
+            raise ValueError(f"correction_penalty {self.correction_penalty} charges the shield's correction: it "
+                             f"needs the shield (drop --no-shield)")
+        if self.algo != "ppo-lagrangian":
+            changed = [f"{n}={getattr(self, n)}" for n in ("cost_limit", "lagrangian_init", "lagrangian_lr")
+                       if getattr(self, n) != getattr(TrainConfig, n)]
+            if changed:
+                raise ValueError(f"{', '.join(changed)} set PPO-Lagrangian's multiplier: they need --algo "
+                                 f"ppo-lagrangian, got --algo {self.algo}")
+        elif self.lagrangian_lr == 0:
+            raise ValueError("lagrangian_lr must be > 0")
+
+    @property
+    def method(self) -> str:
+        """The method's name: ``lagrangian``, ``teacher`` (a correction penalty), ``penalty`` (a cost penalty),
+        ``shielded`` or ``unshielded``; the exported model is ``ppo_<method>``."""
+        if self.algo == "ppo-lagrangian":
+            return "lagrangian"
+        if self.correction_penalty > 0:
+            return "teacher"
+        if self.cost_penalty > 0:
+            return "penalty"
+        return "shielded" if self.shield else "unshielded"
 
 
 def main(cfg: TrainConfig) -> dict:
@@ -147,9 +193,11 @@ def main(cfg: TrainConfig) -> dict:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
-    from experiments.training import (SafetyEvalCallback, StatsCheckpointCallback, code_revision, export_model,
-                                      learning_curve_figure, make_native_train_env, make_train_env)
-    from slider_gym import station
+    from experiments.lagrangian import PPOLagrangian
+    from experiments.training import (TRAIN_INFO_KEYS, InfoPenalty, SafetyEvalCallback, StatsCheckpointCallback,
+                                      code_revision, export_model, learning_curve_figure, make_native_train_env,
+                                      make_train_env)
+    from slider_gym import CMDP_KWARGS, station
     from slider_gym.config import SliderConfig
 
     torch.set_num_threads(1)
@@ -157,25 +205,37 @@ def main(cfg: TrainConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     # The paper's defaults but for the start distribution; terminate_on_collision stays on for training.
     # This one config builds the training and evaluation environments and is recorded in the metadata.
-    env_overrides = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station]}
+    env_overrides = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station],
+                     **(CMDP_KWARGS if cfg.cmdp else {})}
     env_config = SliderConfig(**env_overrides)
+    penalties = {k: w for k, w in (("cost", cfg.cost_penalty), ("shield_correction", cfg.correction_penalty)) if w > 0}
+    read = set(penalties) | ({"cost"} if cfg.algo == "ppo-lagrangian" else set())  # what the learner reads
+    info_keys = TRAIN_INFO_KEYS + tuple(sorted(read))
     if cfg.vec_env == "native":
-        venv = make_native_train_env(cfg.shield, cfg.hold, cfg.n_envs, **env_overrides)
+        venv = make_native_train_env(cfg.shield, cfg.hold, cfg.n_envs, info_keys=info_keys, **env_overrides)
         venv.seed(cfg.seed)  # env i uses seed + i, as make_vec_env seeds them
     else:
         vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
         venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,
                             seed=cfg.seed, vec_env_cls=vec_cls)
+    if penalties:
+        venv = InfoPenalty(venv, penalties)
     vec_norm = None
     if cfg.normalize:
         venv = vec_norm = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
 
-    model = PPO("MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
-                clip_range=cfg.clip_range, seed=cfg.seed, device="cpu", verbose=cfg.verbose,
-                tensorboard_log=str(out / "tb"),
-                policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init})
-    meta = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+    algo_cls, algo_kwargs = PPO, {}
+    if cfg.algo == "ppo-lagrangian":
+        algo_cls = PPOLagrangian
+        algo_kwargs = {"cost_limit": cfg.cost_limit, "lagrangian_init": cfg.lagrangian_init,
+                       "lagrangian_lr": cfg.lagrangian_lr}
+    model = algo_cls("MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
+                     batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                     ent_coef=cfg.ent_coef, clip_range=cfg.clip_range, seed=cfg.seed, device="cpu",
+                     verbose=cfg.verbose, tensorboard_log=str(out / "tb"),
+                     policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}, **algo_kwargs)
+    meta = {"method": cfg.method,
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
             "env_config": env_config.to_dict(), "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
             "revision": code_revision(ROOT)}
     (out / "config.json").write_text(json.dumps(meta, indent=1))
@@ -186,17 +246,19 @@ def main(cfg: TrainConfig) -> dict:
                                           name_prefix="ppo", save_vecnormalize=cfg.normalize)
     t0 = time.perf_counter()
     model.learn(cfg.total_timesteps, callback=CallbackList([checkpoints, evaluator]),
-                progress_bar=cfg.progress_bar, tb_log_name="shielded" if cfg.shield else "unshielded")
+                progress_bar=cfg.progress_bar, tb_log_name=cfg.method)
     wall = time.perf_counter() - t0
     meta["wall_s"] = wall
     meta["curve"] = evaluator.history
+    if cfg.algo == "ppo-lagrangian":
+        meta["lagrangian"] = [{"timesteps": t, "lambda": lam, "episode_cost": None if jc != jc else jc}
+                              for t, lam, jc in model.history]
     final = export_model(model, vec_norm, out / "final_model", meta)
     exported = None
     if cfg.export is not None:
         exported = [str(p) for p in export_model(model, vec_norm, Path(cfg.export), meta).values()]
-    label = "shielded" if cfg.shield else "unshielded"
     learning_curve_figure(evaluator.history, out / "learning_curve.png",
-                          f"PPO {label}, seed {cfg.seed}: {wall / 60:.1f} min wall")
+                          f"PPO {cfg.method}, seed {cfg.seed}: {wall / 60:.1f} min wall")
     venv.close()
     last = evaluator.history[-1] if evaluator.history else {}
     print(f"trained {cfg.total_timesteps} policy steps in {wall / 60:.1f} min; last eval: {last}")
@@ -209,8 +271,8 @@ def main(cfg: TrainConfig) -> dict:
 def seed_config(cfg: TrainConfig, seed: int) -> TrainConfig:
     """The config of seed ``seed`` of a ``--seeds`` run: its own folder, its model exported there, quiet."""
     out = Path(cfg.out) / f"seed_{seed}"
-    return replace(cfg, seed=seed, seeds=(), out=out, export=out / ("ppo_shielded" if cfg.shield else "ppo_unshielded"),
-                   progress_bar=False, verbose=0, resume=False)
+    return replace(cfg, seed=seed, seeds=(), out=out, export=out / f"ppo_{cfg.method}", progress_bar=False, verbose=0,
+                   resume=False)
 
 
 def train_seeds(cfg: TrainConfig) -> list[dict]:

@@ -142,7 +142,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ``violating_steps``, ``lock_lost_episodes``, ``lock_lost_steps``, ``steps``,
     ``relaxed_solves``, ``fallback_solves``, ``stalled_episodes``, ``off_table_episodes``),
     rates (``success_rate``, ``violation_episode_rate``, ``lock_lost_episode_rate``,
-    ``violation_time_fraction``, ``stall_episode_rate``, ``off_table_episode_rate``), ``violation_ucb95``
+    ``violation_time_fraction``, ``stall_episode_rate``, ``off_table_episode_rate``), ``cost_per_episode``
+    (``violating_steps`` per episode: the mean over episodes of the sum of ``info["cost"]``), ``violation_ucb95``
     (the exact 95% upper confidence bound on the per-episode violation probability,
     :func:`experiments.stats.upper_bound`),
     ``min_h1``, ``median_time_to_dock`` [s] (NaN if none docked) and
@@ -185,6 +186,7 @@ def _from_counts(c: dict[str, int], min_h1: float, median_time_to_dock: float,
         "violation_episode_rate": c["violating_episodes"] / n,
         "violation_ucb95": upper_bound(c["violating_episodes"], n),
         "violating_steps": c["violating_steps"],
+        "cost_per_episode": c["violating_steps"] / n,
         "lock_lost_episodes": c["lock_lost_episodes"],
         "lock_lost_episode_rate": c["lock_lost_episodes"] / n,
         "lock_lost_steps": c["lock_lost_steps"],

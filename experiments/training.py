@@ -9,19 +9,24 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium as gym
+import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from agents.model_io import save_vecnormalize
 from agents.ppo import PPOAgent, model_files
 from experiments.checkpoint import code_revision  # noqa: F401 (train.py records the revision)
 from experiments.metrics import episode_metrics, summary
-from experiments.rollout import make_env, make_vector_env, run_vector_episodes
+from experiments.rollout import make_env, make_vector_env, require, run_vector_episodes
 from experiments.sb3_vec_env import SB3VecEnv
 from slider_gym.config import SliderConfig
 
-EVAL_METRICS = ("success_rate", "violation_episode_rate", "violating_steps", "lock_lost_episode_rate",
-                "median_time_to_dock", "mean_correction")
-"""The :func:`experiments.metrics.summary` fields the training callback logs as ``eval/<name>``."""
+EVAL_METRICS = ("success_rate", "violation_episode_rate", "violating_steps", "cost_per_episode",
+                "lock_lost_episode_rate", "median_time_to_dock", "mean_correction")
+"""The :func:`experiments.metrics.summary` fields the training callback logs as ``eval/<name>`` (and, for a
+policy trained under the shield, deployed without it as ``eval_noshield/<name>``)."""
+NOSHIELD = "noshield_"
+"""The prefix of the evaluation history's keys for a shielded training's policy run without the shield."""
 
 
 def make_train_env(shield: bool, hold: int, backend: str = "fast", **config: Any) -> Callable[[], gym.Env]:
@@ -60,6 +65,34 @@ def make_native_train_env(shield: bool, hold: int, n_envs: int, info_keys: tuple
     return VecMonitor(SB3VecEnv(venv, info_keys=info_keys))
 
 
+class InfoPenalty(VecEnvWrapper):
+    """SB3 ``VecEnvWrapper`` that charges info values in the reward: ``r_i - sum_k w_k info_i[k]``.
+
+    ``weights`` maps an info key to its weight [reward per unit of the key]: ``{"cost": 1.0}`` charges each
+    control period in violation (``info["cost"]``, summed over the hold) one unit of reward, the penalty
+    method of constrained RL; ``{"shield_correction": 1.0}`` charges the shield's correction of the hold's
+    last period [m/s, rad/s of the command], which makes the shield a teacher. It goes below
+    ``VecNormalize``, so the penalty is part of the reward that is normalised; ``VecMonitor`` below it still
+    records the environment's own return. A key missing from an info is a ``KeyError`` naming it."""
+
+    def __init__(self, venv, weights: dict[str, float]):
+        bad = {k: w for k, w in weights.items() if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0)}
+        if not weights or bad:
+            raise ValueError(f"InfoPenalty needs positive finite weights by info key, got {weights!r}")
+        super().__init__(venv)
+        self.weights = dict(weights)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        rewards = np.array(rewards, dtype=np.float32)
+        for i, info in enumerate(infos):
+            rewards[i] -= sum(w * float(np.sum(require(info, k))) for k, w in self.weights.items())
+        return obs, rewards, dones, infos
+
+
 def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, Any]:
     """Run ``agent`` in its stack on seeded episodes, every control period recorded; the metrics' summary.
 
@@ -75,7 +108,9 @@ class SafetyEvalCallback(BaseCallback):
 
     Logs the :data:`EVAL_METRICS` of :func:`experiments.metrics.summary` as ``eval/<name>``
     to TensorBoard, appends them to :attr:`history` (and to ``curve.json`` in
-    ``log_dir``), and saves ``best_model.zip`` when the success rate improves.
+    ``log_dir``), and saves ``best_model.zip`` when the success rate improves. A policy trained under the
+    shield is also run on the same episodes without it (``eval_noshield/<name>``, and ``noshield_<name>`` in
+    the history): what it does deployed alone.
     """
 
     def __init__(self, eval_freq: int, seeds, shield: bool, hold: int, log_dir: Path,
@@ -110,12 +145,16 @@ class SafetyEvalCallback(BaseCallback):
         agent = PPOAgent(self.model, self.model.get_vec_normalize_env(), hold=self.hold)
         summ = evaluate_policy_safety(agent, self.seeds, self.shield, **self.env_config)
         res = {k: summ[k] for k in EVAL_METRICS}
+        if self.shield:
+            alone = evaluate_policy_safety(agent, self.seeds, False, **self.env_config)
+            res.update({NOSHIELD + k: alone[k] for k in EVAL_METRICS if k != "mean_correction"})
         res["timesteps"] = int(self.num_timesteps)
         # wall time since training started [s], the evaluation's own time included
         res["wall_s"] = time.perf_counter() - self._t0
-        for k in EVAL_METRICS:
-            if math.isfinite(res[k]):
-                self.logger.record(f"eval/{k}", res[k])
+        for k, v in res.items():
+            if k not in ("timesteps", "wall_s") and math.isfinite(v):
+                tag = f"eval_noshield/{k[len(NOSHIELD):]}" if k.startswith(NOSHIELD) else f"eval/{k}"
+                self.logger.record(tag, v)
         self.logger.dump(self.num_timesteps)
         self.history.append(res)
         self.log_dir.mkdir(parents=True, exist_ok=True)
