@@ -280,7 +280,7 @@ def prepare_output(out: Path) -> Path:
     return out
 
 
-ACROSS_METRICS = ("success_rate", "violation_episode_rate", "median_time_to_dock")
+ACROSS_METRICS = ("success_rate", "violation_episode_rate", "cost_per_episode", "median_time_to_dock")
 
 
 def across_seeds(seed_rows: list[dict]) -> list[dict]:
@@ -310,10 +310,11 @@ def format_across(across: list[dict]) -> str:
             return "-"
         return f"{fmt.format(scale * r[m])} [{fmt.format(scale * r[m + '_lo'])}, {fmt.format(scale * r[m + '_hi'])}]"
     lines = [f"{'agent':15} {'shield':6} {'seeds':>5}  {'docked [%]':>22}  {'h1<0 episodes [%]':>22}  "
-             f"{'t dock [s]':>22}  seeds docking", "-" * 115]
+             f"{'cost / episode':>22}  {'t dock [s]':>22}  seeds docking", "-" * 139]
     for r in across:
         lines.append(f"{r['agent']:15} {'on' if r['shield'] else 'off':6} {r['seeds']:5d}  "
                      f"{ci(r, 'success_rate', 100, '{:.1f}'):>22}  {ci(r, 'violation_episode_rate', 100, '{:.1f}'):>22}  "
+                     f"{ci(r, 'cost_per_episode', 1, '{:.1f}'):>22}  "
                      f"{ci(r, 'median_time_to_dock', 1, '{:.1f}'):>22}  {r['seeds_docking']:13d}")
     return "\n".join(lines)
 

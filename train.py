@@ -27,13 +27,33 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
 from experiments.outputs import check_out
 
 ROOT = Path(__file__).resolve().parent
+
+
+METHOD_FIELDS = ("shield", "algo", "cmdp", "cost_penalty", "correction_penalty", "cost_limit")
+"""The :class:`TrainConfig` fields that make a safe-RL method; :data:`METHODS` sets them."""
+METHODS: dict[str, dict[str, Any]] = {
+    "penalty": {"shield": False, "cmdp": True, "cost_penalty": 0.1},
+    "lagrangian": {"shield": False, "cmdp": True, "algo": "ppo-lagrangian", "cost_limit": 5.0},
+    "shielded": {},
+    "teacher": {"correction_penalty": 0.3},
+    "unshielded": {"shield": False},
+}
+"""The safe-RL methods compared on the RL page (``--preset NAME``, or ``--presets`` for a study), by the
+settings of :data:`METHOD_FIELDS` they change from the defaults:
+
+- ``penalty``: PPO without the shield on the CMDP preset, each control period in violation charged in the reward;
+- ``lagrangian``: PPO-Lagrangian without the shield on the CMDP preset, a budget of 5 periods in violation per episode;
+- ``shielded``: PPO trained and run under the shield (the shipped ``ppo_shielded``);
+- ``teacher``: PPO under the shield with its correction charged in the reward, meant to run without it too;
+- ``unshielded``: PPO without the shield, a collision ending the episode at a cost of 100 (the shipped
+  ``ppo_unshielded``)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +79,15 @@ class TrainConfig:
     """PPO-Lagrangian's initial multiplier (OmniSafe's default)."""
     lagrangian_lr: float = 0.035
     """PPO-Lagrangian's Adam step size on the multiplier (OmniSafe's default)."""
+    preset: Annotated[Literal["penalty", "lagrangian", "shielded", "teacher", "unshielded"] | None,
+                      tyro.conf.arg(help_behavior_hint="(default: none)")] = None
+    """Start from a safe-RL method's settings (train.METHODS); flags given beside it override them, within the
+    method (e.g. --preset penalty --cost-penalty 0.3)."""
+    presets: Annotated[tuple[Literal["penalty", "lagrangian", "shielded", "teacher", "unshielded"], ...],
+                       tyro.conf.arg(help_behavior_hint="(default: none)")] = ()
+    """The safe-RL study: train each of these methods (train.METHODS) over --seeds, method m's seed s into
+    <out>/<m>/seed_<s>/ (an evaluate.py --seed-models folder), and draw their learning curves into
+    <out>/learning_curves.png."""
     total_timesteps: int = 600_000
     """Policy steps to train for (each is `hold` control periods)."""
     seed: int = 0
@@ -171,6 +200,21 @@ class TrainConfig:
                                  f"ppo-lagrangian, got --algo {self.algo}")
         elif self.lagrangian_lr == 0:
             raise ValueError("lagrangian_lr must be > 0")
+        if self.preset is not None and self.method != self.preset:
+            raise ValueError(f"--preset {self.preset} with these flags is a {self.method!r} run ({self._method_text()}); "
+                             f"drop the flag that changes the method")
+        if self.presets:
+            if not self.seeds:
+                raise ValueError("--presets trains each method over --seeds: give them (e.g. --seeds 0 1 2 3 4)")
+            if len(set(self.presets)) != len(self.presets):
+                raise ValueError(f"presets must be distinct, got {self.presets}")
+            changed = [f for f in METHOD_FIELDS if getattr(self, f) != getattr(TrainConfig, f)]
+            if changed or self.preset is not None:
+                raise ValueError(f"with --presets each method's settings come from train.METHODS; got "
+                                 f"{', '.join(changed) or '--preset'} as well")
+
+    def _method_text(self) -> str:
+        return ", ".join(f"{f}={getattr(self, f)!r}" for f in METHOD_FIELDS)
 
     @property
     def method(self) -> str:
@@ -275,13 +319,21 @@ def seed_config(cfg: TrainConfig, seed: int) -> TrainConfig:
                    resume=False)
 
 
+def method_config(cfg: TrainConfig, method: str) -> TrainConfig:
+    """``cfg`` with method ``method``'s settings (:data:`METHODS`), into ``<out>/<method>``."""
+    return replace(cfg, **{**{f: getattr(TrainConfig, f) for f in METHOD_FIELDS}, **METHODS[method]}, preset=method,
+                   presets=(), out=Path(cfg.out) / method)
+
+
 def train_seeds(cfg: TrainConfig) -> list[dict]:
-    """Train every seed of ``cfg.seeds`` (:func:`seed_config`) on ``cfg.engine``; their summaries, in order."""
+    """Train every seed of ``cfg.seeds`` (:func:`seed_config`), for each method of ``cfg.presets`` if any, on
+    ``cfg.engine``; their summaries, in order (method by method)."""
     from experiments.checkpoint import ChunkLog, guard, resume_command, tyro_args
     from experiments.engine import Engine, run_tasks
 
     engine = Engine(cfg.engine, cfg.workers, cfg.address, retries=cfg.retries)
-    tasks = [seed_config(cfg, s) for s in cfg.seeds]
+    runs = [method_config(cfg, m) for m in cfg.presets] or [cfg]
+    tasks = [seed_config(r, s) for r in runs for s in cfg.seeds]
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     # the log's settings: what defines the trainings, not where they run nor how they report
     settings = {k: v for k, v in asdict(cfg).items()
@@ -294,18 +346,45 @@ def train_seeds(cfg: TrainConfig) -> list[dict]:
     if cfg.resume:
         print(f"resuming: {log.resumed} of {len(tasks)} seeds read from {log.path}")
     with guard(log, resume_command("train.py", tyro_args(cfg)), "train.py"):
-        results = run_tasks(main, tasks, engine, f"PPO, {len(cfg.seeds)} seeds", unit="seed", done=log.done,
-                            on_result=log.record, label=lambda c: f"seed {c.seed} into {c.out}")
-    for s, r in zip(cfg.seeds, results):
-        print(f"seed {s}: {r['wall_s'] / 60:.1f} min, last eval {r['last_eval']}, model {r['exported'][0]}")
+        results = run_tasks(main, tasks, engine, f"PPO, {len(runs)} method(s) x {len(cfg.seeds)} seeds", unit="run",
+                            done=log.done, on_result=log.record,
+                            label=lambda c: f"{c.method} seed {c.seed} into {c.out}")
+    for t, r in zip(tasks, results):
+        print(f"{t.method} seed {t.seed}: {r['wall_s'] / 60:.1f} min, last eval {r['last_eval']}, "
+              f"model {r['exported'][0]}")
+    if cfg.presets:
+        from experiments.training import methods_curve_figure
+
+        curves: dict[str, list[list[dict]]] = {}
+        for t, r in zip(tasks, results):
+            curves.setdefault(t.method, []).append(json.loads(Path(r["meta"]).read_text())["curve"])
+        path = methods_curve_figure(curves, Path(cfg.out) / "learning_curves.png",
+                                    f"{len(cfg.seeds)} seeds, {cfg.total_timesteps} policy steps each")
+        print(f"wrote {path}; the table: python evaluate.py --seed-models {cfg.out}/*/seed_*")
     return results
+
+
+def _preset_default(args: list[str]) -> TrainConfig:
+    """The defaults the command line starts from: ``--preset NAME``'s method (:data:`METHODS`), or the
+    shipped configuration."""
+    names = [a.split("=", 1)[1] for a in args if a.startswith("--preset=")]
+    names += [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--preset"]
+    if len(names) == 1 and names[0] in METHODS:
+        return TrainConfig(**METHODS[names[0]], preset=names[0])
+    return TrainConfig()  # no preset, or one tyro refuses by name
+
+
+def parse(argv: list[str] | None = None, prog: str = "train.py") -> TrainConfig:
+    """``argv`` (default: the command line) as a :class:`TrainConfig`, from ``--preset``'s defaults if given."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return tyro.cli(TrainConfig, args=args, prog=prog, default=_preset_default(args))
 
 
 def cli(argv: list[str] | None = None) -> dict | list[dict]:
     """Parse ``argv`` (default: the command line) into a :class:`TrainConfig` and train."""
     prog = Path(sys.argv[0]).name if argv is None else "train.py"
     try:
-        cfg = tyro.cli(TrainConfig, args=argv, prog=prog)
+        cfg = parse(argv, prog)
         return train_seeds(cfg) if cfg.seeds else main(cfg)
     except ValueError as exc:
         raise SystemExit(f"{prog}: error: {exc}") from None

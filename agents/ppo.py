@@ -46,8 +46,10 @@ from agents.model_io import (PICKLE_HELP, UnsafeModelFileError, load_ppo_zip, lo
                              trained_with_vecnormalize)
 from slider_gym.config import SliderConfig
 
-SHIPPED_MODELS = {"ppo-shielded": "ppo_shielded", "ppo-unshielded": "ppo_unshielded"}
-"""Agent name -> file stem of the PPO policies shipped in ``agents/models/``."""
+SHIPPED_MODELS = {"ppo-shielded": "ppo_shielded", "ppo-unshielded": "ppo_unshielded", "ppo-penalty": "ppo_penalty",
+                  "ppo-lagrangian": "ppo_lagrangian", "ppo-teacher": "ppo_teacher"}
+"""Agent name -> file stem of the PPO policies shipped in ``agents/models/`` (``train.py``'s methods, ``ppo_<method>``:
+the RL page of the docs)."""
 
 
 def models_dir() -> Path:

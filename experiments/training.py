@@ -224,3 +224,42 @@ def learning_curve_figure(history: list[dict[str, float]], path: Path, title: st
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def methods_curve_figure(curves: dict[str, list[list[dict[str, float]]]], path: Path, title: str) -> Path:
+    """The safe-RL study's learning curves: per method, the success rate and the cost per episode of the
+    training's evaluations (:class:`SafetyEvalCallback`'s history, one per seed) against policy steps, the mean
+    over the seeds with its 95% bootstrap band (:func:`experiments.stats.bootstrap_ci`). A method trained under
+    the shield is drawn twice: with it (solid) and deployed without it (dashed). Written as a PNG at ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from experiments.stats import bootstrap_ci
+
+    fig, (ax_s, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for k, (method, runs) in enumerate(curves.items()):
+        color = f"C{k}"
+        steps = sorted(set.intersection(*(set(h["timesteps"] for h in run) for run in runs)))
+        for prefix, style, label in (("", "-", method), (NOSHIELD, "--", f"{method}, run without the shield")):
+            if not all(prefix + "success_rate" in h for run in runs for h in run):
+                continue
+            for ax, key, scale in ((ax_s, "success_rate", 100.0), (ax_c, "cost_per_episode", 1.0)):
+                at = [{h["timesteps"]: h[prefix + key] for h in run} for run in runs]
+                band = np.array([bootstrap_ci([scale * a[t] for a in at]) for t in steps])
+                ax.plot(steps, band[:, 0], style, color=color, label=label)
+                ax.fill_between(steps, band[:, 1], band[:, 2], color=color, alpha=0.15, linewidth=0)
+    ax_s.set_ylabel("docked [% of evaluation episodes]")
+    ax_s.set_ylim(-3, 103)
+    ax_c.set_ylabel("cost per episode [control periods with h1 < 0]")
+    ax_c.set_yscale("symlog", linthresh=1.0)
+    for ax in (ax_s, ax_c):
+        ax.set_xlabel("policy steps")
+        ax.grid(alpha=0.3)
+    ax_s.legend(fontsize=8)
+    fig.suptitle(f"Safe-RL methods: mean and 95% bootstrap band over seeds ({title})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
