@@ -238,7 +238,7 @@ def methods_curve_figure(curves: dict[str, list[list[dict[str, float]]]], path: 
 
     from experiments.stats import bootstrap_ci
 
-    fig, (ax_s, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax_s, ax_c) = plt.subplots(1, 2, figsize=(12, 5.2))
     for k, (method, runs) in enumerate(curves.items()):
         color = f"C{k}"
         steps = sorted(set.intersection(*(set(h["timesteps"] for h in run) for run in runs)))
@@ -257,9 +257,10 @@ def methods_curve_figure(curves: dict[str, list[list[dict[str, float]]]], path: 
     for ax in (ax_s, ax_c):
         ax.set_xlabel("policy steps")
         ax.grid(alpha=0.3)
-    ax_s.legend(fontsize=8)
+    handles, labels = ax_s.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=9, frameon=False)
     fig.suptitle(f"Safe-RL methods: mean and 95% bootstrap band over seeds ({title})")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
