@@ -148,8 +148,7 @@ FIGURES = {
     "dock_ppo-shielded_moving.gif": ("python evaluate.py animate --agent ppo-shielded --station moving --out "
                                      "docs/figures/dock_ppo-shielded_moving.gif", "evaluate.py",
                                      "path = Path(cfg.out) if cfg.out is not None"),
-    "learning_curve_shielded.png": ("python train.py", "train.py", 'out / "learning_curve.png"'),
-    "learning_curve_unshielded.png": ("python train.py --no-shield", "train.py", 'out / "learning_curve.png"'),
+    "learning_curves.png": ("python train.py --presets", "train.py", 'Path(cfg.out) / "learning_curves.png"'),
     "beyond_bounds.png": ("python benchmarks/beyond_bounds.py", "benchmarks/beyond_bounds.py",
                           'args.out / "beyond_bounds.png"'),
 }

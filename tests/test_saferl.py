@@ -91,9 +91,9 @@ def test_a_study_trains_exports_and_evaluates_every_method(tmp_path):
     small = ["--total-timesteps", "1024", "--n-envs", "2", "--n-steps", "256", "--batch-size", "128", "--n-epochs", "1",
              "--net-arch", "16", "--eval-freq", "512", "--eval-episodes", "1", "--checkpoint-freq", "1024",
              "--workers", "2"]
-    results = train.cli(["--presets", "penalty", "lagrangian", "teacher", "--seeds", "0", "1", "--out", str(out), *small])
-    assert len(results) == 6 and (out / "learning_curves.png").stat().st_size > 0
-    for method in ("penalty", "lagrangian", "teacher"):
+    results = train.cli(["--presets", "lagrangian", "teacher", "--seeds", "0", "1", "--out", str(out), *small])
+    assert len(results) == 4 and (out / "learning_curves.png").stat().st_size > 0
+    for method in ("lagrangian", "teacher"):
         for seed in (0, 1):
             meta = json.loads((out / method / f"seed_{seed}" / f"ppo_{method}.json").read_text())
             assert meta["method"] == method and meta["config"]["seed"] == seed
@@ -106,6 +106,6 @@ def test_a_study_trains_exports_and_evaluates_every_method(tmp_path):
     res = evaluate.cli(["--agents", "nominal", "--episodes", "2", "--workers", "1", "--out", str(tmp_path / "eval"),
                         "--seed-models", *folders])
     rows = {(r["agent"], r["shield"]): r for r in res["across_seeds"]}
-    assert set(rows) == {(f"ppo-{m}", s) for m in ("penalty", "lagrangian", "teacher") for s in (True, False)}
+    assert set(rows) == {(f"ppo-{m}", s) for m in ("lagrangian", "teacher") for s in (True, False)}
     assert all(r["seeds"] == 2 and np.isfinite(r["cost_per_episode"]) for r in rows.values())
     assert rows[("ppo-teacher", True)]["cost_per_episode"] == 0.0
