@@ -4,11 +4,14 @@ OmniSafe 0.5.0 pins ``gymnasium==0.28.1`` (through ``safety-gymnasium``), which 
 installed beside this project's ``gymnasium>=1.3``. OmniSafe itself only needs Gymnasium's
 spaces, so it is installed without its pins, into its own virtual environment::
 
-    python -m venv /tmp/venv-omnisafe && . /tmp/venv-omnisafe/bin/activate
+    python3.11 -m venv /tmp/venv-omnisafe && . /tmp/venv-omnisafe/bin/activate
+    pip install "torch>=2.3,<2.14"                    # first, so that pip takes the CPU build of 2.13.0
     pip install -e .                                  # this project, with gymnasium >= 1.3
-    pip install "torch>=2.3" --index-url https://download.pytorch.org/whl/cpu
     pip install --no-deps omnisafe==0.5.0             # not its gymnasium 0.28.1 / safety-gymnasium pins
     pip install wandb typer seaborn gdown tensorboard pyyaml moviepy pandas matplotlib
+
+(pip then warns that OmniSafe wants ``safety-gymnasium`` and ``pandas==2.0.3``: neither is needed here.
+A looser torch pin than ``<2.14`` resolves to a multi-GB CUDA build.)
 
     python examples/omnisafe_cmdp.py --steps 2048     # a short PPOLag run
 
