@@ -121,6 +121,8 @@ def train(args) -> dict[str, Any]:
     torch.set_num_threads(1)
     omnisafe = import_omnisafe()
     register_cmdp()
+    if args.standardize_cost_adv:
+        standardize_omnisafe_cost_advantage()
     cfgs = omnisafe_cfgs(args.steps, args.log_dir, args.save_every, args.seed)
     agent = omnisafe.Agent("PPOLag", slider_gym.CMDP_ENV_ID, custom_cfgs=cfgs)
     algo = agent.agent
@@ -135,6 +137,7 @@ def train(args) -> dict[str, Any]:
     log_dir = Path(algo._logger.log_dir)  # noqa: SLF001
     from experiments.checkpoint import code_revision
     info = {"wall_s": wall, "total_steps": args.steps, "initial_std": None if args.stock_std else actor.std,
+            "standardize_cost_adv": args.standardize_cost_adv,
             "last_window": {"EpRet": float(ep_ret), "EpCost": float(ep_cost), "EpLen": float(ep_len)},
             "omnisafe": omnisafe.__version__, "torch": torch.__version__, "revision": code_revision(ROOT),
             "command": " ".join(["omnisafe_compare.py", *sys.argv[1:]]), "custom_cfgs": cfgs}
@@ -142,6 +145,44 @@ def train(args) -> dict[str, Any]:
     print(f"PPOLag: {args.steps} steps in {wall / 60:.1f} min; last window: return {ep_ret:.3g}, cost {ep_cost:.3g}, "
           f"length {ep_len:.3g}; wrote {log_dir}")
     return info
+
+
+def standardize_omnisafe_cost_advantage() -> None:
+    """Diagnostic: make OmniSafe 0.5.0's buffer scale the cost advantage by its standard deviation, as ours does
+    (``VectorOnPolicyBuffer.get`` only centres it: ``adv_c - mean``); the reward's is standardised already."""
+    from omnisafe.common.buffer.vector_onpolicy_buffer import VectorOnPolicyBuffer
+
+    get = VectorOnPolicyBuffer.get
+
+    def get_standardized(self):
+        data = get(self)
+        adv_c = data["adv_c"]
+        data["adv_c"] = (adv_c - adv_c.mean()) / (adv_c.std(unbiased=False) + 1e-8)
+        return data
+
+    VectorOnPolicyBuffer.get = get_standardized
+
+
+def train_ours_centred(args) -> dict[str, Any]:
+    """Diagnostic: ``train.py``'s PPO-Lagrangian run with the cost advantage only centred, as OmniSafe 0.5.0's
+    buffer leaves it (ours standardises it). ``PPOLagrangian.train`` calls ``standardize`` twice per update, on
+    the reward's advantage and then on the cost's; the second call of each pair is replaced by a centring."""
+    import experiments.lagrangian as lagrangian
+    import train as train_py
+
+    standardize = lagrangian.standardize
+    calls = [0]
+
+    def standardize_then_centre(x):
+        calls[0] += 1
+        return standardize(x) if calls[0] % 2 else (x - x.mean()).astype(np.float32)
+
+    lagrangian.standardize = standardize_then_centre
+    try:
+        return train_py.cli(["--no-shield", "--cmdp", "--algo", "ppo-lagrangian", "--cost-limit", "5",
+                             "--total-timesteps", str(args.steps), "--out", args.out, "--no-progress-bar"])
+    finally:
+        lagrangian.standardize = standardize
 
 
 class OmniSafePolicy:
@@ -300,6 +341,7 @@ def evaluate(args) -> dict[str, Any]:
                           "training": ours_training_log(out)}
     if args.out:
         Path(args.out).write_text(json.dumps(result, indent=1))
+    print(markdown(result))
     for name in ("ours", "omnisafe"):
         if name in result:
             r, h = result[name], result[name]["held_out"]
@@ -308,6 +350,48 @@ def evaluate(args) -> dict[str, Any]:
                   f"cost/episode {h['cost_per_episode']:.2f}, return {h['mean_return']:.2f}, final lambda {lam:.4g}, "
                   f"wall {r['wall_s'] / 60 if r['wall_s'] else math.nan:.1f} min")
     return result
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The comparison as a markdown table: held-out figures, final multiplier, training wall time."""
+    names = [n for n in ("ours", "omnisafe") if n in result]
+    label = {"ours": "ours (SB3 PPOLagrangian)", "omnisafe": "OmniSafe 0.5.0 PPOLag"}
+    lo, hi = result["seeds"]
+    lines = [f"| method | docked | violating episodes | cost / episode | max cost | return | final lambda | "
+             f"train wall [min] |", "|---|---|---|---|---|---|---|---|"]
+    for n in names:
+        r, h = result[n], result[n]["held_out"]
+        wall = f"{r['wall_s'] / 60:.1f}" if r.get("wall_s") else "?"
+        lines.append(f"| {label[n]} | {h['docked_episodes']}/{h['episodes']} | {h['violating_episodes']}/{h['episodes']} "
+                     f"| {h['cost_per_episode']:.2f} | {h['cost_per_episode_max']} | {h['mean_return']:.2f} | "
+                     f"{r['training'][-1]['lambda']:.3f} | {wall} |")
+    lines.append(f"\nHeld out: seeds {lo}..{hi}, deterministic, no shield, this project's metrics.")
+    for n in names:
+        lines.append(f"\n{label[n]}, evaluation curve (seeds 900000..900019):\n")
+        lines.append("| steps | docked | violating episodes | cost / episode |")
+        lines.append("|---|---|---|---|")
+        for c in result[n]["curve"]:
+            lines.append(f"| {c['timesteps']} | {c['success_rate']:.2f} | {c['violation_episode_rate']:.2f} | "
+                         f"{c['cost_per_episode']:.1f} |")
+    lines.append("\nTraining logs every ~50k steps (ours: J_c of the episodes that ended in the update's rollout and SB3's "
+                 "100-episode ep_rew_mean; OmniSafe: its 50-episode window means EpCost, EpRet):\n")
+    lines.append("| steps | " + " | ".join(f"{label[n]} {k}" for n in names for k in ("lambda", "ep cost", "ep return"))
+                 + " |")
+    lines.append("|---" * (1 + 3 * len(names)) + "|")
+    for step in range(50_000, 600_001, 50_000):
+        cells = []
+        for n in names:
+            log = [row for row in result[n]["training"] if row["timesteps"] <= step]
+            if not log:
+                cells += ["", "", ""]
+                continue
+            row = log[-1]
+            ret = row.get("ep_ret", row.get("ep_rew_mean"))
+            cost = row["ep_cost"]
+            cells += [f"{row['lambda']:.3f}", "" if cost is None else f"{cost:.1f}", f"{ret:.2f}"]
+        if any(cells):
+            lines.append(f"| {step} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -319,6 +403,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t.add_argument("--log-dir", default="/tmp/h27omni/omnisafe", help="OmniSafe's log directory")
     t.add_argument("--save-every", type=int, default=25, help="epochs between checkpoints (25 x 2048 = 51200 steps)")
     t.add_argument("--stock-std", action="store_true", help="keep OmniSafe's initial std 1 (not SB3's exp(-0.5))")
+    t.add_argument("--standardize-cost-adv", action="store_true",
+                   help="diagnostic: scale OmniSafe's cost advantage by its std, as ours does (OmniSafe only centres it)")
+    c = sub.add_parser("ours-centred", help="diagnostic: ours with the cost advantage only centred, as OmniSafe")
+    c.add_argument("--steps", type=int, default=600_000)
+    c.add_argument("--out", default="/tmp/h27omni/ours_centred")
     e = sub.add_parser("evaluate", help="both policies with this project's metrics (no OmniSafe needed)")
     e.add_argument("--omnisafe", help="OmniSafe's log directory (or its run folder)")
     e.add_argument("--ours", help="train.py's --out folder")
@@ -326,7 +415,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     e.add_argument("--seed", type=int, default=EVAL_SEED, help="first held-out seed")
     e.add_argument("--out", help="write the results as JSON")
     args = parser.parse_args(argv)
-    return train(args) if args.cmd == "train" else evaluate(args)
+    return {"train": train, "ours-centred": train_ours_centred, "evaluate": evaluate}[args.cmd](args)
 
 
 if __name__ == "__main__":
