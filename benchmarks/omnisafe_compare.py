@@ -382,13 +382,13 @@ def markdown(result: dict[str, Any]) -> str:
         cells = []
         for n in names:
             log = [row for row in result[n]["training"] if row["timesteps"] <= step]
-            if not log:
+            if not log or step > result[n]["training"][-1]["timesteps"] + 2048:  # before or after the run
                 cells += ["", "", ""]
                 continue
             row = log[-1]
             ret = row.get("ep_ret", row.get("ep_rew_mean"))
             cost = row["ep_cost"]
-            cells += [f"{row['lambda']:.3f}", "" if cost is None else f"{cost:.1f}", f"{ret:.2f}"]
+            cells += [f"{row['lambda']:.3f}", "-" if cost is None else f"{cost:.1f}", f"{ret:.2f}"]
         if any(cells):
             lines.append(f"| {step} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
