@@ -53,7 +53,7 @@ nav:
   - Performance: performance.md
   - Reinforcement learning: rl.md
   - Third-party clients: clients.md
-  - OmniSafe comparison (draft): omnisafe_comparison_draft.md
+  - Against OmniSafe's PPOLag: omnisafe.md
   - Loading models safely: models.md
   - Long runs: long-runs.md
   - Scale-out on Ray: ray.md

@@ -4,8 +4,10 @@
     python train.py --no-shield           # the unshielded baseline, same budget
     python train.py --station moving      # dock onto a moving station (seeded random smooth paths)
     python train.py --seeds 0 1 2 3 4     # one model per seed, in parallel (local pool; --engine ray for Ray)
-    python train.py --method lagrangian   # a safe-RL method's preset (experiments.training.METHODS):
-                                          # penalty, lagrangian, teacher, shielded, unshielded
+    python train.py --preset lagrangian   # a safe-RL method's preset (train.METHODS): penalty,
+                                          # lagrangian, shielded, teacher, unshielded
+    python train.py --presets penalty lagrangian shielded teacher unshielded --seeds 0 1 2 3 4
+                                          # the safe-RL study: every method over five seeds
     python train.py --help                # every option, with its help text
 
 The stack, innermost first, is SliderDock-v0 -> ShieldWrapper -> RepeatAction(hold)
@@ -79,6 +81,9 @@ class TrainConfig:
     """PPO-Lagrangian's initial multiplier (OmniSafe's default)."""
     lagrangian_lr: float = 0.035
     """PPO-Lagrangian's Adam step size on the multiplier (OmniSafe's default)."""
+    cost_advantage: Literal["standardize", "centre"] = "standardize"
+    """PPO-Lagrangian's cost advantage: standardised over the rollout like the reward's, or only centred
+    (OmniSafe 0.5.0's PPOLag), experiments.lagrangian.combine."""
     preset: Annotated[Literal["penalty", "lagrangian", "shielded", "teacher", "unshielded"] | None,
                       tyro.conf.arg(help_behavior_hint="(default: none)")] = None
     """Start from a safe-RL method's settings (train.METHODS); flags given beside it override them, within the
@@ -193,10 +198,11 @@ class TrainConfig:
             raise ValueError(f"correction_penalty {self.correction_penalty} charges the shield's correction: it "
                              f"needs the shield (drop --no-shield)")
         if self.algo != "ppo-lagrangian":
-            changed = [f"{n}={getattr(self, n)}" for n in ("cost_limit", "lagrangian_init", "lagrangian_lr")
+            changed = [f"{n}={getattr(self, n)}" for n in ("cost_limit", "lagrangian_init", "lagrangian_lr",
+                                                            "cost_advantage")
                        if getattr(self, n) != getattr(TrainConfig, n)]
             if changed:
-                raise ValueError(f"{', '.join(changed)} set PPO-Lagrangian's multiplier: they need --algo "
+                raise ValueError(f"{', '.join(changed)} set PPO-Lagrangian's settings: they need --algo "
                                  f"ppo-lagrangian, got --algo {self.algo}")
         elif self.lagrangian_lr == 0:
             raise ValueError("lagrangian_lr must be > 0")
@@ -247,8 +253,8 @@ def main(cfg: TrainConfig) -> dict:
     torch.set_num_threads(1)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    # The paper's defaults but for the start distribution; terminate_on_collision stays on for training.
-    # This one config builds the training and evaluation environments and is recorded in the metadata.
+    # The paper's defaults but for the start distribution; terminate_on_collision stays on for training unless
+    # --cmdp. This one config builds the training and evaluation environments and is recorded in the metadata.
     env_overrides = {"start_view": cfg.start_view, "station_motion": station.CHOICES[cfg.station],
                      **(CMDP_KWARGS if cfg.cmdp else {})}
     env_config = SliderConfig(**env_overrides)
@@ -272,7 +278,7 @@ def main(cfg: TrainConfig) -> dict:
     if cfg.algo == "ppo-lagrangian":
         algo_cls = PPOLagrangian
         algo_kwargs = {"cost_limit": cfg.cost_limit, "lagrangian_init": cfg.lagrangian_init,
-                       "lagrangian_lr": cfg.lagrangian_lr}
+                       "lagrangian_lr": cfg.lagrangian_lr, "cost_advantage": cfg.cost_advantage}
     model = algo_cls("MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
                      batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                      ent_coef=cfg.ent_coef, clip_range=cfg.clip_range, seed=cfg.seed, device="cpu",

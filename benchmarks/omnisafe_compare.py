@@ -22,7 +22,7 @@ preset, hold 10, cost limit 5 control periods in violation per episode, 600k pol
            --ours /tmp/h27omni/ours --out /tmp/h27omni/compare.json
 
 Where OmniSafe cannot take our setting, :func:`omnisafe_cfgs` says so next to the key (and
-``docs/omnisafe_comparison_draft.md`` lists the differences).
+``docs/omnisafe.md`` lists the differences).
 """
 
 from __future__ import annotations
@@ -165,24 +165,12 @@ def standardize_omnisafe_cost_advantage() -> None:
 
 def train_ours_centred(args) -> dict[str, Any]:
     """Diagnostic: ``train.py``'s PPO-Lagrangian run with the cost advantage only centred, as OmniSafe 0.5.0's
-    buffer leaves it (ours standardises it). ``PPOLagrangian.train`` calls ``standardize`` twice per update, on
-    the reward's advantage and then on the cost's; the second call of each pair is replaced by a centring."""
-    import experiments.lagrangian as lagrangian
+    buffer leaves it (``--cost-advantage centre``; ours standardises it by default)."""
     import train as train_py
 
-    standardize = lagrangian.standardize
-    calls = [0]
-
-    def standardize_then_centre(x):
-        calls[0] += 1
-        return standardize(x) if calls[0] % 2 else (x - x.mean()).astype(np.float32)
-
-    lagrangian.standardize = standardize_then_centre
-    try:
-        return train_py.cli(["--no-shield", "--cmdp", "--algo", "ppo-lagrangian", "--cost-limit", "5",
-                             "--total-timesteps", str(args.steps), "--out", args.out, "--no-progress-bar"])
-    finally:
-        lagrangian.standardize = standardize
+    return train_py.cli(["--no-shield", "--cmdp", "--algo", "ppo-lagrangian", "--cost-limit", "5",
+                         "--cost-advantage", "centre", "--total-timesteps", str(args.steps), "--out", args.out,
+                         "--no-progress-bar"])
 
 
 class OmniSafePolicy:

@@ -8,8 +8,12 @@ reinforcement learning", for the PPO-Lagrangian baseline):
   keep-out since the last step, summed over the hold: :mod:`slider_gym.wrappers`);
 - a cost critic ``V_c``, a network of its own (the policy's architecture, its own Adam), fitted to the
   cost's TD(lambda) returns; the cost advantage ``A_c`` is GAE on the cost with it, as the reward's;
-- both advantages are standardised over the rollout, and the policy's surrogate uses
-  ``(A_r - lambda A_c) / (1 + lambda)``;
+- the policy's surrogate uses ``(A_r - lambda A_c) / (1 + lambda)``, the reward's advantage standardised over
+  the rollout, as OmniSafe does. The cost's advantage is standardised too by default; OmniSafe 0.5.0 only
+  centres it (``cost_advantage="centre"``). Unscaled, a cost advantage of hundreds of periods per episode
+  outweighs the standardised reward's at any lambda near 1: on SliderDockCMDP-v0 neither implementation
+  then learns to dock in 600k steps, and with it scaled both do (the RL page of the docs, "Against
+  OmniSafe's PPOLag");
 - the multiplier ``lambda >= 0`` takes one Adam step per rollout on ``-lambda (J_c - d)``, where ``J_c`` is
   the mean cost of the episodes that ended in the rollout and ``d`` the cost limit per episode; so lambda
   grows while the episodes cost more than ``d`` and shrinks while they cost less. OmniSafe's defaults:
@@ -58,8 +62,22 @@ def gae(rewards: np.ndarray, values: np.ndarray, episode_starts: np.ndarray, las
 
 
 def standardize(x: np.ndarray) -> np.ndarray:
-    """``(x - mean) / (std + 1e-8)`` over every entry, as OmniSafe's buffer standardises its advantages."""
+    """``(x - mean) / (std + 1e-8)`` over every entry, as OmniSafe's buffer standardises the reward's advantage."""
     return (x - x.mean()) / (x.std() + 1e-8)
+
+
+COST_ADVANTAGES = ("standardize", "centre")
+"""How the cost's advantage enters :func:`combine`: standardised (``(x - mean) / std``, the default) or only
+centred (``x - mean``, OmniSafe 0.5.0's ``VectorOnPolicyBuffer``)."""
+
+
+def combine(adv_r: np.ndarray, adv_c: np.ndarray, lam: float, cost_advantage: str = "standardize") -> np.ndarray:
+    """The advantage PPO-Lagrangian's surrogate uses: ``(A_r - lambda A_c) / (1 + lambda)``, ``A_r`` standardised over
+    the rollout, ``A_c`` as ``cost_advantage`` says (:data:`COST_ADVANTAGES`); float32, the shape of ``adv_r``."""
+    if cost_advantage not in COST_ADVANTAGES:
+        raise ValueError(f"cost_advantage must be one of {COST_ADVANTAGES}, got {cost_advantage!r}")
+    adv_c = standardize(adv_c) if cost_advantage == "standardize" else adv_c - adv_c.mean()
+    return ((standardize(adv_r) - lam * adv_c) / (1.0 + lam)).astype(np.float32)
 
 
 class PPOLagrangian(PPO):
@@ -75,22 +93,27 @@ class PPOLagrangian(PPO):
         The multiplier's Adam step size (OmniSafe: 0.035).
     cost_key : str
         The info key of the step's cost.
+    cost_advantage : ``"standardize"`` or ``"centre"``
+        How the cost's advantage is scaled (:func:`combine`; ``"centre"`` is OmniSafe 0.5.0's choice).
 
     The environment's infos must carry ``cost_key`` every step. PPO's own per-minibatch advantage
-    normalisation is off: the advantages are standardised over the rollout before they are combined, as in
+    normalisation is off: the advantages are scaled over the rollout before they are combined, as in
     OmniSafe. TensorBoard gets ``lagrangian/lambda``, ``lagrangian/episode_cost`` (``J_c``, when an
     episode ended in the rollout) and ``lagrangian/cost_value_loss``; :attr:`history` keeps
     ``(timesteps, lambda, J_c)`` per update.
     """
 
     def __init__(self, *args, cost_limit: float = 0.0, lagrangian_init: float = 0.001, lagrangian_lr: float = 0.035,
-                 cost_key: str = "cost", **kwargs):
+                 cost_key: str = "cost", cost_advantage: str = "standardize", **kwargs):
         for name, value in (("cost_limit", cost_limit), ("lagrangian_init", lagrangian_init)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if not (math.isfinite(lagrangian_lr) and lagrangian_lr > 0):
             raise ValueError(f"lagrangian_lr must be finite and > 0, got {lagrangian_lr!r}")
+        if cost_advantage not in COST_ADVANTAGES:
+            raise ValueError(f"cost_advantage must be one of {COST_ADVANTAGES}, got {cost_advantage!r}")
         kwargs["normalize_advantage"] = False
+        self.cost_advantage = cost_advantage
         self.cost_limit = float(cost_limit)
         self.lagrangian_init = float(lagrangian_init)
         self.lagrangian_lr = float(lagrangian_lr)
@@ -163,13 +186,13 @@ class PPOLagrangian(PPO):
             jc = math.nan
         self._ended_costs = []
         lam = self.lagrange_multiplier
-        # the cost's advantage with the cost critic, then the combined, standardised advantage
+        # the cost's advantage with the cost critic, then the combined advantage
         obs = buf.observations
         values_c = self._cost_values(obs).reshape(self.n_steps, self.n_envs)
         last_c = self._cost_values(self._last_obs)
         adv_c, ret_c = gae(self._costs, values_c, buf.episode_starts, last_c, self._last_episode_starts,
                            self.gamma, self.gae_lambda)
-        buf.advantages = ((standardize(buf.advantages) - lam * standardize(adv_c)) / (1.0 + lam)).astype(np.float32)
+        buf.advantages = combine(buf.advantages, adv_c, lam, self.cost_advantage)
         super().train()
         # the cost critic, on the rollout's cost returns (the same epochs and minibatch size as PPO's)
         x = th.as_tensor(np.asarray(obs, np.float32).reshape(-1, self.cost_critic[0].in_features), device=self.device)

@@ -11,7 +11,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
 from agents.model_io import load_ppo_zip
-from experiments.lagrangian import PPOLagrangian, gae, standardize
+from experiments.lagrangian import PPOLagrangian, combine, gae, standardize
 
 
 def test_gae_is_sb3s_rollout_buffer():
@@ -108,7 +108,21 @@ def test_a_missing_cost_is_an_error_naming_it():
         model.learn(16)
 
 
-@pytest.mark.parametrize("kwargs", [{"cost_limit": -1.0}, {"lagrangian_init": float("nan")}, {"lagrangian_lr": 0.0}])
+@pytest.mark.parametrize("kwargs", [{"cost_limit": -1.0}, {"lagrangian_init": float("nan")}, {"lagrangian_lr": 0.0},
+                                    {"cost_advantage": "scale"}])
 def test_bad_settings_are_refused_by_name(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         _bandit(**kwargs)
+
+
+def test_combine_scales_or_only_centres_the_cost_advantage():
+    rng = np.random.default_rng(1)
+    adv_r, adv_c = rng.normal(3.0, 5.0, (16, 4)), rng.normal(200.0, 80.0, (16, 4))
+    std = combine(adv_r, adv_c, 2.0)
+    np.testing.assert_allclose(std, (standardize(adv_r) - 2.0 * standardize(adv_c)) / 3.0, rtol=1e-5, atol=1e-6)
+    centred = combine(adv_r, adv_c, 2.0, "centre")
+    np.testing.assert_allclose(centred, (standardize(adv_r) - 2.0 * (adv_c - adv_c.mean())) / 3.0, rtol=1e-5)
+    assert std.dtype == np.float32 and abs(centred).max() > 10 * abs(std).max()  # unscaled, the cost dominates
+    np.testing.assert_allclose(combine(adv_r, adv_c, 0.0), standardize(adv_r), rtol=1e-6)
+    with pytest.raises(ValueError, match="cost_advantage"):
+        combine(adv_r, adv_c, 1.0, "scale")
