@@ -24,6 +24,7 @@ model with its observation statistics go to ``out``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -75,6 +76,9 @@ class TrainConfig:
     correction_penalty: float = 0.0
     """Reward charged per unit of the shield's correction |u - u_policy| [m/s, rad/s] of each step's last period:
     the shield as a teacher (needs the shield)."""
+    correction_penalty_final: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: none, constant)")] = None
+    """Ramp the correction charge linearly from --correction-penalty at the start to this at the end of training
+    (experiments.training.PenaltyRamp)."""
     cost_limit: float = 5.0
     """PPO-Lagrangian's cost budget per episode [control periods in violation]."""
     lagrangian_init: float = 0.001
@@ -194,6 +198,11 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value == value and abs(value) != float("inf") and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.correction_penalty_final is not None and not (
+                self.correction_penalty > 0 and math.isfinite(self.correction_penalty_final)
+                and self.correction_penalty_final > 0):
+            raise ValueError(f"correction_penalty_final {self.correction_penalty_final!r} ramps the correction charge: "
+                             f"it needs --correction-penalty > 0 and a finite value > 0")
         if self.correction_penalty > 0 and not self.shield:
             raise ValueError(f"correction_penalty {self.correction_penalty} charges the shield's correction: it "
                              f"needs the shield (drop --no-shield)")
@@ -244,9 +253,9 @@ def main(cfg: TrainConfig) -> dict:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     from experiments.lagrangian import PPOLagrangian
-    from experiments.training import (TRAIN_INFO_KEYS, InfoPenalty, SafetyEvalCallback, StatsCheckpointCallback,
-                                      code_revision, export_model, learning_curve_figure, make_native_train_env,
-                                      make_train_env)
+    from experiments.training import (TRAIN_INFO_KEYS, InfoPenalty, PenaltyRamp, SafetyEvalCallback,
+                                      StatsCheckpointCallback, code_revision, export_model, learning_curve_figure,
+                                      make_native_train_env, make_train_env)
     from slider_gym import CMDP_KWARGS, station
     from slider_gym.config import SliderConfig
 
@@ -268,8 +277,9 @@ def main(cfg: TrainConfig) -> dict:
         vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
         venv = make_vec_env(make_train_env(cfg.shield, cfg.hold, **env_overrides), n_envs=cfg.n_envs,
                             seed=cfg.seed, vec_env_cls=vec_cls)
+    penalty = None
     if penalties:
-        venv = InfoPenalty(venv, penalties)
+        venv = penalty = InfoPenalty(venv, penalties)
     vec_norm = None
     if cfg.normalize:
         venv = vec_norm = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
@@ -294,8 +304,12 @@ def main(cfg: TrainConfig) -> dict:
                                    cfg.hold, out, env_overrides, verbose=cfg.verbose)
     checkpoints = StatsCheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(out / "checkpoints"),
                                           name_prefix="ppo", save_vecnormalize=cfg.normalize)
+    callbacks = [checkpoints, evaluator]
+    if cfg.correction_penalty_final is not None:
+        callbacks.insert(0, PenaltyRamp(penalty, "shield_correction", cfg.correction_penalty,
+                                        cfg.correction_penalty_final, cfg.total_timesteps))
     t0 = time.perf_counter()
-    model.learn(cfg.total_timesteps, callback=CallbackList([checkpoints, evaluator]),
+    model.learn(cfg.total_timesteps, callback=CallbackList(callbacks),
                 progress_bar=cfg.progress_bar, tb_log_name=cfg.method)
     wall = time.perf_counter() - t0
     meta["wall_s"] = wall

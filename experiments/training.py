@@ -93,6 +93,25 @@ class InfoPenalty(VecEnvWrapper):
         return obs, rewards, dones, infos
 
 
+class PenaltyRamp(BaseCallback):
+    """Ramps one weight of an :class:`InfoPenalty` linearly over training: ``start`` at step 0, ``end`` at
+    ``total`` policy steps and after (e.g. a teacher's correction charge that grows once docking is learned)."""
+
+    def __init__(self, penalty: InfoPenalty, key: str, start: float, end: float, total: int):
+        super().__init__(0)
+        if key not in penalty.weights:
+            raise ValueError(f"PenaltyRamp: the penalty charges {sorted(penalty.weights)}, not {key!r}")
+        self.penalty, self.key, self.start, self.end, self.total = penalty, key, float(start), float(end), int(total)
+
+    def weight(self, steps: int) -> float:
+        """The weight after ``steps`` policy steps."""
+        return self.start + (self.end - self.start) * min(1.0, steps / self.total)
+
+    def _on_step(self) -> bool:
+        self.penalty.weights[self.key] = self.weight(self.num_timesteps)
+        return True
+
+
 def evaluate_policy_safety(agent: PPOAgent, seeds, shield: bool, **config: Any) -> dict[str, Any]:
     """Run ``agent`` in its stack on seeded episodes, every control period recorded; the metrics' summary.
 

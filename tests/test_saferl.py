@@ -109,3 +109,19 @@ def test_a_study_trains_exports_and_evaluates_every_method(tmp_path):
     assert set(rows) == {(f"ppo-{m}", s) for m in ("lagrangian", "teacher") for s in (True, False)}
     assert all(r["seeds"] == 2 and np.isfinite(r["cost_per_episode"]) for r in rows.values())
     assert rows[("ppo-teacher", True)]["cost_per_episode"] == 0.0
+
+
+def test_the_correction_ramp_moves_the_weight_from_start_to_end():
+    from experiments.training import PenaltyRamp
+
+    penalty = InfoPenalty(make_native_train_env(True, 10, 1, info_keys=("is_success", "shield_correction")),
+                          {"shield_correction": 0.3})
+    ramp = PenaltyRamp(penalty, "shield_correction", 0.3, 1.0, 1000)
+    assert [ramp.weight(t) for t in (0, 500, 1000, 5000)] == pytest.approx([0.3, 0.65, 1.0, 1.0])
+    ramp.num_timesteps = 250  # as SB3's learn loop sets it before each step's callback
+    ramp._on_step()
+    assert penalty.weights["shield_correction"] == pytest.approx(0.475)
+    with pytest.raises(ValueError, match="not 'cost'"):
+        PenaltyRamp(penalty, "cost", 0.1, 1.0, 10)
+    with pytest.raises(ValueError, match="correction_penalty_final"):
+        train.TrainConfig(correction_penalty_final=1.0)
