@@ -196,7 +196,7 @@ class TrainConfig:
             raise ValueError(f"retries must be >= 0, got {self.retries}")
         for name in ("cost_penalty", "correction_penalty", "cost_limit", "lagrangian_init", "lagrangian_lr"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value == value and abs(value) != float("inf") and value >= 0):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if self.correction_penalty_final is not None and not (
                 self.correction_penalty > 0 and math.isfinite(self.correction_penalty_final)
