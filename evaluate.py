@@ -6,7 +6,7 @@
     python evaluate.py --station moving --ignore-model-config station_motion
                                        # the same comparison docking onto a moving station (the shipped
                                        # PPO models, trained at the fixed port, allowed to differ)
-    python evaluate.py --preset realistic   # the same under a realistic table: 1% gains, a 0.08 N disturbance,
+    python evaluate.py --preset realistic   # the same under a realistic table: 0.5% gains, a 0.08 N disturbance,
                                        # a 0.4 mm motion-capture estimate and a 10 ms actuation delay
     python evaluate.py --model logs/ppo/SliderDock-v0_1   # also an rl-zoo3 run (or --model m.zip --hold 10)
     python evaluate.py maps            # feasibility and time-to-dock maps over the start space
@@ -75,7 +75,7 @@ class EvaluateConfig:
     path; ``constant`` velocity and ``circle`` are the others), at the config's station speed and turn rate."""
     preset: Literal["paper", "realistic"] = "paper"
     """The declared uncertainty of the plant and of the shield: the paper's exact model, or ``realistic``
-    (``slider_gym.config.REALISTIC``: gains, mass and inertia to 1%, a 0.08 N disturbance, a 0.4 mm / 0.4 mrad
+    (``slider_gym.config.REALISTIC``: gains, mass and inertia to 0.5%, a 0.08 N disturbance, a 0.4 mm / 0.4 mrad
     motion-capture estimate and a one-period actuation delay), each episode's plant drawn within it."""
     workers: Annotated[int, tyro.conf.arg(help_behavior_hint=lambda n: f"(default: the number of CPUs, {n} here)")] = (
         field(default_factory=lambda: os.cpu_count() or 1))

@@ -86,30 +86,31 @@ from experiments.falsification import Case, run_case
 from slider_gym.config import REALISTIC, SliderConfig, Uncertainty
 
 DECLARED = {
-    "all together": Uncertainty(gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04),
+    "all together": Uncertainty(gain_ratio=(0.94, 1.06), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04),
                                 force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
                                 velocity_error=8e-4, yaw_rate_error=8e-4),
     "the plant": Uncertainty(gain_ratio=(0.84, 1.2), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04)),
     "the estimate": Uncertainty(position_error=1e-3, heading_error=1e-3, velocity_error=1e-3, yaw_rate_error=1e-3),
 }
-"""The declared uncertainties of the sweep's second part: all kinds together (inner-loop gains +-8%, mass and
+"""The declared uncertainties of the sweep's second part: all kinds together (inner-loop gains +-6%, mass and
 inertia +-4%, a 0.08 N disturbance force and 0.004 N m torque, a 0.4 mm / 0.4 mrad / 0.8 mm/s / 0.8 mrad/s
 estimate); the plant alone (gains -16% / +20%, mass and inertia +-4%); the estimate alone (1 mm, 1 mrad,
-1 mm/s, 1 mrad/s). The first two are 0.8 times the largest that the certification accepts once the velocity set is
-the one the lagged plant keeps (:func:`shields.envelope.velocity_set`; the rejection of 1.25 times these names
-``uncertainty scaled by 0.84`` as the nearest passing config)."""
+1 mm/s, 1 mrad/s). The certification checks the rows at the estimate's velocities, which its error can carry
+outside the velocity set (:func:`shields.certify._spread`): there "all together" with gains +-8% has no feasible
+action on the funnel's axis at the capture radius; +-7% is certified at the fixed port but not with the station
+at 0.01 m/s, and +-6% is certified at both."""
 
 
 DELAYED = {
     1: REALISTIC,
-    2: Uncertainty(gain_ratio=(0.99, 1.01), force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
+    2: Uncertainty(gain_ratio=(0.995, 1.005), force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4,
                    velocity_error=8e-4, yaw_rate_error=8e-4, delay=2),
 }
 """The declared uncertainties of the actuation-delay group: the estimate and the disturbance of "all together",
-with the inner-loop gains known to 1% (and, for one period, the mass and inertia too: the realistic preset,
-:data:`slider_gym.config.REALISTIC`). A delay carries the gains'
-error into the prediction at the lag's rate (``docs/safety.md``, "An actuation delay"): "all together"'s +-8%
-leaves no design."""
+with the inner-loop gains known to 0.5% (and, for one period, the mass and inertia too: the realistic preset,
+:data:`slider_gym.config.REALISTIC`). A delay carries the gains' error into the prediction's velocity at the lag's
+rate (``docs/safety.md``, "An actuation delay"): with the gains to 1% the prediction's velocity error (6.9 mm/s
+for one period) leaves no feasible action near the port, and "all together"'s +-6% leaves no design."""
 
 
 def config_grid() -> list[dict]:

@@ -48,7 +48,7 @@ from slider_gym.config import SliderConfig, Uncertainty
 # RK4 for every config where the config has the choice (the old side's configs have no integrator field and
 # integrate by RK4), so that the comparison across revisions is of the same arithmetic
 RK4 = {"integrator": "rk4"} if "integrator" in {f.name for f in dataclasses.fields(SliderConfig)} else {}
-ALL = Uncertainty(gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08,
+ALL = Uncertainty(gain_ratio=(0.94, 1.06), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08,
                   torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4)
 CONFIGS = {
     "default": SliderConfig(**RK4),

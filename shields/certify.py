@@ -68,18 +68,31 @@ def _box(sp, dist, pvx, pvy, box, umag):
 
 @njit(cache=True)
 def _vbox(sp, vs, dist, pvx, pvy, box):
-    """The envelope's velocity set at distance ``dist`` [m] from a port moving at ``(pvx, pvy)`` [m/s]
-    (:class:`shields.envelope.VelocitySet` ``vs = (lam, delta, delta_w)``): ``box`` (6,) the lower then upper
-    bounds of the inertial velocity [m/s] and the yaw rate [rad/s]."""
+    """The envelope's velocity set (:class:`shields.envelope.VelocitySet` ``vs = (lam, delta, delta_w)``) for an
+    estimate at distance ``dist`` [m] from a port moving at ``(pvx, pvy)`` [m/s]: at the true distance, up to
+    ``dist + e_r``, and the yaw rate widened by its error ``e_w``. ``box`` (6,) the lower then upper bounds of the
+    inertial velocity [m/s] and the yaw rate [rad/s]. The estimate's velocity is within :func:`_spread` of the
+    box (:func:`_edge_speed`)."""
     lam, delta = vs[0], vs[1]
-    lim = lam * sp[margins.P_KAPPA] * dist + delta
+    lim = lam * sp[margins.P_KAPPA] * (dist + sp[margins.P_EPS_R]) + delta
     umax = (sp[margins.P_UMAX_X], sp[margins.P_UMAX_Y])
     pv = (pvx, pvy)
     for j in range(2):
         box[j] = max(-(lam * umax[j] + delta), pv[j] - lim)
         box[3 + j] = min(lam * umax[j] + delta, pv[j] + lim)
-    box[5] = sp[margins.P_UMAX_W] + vs[2]
+    box[5] = sp[margins.P_UMAX_W] + vs[2] + sp[margins.P_EPS_W]
     box[2] = -box[5]
+
+
+@njit(cache=True)
+def _spread(sp, vs):
+    """How far [m/s] the estimated inertial velocity can be from the true one: ``e_v + e_th |v|``, with ``|v|`` at
+    the velocity set's corner (``shields.margins.relative_bounds``). The shield evaluates its rows at the estimate:
+    with the true set alone, the grid missed estimates near the port where no command is feasible
+    (``shields.continuum``)."""
+    lam, delta = vs[0], vs[1]
+    top = math.hypot(lam * sp[margins.P_UMAX_X] + delta, lam * sp[margins.P_UMAX_Y] + delta)
+    return sp[margins.P_EPS_V] + sp[margins.P_EPS_TH] * top
 
 
 @njit(cache=True)
@@ -100,24 +113,49 @@ def _excess(kind, state, port, tv, box, sp, g, diag, out):
 
 
 @njit(cache=True)
-def _edge_speed(box, pvx, pvy, dx, dy):
-    """How fast [m/s] the Slider can move relative to a port moving at ``(pvx, pvy)`` along the unit
-    direction ``(dx, dy)`` with its inertial velocity in the box (lower bounds ``box[:2]``, upper
-    ``box[3:5]``): up to ``sqrt(2)`` times the smallest half-width along a diagonal."""
-    s = np.inf
-    for j, (d, pv) in enumerate(((dx, pvx), (dy, pvy))):
-        if d > 0.0:
-            s = min(s, (box[3 + j] - pv) / d)
-        elif d < 0.0:
-            s = min(s, (box[j] - pv) / d)
-    return max(s, 0.0)
+def _gap(box, vx, vy):
+    """The distance [m/s] from the inertial velocity ``(vx, vy)`` to the box's translational bounds (0 within)."""
+    gx = max(0.0, box[0] - vx, vx - box[3])
+    gy = max(0.0, box[1] - vy, vy - box[4])
+    return math.hypot(gx, gy)
 
 
 @njit(cache=True)
-def _in_box(box, vx, vy):
-    """Whether the inertial velocity ``(vx, vy)`` [m/s] is within the box's translational bounds (to rounding)."""
-    tol = 1e-12
-    return box[0] - tol <= vx <= box[3] + tol and box[1] - tol <= vy <= box[4] + tol
+def _edge_speed(box, pvx, pvy, dx, dy, e):
+    """How fast [m/s] the Slider's estimate can move relative to a port moving at ``(pvx, pvy)`` along the unit
+    direction ``(dx, dy)`` with its inertial velocity within ``e`` [m/s] of the box (lower bounds ``box[:2]``,
+    upper ``box[3:5]``): up to ``sqrt(2)`` times the smallest half-width along a diagonal, plus ``e`` and more."""
+    s = np.inf
+    far, far_d = 0.0, 0.0  # the exit from the slab of the larger direction component
+    for j, (d, pv) in enumerate(((dx, pvx), (dy, pvy))):
+        t = np.inf
+        if d > 0.0:
+            t = (box[3 + j] - pv) / d
+        elif d < 0.0:
+            t = (box[j] - pv) / d
+        s = min(s, t)
+        if abs(d) > far_d:
+            far, far_d = t, abs(d)
+    s = max(s, 0.0)
+    if e <= 0.0:
+        return s
+    # beyond the box the distance to it is convex and increasing along the ray: bisect for where it reaches e,
+    # below the larger component's slab exit plus e / |d_j| (there the gap alone is e)
+    lo, hi = s, max(far, s) + e / far_d
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _gap(box, pvx + mid * dx, pvy + mid * dy) <= e:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _in_box(box, e, vx, vy):
+    """Whether the inertial velocity ``(vx, vy)`` [m/s] is within ``e`` [m/s] of the box's translational bounds
+    (to rounding)."""
+    return _gap(box, vx, vy) <= e + 1e-12
 
 
 @njit(cache=True)
@@ -156,6 +194,7 @@ def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
     ``out`` (:data:`N_OUT`) with (excess, r_x, r_y, speed, yaw, heading, need, reach, kind, port v_x, port v_y,
     body v_x, body v_y) of the worst point. Positions and velocities are relative to the port (at the origin)."""
     a, cap, tv = sp[margins.P_A], sp[margins.P_CAPTURE], sp[margins.P_THETA_V]
+    ew = _spread(sp, vs)  # the estimate's velocity is within ew of the set (_vbox)
     phi_min = math.acos(max(-1.0, 1.0 - cap / (2.0 * a)))
     loc = np.empty(7)
     g = np.empty(3)
@@ -194,15 +233,15 @@ def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
                                 rx, ry = r0x, r0y
                                 sgn = 1.0 if mode == 0 else -1.0
                                 if mode < 2:
-                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], -ny * sgn, nx * sgn)
+                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], -ny * sgn, nx * sgn, ew)
                                     vx, vy = -ny * s * sgn, nx * s * sgn
                                 else:
                                     dx, dy = (-nx, -ny) if mode == 2 else (dirs[mode - 3, 0], dirs[mode - 3, 1])
-                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], dx, dy)
+                                    s = speeds[ks] * _edge_speed(box, port[2], port[3], dx, dy, ew)
                                     d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
                                     # the box where the state is: within it (the envelope), the row's own box
                                     _vbox(sp, vs, math.hypot(r0x + nx * d, r0y + ny * d), port[2], port[3], box_at)
-                                    s = min(s, speeds[ks] * _edge_speed(box_at, port[2], port[3], dx, dy))
+                                    s = min(s, speeds[ks] * _edge_speed(box_at, port[2], port[3], dx, dy, ew))
                                     d = max(0.0, -(nx * dx + ny * dy)) * s / sp[margins.P_CHAT]
                                     rx, ry = r0x + nx * d, r0y + ny * d
                                     vx, vy = dx * s, dy * s
@@ -212,7 +251,7 @@ def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
                                 state[3], state[4] = c * vx + sn * vy, -sn * vx + c * vy
                                 state[5] = yaw * box[5]
                                 _vbox(sp, vs, math.hypot(rx, ry), port[2], port[3], box_at)
-                                if not _in_box(box_at, vx, vy):  # outside the envelope (the set shrank inwards)
+                                if not _in_box(box_at, ew, vx, vy):  # outside the envelope (the set shrank inwards)
                                     continue
                                 _box(sp, math.hypot(rx, ry), port[2], port[3], cbox, umag)
                                 e = _excess(margins.CARDIOID, state, port, tv, cbox, sp, g, diag, res)
@@ -243,7 +282,7 @@ def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
                 for th in headings:
                     for ks in range(speeds.shape[0]):
                         for idir in range(dirs.shape[0]):
-                            s = speeds[ks] * _edge_speed(box, port[2], port[3], dirs[idir, 0], dirs[idir, 1])
+                            s = speeds[ks] * _edge_speed(box, port[2], port[3], dirs[idir, 0], dirs[idir, 1], ew)
                             vx, vy = s * dirs[idir, 0] + port[2], s * dirs[idir, 1] + port[3]
                             for yaw in yaws:
                                 c, sn = math.cos(th), math.sin(th)
@@ -267,7 +306,7 @@ def _grid_worst(sp, vs, n_phi, speeds, yaws, headings, out):
             port[2], port[3] = pvs[ipv, 0], pvs[ipv, 1]
             _vbox(sp, vs, cap, port[2], port[3], box)
             _box(sp, cap, port[2], port[3], cbox, umag)
-            smax = _edge_speed(box, port[2], port[3], -math.sin(ph), math.cos(ph))
+            smax = _edge_speed(box, port[2], port[3], -math.sin(ph), math.cos(ph), ew)
             for ks in range(speeds.shape[0]):
                 s = speeds[ks] * smax
                 state[0], state[1], state[2] = rx, ry, 0.0

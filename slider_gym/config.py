@@ -246,10 +246,10 @@ class Uncertainty:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
-REALISTIC = Uncertainty(gain_ratio=(0.99, 1.01), mass_ratio=(0.99, 1.01), inertia_ratio=(0.99, 1.01), force=0.08,
-                        torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4,
+REALISTIC = Uncertainty(gain_ratio=(0.995, 1.005), mass_ratio=(0.995, 1.005), inertia_ratio=(0.995, 1.005),
+                        force=0.08, torque=0.004, position_error=4e-4, heading_error=4e-4, velocity_error=8e-4,
                         yaw_rate_error=8e-4, delay=1)
-"""A realistic table, declared: the inner-loop gains, the mass and the inertia identified to 1%; a 0.08 N
+"""A realistic table, declared: the inner-loop gains, the mass and the inertia identified to 0.5%; a 0.08 N
 disturbance force (a tilt of the table by 0.1 degree under the 4.82 kg Slider) and 0.004 N m of torque; a
 motion-capture estimate good to 0.4 mm, 0.4 mrad, 0.8 mm/s and 0.8 mrad/s; and a one-period (10 ms) delay
 between the sample and the thrust (``python evaluate.py --preset realistic``; ``docs/safety.md``, "An actuation

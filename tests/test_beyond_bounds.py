@@ -26,7 +26,7 @@ def test_each_kind_scales_its_own_bounds_and_nothing_else(beyond):
     declared = DECLARED["all together"]
     assert all(beyond.scaled(declared, kind, 1.0) == declared for kind in beyond.KINDS)
     gains = beyond.scaled(declared, "inner-loop gain", 3.0)
-    assert gains.gain_ratio == pytest.approx((0.76, 1.24)) and gains.mass_ratio == declared.mass_ratio
+    assert gains.gain_ratio == pytest.approx((0.82, 1.18)) and gains.mass_ratio == declared.mass_ratio
     body = beyond.scaled(declared, "mass and inertia", 2.0)
     assert body.mass_ratio == pytest.approx((0.92, 1.08)) and body.inertia_ratio == pytest.approx((0.92, 1.08))
     assert body.force == declared.force and body.gain_ratio == declared.gain_ratio
@@ -36,7 +36,7 @@ def test_each_kind_scales_its_own_bounds_and_nothing_else(beyond):
     assert (seen.position_error, seen.heading_error, seen.velocity_error, seen.yaw_rate_error) == pytest.approx(
         (1.2e-3, 1.2e-3, 2.4e-3, 2.4e-3)) and seen.force == declared.force
     every = beyond.scaled(declared, "all kinds", 2.0)
-    assert every.gain_ratio == pytest.approx((0.84, 1.16)) and every.force == pytest.approx(0.16)
+    assert every.gain_ratio == pytest.approx((0.88, 1.12)) and every.force == pytest.approx(0.16)
     assert every.position_error == pytest.approx(8e-4)
     with pytest.raises(ValueError, match="unknown kind 'wind'"):
         beyond.scaled(declared, "wind", 2.0)

@@ -25,7 +25,7 @@ from slider_gym.env import SliderDockEnv
 
 import test_vector_env  # its bitwise comparison (pytest puts tests/ on the path)
 
-UNC = {"gain_ratio": (0.92, 1.08), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
+UNC = {"gain_ratio": (0.94, 1.06), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
        "torque": 0.004, "position_error": 4e-4, "heading_error": 4e-4, "velocity_error": 8e-4,
        "yaw_rate_error": 8e-4}
 CONFIGS = {"exact": {}, "uncertain-circle": {"uncertainty": UNC, "station_motion": "circle"},

@@ -123,7 +123,7 @@ CASES = {
     "dt=0.05, k=5": SliderConfig(dt=0.05, k=5.0),
     "cubic, k=5": SliderConfig(alpha="cubic", k=5.0),
     "declared uncertainty": SliderConfig(uncertainty=Uncertainty(
-        gain_ratio=(0.92, 1.08), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08, torque=0.004,
+        gain_ratio=(0.94, 1.06), mass_ratio=(0.96, 1.04), inertia_ratio=(0.96, 1.04), force=0.08, torque=0.004,
         position_error=4e-4, heading_error=4e-4, velocity_error=8e-4, yaw_rate_error=8e-4)),
 }
 

@@ -34,7 +34,7 @@ from slider_gym.wrappers import RepeatActionCost
 
 N = 3
 STEPS = 150  # time limit of the comparisons: several truncations and autoresets in a run
-UNC = {"gain_ratio": (0.92, 1.08), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
+UNC = {"gain_ratio": (0.94, 1.06), "mass_ratio": (0.96, 1.04), "inertia_ratio": (0.96, 1.04), "force": 0.08,
        "torque": 0.004, "position_error": 4e-4, "heading_error": 4e-4, "velocity_error": 8e-4,
        "yaw_rate_error": 8e-4}
 NEAR_PORT = np.array([0.056, 0.0, math.pi, 0.0, 0.0, 0.0])  # in the funnel; (-0.02, 0, 0) docks it within 1 s
