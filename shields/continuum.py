@@ -1,21 +1,24 @@
-"""Row feasibility verified over the continuum: interval branch-and-bound over the keep-out's envelope.
+"""Row feasibility verified over the continuum: interval branch-and-bound over the envelope.
 
-:func:`shields.certify.certify` evaluates the cardioid row on grids; a grid can step over a state where no
-command is feasible. This module covers the same question without gaps, for configs whose translational gains
-are equal (``c1 = c2``) and whose port is fixed (the paper's setting; every config of the falsification's sweep).
-There the row depends on the heading only through the inertial velocity, so the state is five numbers: the
-position ``(r_x, r_y)`` [m] relative to the port, the inertial velocity ``(q_x, q_y)`` [m/s] and the yaw rate
-``w`` [rad/s].
+:func:`shields.certify.certify` evaluates the rows on grids; a grid can step over a state where no command is
+feasible. This module covers the same question without gaps, for configs whose translational gains are equal
+(``c1 = c2``) and whose port is fixed (the paper's setting; every config of the falsification's sweep). There the
+rows depend on the heading only through the inertial velocity, so a state is five numbers: the position
+``(r_x, r_y)`` [m] relative to the port, the inertial velocity ``(q_x, q_y)`` [m/s] and the yaw rate ``w``
+[rad/s].
 
-**The claim verified.** For every state estimate ``x_hat`` on the table (widened by the position error) and
-outside the capture disk, with its velocity and yaw rate in the envelope's velocity set (widened by the
-estimate's error) and with the keep-out certified at it (``h1 - dh >= 0`` and ``B1 - dB >= 0``, the shield's own
-test), the cardioid row ``g . u >= b`` of :func:`shields.margins.derived_row` has a command ``u`` in the keep-out
-mode's box: ``b <= reach = sum_j U_j |a_j|``, with ``a = (c / c_hat) g`` the row's coefficient. The keep-out mode then never falls back there.
+**The claim verified**, per row (:data:`ROWS`). The keep-out: for every state estimate ``x_hat`` on the table
+(widened by the position error) and outside the capture disk, with its velocity within the estimate's error of
+the envelope's velocity set and its yaw rate within the set's bound plus its error, and with the keep-out
+certified at it (``h1 - dh >= 0`` and ``B1 - dB >= 0``, the shield's own test), the cardioid row ``a . u >= b``
+of :func:`shields.margins.derived_row` has a command ``u`` in the keep-out mode's box: ``b <= reach = sum_j U_j
+|a_j|``, with ``a = (c / c_hat) g`` the row's coefficient. The keep-out mode then never falls back there. The
+capture disk: the same inside the disk, for the disk's row in the capture mode's box, where the disk's set is
+certified.
 
-**How.** :func:`_cell_bound` encloses ``b - reach`` over a box of states in interval arithmetic, every
-operation rounded outwards (``np.nextafter``), transcribing :func:`shields.margins.derived_row` for this case
-term by term; the domain's conditions discard a box that lies outside the envelope, and clip the intervals of a
+**How.** :func:`_cell_bound` encloses ``b - reach`` over a box of estimates in interval arithmetic, every
+operation rounded outwards (``np.nextafter``), transcribing :func:`shields.margins.derived_row` and
+:func:`shields.margins.period_bounds` for this case term by term; the domain's conditions discard a box that lies outside the envelope, and clip the intervals of a
 box that straddles its edge. :func:`_search` bisects a box until each piece is discarded or proved, choosing per
 box the coordinate whose halves bound lowest. A piece is proved when its upper bound is below ``-TOL`` times the
 row's scale, which covers the rounding of the shield's own float arithmetic and of the config's constants.
@@ -48,7 +51,6 @@ DIMS = ("r_x", "r_y", "q_x", "q_y", "w")
 """The box's coordinates: position relative to the port [m], inertial velocity [m/s], yaw rate [rad/s]."""
 TOL = 1e-9
 """A piece is proved when ``b - reach <= -TOL * (|b| + reach + 1e-12)`` over it (relative to the row's size)."""
-LEAF, = (0,)
 (OUTSIDE, PROVED, OPEN) = range(3)
 """A leaf's status: outside the envelope, proved feasible, neither (the search stopped there)."""
 CERT_DIR = Path(__file__).with_name("certificates")
