@@ -1,7 +1,7 @@
 """The safety margin a user actually gets: violations as the truth leaves the declared uncertainty.
 
 The shield is told the falsification's declared uncertainty (``falsify.DECLARED["all together"]``: inner-loop gains
-+-8%, mass and inertia +-4%, a 0.08 N force and 0.004 N m torque, a 0.4 mm / 0.4 mrad / 0.8 mm/s / 0.8 mrad/s
++-6%, mass and inertia +-4%, a 0.08 N force and 0.004 N m torque, a 0.4 mm / 0.4 mrad / 0.8 mm/s / 0.8 mrad/s
 estimate). The plant is that uncertainty with one kind of it multiplied by a factor (by default 1, 1.5, 2, 3: the size of a
 ratio interval's half-width, of a disturbance bound, of the estimate's error bounds), the others at their declared
 sizes; and every kind multiplied at once. The falsification's greedy adversary (``experiments.falsification``)

@@ -21,7 +21,11 @@ the box enlarged to what the lagged plant keeps):
 
 and raises ``ValueError`` naming the worst point if any row there asks for more than the box can deliver.
 
-It is a necessary condition checked on a grid, not a proof over the continuum; the falsification harness
+The velocities are the estimate's: the set widened by the estimate's error (:func:`_spread`), since the shield
+writes its rows at the estimate.
+
+It is a necessary condition checked on a grid. :mod:`shields.continuum` verifies the same rows over the continuum
+where the translational gains are equal and the port is fixed; elsewhere the falsification harness
 (``benchmarks/falsify.py``) probes between the points, and ``tests/test_margins.py`` holds the states that coarser
 grids stepped over.
 """
@@ -124,7 +128,8 @@ def _gap(box, vx, vy):
 def _edge_speed(box, pvx, pvy, dx, dy, e):
     """How fast [m/s] the Slider's estimate can move relative to a port moving at ``(pvx, pvy)`` along the unit
     direction ``(dx, dy)`` with its inertial velocity within ``e`` [m/s] of the box (lower bounds ``box[:2]``,
-    upper ``box[3:5]``): up to ``sqrt(2)`` times the smallest half-width along a diagonal, plus ``e`` and more."""
+    upper ``box[3:5]``): to the box's edge (up to ``sqrt(2)`` times the smallest half-width along a diagonal), and
+    on until the distance to the box reaches ``e``."""
     s = np.inf
     far, far_d = 0.0, 0.0  # the exit from the slab of the larger direction component
     for j, (d, pv) in enumerate(((dx, pvx), (dy, pvy))):

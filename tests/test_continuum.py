@@ -137,8 +137,8 @@ def test_the_search_proves_a_small_table_whole_and_its_certificate_re_proves():
 
 OLD_REALISTIC = dataclasses.replace(REALISTIC, gain_ratio=(0.99, 1.01), mass_ratio=(0.99, 1.01),
                                     inertia_ratio=(0.99, 1.01))
-"""The realistic preset of 0.8.0 (gains, mass and inertia to 1%), which the grid certified while it sampled the
-true velocities only."""
+"""The realistic preset of 0.8.0 and 0.9.0 (gains, mass and inertia to 1%), which the grid certified while it
+sampled the true velocities only."""
 
 
 def test_the_hole_the_grid_stepped_over_is_an_estimate_outside_the_velocity_set():

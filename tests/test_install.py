@@ -1,4 +1,5 @@
-"""A non-editable install carries the shipped models, and evaluate.py finds them from any folder."""
+"""A non-editable install carries the shipped models and certificates, and evaluate.py finds the models from any
+folder."""
 
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ def test_non_editable_install_lists_the_ppo_rows(tmp_path):
                     "--target", str(site), str(src)], check=True)
     for name in ("ppo_shielded.zip", "ppo_shielded_vecnormalize.json", "ppo_unshielded.json"):
         assert (site / "agents" / "models" / name).is_file(), name
+    for name in ("default.npz", "default-capture.npz", "realistic.npz", "realistic-capture.npz"):
+        assert (site / "shields" / "certificates" / name).is_file(), name
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     shutil.copy(ROOT / "evaluate.py", elsewhere)  # the script alone: its imports must come from the install
@@ -52,3 +55,16 @@ def test_the_package_data_covers_every_shipped_model_file():
     assert not any(f.endswith(".pkl") for f in files)  # the shipped models load without unpickling
     unpackaged = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
     assert not unpackaged
+
+
+def test_the_package_data_covers_every_shipped_certificate():
+    """Every file in shields/certificates/ matches a package-data pattern of its listed package."""
+    import fnmatch
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "shields.certificates" in setuptools["packages"]
+    patterns = setuptools["package-data"]["shields.certificates"]
+    files = [p.name for p in (ROOT / "shields" / "certificates").iterdir() if p.is_file() and p.suffix != ".py"]
+    assert "default.npz" in files
+    assert not [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
